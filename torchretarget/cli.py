@@ -1,0 +1,85 @@
+"""The ``torchretarget`` command: a thin shell over the pipelines.
+
+Errors of the user's making (:class:`RetargetError`) print one clear line and exit with status 2;
+an interruption removes the partial output and exits with 130.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import warnings
+from typing import Optional, Sequence
+
+from .core.errors import RetargetError, RetargetWarning
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="torchretarget", description="Motion retargeting with PyTorch.")
+    p.add_argument("--version", action="store_true", help="print the version and exit")
+    sub = p.add_subparsers(dest="command")
+
+    run = sub.add_parser("run", help="run the pipeline a config describes into a new run folder")
+    run.add_argument("config", help="YAML config file")
+    run.add_argument("--out", help="output folder (must not exist or be empty); default runs/NAME-TIMESTAMP")
+    run.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                     help="override a config value, e.g. --set capture.contour.n_points=200 (repeatable)")
+
+    val = sub.add_parser("validate", help="check a config and print it resolved, with every default")
+    val.add_argument("config")
+    val.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+
+    demo = sub.add_parser("demo", help="capture and retarget the built-in synthetic cartoon (no data needed)")
+    demo.add_argument("--out", help="output folder; default runs/demo-TIMESTAMP")
+    demo.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+
+    sub.add_parser("tasks", help="list the tasks this installation can run")
+    return p
+
+
+def _print_summary(out, summary: dict) -> None:
+    print(f"wrote {out}")
+    for key, value in summary.items():
+        print(f"  {key}: {value}")
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    args = _parser().parse_args(argv)
+    if args.version:
+        from . import __version__
+        print(__version__)
+        return 0
+    if args.command is None:
+        _parser().print_help()
+        return 2
+    # Our warnings are part of the output: one line each, no source line.
+    warnings.formatwarning = lambda msg, cat, *a, **k: f"warning: {msg}\n" if issubclass(cat, RetargetWarning) \
+        else f"{cat.__name__}: {msg}\n"
+    try:
+        from .config import available_tasks, config_from_data, dump_config, load_config
+        from .pipelines import execute
+        if args.command == "tasks":
+            print("\n".join(available_tasks()))
+            return 0
+        if args.command == "demo":
+            cfg = config_from_data({"task": "cartoon", "name": "demo"}, None, args.overrides, source="demo")
+            out, summary = execute(cfg, args.out)
+            _print_summary(out, summary)
+            return 0
+        cfg = load_config(args.config, args.overrides)
+        if args.command == "validate":
+            sys.stdout.write(dump_config(cfg))
+            print(f"# {args.config}: valid {cfg.task} config", file=sys.stderr)
+            return 0
+        out, summary = execute(cfg, args.out)
+        _print_summary(out, summary)
+        return 0
+    except RetargetError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted: partial outputs were removed", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,82 @@
+"""Writing image sequences: PNG frames, GIF and MP4, each written whole or not at all."""
+from __future__ import annotations
+
+import pathlib
+from typing import Optional, Sequence
+
+import numpy as np
+
+from ..core.errors import OutputError
+from .files import atomic_path
+
+
+def to_uint8_frames(frames) -> np.ndarray:
+    """``(F, H, W, C)`` uint8 from a tensor/array: ``(F, C, H, W)`` floats in [0, 1] or ``(F, H, W, C)`` uint8."""
+    if hasattr(frames, "detach"):
+        frames = frames.detach().cpu().numpy()
+    arr = np.asarray(frames)
+    if arr.ndim == 3:
+        arr = arr[..., None]
+    if arr.ndim != 4:
+        raise ValueError(f"frames: expected FxHxWxC or FxCxHxW, got shape {arr.shape}")
+    if arr.dtype != np.uint8:
+        if arr.shape[1] in (1, 3, 4) and arr.shape[-1] not in (1, 3, 4):
+            arr = arr.transpose(0, 2, 3, 1)
+        arr = (np.clip(arr, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
+    elif arr.shape[1] in (1, 3, 4) and arr.shape[-1] not in (1, 3, 4):
+        arr = arr.transpose(0, 2, 3, 1)
+    if arr.shape[-1] == 1:
+        arr = np.repeat(arr, 3, axis=-1)
+    return np.ascontiguousarray(arr)
+
+
+def write_gif(path, frames, fps: float = 12.0, loop: int = 0) -> pathlib.Path:
+    """An animated GIF (RGB; alpha is composited on white)."""
+    import imageio.v3 as iio
+    arr = to_uint8_frames(frames)
+    if arr.shape[-1] == 4:
+        a = arr[..., 3:4].astype(np.float32) / 255.0
+        arr = (arr[..., :3] * a + 255.0 * (1.0 - a) + 0.5).astype(np.uint8)
+    with atomic_path(path) as tmp:
+        iio.imwrite(tmp, list(arr), extension=".gif", duration=1000.0 / fps, loop=loop)
+    return pathlib.Path(path)
+
+
+def write_mp4(path, frames, fps: float = 12.0) -> pathlib.Path:
+    """An H.264 MP4 (yuv420p, so sizes are padded to even numbers; alpha composited on white)."""
+    import imageio.v2 as iio2
+    arr = to_uint8_frames(frames)
+    if arr.shape[-1] == 4:
+        a = arr[..., 3:4].astype(np.float32) / 255.0
+        arr = (arr[..., :3] * a + 255.0 * (1.0 - a) + 0.5).astype(np.uint8)
+    h, w = arr.shape[1:3]
+    pad_h, pad_w = h % 2, w % 2
+    if pad_h or pad_w:
+        arr = np.pad(arr, ((0, 0), (0, pad_h), (0, pad_w), (0, 0)), mode="edge")
+    try:
+        with atomic_path(path) as tmp:
+            with iio2.get_writer(str(tmp), format="FFMPEG", fps=fps, codec="libx264", pixelformat="yuv420p",
+                                 macro_block_size=1, ffmpeg_log_level="error") as writer:
+                for frame in arr:
+                    writer.append_data(frame)
+    except (RuntimeError, OSError) as exc:
+        if isinstance(exc, OutputError):
+            raise
+        raise OutputError(f"{path}: cannot write MP4 ({exc})") from None
+    return pathlib.Path(path)
+
+
+def write_png_frames(folder, frames, names: Optional[Sequence[str]] = None) -> list:
+    """One PNG per frame in ``folder`` (``frame_0000.png``... unless ``names`` are given)."""
+    import imageio.v3 as iio
+    arr = to_uint8_frames(frames)
+    folder = pathlib.Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for i, frame in enumerate(arr):
+        name = names[i] if names is not None else f"frame_{i:04d}.png"
+        p = folder / name
+        with atomic_path(p) as tmp:
+            iio.imwrite(tmp, frame, extension=".png")
+        paths.append(p)
+    return paths
