@@ -11,6 +11,7 @@ import logging
 import pathlib
 import random
 import time
+import warnings
 from typing import Optional
 
 import numpy as np
@@ -45,13 +46,18 @@ def execute(cfg, out: Optional[pathlib.Path] = None, extra: Optional[dict] = Non
         try:
             write_text(folder.path / "config.yaml", dump_config(cfg))
             start = time.perf_counter()
-            summary = module.run(cfg, folder.path, log) or {}
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always")
+                summary = module.run(cfg, folder.path, log) or {}
             seconds = time.perf_counter() - start
+            for w in caught:  # keep them in the log and in run.json, and still show them to the user
+                log.warning("%s", w.message)
+                warnings.showwarning(w.message, w.category, w.filename, w.lineno)
             log.info("finished in %.2f s", seconds)
             import torchretarget
             write_json(folder.path / COMPLETE_MARKER, {
                 "task": cfg.task, "name": cfg.name, "seconds": seconds, "version": torchretarget.__version__,
-                "summary": summary, **(extra or {})})
+                "summary": summary, "warnings": [str(w.message) for w in caught], **(extra or {})})
         finally:
             log.removeHandler(handler)
             handler.close()

@@ -1,1 +1,1 @@
-"""render stage."""
+"""Rendering: overlays, textured warps, animations and plots."""

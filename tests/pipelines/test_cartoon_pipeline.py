@@ -1,0 +1,158 @@
+"""`torchretarget run` on cartoon configs: outputs, bad input (status 2, nothing left), no overwrite."""
+import json
+
+import imageio.v3 as iio
+import numpy as np
+import pytest
+import yaml
+
+from torchretarget.cli import main
+
+
+def _write_cfg(tmp_path, data, name="c.yaml"):
+    path = tmp_path / name
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+SMALL = {"task": "cartoon", "source": {"synthetic": {"n_frames": 12, "width": 128, "height": 128}},
+         "run": {"progress": False}}
+
+
+def test_synthetic_run_writes_every_output(tmp_path, capsys):
+    cfg = _write_cfg(tmp_path, SMALL)
+    out = tmp_path / "run"
+    assert main(["run", str(cfg), "--out", str(out)]) == 0
+    cap = json.loads((out / "capture.json").read_text())
+    assert len(cap["frames"]) == 12
+    kp = np.asarray(cap["keypoints"])
+    assert kp.shape == (12, len(cap["keypoint_names"]), 2)
+    assert np.asarray(cap["confidence"]).shape == kp.shape[:2]
+    assert len(list((out / "masks").glob("*.png"))) == 12
+    gif = iio.imread(out / "overlay.gif")
+    assert gif.shape[0] == 12
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["capture"]["ground_truth"]["mean_error_pct_of_diagonal"] < 2.0
+    resolved = yaml.safe_load((out / "config.yaml").read_text())
+    assert resolved["capture"]["contour"]["n_points"] == 150
+    assert (out / "run.json").is_file() and (out / "run.log").is_file()
+    assert "wrote" in capsys.readouterr().out
+
+
+def test_set_overrides_reach_the_run(tmp_path):
+    cfg = _write_cfg(tmp_path, SMALL)
+    out = tmp_path / "run"
+    assert main(["run", str(cfg), "--out", str(out), "--set", "capture.contour.n_points=100",
+                 "--set", "output.overlay=false"]) == 0
+    assert yaml.safe_load((out / "config.yaml").read_text())["capture"]["contour"]["n_points"] == 100
+    assert not (out / "overlay.gif").exists()
+
+
+def test_a_run_never_overwrites_a_previous_one(tmp_path, capsys):
+    cfg = _write_cfg(tmp_path, SMALL)
+    out = tmp_path / "run"
+    assert main(["run", str(cfg), "--out", str(out), "--set", "output.overlay=false"]) == 0
+    before = (out / "capture.json").read_bytes()
+    capsys.readouterr()
+    assert main(["run", str(cfg), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "already exists" in err and "Traceback" not in err
+    assert (out / "capture.json").read_bytes() == before
+
+
+def test_validate_prints_the_resolved_config(tmp_path, capsys):
+    cfg = _write_cfg(tmp_path, SMALL)
+    assert main(["validate", str(cfg)]) == 0
+    printed = yaml.safe_load(capsys.readouterr().out)
+    assert printed["capture"]["shape_context"]["n_angular"] >= 1
+
+
+def _frames_dir(tmp_path, masks, sizes=None):
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    for i, m in enumerate(masks):
+        img = np.zeros(m.shape + (4,), np.uint8)
+        img[m] = (200, 60, 40, 255)
+        iio.imwrite(folder / f"f{i:02d}.png", img)
+    return folder
+
+
+def _disc(h=64, w=64, cx=32, cy=32, r=14):
+    yy, xx = np.mgrid[:h, :w]
+    return (xx - cx) ** 2 + (yy - cy) ** 2 <= r * r
+
+
+@pytest.mark.parametrize("case, fragment", [
+    ("unknown_key", "capture.contor"),
+    ("missing_frames", "missing_folder"),
+    ("sizes", "f01.png"),
+    ("empty", "f01.png"),
+    ("blobs", "f00.png"),
+    ("outside", "far_away"),
+    ("too_many_points", "n_points"),
+    ("no_keypoints", "source.keypoints"),
+])
+def test_bad_input_exits_2_without_traceback_or_output(tmp_path, capsys, case, fragment):
+    data = {"task": "cartoon", "run": {"progress": False},
+            "source": {"frames": "frames", "keypoints": {"centre": [32, 32]}}}
+    masks = [_disc(), _disc(cx=34)]
+    if case == "unknown_key":
+        data["capture"] = {"contor": {}}
+    elif case == "missing_frames":
+        data["source"]["frames"] = "missing_folder"
+    elif case == "sizes":
+        masks = [_disc(), _disc(h=70)]
+    elif case == "empty":
+        masks = [_disc(), np.zeros((64, 64), bool)]
+    elif case == "blobs":
+        two = _disc(cx=16, r=8) | _disc(cx=48, r=8)
+        masks = [two, two]
+        data["source"]["keypoints"] = {"centre": [16, 32]}
+    elif case == "outside":
+        data["source"]["keypoints"] = {"centre": [32, 32], "far_away": [2, 2]}
+    elif case == "too_many_points":
+        masks = [_disc(r=3), _disc(r=3, cx=33)]
+        data["capture"] = {"contour": {"n_points": 400}}
+    elif case == "no_keypoints":
+        data["source"]["keypoints"] = {}
+    if case != "missing_frames":
+        _frames_dir(tmp_path, masks)
+    cfg = _write_cfg(tmp_path, data)
+    out = tmp_path / "out"
+    assert main(["run", str(cfg), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error:") and "Traceback" not in err
+    assert fragment in err, err
+    assert not out.exists()
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".out")]
+
+
+def test_interrupt_removes_partial_output(tmp_path, monkeypatch, capsys):
+    import torchretarget.pipelines.cartoon as cartoon
+
+    def boom(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cartoon, "capture_metrics", boom)
+    cfg = _write_cfg(tmp_path, SMALL)
+    out = tmp_path / "run"
+    assert main(["run", str(cfg), "--out", str(out)]) == 130
+    assert not out.exists() and list(tmp_path.iterdir()) == [cfg]
+
+
+def test_demo_runs_on_builtin_data(tmp_path):
+    out = tmp_path / "demo"
+    assert main(["demo", "--out", str(out), "--set", "source.synthetic.n_frames=6",
+                 "--set", "source.synthetic.width=96", "--set", "source.synthetic.height=96",
+                 "--set", "run.progress=false"]) == 0
+    assert (out / "capture.json").is_file() and (out / "overlay.gif").is_file()
+
+
+def test_example_configs_run_on_real_data(tmp_path, shared_data):
+    import pathlib
+    root = pathlib.Path(__file__).resolve().parents[2] / "configs"
+    for name in ("cartoon_kenney_walk.yaml", "cartoon_muybridge_horse.yaml"):
+        out = tmp_path / name
+        assert main(["run", str(root / name), "--out", str(out), "--set", "run.progress=false"]) == 0
+        cap = json.loads((out / "capture.json").read_text())
+        assert np.isfinite(np.asarray(cap["keypoints"])).all()

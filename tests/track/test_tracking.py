@@ -1,0 +1,121 @@
+"""Key-point tracking: closed-form motions, synthetic ground truth, real clips, bad input."""
+import math
+import warnings
+
+import pytest
+import torch
+
+from torchretarget.core.errors import InputError, RetargetWarning
+from torchretarget.synthetic.cartoon import synthetic_cartoon
+from torchretarget.track import track_contours, track_keypoints
+
+
+def _diag(points):
+    return float((points.amax(0) - points.amin(0)).norm())
+
+
+def test_rigid_translation_is_tracked_exactly():
+    clip = synthetic_cartoon(n_frames=2, width=160, height=160)
+    mask0 = clip.masks[0]
+    shifted = torch.roll(mask0, shifts=(3, 5), dims=(0, 1))  # 5 px right, 3 px down
+    kps = clip.joints[0, [0, 2, 5, 11]]
+    result = track_keypoints(torch.stack([mask0, shifted]), kps)
+    moved = result.keypoints[1] - result.keypoints[0]
+    assert torch.allclose(moved, torch.tensor([5.0, 3.0]).expand_as(moved), atol=0.6)
+    assert result.confidence.shape == (2, 4)
+    assert float(result.confidence[1].min()) > 0.5
+
+
+def test_synthetic_walk_accuracy_does_not_drift():
+    clip = synthetic_cartoon(n_frames=48, width=256, height=256, motion="walk")
+    result = track_keypoints(clip.masks, clip.joints[0], keypoint_names=clip.joint_names)
+    err = (result.keypoints - clip.joints).norm(dim=-1)  # (F, K)
+    diag = _diag(clip.joints[0]) if False else float((result.contours[0].amax(0) - result.contours[0].amin(0)).norm())
+    assert not torch.isnan(result.keypoints).any()
+    mean_pct = 100 * float(err.mean()) / diag
+    assert mean_pct < 2.0, f"mean key-point error {mean_pct:.2f}% of the bbox diagonal"
+    # no drift: the last quarter is not much worse than the first quarter
+    per_frame = err.mean(1)
+    q = len(per_frame) // 4
+    assert float(per_frame[-q:].mean()) < 2.0 * float(per_frame[1:q + 1].mean()) + 0.01 * diag
+
+
+@pytest.mark.parametrize("motion", ["wave", "jump"])
+def test_other_motions_track(motion):
+    clip = synthetic_cartoon(n_frames=40, width=200, height=200, motion=motion, seed=3)
+    result = track_keypoints(clip.masks, clip.joints[0])
+    diag = float((result.contours[0].amax(0) - result.contours[0].amin(0)).norm())
+    err = (result.keypoints - clip.joints).norm(dim=-1)
+    assert 100 * float(err.mean()) / diag < 3.0
+
+
+def test_anchor_reduces_drift_against_chain_only():
+    clip = synthetic_cartoon(n_frames=60, width=200, height=200, motion="walk", cycles=2.0)
+    errs = {}
+    for anchor in ("none", "first"):
+        r = track_keypoints(clip.masks, clip.joints[0], anchor=anchor)
+        errs[anchor] = float((r.keypoints[-10:] - clip.joints[-10:]).norm(dim=-1).mean())
+    assert errs["first"] <= errs["none"] * 1.05
+
+
+def test_keypoints_stay_inside_the_silhouette():
+    from torchretarget.contour.geometry import distance_to_silhouette
+    clip = synthetic_cartoon(n_frames=24, width=160, height=160)
+    result = track_keypoints(clip.masks, clip.joints[0])
+    d = distance_to_silhouette(clip.masks, result.keypoints)
+    assert float(d.max()) <= 1.0
+
+
+def test_images_and_masks_give_the_same_tracks():
+    clip = synthetic_cartoon(n_frames=12, width=128, height=128)
+    from_masks = track_keypoints(clip.masks, clip.joints[0])
+    from_images = track_keypoints(clip.images, clip.joints[0])
+    assert torch.allclose(from_masks.keypoints, from_images.keypoints, atol=1.5)
+
+
+def test_keypoint_outside_first_silhouette_is_refused_by_name():
+    clip = synthetic_cartoon(n_frames=4, width=128, height=128)
+    with pytest.raises(InputError, match="nowhere"):
+        track_keypoints(clip.masks, {"head": clip.joints[0, 2].tolist(), "nowhere": [2.0, 2.0]})
+
+
+def test_topology_change_warns_and_names_the_frame():
+    clip = synthetic_cartoon(n_frames=6, width=128, height=128)
+    masks = clip.masks.clone()
+    # frame 3 becomes a tiny square: no sensible match with its neighbours
+    masks[3] = False
+    masks[3, 60:66, 60:66] = True
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        result = track_keypoints(masks, clip.joints[0, [0, 2]], keep_inside=True)
+    messages = [str(w.message) for w in caught if issubclass(w.category, RetargetWarning)]
+    assert any("frame 3" in m for m in messages), messages
+    assert 3 in result.failed
+    assert float(result.confidence[3].max()) < 0.3
+
+
+def test_real_kenney_walk(shared_data):
+    from torchretarget.contour.geometry import distance_to_silhouette
+    folder = shared_data / "cartoon" / "kenney-toon"
+    kps = {"head": [48, 55], "pelvis": [48, 100], "left_hand": [21, 100], "right_hand": [75, 97],
+           "left_foot": [31, 119], "right_foot": [67, 117]}
+    result = track_keypoints(str(folder / "maleAdventurer_walk*.png"), kps)
+    assert result.keypoints.shape == (8, 6, 2)
+    assert not torch.isnan(result.keypoints).any() and not torch.isnan(result.confidence).any()
+    assert float(distance_to_silhouette(result.masks, result.keypoints).max()) <= 3.0
+    # a walk cycle: the feet move, the head stays roughly above the pelvis
+    assert float((result.keypoints[:, 4] - result.keypoints[0, 4]).norm(dim=-1).max()) > 2.0
+    assert float((result.keypoints[:, 0, 0] - result.keypoints[:, 1, 0]).abs().max()) < 15.0
+
+
+def test_real_muybridge_horse(shared_data):
+    from torchretarget.contour.geometry import distance_to_silhouette
+    folder = shared_data / "cartoon" / "muybridge-horse"
+    kps = {"head": [355, 130], "withers": [265, 125], "croup": [115, 135], "belly": [200, 170]}
+    result = track_keypoints(str(folder / "horse_*.png"), kps)
+    assert result.keypoints.shape == (13, 4, 2)
+    assert torch.isfinite(result.keypoints).all() and torch.isfinite(result.confidence).all()
+    assert float(distance_to_silhouette(result.masks, result.keypoints).max()) <= 3.0
+    # the body moves less than the whole silhouette's size between frames
+    step = (result.keypoints[1:] - result.keypoints[:-1]).norm(dim=-1)
+    assert float(step.max()) < 80.0

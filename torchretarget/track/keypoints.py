@@ -1,0 +1,210 @@
+"""Key-point tracking through a clip by shape-context matching and thin-plate splines.
+
+Section II of the cartoon paper: the user marks key-points on frame 0 only; each consecutive pair
+of contours is matched with shape context, a TPS ``F`` is fitted to the matches (equation (1)), and
+the key-points are carried by it from frame to frame. A pure chain drifts on long clips, so each
+frame is also matched directly against an anchor (frame 0, or the latest well-tracked keyframe)
+and the two estimates are fused, weighted by how well each match went.
+"""
+from __future__ import annotations
+
+import math
+import warnings
+from typing import Dict, List, Optional, Sequence, Union
+
+import torch
+
+from ..core.checks import as_tensor, check_finite, check_shape
+from ..core.errors import InputError, RetargetWarning
+from .result import CaptureResult
+
+_MATCH_KEYS = ("n_radial", "n_angular", "r_inner", "r_outer", "rotation_invariant", "method", "outlier_cost",
+               "locality", "sinkhorn_epsilon", "sinkhorn_iterations", "regularization")
+
+
+def _match_quality(cost: torch.Tensor, inliers: torch.Tensor) -> torch.Tensor:
+    """A [0, 1] score of a contour match: many inliers and a low mean chi-square cost."""
+    return inliers.clamp(0, 1) * torch.exp(-cost / 0.15)
+
+
+def _frame_name(names: Optional[Sequence[str]], i: int) -> str:
+    return f"frame {i} ({names[i]})" if names is not None else f"frame {i}"
+
+
+def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch.Tensor, *,
+                   keypoint_names: Optional[Sequence[str]] = None, frame_names: Optional[Sequence[str]] = None,
+                   anchor: str = "first", anchor_weight: float = 0.5, keep_inside: bool = True,
+                   min_confidence: float = 0.3, keyframe_quality: float = 0.6, progress: bool = False,
+                   **match_options) -> CaptureResult:
+    """Track key-points given per-frame contours and masks (the stage after contour extraction).
+
+    Args:
+        contours: ``(F, N, 2)`` outer contours, counter-clockwise as seen on screen.
+        masks: ``(F, H, W)`` bool silhouettes (for keeping key-points inside and for confidence).
+        keypoints: ``(K, 2)`` key-points on frame 0.
+        keypoint_names: K names (default ``kp0``...).
+        frame_names: F names used in warnings.
+        anchor: ``"none"`` (chain only), ``"first"`` (also match every frame against frame 0) or
+            ``"keyframes"`` (against the latest frame that was tracked with quality >= ``keyframe_quality``).
+        anchor_weight: weight of the anchored estimate in the fusion when both matches are equally good.
+        keep_inside: project key-points that leave the silhouette back onto it.
+        min_confidence: frames whose lowest key-point confidence falls below this are warned about.
+        **match_options: passed to :func:`torchretarget.match.shape_match.match_shapes`.
+
+    Returns:
+        :class:`~torchretarget.track.result.CaptureResult`.
+
+    Convention: pixel coordinates, x right, y down.
+    """
+    from ..contour.geometry import distance_to_silhouette, project_inside
+    from ..match.shape_match import match_shapes
+    from ..warp.tps import tps_transform
+
+    unknown = set(match_options) - set(_MATCH_KEYS)
+    if unknown:
+        raise TypeError(f"track_contours: unknown matching options {sorted(unknown)}")
+    dims = check_shape(contours, "contours", ("F", "N", 2))
+    check_shape(masks, "masks", (dims["F"], None, None))
+    keypoints = as_tensor(keypoints, "keypoints", dtype=contours.dtype)
+    check_shape(keypoints, "keypoints", ("K", 2))
+    check_finite(keypoints, "keypoints")
+    if anchor not in ("none", "first", "keyframes"):
+        raise InputError(f"anchor: expected 'none', 'first' or 'keyframes', got {anchor!r}")
+    F, K = dims["F"], keypoints.shape[0]
+    names = list(keypoint_names) if keypoint_names is not None else [f"kp{i}" for i in range(K)]
+    if len(names) != K:
+        raise InputError(f"keypoint_names: expected {K} names, got {len(names)}")
+
+    inside0 = distance_to_silhouette(masks[:1], keypoints[None])[0]
+    outside = [f"{names[k]} at ({keypoints[k, 0]:.1f}, {keypoints[k, 1]:.1f})" for k in range(K) if inside0[k] > 1.0]
+    if outside:
+        raise InputError(f"keypoints: expected points inside the first frame's silhouette "
+                         f"({_frame_name(frame_names, 0)}); outside: {', '.join(outside)}")
+
+    diag = _bbox_diagonal(contours)  # (F,)
+    # All consecutive pairs in one batched match: frame f -> f+1.
+    step = match_shapes(contours[:-1], contours[1:], **match_options)
+    step_q = _match_quality(step.cost, step.inlier_fraction)
+
+    kps = torch.empty(F, K, 2, dtype=contours.dtype)
+    conf = torch.ones(F, K, dtype=contours.dtype)
+    kps[0] = keypoints
+    failed: List[int] = []
+    anchor_match = None
+    if anchor == "first" and F > 1:
+        anchor_match = match_shapes(contours[:1].expand(F - 1, -1, -1), contours[1:], **match_options)
+        anchor_q = _match_quality(anchor_match.cost, anchor_match.inlier_fraction)
+    key_index = 0  # latest keyframe, for anchor == "keyframes"
+    iterator = range(1, F)
+    if progress:
+        from tqdm.auto import tqdm
+        iterator = tqdm(iterator, desc="tracking", unit="frame", leave=False)
+    for f in iterator:
+        tps_f = type(step.tps)(*(t[f - 1:f] for t in step.tps))
+        chain = tps_transform(tps_f, kps[f - 1][None])[0]
+        q_chain = float(step_q[f - 1])
+        estimate, q_anchor, spread = chain, 0.0, torch.zeros(K, dtype=contours.dtype)
+        if anchor == "first":
+            tps_a = type(anchor_match.tps)(*(t[f - 1:f] for t in anchor_match.tps))
+            anchored = tps_transform(tps_a, kps[0][None])[0]
+            q_anchor = float(anchor_q[f - 1])
+        elif anchor == "keyframes" and key_index < f - 1:
+            m = match_shapes(contours[key_index:key_index + 1], contours[f:f + 1], **match_options)
+            anchored = tps_transform(m.tps, kps[key_index][None])[0]
+            q_anchor = float(_match_quality(m.cost, m.inlier_fraction)[0])
+        if q_anchor > 0:
+            wa = anchor_weight * q_anchor
+            wc = (1 - anchor_weight) * q_chain
+            w = wa / max(wa + wc, 1e-12)
+            estimate = (1 - w) * chain + w * anchored
+            spread = (chain - anchored).norm(dim=-1)
+        quality = max(q_chain, q_anchor)
+        if quality < 0.05:
+            # Neither match is usable (e.g. the silhouette's topology changed): hold the key-points.
+            warnings.warn(f"{_frame_name(frame_names, f)}: contour match failed (quality {quality:.2f}); "
+                          "key-points held from the previous frame", RetargetWarning, stacklevel=2)
+            estimate = kps[f - 1].clone()
+            failed.append(f)
+        if keep_inside:
+            out_dist = distance_to_silhouette(masks[f:f + 1], estimate[None])[0]
+            estimate = project_inside(masks[f:f + 1], estimate[None])[0]
+        else:
+            out_dist = torch.zeros(K, dtype=contours.dtype)
+        scale = float(diag[f])
+        c = quality * torch.exp(-(spread / (0.05 * scale)) ** 2) * torch.exp(-out_dist / (0.02 * scale))
+        conf[f] = c.clamp(0, 1)
+        kps[f] = estimate
+        if anchor == "keyframes" and quality >= keyframe_quality:
+            key_index = f
+    low = [f for f in range(1, F) if float(conf[f].min()) < min_confidence and f not in failed]
+    if low:
+        shown = ", ".join(_frame_name(frame_names, f) for f in low[:5]) + (" ..." if len(low) > 5 else "")
+        warnings.warn(f"{len(low)} frame(s) tracked with low confidence (< {min_confidence}): {shown}",
+                      RetargetWarning, stacklevel=2)
+    return CaptureResult(keypoints=kps, confidence=conf, keypoint_names=names,
+                         frames=list(frame_names) if frame_names is not None else [str(i) for i in range(F)],
+                         contours=contours, masks=masks, matches=step.indices, match_cost=step.cost,
+                         failed=sorted(set(failed) | set(low)))
+
+
+def _bbox_diagonal(points: torch.Tensor) -> torch.Tensor:
+    extent = points.amax(dim=1) - points.amin(dim=1)
+    return extent.norm(dim=-1)
+
+
+def track_keypoints(frames: Union[str, "torch.Tensor", Sequence], keypoints, *, keypoint_names=None,
+                    n_points: int = 150, foreground: Optional[Dict] = None, progress: bool = False,
+                    **options) -> CaptureResult:
+    """Track key-points marked on the first frame through a clip (the Python API of the capture).
+
+    Args:
+        frames: a path (folder, glob, GIF, MP4), images ``(F, C, H, W)`` in [0, 1] (C = 1, 3 or 4), or
+            masks ``(F, H, W)`` bool.
+        keypoints: ``(K, 2)`` positions on frame 0, or a mapping name -> (x, y).
+        keypoint_names: names when ``keypoints`` is an array.
+        n_points: contour points per frame.
+        foreground: options of :func:`torchretarget.image.foreground.foreground_masks` for images.
+        **options: tracking and matching options of :func:`track_contours`.
+
+    Returns:
+        :class:`~torchretarget.track.result.CaptureResult` with ``keypoints (F, K, 2)`` and
+        ``confidence (F, K)``.
+
+    Convention: pixel coordinates of the frames, x right, y down.
+
+    Example:
+        >>> from torchretarget.synthetic.cartoon import synthetic_cartoon
+        >>> clip = synthetic_cartoon(n_frames=12, width=128, height=128)
+        >>> result = track_keypoints(clip.masks, clip.joints[0])
+        >>> tuple(result.keypoints.shape)
+        (12, 15, 2)
+    """
+    from ..contour.extract import outer_contours
+    from ..image.foreground import foreground_masks
+
+    frame_names = None
+    if isinstance(frames, (str, bytes)) or hasattr(frames, "__fspath__"):
+        from ..io.frames import load_frames
+        clip = load_frames(frames)
+        frames, frame_names = clip.images, clip.names
+    frames = as_tensor(frames, "frames")
+    if isinstance(keypoints, dict):
+        keypoint_names = list(keypoints)
+        keypoints = [keypoints[k] for k in keypoint_names]
+    if frames.dtype == torch.bool:
+        check_shape(frames, "frames", ("F", "H", "W"))
+        masks = frames
+    else:
+        check_shape(frames, "frames", ("F", "C", "H", "W"))
+        frames = frames.float()
+        if frames.shape[1] not in (1, 3, 4):
+            raise InputError(f"frames: expected 1, 3 or 4 channels, got {frames.shape[1]}")
+        if frames.shape[1] == 1:
+            masks = frames[:, 0] > 0.5
+        else:
+            masks = foreground_masks(frames, names=frame_names, **(foreground or {}))
+    if masks.shape[0] < 2:
+        raise InputError(f"frames: expected at least 2 frames to track, got {masks.shape[0]}")
+    contours = outer_contours(masks, n_points=n_points, names=frame_names)
+    return track_contours(contours, masks, as_tensor(keypoints, "keypoints", dtype=contours.dtype),
+                          keypoint_names=keypoint_names, frame_names=frame_names, progress=progress, **options)
