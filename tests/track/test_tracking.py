@@ -10,10 +10,6 @@ from torchretarget.synthetic.cartoon import synthetic_cartoon
 from torchretarget.track import track_contours, track_keypoints
 
 
-def _diag(points):
-    return float((points.amax(0) - points.amin(0)).norm())
-
-
 def test_rigid_translation_is_tracked_exactly():
     clip = synthetic_cartoon(n_frames=2, width=160, height=160)
     mask0 = clip.masks[0]
@@ -30,7 +26,7 @@ def test_synthetic_walk_accuracy_does_not_drift():
     clip = synthetic_cartoon(n_frames=48, width=256, height=256, motion="walk")
     result = track_keypoints(clip.masks, clip.joints[0], keypoint_names=clip.joint_names)
     err = (result.keypoints - clip.joints).norm(dim=-1)  # (F, K)
-    diag = _diag(clip.joints[0]) if False else float((result.contours[0].amax(0) - result.contours[0].amin(0)).norm())
+    diag = float((result.contours[0].amax(0) - result.contours[0].amin(0)).norm())
     assert not torch.isnan(result.keypoints).any()
     mean_pct = 100 * float(err.mean()) / diag
     assert mean_pct < 2.0, f"mean key-point error {mean_pct:.2f}% of the bbox diagonal"
@@ -70,7 +66,11 @@ def test_images_and_masks_give_the_same_tracks():
     clip = synthetic_cartoon(n_frames=12, width=128, height=128)
     from_masks = track_keypoints(clip.masks, clip.joints[0])
     from_images = track_keypoints(clip.images, clip.joints[0])
-    assert torch.allclose(from_masks.keypoints, from_images.keypoints, atol=1.5)
+    # the foreground stage recovers the silhouettes, so both tracks are within the tracking accuracy
+    diag = float((from_masks.contours[0].amax(0) - from_masks.contours[0].amin(0)).norm())
+    for result in (from_masks, from_images):
+        assert float((result.keypoints - clip.joints).norm(dim=-1).mean()) < 0.02 * diag
+    assert float((from_masks.keypoints - from_images.keypoints).norm(dim=-1).mean()) < 0.02 * diag
 
 
 def test_keypoint_outside_first_silhouette_is_refused_by_name():

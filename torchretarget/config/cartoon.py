@@ -43,11 +43,13 @@ class ForegroundSection:
 
     method: Literal["auto", "alpha", "median", "background", "color_key"] = option(
         "auto", "alpha channel, the clip's median background, a given background image, or a colour key; "
-                "auto picks alpha when frames are transparent, else the median background")
+                "auto: alpha when transparent, else the border colour on a plain background, else the median")
     background: Optional[pathlib.Path] = option(None, "background image for method 'background'")
     color_key: Optional[Tuple[float, float, float]] = option(None, "RGB in [0, 1] of the backdrop for 'color_key'")
-    threshold: float = option(0.1, "colour distance (0..1) above which a pixel is foreground; alpha cut-off for "
-                                   "'alpha'", min=0, max=1)
+    threshold: float = option(0.1, "colour distance (0..1) above which a pixel is foreground (not used by "
+                                   "'alpha')", min=0, max=1)
+    alpha_threshold: float = option(0.5, "alpha above which a pixel is foreground for 'alpha' (half coverage)",
+                                    min=0, max=1)
     blur_sigma: float = option(1.0, "Gaussian blur (pixels) before thresholding; 0 disables", min=0)
     open_radius: int = option(1, "morphological opening radius (removes specks)", min=0)
     close_radius: int = option(2, "morphological closing radius (bridges small gaps)", min=0)
@@ -59,6 +61,8 @@ class ForegroundSection:
 @dataclass
 class ContourSection:
     n_points: int = option(150, "points sampled uniformly by arc length on each outer contour", min=8)
+    smooth_sigma: float = option(1.0, "Gaussian smoothing of the traced contour (in contour vertices) before "
+                                      "resampling; removes the pixel staircase", min=0)
 
 
 @dataclass

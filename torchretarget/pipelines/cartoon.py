@@ -31,7 +31,7 @@ def match_options(capture) -> Dict:
 def foreground_options(fg) -> Dict:
     from ..io.images import load_image
     return dict(method=fg.method, background=load_image(fg.background) if fg.background is not None else None,
-                color_key=fg.color_key, threshold=fg.threshold, blur_sigma=fg.blur_sigma,
+                color_key=fg.color_key, threshold=fg.threshold, alpha_threshold=fg.alpha_threshold, blur_sigma=fg.blur_sigma,
                 open_radius=fg.open_radius, close_radius=fg.close_radius, fill_holes=fg.fill_holes,
                 blob_ambiguity=fg.blob_ambiguity)
 
@@ -81,7 +81,8 @@ def capture(cfg, log=None, progress: Optional[bool] = None):
     masks = foreground_masks(images, names=names, **foreground_options(cfg.capture.foreground))
     timings["foreground_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    contours = outer_contours(masks, n_points=cfg.capture.contour.n_points, names=names)
+    contours = outer_contours(masks, n_points=cfg.capture.contour.n_points, names=names,
+                              smooth_sigma=cfg.capture.contour.smooth_sigma)
     timings["contours_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     tr = cfg.capture.tracking

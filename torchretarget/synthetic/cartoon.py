@@ -174,7 +174,7 @@ def _render(p: Proportions, joints: torch.Tensor, size: Tuple[int, int], backgro
         cover = torch.maximum(cover, a)
     # outline: darken near the silhouette's edge, as cartoons are inked
     union = torch.stack([sdf for sdf, _ in parts]).amin(0)
-    ink = ((union.abs() < 1.2) & (union < 0.5)).float()
+    ink = ((union > -1.5) & (union < 0.0)).float()  # inside the silhouette, so masks include the outline
     rgb = rgb * (1 - 0.7 * ink[:, None])
     alpha = cover if transparent else torch.ones_like(cover)
     if transparent:
