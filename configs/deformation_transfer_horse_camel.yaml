@@ -1,0 +1,16 @@
+# Sumner & Popovic's horse gallop onto the camel (deformation transfer with the temporal term E5).
+#   torchretarget run configs/deformation_transfer_horse_camel.yaml
+# Paths are relative to this file. Only what differs from the defaults would be needed; the weights
+# are written out to show the thesis's values.
+task: deformation_transfer
+name: horse_camel
+source:
+  reference: ../../shared/data/meshes/sumner/horse_ref.obj
+  poses: ../../shared/data/meshes/sumner/horse-*.obj     # horse-01 .. horse-10, natural order
+target:
+  reference: ../../shared/data/meshes/sumner/camel_ref.obj
+markers:
+  file: ../../shared/data/meshes/sumner/horse_camel.cons  # 107 pairs, 0-based
+weights: {w1: 1.0, w2: 1.0, w3: 2.0, w4: 1.0, w5: 1.0}
+output:
+  view: side

@@ -1,0 +1,128 @@
+"""Benchmark: horse (8,431 V) onto camel (21,887 V) with Sumner's data.
+
+Prints the correspondence time (target < 30 s), the per-frame solve of DeformationTransfer (Schur-
+reduced, symmetric-ordered factor reused) against a plain ``scipy.sparse.linalg.splu``
+back-substitution of the same full system measured side by side (target: ratio >= 1), and 100
+frames (the 10 poses cycled) end to end (target < 5 s). The machine is shared: numbers are noisy;
+each timing is the best of a few repeats.
+
+    python scripts/bench_transfer.py [--data ../shared/data] [--frames 100]
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import pathlib
+import time
+import warnings
+
+import numpy as np
+import scipy.sparse.linalg as spla
+import torch
+
+from torchretarget.core.errors import RetargetWarning
+from torchretarget.io.mesh import load_mesh, load_mesh_sequence
+from torchretarget.transfer import DeformationTransfer, TransferWeights, correspond, load_markers
+
+
+def best(fn, repeats=3):
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        out = fn()
+        times.append(time.perf_counter() - t)
+    return min(times), out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", default=str(pathlib.Path(__file__).resolve().parents[2] / "shared" / "data"))
+    ap.add_argument("--frames", type=int, default=100)
+    args = ap.parse_args()
+    d = pathlib.Path(args.data) / "meshes" / "sumner"
+    sv, sf = load_mesh(d / "horse_ref.obj")
+    poses, _ = load_mesh_sequence(sorted(d.glob("horse-*.obj")))
+    tv, tf = load_mesh(d / "camel_ref.obj")
+    markers = load_markers(d / "horse_camel.cons")
+    print(f"torch threads: {torch.get_num_threads()}; source {sv.shape[0]} V, target {tv.shape[0]} V, "
+          f"{markers.shape[0]} markers")
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RetargetWarning)
+        t0 = time.perf_counter()
+        corr = correspond(sv, sf, tv, tf, markers, progress=False)
+        t_corr = time.perf_counter() - t0
+    print(f"correspondence: {t_corr:.2f} s (target < 30 s) -> {'OK' if t_corr < 30 else 'SLOW'}; {corr.summary()}")
+
+    t0 = time.perf_counter()
+    dt = DeformationTransfer(sv, sf, tv, tf, corr, TransferWeights())
+    t_build = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    ours = dt._solver(dt.weights.w5)
+    t_factor = time.perf_counter() - t0
+    print(f"build operators: {t_build:.2f} s; Schur + factor: {t_factor:.2f} s; {dt.stats}")
+
+    # the same frame system both ways
+    grads = dt.source_gradients(poses.double())
+    prev = tv.double().numpy()
+    inputs, wt = dt.frame_inputs(grads[3], prev)
+    A, op, const = dt.system(wt)
+    t0 = time.perf_counter()
+    ref_lu = spla.splu(A.tocsc())
+    t_ref_factor = time.perf_counter() - t0
+    print(f"plain splu of the full system ({A.shape[0]} unknowns): factor {t_ref_factor:.2f} s")
+
+    def ref_solve():
+        return ref_lu.solve(op @ inputs + const)
+
+    def our_solve():
+        return ours.factor.solve(ours.rhs_op @ inputs + ours.rhs_const)
+
+    t_ref, y_ref = best(ref_solve, 5)
+    t_our, y_our = best(our_solve, 5)
+    nk = y_our.shape[0]
+    keep_v = int(dt._keep[:dt._nvw].sum())
+    free_v = int(dt._free[:dt._nvw].sum())
+    err = np.abs(y_our[:keep_v] - y_ref[:free_v]).max() if keep_v == free_v else float("nan")
+    print(f"per-frame back-substitution: plain splu {t_ref * 1e3:.1f} ms, ours {t_our * 1e3:.1f} ms "
+          f"({nk} unknowns) -> ratio {t_ref / t_our:.2f}x (target >= 1); max difference {err:.2e}")
+
+    # whole frames, including source gradients, right-hand side and translation
+    def one_frame():
+        return dt.solve_frame(poses[3], previous=prev)
+    t_frame, _ = best(one_frame, 3)
+    print(f"one whole frame (gradients, rhs, solve, translation): {t_frame * 1e3:.1f} ms")
+
+    clip = poses[torch.arange(args.frames) % poses.shape[0]]
+    t0 = time.perf_counter()
+    out = dt.transfer(clip, progress=False)  # includes factoring frame 0's system (no E5 there)
+    t_clip = time.perf_counter() - t0
+    print(f"{args.frames} frames: {t_clip:.2f} s ({t_clip / args.frames * 1e3:.1f} ms/frame; target < 5 s) -> "
+          f"{'OK' if t_clip < 5 else 'SLOW'}; finite: {bool(torch.isfinite(out).all())}")
+
+    # the same loop with the plain splu of the full systems swapped in (factored beforehand, not timed)
+    from torchretarget.transfer.deformation_transfer import _Solver
+
+    class PlainLU:
+        def __init__(self, matrix):
+            self.lu = spla.splu(matrix.tocsc())
+
+        def solve(self, rhs):
+            return self.lu.solve(rhs)
+
+    saved = dict(dt._solvers)
+    for key in list(saved):
+        A_k, op_k, const_k = dt.system(key)
+        dt._solvers[key] = _Solver(PlainLU(A_k), op_k, const_k)
+    t0 = time.perf_counter()
+    out_ref = dt.transfer(clip, progress=False)
+    t_clip_ref = time.perf_counter() - t0
+    dt._solvers = saved
+    print(f"{args.frames} frames with plain splu back-substitution: {t_clip_ref:.2f} s -> ours is "
+          f"{t_clip_ref / t_clip:.2f}x faster end to end; max difference {float((out - out_ref).abs().max()):.2e}")
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(f"(load average during the run: {load:.1f} on {os.cpu_count()} CPUs; timings scale with it)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,40 @@
+"""Sparse factorisations shared by the correspondence and the transfer: factor once, solve many."""
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from ..core.errors import ConvergenceError
+
+
+class SPDFactor:
+    """An LU factor of a symmetric positive definite sparse matrix, ordered for symmetry.
+
+    ``splu`` with a symmetric ordering (minimum degree on ``A + A^T``) and no off-diagonal
+    pivoting behaves like a sparse Cholesky: less fill, faster back-substitution than the default
+    column ordering, and the same answer on an SPD matrix.
+    """
+
+    def __init__(self, matrix: sp.spmatrix, what: str = "system"):
+        self.shape = matrix.shape
+        try:
+            self._lu = spla.splu(sp.csc_matrix(matrix), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                                 options={"SymmetricMode": True})
+        except RuntimeError as exc:  # "Factor is exactly singular"
+            raise ConvergenceError(f"{what}: the sparse system is singular ({exc}); some vertices are not "
+                                   "constrained by any term") from None
+
+    def solve(self, rhs: np.ndarray) -> np.ndarray:
+        """Solve for one or several right-hand sides ``(N,)`` or ``(N, K)``."""
+        out = self._lu.solve(np.ascontiguousarray(rhs, dtype=np.float64))
+        if not np.isfinite(out).all():
+            raise ConvergenceError("sparse solve produced non-finite values; the system is ill-conditioned")
+        return out
+
+
+def selector(rows: np.ndarray, n_cols: int, block: int = 1) -> sp.csr_matrix:
+    """A 0/1 matrix picking ``block`` consecutive rows ``block*r .. block*r+block-1`` for each ``r``."""
+    rows = np.asarray(rows, dtype=np.int64)
+    idx = (block * rows[:, None] + np.arange(block)[None, :]).ravel()
+    return sp.csr_matrix((np.ones(idx.size), (np.arange(idx.size), idx)), shape=(idx.size, n_cols))
