@@ -151,7 +151,7 @@ def run(cfg, out_dir, log) -> Dict:
         from .cartoon_retarget import retarget_capture
         metrics["retarget"] = retarget_capture(target, result, images, out_dir, log, out_fps,
                                                progress=cfg.run.progress)
-        summary["animation"] = str(out_dir.name + "/animation.gif")
+        summary["animation"] = "animation.gif, side_by_side.gif"
     write_json(out_dir / "metrics.json", metrics)
     summary["overlay"] = "overlay.gif" if cfg.output.overlay else "off"
     return summary

@@ -1,1 +1,6 @@
-"""recover stage."""
+"""Rig parameter recovery: the energy of the thesis (3.5)-(3.8), bounds, and the LBFGS solvers."""
+from .bounds import SoftBounds
+from .energy import RecoveryEnergy
+from .recovery import RecoveryResult, recover_rig_params
+
+__all__ = ["recover_rig_params", "RecoveryResult", "RecoveryEnergy", "SoftBounds"]

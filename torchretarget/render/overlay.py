@@ -67,7 +67,8 @@ def capture_overlay(images, contours: torch.Tensor, keypoints: torch.Tensor,
     T = truth.detach().cpu().numpy() * z + (z - 1) / 2.0 if truth is not None else None
     M = matches.detach().cpu().numpy() if matches is not None else None
     conf = confidence.detach().cpu().numpy() if confidence is not None else None
-    r = max(2, z + 1)
+    r = max(4, 2 * z)  # key-point dots
+    rt = max(2, r - 2)  # ground-truth crosses, smaller so the dots stay readable
     out = base.copy()
     for f in range(F):
         img = out[f]
@@ -80,10 +81,11 @@ def capture_overlay(images, contours: torch.Tensor, keypoints: torch.Tensor,
             _line(img, C[f, i], C[f, (i + 1) % n], (60, 60, 60), 0.9)
         if T is not None:
             for p in T[f]:
-                _line(img, p - r, p + r, (0, 0, 0))
-                _line(img, p + [r, -r], p + [-r, r], (0, 0, 0))
+                _line(img, p - rt, p + rt, (0, 0, 0))
+                _line(img, p + [rt, -rt], p + [-rt, rt], (0, 0, 0))
         for k, p in enumerate(P[f]):
             if conf is not None and conf[f, k] < min_confidence:
                 _disk(img, p, r + 2, (230, 30, 30))
-            _disk(img, p, r, PALETTE[k % len(PALETTE)])
+            _disk(img, p, r, (255, 255, 255))
+            _disk(img, p, r - 1, PALETTE[k % len(PALETTE)])
     return out

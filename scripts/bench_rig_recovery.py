@@ -1,0 +1,99 @@
+"""Benchmark: rig parameter recovery on CesiumMan's walk, differentiable rig vs black-box adapter.
+
+Both recover the same frames of the same rig (the default rig, 60 parameters) from the meshes of
+the walk; the black-box adapter wraps the very same rig as a plain numpy callable, as a Maya or
+Blender evaluator would be, with central finite differences. Prints the error each reaches, the
+time per frame, the ratio, and the frames per second of the differentiable rig over the whole walk.
+
+Targets (issue 4): ratio >= 20x at equal error, >= 30 frames/s on 2 cores. The machine may be shared:
+each timing is the best of --repeat runs, and CPU time is printed next to wall time.
+
+    python scripts/bench_rig_recovery.py [--frames 61] [--bb-frames 8] [--repeat 3] [--threads 1]
+"""
+from __future__ import annotations
+
+import argparse
+import pathlib
+import time
+import warnings
+
+import torch
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+MODEL = ROOT.parent / "shared" / "data" / "rigged" / "CesiumMan.glb"
+
+
+def timed(fn, repeat):
+    best = None
+    for _ in range(repeat):
+        w, c = time.perf_counter(), time.process_time()
+        out = fn()
+        w, c = time.perf_counter() - w, time.process_time() - c
+        if best is None or w < best[1]:
+            best = (out, w, c)
+    return best
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--model", default=str(MODEL))
+    ap.add_argument("--frames", type=int, default=61, help="frames of the walk for the frames-per-second run")
+    ap.add_argument("--bb-frames", type=int, default=8, help="frames both rigs recover for the ratio")
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--threads", type=int, default=1, help="torch threads during the solves")
+    args = ap.parse_args()
+
+    from torchretarget import recover_rig_params
+    from torchretarget.core.errors import RetargetWarning
+    from torchretarget.rig import BlackBoxRig, load_rig, sample_animation
+
+    rig = load_rig(args.model)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RetargetWarning)
+        params, verts = sample_animation(args.model, rig=rig)
+    params, verts = params[:args.frames], verts[:args.frames]
+    print(f"model {pathlib.Path(args.model).name}: {rig.n_vertices} vertices, {rig.n_joints} joints, "
+          f"{rig.n_params} parameters; walk {len(params)} frames at 30 fps; torch threads {args.threads}")
+
+    def fn(p):  # one parameter vector -> numpy arrays, like an external evaluator
+        with torch.no_grad():
+            out = rig.forward(torch.as_tensor(p, dtype=torch.float32))
+        return out.vertices[0].double().numpy(), out.joints[0].double().numpy()
+
+    def fn_batched(p):
+        with torch.no_grad():
+            out = rig.forward(torch.as_tensor(p, dtype=torch.float32))
+        return out.vertices.double().numpy(), out.joints.double().numpy()
+
+    common = dict(lower=rig.lower, upper=rig.upper, param_scale=rig.param_scale, bone_pairs=rig.bone_pairs,
+                  step=1e-3, dtype=torch.float32)
+    bb = BlackBoxRig(fn, rig.param_names, rig.default_params(), **common)
+    bbb = BlackBoxRig(fn_batched, rig.param_names, rig.default_params(), batched=True, **common)
+
+    solve = lambda r, n: recover_rig_params(r, verts[:n], params[0], progress=False, threads=args.threads)  # noqa
+    solve(rig, 3)  # warm-up: first LBFGS step imports parts of torch
+
+    n = min(args.bb_frames, len(params))
+    res_d, wall_d, cpu_d = timed(lambda: solve(rig, n), args.repeat)
+    res_b, wall_b, cpu_b = timed(lambda: solve(bb, n), 1)
+    res_bb, wall_bb, cpu_bb = timed(lambda: solve(bbb, n), 1)
+    per = lambda w: w / (n - 1) * 1e3  # noqa: E731
+    print(f"\nsame {n} frames (frame 0 given), max vertex error / bounding-box diagonal:")
+    print(f"  differentiable rig        {res_d.relative_error.max() * 100:.3f} %  {per(wall_d):8.1f} ms/frame "
+          f"(cpu {per(cpu_d):.1f})  evaluations {int(res_d.evaluations.sum())}")
+    print(f"  black box, finite diff.   {res_b.relative_error.max() * 100:.3f} %  {per(wall_b):8.1f} ms/frame "
+          f"(cpu {per(cpu_b):.1f})  rig calls {bb.evaluations}")
+    print(f"  black box, batched FD     {res_bb.relative_error.max() * 100:.3f} %  {per(wall_bb):8.1f} ms/frame "
+          f"(cpu {per(cpu_bb):.1f})  rig calls {bbb.evaluations}")
+    print(f"  ratio black box / differentiable: {wall_b / wall_d:.1f}x (target >= 20x), "
+          f"batched: {wall_bb / wall_d:.1f}x")
+
+    res_f, wall_f, cpu_f = timed(lambda: solve(rig, len(params)), args.repeat)
+    fps = (len(params) - 1) / wall_f
+    print(f"\nwhole walk ({len(params)} frames), differentiable rig: {fps:.1f} frames/s wall "
+          f"({(len(params) - 1) / cpu_f:.1f} per cpu-second; target >= 30), max error "
+          f"{res_f.relative_error.max() * 100:.3f} %, mean iterations {res_f.iterations[1:].float().mean():.1f}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,302 @@
+"""Rig parameter recovery (thesis section 3.2): the rig parameters that reproduce desired meshes.
+
+Per frame, ``gamma_f = argmin Em + wu Eu + ws Es`` (see :mod:`torchretarget.recover.energy` for the
+terms and their normalisation), solved with torch's LBFGS and a strong-Wolfe line search, warm
+started from the previous frame's solution (extrapolated at constant velocity by default); the
+first frame's parameters are given. Bounds are kept by the smooth reparameterisation of
+:mod:`torchretarget.recover.bounds`. ``mode="clip"`` solves all frames together (the temporal terms
+couple them), starting from the per-frame solution.
+
+Two things make it fast without changing the minimum:
+
+* LBFGS runs in whitened variables ``z = z0 + T u`` with ``T^T H T = I`` for the Gauss-Newton
+  matrix ``H`` of the frame's energy at the warm start (one batched rig evaluation of the stencil
+  per frame). The thesis's BFGS would have to learn this curvature from gradients; given it, LBFGS
+  converges in about five evaluations instead of thirty to sixty.
+* For the differentiable rig, ``Em`` is evaluated from the skinning transforms through the
+  precomputed quadratic form of :class:`~torchretarget.recover.energy.QuadraticVertexTerm`: an
+  evaluation costs forward kinematics, not ``V`` vertices (only vertices that solved morph
+  targets move are skinned explicitly, see :class:`~torchretarget.recover.energy.SkinnedVertexTerm`).
+"""
+from __future__ import annotations
+
+import math
+import time
+from typing import NamedTuple, Optional, Sequence
+
+import torch
+
+from ..core.checks import as_tensor, check_finite, check_shape
+from ..core.errors import InputError
+from ..rig.rig import RigBase, RigOutput
+from .bounds import SoftBounds
+from .energy import RecoveryEnergy, SkinnedVertexTerm
+
+
+class RecoveryResult(NamedTuple):
+    """What :func:`recover_rig_params` returns.
+
+    Attributes:
+        params: ``(F, P)`` recovered parameters (frame 0 is ``first_params``).
+        residuals: ``(F,)`` RMS vertex error in file units.
+        relative_error: ``(F,)`` largest vertex error divided by the rig's bounding-box diagonal.
+        iterations: ``(F,)`` LBFGS iterations (0 for the given first frame; in clip mode the
+            per-frame pass plus the joint pass).
+        evaluations: ``(F,)`` rig evaluations (with gradients).
+        energy: ``(F,)`` final energy per frame.
+        solved: ``(S,)`` indices of the parameters solved for.
+        seconds: wall time of the solve.
+    """
+
+    params: torch.Tensor
+    residuals: torch.Tensor
+    relative_error: torch.Tensor
+    iterations: torch.Tensor
+    evaluations: torch.Tensor
+    energy: torch.Tensor
+    solved: torch.Tensor
+    seconds: float
+
+
+def recover_rig_params(rig: RigBase, desired_vertices, first_params, *, wu: float = 5000.0, ws: float = 0.01,
+                       solve: Optional[Sequence[str]] = None, mode: str = "per_frame", max_iter: int = 100,
+                       tolerance: float = 1e-5, history_size: int = 20, reference_params=None,
+                       warm_start: str = "extrapolate", precondition: str = "gauss_newton", clip_max_iter: int = 500,
+                       threads: Optional[int] = 1, progress: bool = True) -> RecoveryResult:
+    """Recover rig parameters whose meshes match ``desired_vertices``, frame by frame.
+
+    Args:
+        rig: a :class:`~torchretarget.rig.Rig` (autograd) or :class:`~torchretarget.rig.BlackBoxRig`
+            (finite differences).
+        desired_vertices: ``(F, V, 3)`` desired meshes in the rig's vertex order.
+        first_params: ``(P,)`` the first frame's parameters (given by the user; not solved).
+        wu: weight of the bone-length term (the thesis: 5000, a near-hard constraint).
+        ws: weight of the temporal term (the thesis: 0.01).
+        solve: parameter names, controller names or glob patterns to solve for; the others are held
+            at ``first_params``. None: all.
+        mode: ``"per_frame"`` (warm-started sequential solves) or ``"clip"`` (all frames together).
+        max_iter: LBFGS iterations per frame.
+        tolerance: stop when the energy changes less than this between iterations (energies are in
+            squared percent of the diagonal: 1e-5 is far below a visible error).
+        history_size: LBFGS memory.
+        reference_params: ``(P,)`` pose whose bone lengths are kept (default ``first_params``).
+        warm_start: initial guess of frame ``f``: ``"previous"`` (frame ``f-1``'s solution, as in the
+            thesis) or ``"extrapolate"`` (``2 g_{f-1} - g_{f-2}``, constant velocity; fewer iterations
+            on smooth motion). The temporal term always pulls towards ``g_{f-1}``.
+        precondition: the linear change of variables LBFGS works in (the minimum is the same):
+            ``"gauss_newton"`` (default) whitens the Gauss-Newton matrix of the frame's energy at the
+            warm start (``S + 1`` rig evaluations in one batch per frame; LBFGS then converges in a
+            few iterations, as Newton would), ``"diagonal"`` scales by the diagonal curvature at the
+            reference pose (computed once), ``"none"`` uses the parameters as they are.
+        clip_max_iter: LBFGS iterations of the joint solve in clip mode.
+        threads: torch CPU threads during the solve (restored after); the rig's tensors are small and
+            intra-op threading costs more than it gains. None keeps torch's setting.
+        progress: show a progress bar.
+
+    Returns:
+        :class:`RecoveryResult` with ``params (F, P)``, ``residuals (F,)``, ``iterations (F,)``...
+
+    Raises:
+        InputError: shapes that do not match the rig, NaN/inf values, parameters outside the rig's
+            bounds, unknown names in ``solve``, or an unknown ``mode``.
+
+    Convention: vertices in file units, in the rig's vertex order; parameters as the rig defines them.
+    """
+    desired = as_tensor(desired_vertices, "desired_vertices", dtype=rig.dtype)
+    if desired.dim() == 2:
+        desired = desired[None]
+    check_shape(desired, "desired_vertices", ("F", rig.n_vertices, 3))
+    check_finite(desired, "desired_vertices")
+    if desired.shape[0] == 0:
+        raise InputError("desired_vertices: expected at least one frame, got 0")
+    first = as_tensor(first_params, "first_params", dtype=rig.dtype).reshape(-1) \
+        if not isinstance(first_params, torch.Tensor) else first_params.to(rig.dtype)
+    if first.dim() != 1 or first.shape[0] != rig.n_params:
+        raise InputError(f"first_params: expected {rig.n_params} values (the rig's parameters), got shape "
+                         f"{tuple(first.shape)}")
+    check_finite(first, "first_params")
+    out_lo, out_hi = first < rig.lower - 1e-6, first > rig.upper + 1e-6
+    if bool((out_lo | out_hi).any()):
+        i = int(torch.nonzero(out_lo | out_hi)[0])
+        raise InputError(f"first_params: {rig.param_names[i]} = {float(first[i]):.6g} is outside its bounds "
+                         f"[{float(rig.lower[i]):.6g}, {float(rig.upper[i]):.6g}]")
+    if warm_start not in ("previous", "extrapolate"):
+        raise InputError(f"warm_start: expected 'previous' or 'extrapolate', got {warm_start!r}")
+    if precondition is True or precondition is False:
+        precondition = "gauss_newton" if precondition else "none"
+    if precondition not in ("gauss_newton", "diagonal", "none"):
+        raise InputError(f"precondition: expected 'gauss_newton', 'diagonal' or 'none', got {precondition!r}")
+    if mode not in ("per_frame", "clip"):
+        raise InputError(f"mode: expected 'per_frame' or 'clip', got {mode!r}")
+    for name, value in (("wu", wu), ("ws", ws), ("tolerance", tolerance)):
+        if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+            raise InputError(f"{name}: expected a finite number >= 0, got {value!r}")
+    if not (isinstance(max_iter, int) and max_iter >= 1):
+        raise InputError(f"max_iter: expected an integer >= 1, got {max_iter!r}")
+    ref = first if reference_params is None else as_tensor(reference_params, "reference_params",
+                                                            dtype=rig.dtype).reshape(-1)
+    if ref.shape != first.shape:
+        raise InputError(f"reference_params: expected {rig.n_params} values, got {tuple(ref.shape)}")
+    check_finite(ref, "reference_params")
+    idx = rig.resolve(solve)
+
+    old_threads = torch.get_num_threads()
+    if threads:
+        torch.set_num_threads(int(threads))
+    try:
+        return _recover(rig, desired, first, ref, idx, wu, ws, mode, max_iter, tolerance, history_size, warm_start,
+                        precondition, clip_max_iter, progress)
+    finally:
+        torch.set_num_threads(old_threads)
+
+
+def _stencil(z0: torch.Tensor, h: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+    """``(S + 1, S)`` free variables: ``z0`` and ``z0 + h_i e_i``."""
+    st = z0.expand(len(idx) + 1, -1).clone()
+    st[1 + torch.arange(len(idx)), torch.arange(len(idx))] += h
+    return st
+
+
+def _recover(rig, desired, first, ref, idx, wu, ws, mode, max_iter, tolerance, history_size, warm_start,
+             precondition, clip_max_iter, progress) -> RecoveryResult:
+    from ..rig.rig import Rig
+    from tqdm.auto import tqdm
+
+    start = time.perf_counter()
+    energy = RecoveryEnergy(rig, ref)
+    scale = rig.param_scale[idx].to(rig.dtype)
+    # free variables in the parameters' own units; the soft bounds are the identity in the middle
+    bounds = SoftBounds(rig.lower[idx], rig.upper[idx], torch.ones_like(scale), margin_scale=scale)
+    # the held parameters (morph weights included) are those of the first frame for every frame
+    skinned = SkinnedVertexTerm(rig, first, idx, desired, energy.length) if isinstance(rig, Rig) else None
+    n_s = len(idx)
+
+    def full(held: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        """``(B, P)`` parameters from held values ``(P,)`` and free variables ``(B, S)``."""
+        return held.expand(z.shape[0], -1).index_copy(1, idx, bounds.to_params(z))
+
+    def frame_energy(p: torch.Tensor, frames, prev: torch.Tensor) -> torch.Tensor:
+        """Summed energy of parameters ``p (B, P)`` against desired ``frames``, temporal term to ``prev``."""
+        if skinned is not None:
+            em, joints = skinned(p, frames)
+            return energy.total(RigOutput(None, joints), p, None, wu=wu, ws=ws, prev=prev, em=em).sum()
+        out = rig.forward(p, active=idx)
+        return energy.total(out, p, desired[frames], wu=wu, ws=ws, prev=prev).sum()
+
+    def gauss_newton_metric(held: torch.Tensor, z0: torch.Tensor) -> torch.Tensor:
+        """``T (S, S)`` with ``T^T H T = I`` for the Gauss-Newton matrix ``H`` of the energy at ``z0``.
+
+        Forward differences of the rig in one batched evaluation of ``S + 1`` parameter vectors: of
+        the skinning transforms for the differentiable rig (``H_m = D^T Q D``, no vertex-sized
+        work), of the vertices for other rigs.
+        """
+        h = 1e-3 * scale
+        st = full(held, _stencil(z0, h, idx))
+        with torch.no_grad():
+            if skinned is not None:
+                h_m, joints = skinned.gauss_newton(st, h)
+            else:
+                out = rig.forward(st)
+                joints = out.joints
+                dv = ((out.vertices[1:] - out.vertices[:1]).double() / h.double()[:, None, None]
+                      / energy.length).reshape(n_s, -1)
+                h_m = dv @ dv.T / rig.n_vertices
+            lengths = energy.bone_lengths(joints).double()
+            dl = (lengths[1:] - lengths[:1]) / h.double()[:, None] / energy.length
+            hess = h_m + wu * dl @ dl.T + torch.diag(ws / scale.double() ** 2)
+            hess = hess + (1e-9 * hess.diagonal().mean() + 1e-12) * torch.eye(n_s, dtype=hess.dtype)
+            chol = torch.linalg.cholesky(hess)
+            return torch.linalg.solve_triangular(chol.T, torch.eye(n_s, dtype=hess.dtype), upper=True).to(rig.dtype)
+
+    if precondition == "diagonal":
+        fixed_metric = torch.diag(curvature_scale(rig, energy, ref, idx, ws))
+    elif precondition == "none":
+        fixed_metric = torch.diag(scale)
+    else:
+        fixed_metric = None
+
+    n_frames = desired.shape[0]
+    params = first.expand(n_frames, -1).clone()
+    metrics = [torch.eye(n_s, dtype=rig.dtype)] * n_frames
+    iterations = torch.zeros(n_frames, dtype=torch.long)
+    evaluations = torch.zeros(n_frames, dtype=torch.long)
+    bar = tqdm(total=max(n_frames - 1, 0), desc="recover rig parameters", unit="frame", disable=not progress,
+               leave=False)
+    for f in range(1, n_frames):
+        prev = params[f - 1].detach()
+        guess = prev if (warm_start == "previous" or f < 2) else 2 * prev - params[f - 2]
+        z0 = bounds.to_free(guess[idx])
+        metric = gauss_newton_metric(prev, z0) if fixed_metric is None else fixed_metric
+        metrics[f] = metric
+        u = torch.zeros(n_s, dtype=rig.dtype, requires_grad=True)
+        frames = slice(f, f + 1)
+
+        def closure():
+            opt.zero_grad()
+            e = frame_energy(full(prev, (z0 + metric @ u)[None]), frames, prev[None])
+            e.backward()
+            return e
+
+        opt = torch.optim.LBFGS([u], lr=1.0, max_iter=max_iter, history_size=history_size,
+                                tolerance_grad=1e-9, tolerance_change=tolerance, line_search_fn="strong_wolfe")
+        opt.step(closure)
+        state = opt.state[opt._params[0]]
+        iterations[f] = int(state.get("n_iter", 0))
+        evaluations[f] = int(state.get("func_evals", 0))
+        with torch.no_grad():
+            params[f] = full(prev, (z0 + metric @ u.detach())[None])[0]
+        bar.update(1)
+    bar.close()
+
+    if mode == "clip" and n_frames > 1:
+        base = first.detach()
+        z0 = bounds.to_free(params[1:, idx]).detach()
+        tm = torch.stack(metrics[1:])  # (F - 1, S, S): each frame's metric, block-diagonal
+        u = torch.zeros(n_frames - 1, n_s, dtype=rig.dtype, requires_grad=True)
+
+        def clip_closure():
+            opt.zero_grad()
+            rest = full(base, z0 + (tm @ u[..., None])[..., 0])
+            e = frame_energy(rest, slice(1, n_frames), torch.cat([base[None], rest[:-1]]))
+            e.backward()
+            return e
+
+        opt = torch.optim.LBFGS([u], lr=1.0, max_iter=clip_max_iter, history_size=history_size,
+                                tolerance_grad=1e-9, tolerance_change=tolerance, line_search_fn="strong_wolfe")
+        opt.step(clip_closure)
+        state = opt.state[opt._params[0]]
+        iterations[1:] += int(state.get("n_iter", 0))
+        evaluations[1:] += int(state.get("func_evals", 0))
+        with torch.no_grad():
+            params[1:] = full(base, z0 + (tm @ u.detach()[..., None])[..., 0])
+
+    with torch.no_grad():
+        prevs = torch.cat([params[:1], params[:-1]])
+        err, rel, en = [], [], []
+        for s in range(0, n_frames, 64):
+            p = params[s:s + 64]
+            out = rig.forward(p)
+            d = (out.vertices - desired[s:s + 64]).norm(dim=-1)
+            err.append(d.pow(2).mean(-1).sqrt())
+            rel.append(d.max(-1).values / rig.diagonal)
+            en.append(energy.total(out, p, desired[s:s + 64], wu=wu, ws=ws, prev=prevs[s:s + 64]))
+    return RecoveryResult(params.detach(), torch.cat(err), torch.cat(rel), iterations, evaluations,
+                          torch.cat(en).detach(), idx, time.perf_counter() - start)
+
+
+def curvature_scale(rig: RigBase, energy: RecoveryEnergy, at: torch.Tensor, idx: torch.Tensor, ws: float,
+                    step: float = 1e-3) -> torch.Tensor:
+    """``(S,)`` inverse square roots of the diagonal Gauss-Newton curvature of ``Em + ws Es`` at ``at``.
+
+    Forward differences of the vertices, all parameters in one batched rig evaluation.
+    """
+    h = (step * rig.param_scale[idx]).to(at.dtype)
+    stencil = at.expand(len(idx) + 1, -1).clone()
+    stencil[1 + torch.arange(len(idx)), idx] += h
+    with torch.no_grad():
+        v = rig.forward(stencil).vertices
+    dv = (v[1:] - v[:1]) / h[:, None, None] / energy.length
+    curv = dv.pow(2).sum(-1).mean(-1) + ws / rig.param_scale[idx].to(at.dtype) ** 2
+    scale = curv.clamp_min(1e-12).rsqrt()
+    # parameters that move nothing get the temporal term's scale, not an enormous one
+    return torch.minimum(scale, rig.param_scale[idx].to(at.dtype) / max(ws, 1e-12) ** 0.5)
