@@ -41,9 +41,14 @@ _API = {
     "sample_animation": "torchretarget.rig",
     "Rig": "torchretarget.rig",
     "BlackBoxRig": "torchretarget.rig",
+    "save_animation": "torchretarget.rig",
     "recover_rig_params": "torchretarget.recover",
     # 3D transfer
     "deformation_transfer": "torchretarget.transfer",
+    "DeformationTransfer": "torchretarget.transfer",
+    "correspond": "torchretarget.transfer",
+    "load_mesh": "torchretarget.io.mesh",
+    "load_mesh_sequence": "torchretarget.io.mesh",
     "retarget_rig": "torchretarget.pipelines.rig_retarget",
 }
 

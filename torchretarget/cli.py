@@ -61,7 +61,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             print("\n".join(available_tasks()))
             return 0
         if args.command == "demo":
-            cfg = config_from_data({"task": "cartoon", "name": "demo"}, None, args.overrides, source="demo")
+            # capture the synthetic walk and retarget it onto the synthetic target character
+            cfg = config_from_data({"task": "cartoon", "name": "demo", "target": {}}, None, args.overrides,
+                                   source="demo")
             out, summary = execute(cfg, args.out)
             _print_summary(out, summary)
             return 0

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 from typing import Dict, List, Literal, Optional, Tuple
 
 from ..core.errors import ConfigError
+from .cartoon_target import TargetSection
 from .common import RunSection
 from .schema import option
 
@@ -134,5 +135,7 @@ class CartoonConfig:
     name: str = option("cartoon", "name of the run (used for default output folder names)")
     source: SourceSection = option(SourceSection(), "the clip and its first-frame key-points")
     capture: CaptureSection = option(CaptureSection(), "contour tracking settings")
+    target: Optional[TargetSection] = option(None, "the character that performs the captured motion; omit (null) "
+                                                   "to capture only, {} for the synthetic target character")
     output: CartoonOutputSection = option(CartoonOutputSection(), "what is written besides capture.json")
     run: RunSection = option(RunSection(), "execution settings")
