@@ -1,0 +1,119 @@
+"""Config of ``task: rig_retarget``: a source animation onto a target rig, as the target's rig parameters
+(thesis chapter 3, figure 3.2: motion transfer, then rig parameter recovery).
+
+The transfer sections (``weights``, ``correspondence``, ``solve``) are those of ``task:
+deformation_transfer`` and the ``recovery`` section that of ``task: rig_recovery``, so one key means
+the same thing in every task.
+"""
+from __future__ import annotations
+
+import pathlib
+from dataclasses import dataclass
+from typing import Dict, List, Literal, Optional, Tuple, Union
+
+from ..core.errors import ConfigError
+from .common import RunSection
+from .deformation_transfer import DTCorrespondenceSection, DTSolveSection, DTWeightsSection
+from .rig_recovery import RecoverySection
+from .schema import option
+
+
+@dataclass
+class RRSourceSection:
+    """The source character and the animation it performs."""
+
+    path: Optional[pathlib.Path] = option(None, "rigged glTF/GLB whose animation is retargeted (evaluated exactly, "
+                                                "every channel); null: an OBJ sequence (meshes)")
+    animation: Optional[str] = option(None, "animation name of the glTF; null: the first")
+    meshes: Optional[Union[pathlib.Path, List[pathlib.Path]]] = option(
+        None, "source animation as a mesh sequence (OBJ/PLY/OFF: a folder, a glob or a list, one topology), "
+              "used when path is null")
+    reference: Optional[pathlib.Path] = option(None, "rest mesh of the mesh sequence (the pose the markers are "
+                                                     "placed on); null: the sequence's first mesh")
+    fps: float = option(30.0, "sampling rate of the glTF animation, frame rate of a mesh sequence",
+                        min=0, exclusive_min=True)
+    start: int = option(0, "first frame used", min=0)
+    stop: Optional[int] = option(None, "frame after the last one used (null: to the end)", min=1)
+    step: int = option(1, "use every step-th frame (the output's frame rate is fps / step)", min=1)
+
+
+@dataclass
+class RRTargetSection:
+    """The target character: a rigged model and its controllers."""
+
+    path: pathlib.Path = option(doc="rigged (skinned) glTF/GLB model whose parameters are recovered")
+    controllers: Optional[pathlib.Path] = option(None, "controllers YAML on top of the model's skeleton; null: the "
+                                                       "default rig (FK for every joint, root translation, morphs)")
+
+
+@dataclass
+class RRMarkersSection:
+    """Marker pairs (source vertex, target vertex), 0-based, in the rigs' vertex order."""
+
+    file: Optional[pathlib.Path] = option(None, "Sumner's .cons file or a YAML file with a 'markers' list of "
+                                                "'source:target' entries")
+    pairs: List[Tuple[int, int]] = option([], "inline [source, target] pairs (used when file is null)")
+    directions: bool = option(True, "with neither file nor pairs (two glTF rigs), the markers come from the joints "
+                                    "both skeletons name alike: per shared joint, the vertex nearest to it and "
+                                    "(true) the vertices in the six axis directions from it; false: nearest only")
+
+    def validate(self, where: str) -> None:
+        if self.file is not None and self.pairs:
+            raise ConfigError(f"{where}: expected markers.file or markers.pairs, got both")
+
+
+@dataclass
+class RRFirstFrameSection:
+    """The target's first-frame parameters (the thesis's user-given first frame)."""
+
+    values: Dict[str, float] = option({}, "parameter name -> value on top of the rig's defaults (rest pose); "
+                                          "unknown names are refused")
+    solve: bool = option(False, "recover frame 0 from the transfer of the source's frame 0 (starting from the "
+                                "values above), instead of using the values as given")
+
+
+@dataclass
+class RROutputSection:
+    """What is written besides rig_params.json, transfer.npz and metrics.json."""
+
+    glb: bool = option(True, "write retargeted.glb: the target model with the recovered animation")
+    animation_name: str = option("retargeted", "name of the animation added to retargeted.glb")
+    curves: bool = option(True, "write param_curves.png")
+    max_curves: int = option(36, "plot at most this many parameters (those that move most)", min=1)
+    gif: bool = option(True, "write side_by_side.gif: the source beside the recovered target, shaded")
+    gif_size: int = option(256, "height and width of each half of the GIF, pixels", min=16)
+    view: Literal["front", "side", "back", "top"] = option("front", "camera of the GIF (front: from +z)")
+    gif_fps: Optional[float] = option(None, "frame rate of the GIF (null: the output's)", min=0, exclusive_min=True)
+
+
+@dataclass
+class RigRetargetConfig:
+    """Top level of a ``task: rig_retarget`` config."""
+
+    task: Literal["rig_retarget"] = option("rig_retarget", "which pipeline runs")
+    name: str = option("rig_retarget", "name of the run (used for default output folder names)")
+    source: RRSourceSection = option(RRSourceSection(), "the source animation")
+    target: RRTargetSection = option(doc="the target rigged model")
+    markers: RRMarkersSection = option(RRMarkersSection(), "marker pairs; empty: from the shared joint names")
+    first_frame: RRFirstFrameSection = option(RRFirstFrameSection(), "the target's first-frame parameters")
+    weights: DTWeightsSection = option(DTWeightsSection(), "deformation transfer weights w1..w5 (eq. 3.3)")
+    correspondence: DTCorrespondenceSection = option(DTCorrespondenceSection(), "correspondence settings")
+    solve: DTSolveSection = option(DTSolveSection(), "mesh connectivity for the transfer's solves")
+    recovery: RecoverySection = option(RecoverySection(), "rig parameter recovery (eq. 3.5): weights and solver")
+    output: RROutputSection = option(RROutputSection(), "optional outputs")
+    run: RunSection = option(RunSection(), "execution settings")
+
+    def validate(self, where: str) -> None:
+        pre = f"{where}." if where else ""
+        s = self.source
+        if (s.path is None) == (s.meshes is None):
+            raise ConfigError(f"{pre}source: expected source.path (a rigged glTF) or source.meshes (a mesh "
+                              f"sequence), got {'both' if s.path is not None else 'neither'}")
+        if s.path is not None and s.reference is not None:
+            raise ConfigError(f"{pre}source.reference: only used with source.meshes (a glTF's rest pose is its "
+                              f"bind pose), got {s.reference}")
+        if s.stop is not None and s.stop <= s.start:
+            raise ConfigError(f"{pre}source.stop: expected a value > source.start ({s.start}), got {s.stop}")
+        if s.meshes is not None and self.markers.file is None and not self.markers.pairs:
+            raise ConfigError(f"{pre}markers: a mesh-sequence source needs markers.file or markers.pairs (markers "
+                              "from shared joint names need a rigged glTF source)")

@@ -1,0 +1,608 @@
+"""Rig-space motion retargeting (thesis chapter 3, figure 3.2): a source animation onto a target rig.
+
+Stages, each callable on its own (issue 6's refinement reruns parts of them):
+
+1. :func:`load_source_animation`: the source's rest mesh and poses ``(F, Vs, 3)`` from a rigged glTF
+   (its animation evaluated exactly, every channel) or a mesh sequence;
+2. :func:`shared_joint_markers`: marker pairs from the joints two skeletons name alike (when no
+   markers are given);
+3. :func:`first_frame_params`: the target's first-frame parameters ``(P,)`` from the rig's defaults
+   and ``{name: value}`` overrides;
+4. :func:`build_transfer`: the correspondence and the factored deformation transfer (E1..E5) from
+   the source's rest mesh to the target's; its ``transfer.transfer(poses, initial=...)`` gives the
+   desired meshes ``(F, V, 3)``, frame 0 pulled by E5 towards the target's first-frame mesh;
+5. :func:`recover_rig_params` (``torchretarget.recover``): the rig parameters ``(F, P)`` whose meshes
+   match the desired meshes, frame 0 held at the first-frame parameters;
+6. :func:`retarget_metrics` and :func:`edge_stretch`: fidelity, bone lengths, jitter, stretch.
+
+:func:`retarget_rig` chains them; :func:`run` (``task: rig_retarget``) is a thin layer over it that
+reads the config and writes ``rig_params.json``, ``transfer.npz``, ``retargeted.glb``,
+``metrics.json``, ``param_curves.png`` and ``side_by_side.gif``.
+
+Convention: vertices in the files' units, right-handed, y up; poses ``(F, V, 3)`` batch first; faces
+``(T, 3)`` int64; markers ``(M, 2)`` int64 (source vertex, target vertex), 0-based, in the rigs' vertex
+order (mesh nodes in node order, primitives in order, nothing welded).
+"""
+from __future__ import annotations
+
+import difflib
+import logging
+import math
+import pathlib
+import time
+import warnings
+from typing import Dict, List, NamedTuple, Optional, Sequence, Union
+
+import torch
+
+from ..core.checks import as_tensor, check_finite, check_shape
+from ..core.errors import InputError, RetargetWarning
+from ..recover import recover_rig_params
+from ..rig import Rig, load_rig
+from ..transfer import DeformationTransfer, TransferWeights, correspond, load_markers, validate_markers
+from ..transfer.deformation_transfer import jitter
+
+PathLike = Union[str, pathlib.Path]
+_GLTF_SUFFIXES = (".glb", ".gltf")
+# the six axis directions markers are looked for in, from each shared joint
+_AXES = torch.tensor([[1.0, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], dtype=torch.float64)
+
+
+class SourceAnimation(NamedTuple):
+    """The source character's rest mesh and animation.
+
+    Attributes:
+        reference: ``(Vs, 3)`` rest mesh (the glTF's bind pose, or the sequence's reference).
+        poses: ``(F, Vs, 3)`` the animation's meshes.
+        faces: ``(Ts, 3)`` int64.
+        rig: the source :class:`~torchretarget.rig.Rig` (None for a mesh sequence).
+        frames: indices of the frames used in the full animation.
+    """
+
+    reference: torch.Tensor
+    poses: torch.Tensor
+    faces: torch.Tensor
+    rig: Optional[Rig]
+    frames: List[int]
+
+
+class RigRetargetResult(NamedTuple):
+    """What :func:`retarget_rig` returns.
+
+    Attributes:
+        params: ``(F, P)`` the target's rig parameters per frame (frame 0: the first-frame parameters).
+        names: ``P`` parameter names.
+        desired: ``(F, V, 3)`` deformation-transfer meshes (what the rig was asked to reproduce).
+        recovered: ``(F, V, 3)`` the rig's meshes for ``params``.
+        faces: ``(T, 3)`` int64, the target's triangles.
+        metrics: transfer and recovery figures (see :func:`retarget_metrics`).
+        source: ``(F, Vs, 3)`` the source poses used.
+        source_faces: ``(Ts, 3)`` int64.
+        joints: ``(F, J, 3)`` the target's joint positions for ``params``.
+        markers: ``(M, 2)`` the marker pairs used.
+    """
+
+    params: torch.Tensor
+    names: List[str]
+    desired: torch.Tensor
+    recovered: torch.Tensor
+    faces: torch.Tensor
+    metrics: dict
+    source: torch.Tensor
+    source_faces: torch.Tensor
+    joints: torch.Tensor
+    markers: torch.Tensor
+
+
+# ---------------------------------------------------------------------------------------------- stages
+
+def _as_rig(model, controllers=None, what: str = "target") -> Rig:
+    if isinstance(model, Rig):
+        if controllers is not None:
+            raise InputError(f"{what}_controllers: give them to load_rig, not with an already built Rig")
+        return model
+    if isinstance(model, (str, pathlib.Path)):
+        return load_rig(model, controllers)
+    raise InputError(f"{what}: expected a rigged glTF path or a Rig, got {type(model).__name__}")
+
+
+def _is_gltf(spec) -> bool:
+    return isinstance(spec, (str, pathlib.Path)) and pathlib.Path(spec).suffix.lower() in _GLTF_SUFFIXES
+
+
+def load_source_animation(source, animation: Union[None, int, str] = None, fps: float = 30.0, *,
+                          reference=None, start: int = 0, stop: Optional[int] = None, step: int = 1
+                          ) -> SourceAnimation:
+    """The source's rest mesh and animation.
+
+    Args:
+        source: a rigged ``.glb``/``.gltf`` path or a :class:`~torchretarget.rig.Rig` (its animation is
+            evaluated exactly through the glTF's channels, morph weights included: the default rig's
+            parameters cannot carry every channel, e.g. RobotExpressive's Body translation); or a mesh
+            sequence (a folder, glob or list of OBJ/PLY/OFF files, as
+            :func:`torchretarget.io.mesh.load_mesh_sequence` reads them); or a tuple
+            ``(reference (Vs, 3), poses (F, Vs, 3), faces (Ts, 3))``.
+        animation: glTF animation name or index (None: the first).
+        fps: glTF sampling rate.
+        reference: rest mesh of a mesh sequence (a path, or ``(Vs, 3)``); None: the first pose.
+        start, stop, step: frames used (a slice of the animation).
+
+    Returns:
+        :class:`SourceAnimation`.
+
+    Raises:
+        InputError: missing/unreadable files, no such animation, a reference whose vertex count or
+            faces differ from the sequence's, a selection with no frame.
+    """
+    from ..io.mesh import load_mesh, load_mesh_sequence
+
+    if not (isinstance(step, int) and step >= 1 and isinstance(start, int) and start >= 0):
+        raise InputError(f"start, step: expected integers start >= 0 and step >= 1, got {start!r}, {step!r}")
+    sel = slice(start, stop, step)
+    rig = None
+    if isinstance(source, Rig) or _is_gltf(source):
+        if reference is not None:
+            raise InputError("reference: only for mesh sequences (a glTF's rest mesh is its bind pose)")
+        rig = _as_rig(source, what="source")
+        with torch.no_grad():
+            exact, pose = rig.pose_from_animation(animation, fps=fps)
+            ref = rig.forward(rig.default_params()).vertices[0]
+        n = len(pose.times)
+        poses, faces = exact.vertices, rig.faces
+    elif isinstance(source, tuple) and len(source) == 3:
+        ref = as_tensor(source[0], "source[0] (reference)")
+        poses = as_tensor(source[1], "source[1] (poses)")
+        faces = as_tensor(source[2], "source[2] (faces)", dtype=torch.int64)
+        check_shape(ref, "source[0] (reference)", ("V", 3))
+        check_shape(poses, "source[1] (poses)", ("F", ref.shape[0], 3))
+        n = poses.shape[0]
+    else:
+        poses, faces = load_mesh_sequence(source)
+        n = poses.shape[0]
+        if reference is None:
+            ref = poses[0]
+        elif isinstance(reference, (str, pathlib.Path)):
+            ref, ref_faces = load_mesh(reference)
+            if ref.shape[0] != poses.shape[1] or not torch.equal(ref_faces, faces):
+                raise InputError(f"{reference}: expected the mesh sequence's {poses.shape[1]} vertices and faces, "
+                                 f"got {ref.shape[0]} vertices" + ("" if ref.shape[0] != poses.shape[1]
+                                                                   else " with other faces"))
+        else:
+            ref = as_tensor(reference, "reference")
+            check_shape(ref, "reference", (poses.shape[1], 3))
+    frames = list(range(n))[sel]
+    if not frames:
+        raise InputError(f"source: start={start}, stop={stop}, step={step} select no frame out of {n}")
+    check_finite(poses, "source poses")
+    return SourceAnimation(ref.double(), poses[frames].double(), faces.long(), rig, frames)
+
+
+def _bind(rig: Rig):
+    with torch.no_grad():
+        out = rig.forward(rig.default_params())
+    return out.vertices[0].double(), out.joints[0].double()
+
+
+def _joint_markers(vertices: torch.Tensor, joints: torch.Tensor, directions: bool) -> Dict[tuple, int]:
+    """Per joint ``k``: key ``(k, -1)`` the vertex nearest to it; with ``directions``, keys ``(k, a)``
+    the vertex, among those nearest to joint ``k`` (of these joints), whose direction from the joint
+    is closest to axis ``a`` (kept within 25 degrees)."""
+    dist = torch.cdist(vertices, joints)
+    out = {(k, -1): int(dist[:, k].argmin()) for k in range(joints.shape[0])}
+    if directions:
+        owner = dist.argmin(1)
+        for k in range(joints.shape[0]):
+            cand = torch.nonzero(owner == k).flatten()
+            if cand.numel() == 0:
+                continue
+            d = vertices[cand] - joints[k]
+            d = d / d.norm(dim=1, keepdim=True).clamp_min(1e-12)
+            cos = d @ _AXES.T  # (C, 6)
+            best = cos.argmax(0)
+            for a in range(6):
+                if cos[best[a], a] >= math.cos(math.radians(25)):
+                    out[(k, a)] = int(cand[best[a]])
+    return out
+
+
+def shared_joint_markers(source_rig: Rig, target_rig: Rig, *, directions: bool = True,
+                         joints: Optional[Sequence[str]] = None) -> torch.Tensor:
+    """Marker pairs from the joints two rigs name alike, in their bind poses.
+
+    For each shared joint: the vertex nearest to the joint on each mesh; with ``directions``, also, on
+    each mesh, among the vertices nearest to that joint (of the shared joints), the one whose direction
+    from the joint lies closest to each of the six axis directions ``+-x, +-y, +-z`` (within 25
+    degrees; a direction found on one mesh only is dropped). Both skeletons must share axes (y up,
+    the same facing), as rigs of one family (Quaternius's, Mixamo's) do. A vertex picked twice on
+    either side is kept for its first pair only.
+
+    Args:
+        source_rig, target_rig: rigged models.
+        directions: add the six directional markers per joint (more markers, better-posed
+            correspondence on limbs, where the nearest vertex's side is arbitrary).
+        joints: restrict to these joint names (None: every shared name).
+
+    Returns:
+        ``(M, 2)`` int64 (source vertex, target vertex).
+
+    Raises:
+        InputError: fewer than 3 shared joints (name them and say how to give markers instead).
+    """
+    names = [n for n in target_rig.joint_names if n in set(source_rig.joint_names)]
+    if joints is not None:
+        unknown = [n for n in joints if n not in names]
+        if unknown:
+            raise InputError(f"joints: {unknown[0]!r} is not a joint of both rigs (shared: {', '.join(names[:8])}"
+                             f"{'...' if len(names) > 8 else ''})")
+        names = [n for n in names if n in set(joints)]
+    if len(names) < 3:
+        raise InputError(f"markers: the rigs share {len(names)} joint names ({', '.join(names) or 'none'}); "
+                         f"automatic markers need at least 3: give marker pairs (markers.file or markers.pairs)")
+    sv, sj = _bind(source_rig)
+    tv, tj = _bind(target_rig)
+    ms = _joint_markers(sv, sj[[source_rig.joint_names.index(n) for n in names]], directions)
+    mt = _joint_markers(tv, tj[[target_rig.joint_names.index(n) for n in names]], directions)
+    pairs, used_s, used_t = [], set(), set()
+    for key, s in ms.items():
+        t = mt.get(key)
+        if t is None or s in used_s or t in used_t:
+            continue
+        used_s.add(s)
+        used_t.add(t)
+        pairs.append((s, t))
+    return torch.tensor(pairs, dtype=torch.int64).reshape(-1, 2)
+
+
+def first_frame_params(rig, values=None, *, where: str = "first_params") -> torch.Tensor:
+    """The target's first-frame parameters ``(P,)``.
+
+    Args:
+        rig: the target rig.
+        values: None (the rig's defaults, its rest pose), ``{name: value}`` overriding the defaults,
+            or a full ``(P,)`` vector.
+        where: name of the argument or config key, for messages.
+
+    Raises:
+        InputError: an unknown parameter name (the closest names are suggested), a missing (null)
+            or non-finite value, a vector of the wrong length, a value outside its bounds.
+    """
+    first = rig.default_params()
+    if values is None:
+        pass
+    elif isinstance(values, dict):
+        index = {n: i for i, n in enumerate(rig.param_names)}
+        for name, value in values.items():
+            if name not in index:
+                near = difflib.get_close_matches(str(name), rig.param_names, n=3)
+                hint = f"; did you mean {', '.join(near)}?" if near else \
+                    f"; parameters look like {', '.join(rig.param_names[:4])}..."
+                raise InputError(f"{where}.{name}: the target rig has no parameter of that name{hint}")
+            if value is None:
+                raise InputError(f"{where}.{name}: value is missing (null); expected a number")
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise InputError(f"{where}.{name}: expected a finite number, got {value!r}")
+            first[index[name]] = float(value)
+    else:
+        t = as_tensor(values, where, dtype=first.dtype).reshape(-1) if not isinstance(values, torch.Tensor) \
+            else values.to(first.dtype).reshape(-1)
+        if t.shape[0] != rig.n_params:
+            raise InputError(f"{where}: expected {rig.n_params} values (the rig's parameters) or a "
+                             f"{{name: value}} mapping, got {t.shape[0]} values")
+        check_finite(t, where)
+        first = t.clone()
+    bad = torch.nonzero((first < rig.lower - 1e-6) | (first > rig.upper + 1e-6)).flatten()
+    if bad.numel():
+        i = int(bad[0])
+        raise InputError(f"{where}.{rig.param_names[i]}: {float(first[i]):.6g} is outside its bounds "
+                         f"[{float(rig.lower[i]):.6g}, {float(rig.upper[i]):.6g}]")
+    return first
+
+
+class MotionTransfer(NamedTuple):
+    """What :func:`build_transfer` returns: the solver (``transfer.transfer(poses, initial=...)`` gives
+    desired meshes; reusable for more frames and for refinement), the correspondence and timings."""
+
+    transfer: DeformationTransfer
+    correspondence: object
+    seconds: dict
+
+
+def build_transfer(source_reference, source_faces, target_reference, target_faces, markers, *,
+                   weights: TransferWeights = TransferWeights(), correspondence_options: Optional[dict] = None,
+                   weld_tolerance: float = 1e-6, proximity: float = 0.01, marker_source: Optional[str] = None,
+                   progress: bool = True) -> MotionTransfer:
+    """The correspondence and the factored deformation transfer (eq. 3.3) from source to target rest meshes.
+
+    Args:
+        source_reference: ``(Vs, 3)``. source_faces: ``(Ts, 3)`` int64.
+        target_reference: ``(Vt, 3)`` the target's rest mesh. target_faces: ``(Tt, 3)`` int64.
+        markers: ``(M, 2)`` (source vertex, target vertex).
+        weights: w1..w5.
+        correspondence_options: keyword arguments of :func:`torchretarget.transfer.correspond`.
+        weld_tolerance, proximity: as :class:`~torchretarget.transfer.DeformationTransfer`.
+        marker_source: where the markers came from, for messages.
+        progress: progress bars.
+
+    Raises:
+        InputError: markers out of range or too few, bad meshes (see ``correspond``).
+    """
+    t0 = time.perf_counter()
+    corr = correspond(source_reference, source_faces, target_reference, target_faces, markers,
+                      weld_tolerance=weld_tolerance, marker_source=marker_source, progress=progress,
+                      **(correspondence_options or {}))
+    t1 = time.perf_counter()
+    dt = DeformationTransfer(source_reference, source_faces, target_reference, target_faces, corr, weights,
+                             weld_tolerance=weld_tolerance, proximity=proximity)
+    return MotionTransfer(dt, corr, {"correspondence": t1 - t0, "factor_setup": time.perf_counter() - t1})
+
+
+def edge_stretch(reference, poses, faces) -> dict:
+    """Median, 95th percentile and max over all edges and frames of ``|len / len_ref - 1|``.
+
+    Args:
+        reference: ``(V, 3)``. poses: ``(F, V, 3)``. faces: ``(T, 3)`` int64.
+    """
+    f = faces.long()
+    e = torch.cat([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]).sort(1).values.unique(dim=0)
+    l0 = (reference[e[:, 0]] - reference[e[:, 1]]).norm(dim=-1).double()
+    keep = l0 > 0
+    e, l0 = e[keep], l0[keep]
+    lf = (poses[:, e[:, 0]] - poses[:, e[:, 1]]).norm(dim=-1).double()
+    d = (lf / l0 - 1).abs().flatten().float()
+    d = d[torch.randperm(d.numel())[:1_000_000]] if d.numel() > 1_000_000 else d  # quantile's size limit
+    return {"median": float(d.median()), "p95": float(torch.quantile(d, 0.95)), "max": float(d.max())}
+
+
+def retarget_metrics(rig, params: torch.Tensor, desired: torch.Tensor, recovered: torch.Tensor,
+                     joints: torch.Tensor, reference_joints: Optional[torch.Tensor] = None) -> dict:
+    """Fidelity of the recovered rig to the desired meshes, bone lengths and jitter.
+
+    Args:
+        rig: the target rig (for its diagonal, bones and parameter scales).
+        params: ``(F, P)``. desired, recovered: ``(F, V, 3)``. joints: ``(F, J, 3)``.
+        reference_joints: ``(J, 3)`` whose bone lengths should hold (default: frame 0's).
+
+    Returns:
+        ``vertex_error`` (``|recovered - desired|`` over the bind pose's bounding-box diagonal: max,
+        mean, 99th percentile, per frame), ``bone_length_error`` (``|l_f - l_ref| / l_ref``),
+        ``param_jitter`` (second differences over time, in the parameters' scale units) and
+        ``desired_jitter`` (the desired meshes' second differences over the diagonal).
+    """
+    diag = float(rig.diagonal)
+    err = (recovered.double() - desired.double()).norm(dim=-1) / diag
+    ref = joints[0] if reference_joints is None else reference_joints
+    bone = {}
+    pairs = rig.bone_pairs
+    if len(pairs):
+        l0 = (ref[pairs[:, 1]] - ref[pairs[:, 0]]).norm(dim=-1).double()
+        lf = (joints[:, pairs[:, 1]] - joints[:, pairs[:, 0]]).norm(dim=-1).double()
+        keep = l0 > 1e-9 * diag  # zero-length bones have no length to keep
+        rel = (lf[:, keep] - l0[keep]).abs() / l0[keep]
+        bone = {"max_relative": float(rel.max()) if rel.numel() else 0.0,
+                "mean_relative": float(rel.mean()) if rel.numel() else 0.0, "bones": int(keep.sum())}
+    out = {"diagonal": diag,
+           "vertex_error": {"max_relative": float(err.max()), "mean_relative": float(err.mean()),
+                            "p99_relative": float(torch.quantile(err.flatten()[:1_000_000].float(), 0.99)),
+                            "per_frame_max_relative": err.max(-1).values.tolist(),
+                            "per_frame_mean_relative": err.mean(-1).tolist()},
+           "bone_length_error": bone,
+           "desired_jitter_relative": jitter(desired) / diag,
+           "recovered_jitter_relative": jitter(recovered) / diag}
+    if params.shape[0] >= 3:
+        acc = (params[2:] - 2 * params[1:-1] + params[:-2]).abs().double() / rig.param_scale.double()
+        out["param_jitter"] = {"mean_second_difference": float(acc.mean()), "max_second_difference": float(acc.max()),
+                               "unit": "parameter scale units (radians, weights; lengths in 1 % of the diagonal) "
+                                       "per frame^2"}
+    return out
+
+
+# ---------------------------------------------------------------------------------------------- the API
+
+def retarget_rig(source, target, markers=None, first_params=None, *, fps: float = 30.0,
+                 animation: Union[None, int, str] = None, source_reference=None, start: int = 0,
+                 stop: Optional[int] = None, step: int = 1, target_controllers=None, solve_first_frame: bool = False,
+                 marker_directions: bool = True, w1: float = 1.0, w2: float = 1.0, w3: float = 2.0, w4: float = 1.0,
+                 w5: float = 1.0, correspondence_options: Optional[dict] = None, weld_tolerance: float = 1e-6,
+                 proximity: float = 0.01, wu: float = 5000.0, ws: float = 0.01, solve: Optional[Sequence[str]] = None,
+                 mode: str = "per_frame", max_iter: int = 100, recovery_options: Optional[dict] = None,
+                 threads: Optional[int] = 1, log: Optional[logging.Logger] = None,
+                 progress: bool = True) -> RigRetargetResult:
+    """Retarget a source animation onto a target rig: its rig parameters per frame (thesis fig. 3.2).
+
+    Motion transfer (deformation transfer, E1..E5, eq. 3.3) gives desired target meshes; rig
+    parameter recovery (Em + wu Eu + ws Es, eq. 3.5) turns them into the target's parameters.
+
+    Args:
+        source: a rigged glTF path or :class:`~torchretarget.rig.Rig` (its ``animation`` is used), a
+            mesh sequence (folder, glob or list of OBJ files), or ``(reference, poses, faces)`` tensors.
+        target: the target's rigged glTF path or :class:`~torchretarget.rig.Rig`.
+        markers: ``(M, 2)`` (source vertex, target vertex) pairs, a marker file (``.cons``/YAML) or an
+            inline list; None (two rigs only): :func:`shared_joint_markers`.
+        first_params: the target's first-frame parameters: None (rig defaults), ``{name: value}`` over
+            the defaults, or ``(P,)``.
+        fps: sampling rate of the glTF animation (output rate ``fps / step``).
+        animation: glTF animation name or index (None: the first).
+        source_reference: rest mesh of a mesh-sequence source (None: its first mesh).
+        start, stop, step: frames of the source animation used.
+        target_controllers: a controllers YAML for the target (when ``target`` is a path).
+        solve_first_frame: recover frame 0 from the transfer of source frame 0 (starting from
+            ``first_params``) instead of using ``first_params`` as given.
+        marker_directions: see :func:`shared_joint_markers`.
+        w1, w2, w3, w4, w5: transfer weights (the thesis: 1, 1, 2, 1, 1).
+        correspondence_options: options of :func:`torchretarget.transfer.correspond`.
+        weld_tolerance, proximity: see :class:`~torchretarget.transfer.DeformationTransfer`.
+        wu, ws: recovery weights (the thesis: 5000, 0.01).
+        solve: parameter/controller names or globs solved for (None: all); the others hold frame 0's.
+        mode: ``"per_frame"`` or ``"clip"`` (see :func:`~torchretarget.recover.recover_rig_params`).
+        max_iter: LBFGS iterations per frame.
+        recovery_options: further options of ``recover_rig_params`` (``tolerance``, ``history_size``,
+            ``warm_start``, ``precondition``, ``clip_max_iter``).
+        threads: torch threads of the recovery (None: torch's setting).
+        log: a logger for stage summaries.
+        progress: progress bars.
+
+    Returns:
+        :class:`RigRetargetResult` with ``params (F, P)``, ``names``, ``desired (F, V, 3)``,
+        ``recovered (F, V, 3)``, ``faces``, ``metrics``...
+
+    Raises:
+        InputError: missing files, markers out of range or too few, unknown first-frame names or
+            values out of bounds, automatic markers without two rigs.
+
+    Example:
+        >>> res = retarget_rig("RobotExpressive.glb", "QuaterniusCasualFemale.glb", animation="Walking",
+        ...                    stop=8)                                               # doctest: +SKIP
+        >>> res.params.shape, res.recovered.shape                                    # doctest: +SKIP
+        (torch.Size([8, 72]), torch.Size([8, 8958, 3]))
+    """
+    log = log or logging.getLogger("torchretarget.rig_retarget")
+    t_start = time.perf_counter()
+    tgt = _as_rig(target, target_controllers)
+    src = load_source_animation(source, animation, fps, reference=source_reference, start=start, stop=stop,
+                                step=step)
+    log.info("source: %d frames, %d vertices; target: %d vertices, %d joints, %d parameters", len(src.frames),
+             src.reference.shape[0], tgt.n_vertices, tgt.n_joints, tgt.n_params)
+    m_source = "markers"
+    if markers is None:
+        if src.rig is None:
+            raise InputError("markers: required for a mesh-sequence source (automatic markers need two rigs "
+                             "with shared joint names)")
+        markers = shared_joint_markers(src.rig, tgt, directions=marker_directions)
+        m_source = "markers (from shared joint names)"
+        log.info("markers: %d pairs from the joints both rigs name alike", markers.shape[0])
+    else:
+        if isinstance(markers, (str, pathlib.Path)):
+            m_source = str(markers)
+        markers = load_markers(markers)
+    markers = validate_markers(markers, src.reference.shape[0], tgt.n_vertices, source=m_source)
+    first = first_frame_params(tgt, first_params)
+    weights = TransferWeights(w1, w2, w3, w4, w5)
+    weights.check()
+    with torch.no_grad():
+        target_ref = tgt.forward(tgt.default_params()).vertices[0].double()
+    rec_opts = dict(recovery_options or {})
+    rec_kw = dict(wu=wu, ws=ws, solve=solve, max_iter=max_iter, threads=threads, **rec_opts)
+
+    mt = build_transfer(src.reference, src.faces, target_ref, tgt.faces, markers, weights=weights,
+                        correspondence_options=correspondence_options, weld_tolerance=weld_tolerance,
+                        proximity=proximity, marker_source=m_source, progress=progress)
+    seconds = dict(mt.seconds)
+    log.info("correspondence: %s", mt.correspondence.summary())
+    if solve_first_frame:
+        # frame 0 alone through the transfer (no E5), then recovered starting from the given parameters
+        t0 = time.perf_counter()
+        d0 = mt.transfer.transfer(src.poses[:1], progress=False)
+        with torch.no_grad():
+            start_mesh = tgt.forward(first).vertices
+        kw = dict(rec_kw, max_iter=max(max_iter, 300))
+        r0 = recover_rig_params(tgt, torch.cat([start_mesh, d0.to(start_mesh.dtype)]), first, progress=False, **kw)
+        first = r0.params[1].clone()
+        seconds["first_frame"] = time.perf_counter() - t0
+        log.info("first frame solved: %d iterations, max vertex error %.4g of the diagonal",
+                 int(r0.iterations[1]), float(r0.relative_error[1]))
+    with torch.no_grad():
+        initial = tgt.forward(first).vertices[0].double()
+    t0 = time.perf_counter()
+    desired = mt.transfer.transfer(src.poses, initial=initial, progress=progress)
+    seconds["transfer"] = time.perf_counter() - t0
+    log.info("transfer: %d frames in %.2f s", desired.shape[0], seconds["transfer"])
+    desired = desired.to(tgt.dtype)
+    res = recover_rig_params(tgt, desired, first, mode=mode, progress=progress, **rec_kw)
+    seconds["recovery"] = res.seconds
+    with torch.no_grad():
+        outs = [tgt.forward(res.params[i:i + 64]) for i in range(0, res.params.shape[0], 64)]
+    recovered = torch.cat([o.vertices for o in outs])
+    joints = torch.cat([o.joints for o in outs])
+    log.info("recovery: %d frames in %.2f s, max vertex error %.4g of the diagonal", res.params.shape[0],
+             res.seconds, float(res.relative_error.max()))
+
+    with torch.no_grad():
+        ref_joints = tgt.forward(first).joints[0]
+    metrics = retarget_metrics(tgt, res.params, desired, recovered, joints, ref_joints)
+    src_diag = float((src.reference.max(0).values - src.reference.min(0).values).norm())
+    metrics = {
+        "frames": int(res.params.shape[0]), "source_frames": src.frames, "target_vertices": int(tgt.n_vertices),
+        "parameters": int(tgt.n_params), "solved": int(len(res.solved)), "markers": int(markers.shape[0]),
+        "marker_source": m_source, "first_frame": "solved" if solve_first_frame else "given",
+        "transfer": {"correspondence": mt.correspondence.summary(), "solve": mt.transfer.stats,
+                     "source_jitter_relative": jitter(src.poses) / src_diag,
+                     "desired_jitter_relative": metrics.pop("desired_jitter_relative"),
+                     "edge_stretch": edge_stretch(target_ref, desired.double(), tgt.faces),
+                     "source_edge_stretch": edge_stretch(src.reference, src.poses, src.faces),
+                     "weights": dict(w1=w1, w2=w2, w3=w3, w4=w4, w5=w5)},
+        "recovery": {**metrics, "iterations_mean": float(res.iterations[1:].float().mean())
+                     if res.params.shape[0] > 1 else 0.0, "evaluations": int(res.evaluations.sum()),
+                     "weights": {"wu": wu, "ws": ws}, "mode": mode},
+        "seconds": {**seconds, "total": time.perf_counter() - t_start},
+    }
+    return RigRetargetResult(res.params, list(tgt.param_names), desired.float(), recovered.float(), tgt.faces,
+                             metrics, src.poses.float(), src.faces, joints.float(), markers)
+
+
+# ---------------------------------------------------------------------------------------------- the task
+
+def run(cfg, out_dir: pathlib.Path, log: logging.Logger) -> dict:
+    """Run ``task: rig_retarget`` into ``out_dir`` (a fresh folder); returns the summary the CLI prints."""
+    from ..io.files import write_json, write_npz
+    from ..rig import save_animation
+
+    out_dir = pathlib.Path(out_dir)
+    if cfg.run.device != "cpu":
+        warnings.warn(f"run.device={cfg.run.device!r} is not used by rig_retarget: its sparse solves and small rig "
+                      "evaluations run on the CPU", RetargetWarning, stacklevel=2)
+    s, m, r, o = cfg.source, cfg.markers, cfg.recovery, cfg.output
+    tgt = load_rig(cfg.target.path, cfg.target.controllers)
+    first = first_frame_params(tgt, dict(cfg.first_frame.values), where="first_frame.values")
+    markers = None
+    if m.file is not None:
+        markers = m.file
+    elif m.pairs:
+        markers = [list(p) for p in m.pairs]
+    source = s.path if s.path is not None else (s.meshes if isinstance(s.meshes, (str, pathlib.Path))
+                                                 else list(s.meshes))
+    c = cfg.correspondence
+    w = cfg.weights
+    res = retarget_rig(
+        source, tgt, markers, first, fps=s.fps, animation=s.animation, source_reference=s.reference, start=s.start,
+        stop=s.stop, step=s.step, solve_first_frame=cfg.first_frame.solve, marker_directions=m.directions,
+        w1=w.w1, w2=w.w2, w3=w.w3, w4=w.w4, w5=w.w5,
+        correspondence_options=dict(smoothness_weight=c.smoothness_weight, identity_weight=c.identity_weight,
+                                    closest_weights=c.closest_weights, max_distance=c.max_distance,
+                                    centroid_threshold=c.centroid_threshold),
+        weld_tolerance=cfg.solve.weld_tolerance, proximity=cfg.solve.proximity, wu=r.wu, ws=r.ws,
+        solve=r.solve or None, mode=r.mode, max_iter=r.max_iter,
+        recovery_options=dict(tolerance=r.tolerance, history_size=r.history_size, warm_start=r.warm_start,
+                              precondition=r.precondition, clip_max_iter=r.clip_max_iter),
+        threads=cfg.run.threads or 1, log=log, progress=cfg.run.progress)
+
+    fps = s.fps / s.step
+    names = res.names
+    write_json(out_dir / "rig_params.json", {"names": names, "values": res.params, "fps": fps,
+                                             "units": list(getattr(tgt, "param_units", [])),
+                                             "solved": [names[i] for i in tgt.resolve(r.solve or None).tolist()],
+                                             "frames": res.metrics["source_frames"]})
+    write_npz(out_dir / "transfer.npz", desired=res.desired.numpy(), recovered=res.recovered.numpy(),
+              faces=res.faces.numpy(), params=res.params.float().numpy(), markers=res.markers.numpy())
+    if o.glb:
+        save_animation(tgt, out_dir / "retargeted.glb", res.params, fps=fps, name=o.animation_name)
+    write_json(out_dir / "metrics.json", res.metrics)
+    if o.curves:
+        from ..render.curves import plot_param_curves
+        moving = (res.params.max(0).values - res.params.min(0).values) / tgt.param_scale
+        keep = torch.argsort(moving, descending=True)[:o.max_curves].sort().values
+        plot_param_curves(out_dir / "param_curves.png", [names[i] for i in keep], res.params[:, keep], fps,
+                          keyframes=[0], title=f"{cfg.name}: retargeted rig parameters")
+    if o.gif:
+        from ..io.animation import write_gif
+        from ..render.mesh3d import render_meshes, side_by_side
+        size = (o.gif_size, o.gif_size)
+        a = render_meshes(res.source, res.source_faces, size=size, view=o.view, color=(0.85, 0.6, 0.45),
+                          progress=cfg.run.progress)
+        b = render_meshes(res.recovered, res.faces, size=size, view=o.view, progress=cfg.run.progress)
+        write_gif(out_dir / "side_by_side.gif", side_by_side(a, b), fps=o.gif_fps or fps)
+    rec = res.metrics["recovery"]
+    return {"frames": res.metrics["frames"], "markers": res.metrics["markers"],
+            "parameters": f"{res.metrics['solved']} solved of {res.metrics['parameters']}",
+            "max vertex error": f"{rec['vertex_error']['max_relative'] * 100:.3f} % of the diagonal",
+            "mean vertex error": f"{rec['vertex_error']['mean_relative'] * 100:.3f} % of the diagonal",
+            "seconds": round(res.metrics["seconds"]["total"], 2)}
