@@ -575,11 +575,9 @@ class Rig(RigBase):
         order = self._node_of
         rot = torch.tensor(quat_to_matrix(pose.rotation[:, order]), dtype=self._dtype)
         tr = torch.tensor(pose.translation[:, order], dtype=self._dtype)
-        # nodes the animation leaves alone keep the rig's (bind) rest, not the file's node pose
-        keep_r = [k for k, node in enumerate(order) if node not in pose.animated["rotation"]]
-        keep_t = [k for k, node in enumerate(order) if node not in pose.animated["translation"]]
-        rot[:, keep_r] = self.skeleton.rest_rotation[keep_r]
-        tr[:, keep_t] = self.skeleton.rest_translation[keep_t]
+        # Nodes the animation leaves alone keep the file's node transform (the glTF rule, as three.js
+        # and Blender play it), not the bind pose: RobotExpressive's Walking does not animate
+        # Shoulder.L, whose node pose lowers the arm from the bind T-pose.
         morph = None
         if self.morph_names:
             target_names = {mn.node: mn.target_names for mn in self.model.mesh_nodes}
@@ -613,14 +611,14 @@ class Rig(RigBase):
                 if np.abs(pose.scale[:, node] - self.skeleton.rest_scale[k].double().numpy()).max() > 1e-4:
                     lost.append(f"{self.skeleton.names[k]}.scale")
         for row, node in enumerate(self._fk_nodes.tolist()):
-            r = rot[:, node] if order[node] in pose.animated["rotation"] else sk_r[node].expand(f, 3, 3)
+            r = rot[:, node]  # animated or not: the node's transform in the clip (see pose_from_animation)
             omega = unwrap_axis_angle(matrix_to_axis_angle(sk_r[node].T @ r))
             for a in range(3):
                 i = int(self._fk_idx[row, a])
                 if i < self.n_params:
                     out[:, i] = omega[:, a]
         for row, node in enumerate(self._tr_nodes.tolist()):
-            t = tr[:, node] if order[node] in pose.animated["translation"] else sk_t[node].expand(f, 3)
+            t = tr[:, node]
             for a in range(3):
                 i = int(self._tr_idx[row, a])
                 if i < self.n_params:

@@ -1,1 +1,4 @@
-"""warp stage."""
+"""warp stage: thin-plate splines (tps); the ARAP names (arap.py) are added here by their owner."""
+from .tps import TPS, bending_energy, fit_tps, tps_transform
+
+__all__ = ["TPS", "fit_tps", "tps_transform", "bending_energy"]
