@@ -1,0 +1,155 @@
+"""Iterative shape matching of Belongie et al. (2002): match, fit a thin-plate spline, warp, re-match."""
+from __future__ import annotations
+
+import math
+import warnings
+from typing import NamedTuple, Sequence, Union
+
+import torch
+
+from ..core.checks import as_tensor, check_finite, check_shape
+from ..core.errors import InputError, RetargetWarning
+from ..warp.tps import TPS, _precompute, _solve, _warp_controls, _wide
+from .assign import _hungarian, _sinkhorn
+from .shape_context import _chi2, _mean_pairwise_distance, shape_context
+
+__all__ = ["ShapeMatch", "match_shapes"]
+
+
+class ShapeMatch(NamedTuple):
+    """Result of :func:`match_shapes`.
+
+    Attributes:
+        indices: ``(B, N)`` int64: the dst point matched to each src point, -1 for an outlier (dummy).
+        tps: :class:`~torchretarget.warp.tps.TPS` mapping src coordinates to dst coordinates, fitted
+            on the final inlier matches with the last regulariser.
+        cost: ``(B,)`` mean chi-square descriptor cost of the final matches (1 where none matched).
+        inlier_fraction: ``(B,)`` fraction of src points matched to a real dst point.
+        warped: ``(B, N, 2)`` src mapped by ``tps``.
+    """
+
+    indices: torch.Tensor
+    tps: TPS
+    cost: torch.Tensor
+    inlier_fraction: torch.Tensor
+    warped: torch.Tensor
+
+
+def _positive(name: str, v, allow_zero: bool = False) -> float:
+    ok = (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+          and (v >= 0 if allow_zero else v > 0))
+    if not ok:
+        raise InputError(f"{name}: expected a finite number {'>=' if allow_zero else '>'} 0, got {v!r}")
+    return float(v)
+
+
+def match_shapes(src, dst, *, n_radial: int = 5, n_angular: int = 12, r_inner: float = 0.125,
+                 r_outer: float = 2.0, rotation_invariant: bool = False, method: str = "hungarian",
+                 outlier_cost: float = 0.25, locality: float = 0.1, sinkhorn_epsilon: float = 0.02,
+                 sinkhorn_iterations: int = 100,
+                 regularization: Union[float, Sequence[float]] = (1.0, 0.1, 0.01)) -> ShapeMatch:
+    """Match two batches of shapes point to point and fit the thin-plate spline between them.
+
+    One round per entry of ``regularization`` (annealed, e.g. 1, 0.1, 0.01): shape contexts of the
+    currently warped src against those of dst (computed once), cost
+    ``chi2 + locality * |warped_i - dst_j| / mean pairwise distance of dst``, assignment with
+    dummies at ``outlier_cost`` (``method='hungarian'``: exact; ``'sinkhorn'``: entropic, the TPS
+    then fits the plan's soft targets weighted by each point's inlier mass), a TPS fit from src to
+    the matched dst points with the round's regulariser (outliers get weight 0), and the warp of
+    src. Where a shape has fewer than 3 inliers its previous warp is kept, with a
+    :class:`RetargetWarning`. All B pairs are processed together (one descriptor, cost and TPS
+    call per round; only the Hungarian solver loops over the batch).
+
+    Convention: pixels, x right, y down; contours counter-clockwise on screen when
+    ``rotation_invariant`` (tangents come from the point order).
+
+    Args:
+        src: ``(B, N, 2)`` points of the first shapes (e.g. contours of frames 0..F-2).
+        dst: ``(B, M, 2)`` points of the second shapes (e.g. frames 1..F-1).
+        n_radial, n_angular, r_inner, r_outer, rotation_invariant: shape context parameters, see
+            :func:`~torchretarget.match.shape_context.shape_context`.
+        method: ``"hungarian"`` or ``"sinkhorn"``.
+        outlier_cost: cost of matching a point to a dummy (chi-square costs lie in [0, 1]).
+        locality: weight of the normalised distance term; 0 uses descriptors alone.
+        sinkhorn_epsilon, sinkhorn_iterations: Sinkhorn settings (``method='sinkhorn'``).
+        regularization: TPS regulariser of each round, in units of the mean squared pairwise
+            distance of src; its length is the number of rounds.
+
+    Returns:
+        :class:`ShapeMatch`.
+    """
+    src = as_tensor(src, "src")
+    if not src.is_floating_point():
+        src = src.to(torch.get_default_dtype())
+    dst = as_tensor(dst, "dst", dtype=src.dtype)
+    b = check_shape(src, "src", ("B", "N", 2))
+    check_shape(dst, "dst", (b["B"], "M", 2))
+    check_finite(src, "src")
+    check_finite(dst, "dst")
+    B, N, _ = src.shape
+    M = dst.shape[1]
+    if N < 3 or M < 3:
+        raise InputError(f"src, dst: expected at least 3 points per shape, got N={N}, M={M}")
+    if method not in ("hungarian", "sinkhorn"):
+        raise InputError(f"method: expected 'hungarian' or 'sinkhorn', got {method!r}")
+    outlier_cost = _positive("outlier_cost", outlier_cost)
+    locality = _positive("locality", locality, allow_zero=True)
+    if isinstance(regularization, (int, float)) and not isinstance(regularization, bool):
+        regularization = (regularization,)
+    try:
+        regs = [float(r) for r in regularization]
+    except (TypeError, ValueError):
+        raise InputError(f"regularization: expected a number or a sequence of numbers, "
+                         f"got {regularization!r}") from None
+    if not regs:
+        raise InputError("regularization: expected at least one round, got an empty sequence")
+    for i, r in enumerate(regs):
+        _positive(f"regularization[{i}]", r, allow_zero=True)
+    if method == "sinkhorn":
+        sinkhorn_epsilon = _positive("sinkhorn_epsilon", sinkhorn_epsilon)
+        if isinstance(sinkhorn_iterations, bool) or not isinstance(sinkhorn_iterations, int) or sinkhorn_iterations < 1:
+            raise InputError(f"sinkhorn_iterations: expected an integer >= 1, got {sinkhorn_iterations!r}")
+    sc_args = dict(n_radial=n_radial, n_angular=n_angular, r_inner=r_inner, r_outer=r_outer,
+                   rotation_invariant=rotation_invariant)
+
+    # Precomputed once: dst descriptors and scale.
+    h_dst = shape_context(dst, **sc_args)
+    dst_scale = _mean_pairwise_distance(torch.cdist(dst, dst)).clamp_min(1e-12)
+    wide = _wide(src.dtype)  # TPS work in float64 (see fit_tps)
+    pre = _precompute(src.to(wide))  # the TPS system's src part, shared by all rounds
+    dst_w = dst.to(wide)
+    warped = src
+    ones = torch.ones(B, N, dtype=wide)
+    tps = None
+    for r in regs:
+        h_src = shape_context(warped, **sc_args)
+        chi = _chi2(h_src, h_dst)
+        cost = chi + (locality / dst_scale)[:, None, None] * torch.cdist(warped, dst) if locality > 0 else chi
+        if method == "hungarian":
+            idx = _hungarian(cost, outlier_cost)
+            inlier = idx >= 0
+            targets = torch.gather(dst_w, 1, idx.clamp_min(0)[..., None].expand(B, N, 2))
+            weights = inlier.to(wide)
+        else:
+            res = _sinkhorn(cost, outlier_cost, sinkhorn_epsilon, sinkhorn_iterations)
+            idx = res.indices
+            inlier = idx >= 0
+            real = res.plan[:, :N, :M].to(wide)
+            mass = real.sum(2)
+            targets = (real @ dst_w) / mass.clamp_min(1e-12)[..., None]
+            weights = torch.where(inlier, mass.clamp(0.0, 1.0), torch.zeros_like(mass))
+        few = inlier.sum(1) < 3
+        if bool(few.any()):
+            warnings.warn(f"match_shapes: batch elements {torch.nonzero(few).flatten().tolist()} have fewer than 3 "
+                          f"inlier matches; their previous warp is kept", RetargetWarning, stacklevel=2)
+            targets = torch.where(few[:, None, None], warped.to(wide), targets)
+            weights = torch.where(few[:, None], ones, weights)
+        tps = _solve(pre, targets, r, weights)
+        warped = _warp_controls(pre, tps).to(src.dtype)
+
+    n_in = inlier.sum(1)
+    matched_chi = torch.gather(chi, 2, idx.clamp_min(0)[..., None]).squeeze(2)
+    mean_cost = torch.where(n_in > 0, (matched_chi * inlier).sum(1) / n_in.clamp_min(1), torch.ones_like(n_in,
+                            dtype=src.dtype))
+    tps = TPS(control=src, kernel=tps.kernel.to(src.dtype), affine=tps.affine.to(src.dtype))
+    return ShapeMatch(indices=idx, tps=tps, cost=mean_cost, inlier_fraction=n_in.to(src.dtype) / N, warped=warped)
