@@ -9,10 +9,12 @@ the paper's MATLAB loop does.
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import time
 
-import torch
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # as torchretarget sets it on import; before torch loads
+import torch  # noqa: E402
 
 
 def main() -> None:

@@ -1,8 +1,11 @@
 """Shared fixtures: seeds, the shared real-data folder (skipped when absent), run folders."""
 from __future__ import annotations
 
+import os
 import pathlib
 import random
+
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before torch starts its threads (see torchretarget/__init__.py)
 
 import numpy as np
 import pytest

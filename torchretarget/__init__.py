@@ -12,6 +12,14 @@ The public API is re-exported here and imported lazily, so ``import torchretarge
 from __future__ import annotations
 
 import importlib
+import os
+import sys
+
+if "torch" not in sys.modules:
+    # torch's OpenMP threads spin-wait by default; on the many small tensors of this package that
+    # stalls them against any other busy process (measured 8.9 s vs 0.75 s for one batch of contour
+    # matches on 2 shared cores). Passive waiting costs nothing here; an explicit setting wins.
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 __version__ = "0.1.0"
 
