@@ -77,7 +77,7 @@ def _frames_dir(tmp_path, masks, sizes=None):
     return folder
 
 
-def _disc(h=64, w=64, cx=32, cy=32, r=14):
+def _disc(h=96, w=96, cx=48, cy=48, r=28):
     yy, xx = np.mgrid[:h, :w]
     return (xx - cx) ** 2 + (yy - cy) ** 2 <= r * r
 
@@ -94,24 +94,24 @@ def _disc(h=64, w=64, cx=32, cy=32, r=14):
 ])
 def test_bad_input_exits_2_without_traceback_or_output(tmp_path, capsys, case, fragment):
     data = {"task": "cartoon", "run": {"progress": False},
-            "source": {"frames": "frames", "keypoints": {"centre": [32, 32]}}}
-    masks = [_disc(), _disc(cx=34)]
+            "source": {"frames": "frames", "keypoints": {"centre": [48, 48]}}}
+    masks = [_disc(), _disc(cx=50)]
     if case == "unknown_key":
         data["capture"] = {"contor": {}}
     elif case == "missing_frames":
         data["source"]["frames"] = "missing_folder"
     elif case == "sizes":
-        masks = [_disc(), _disc(h=70)]
+        masks = [_disc(), _disc(h=100)]
     elif case == "empty":
-        masks = [_disc(), np.zeros((64, 64), bool)]
+        masks = [_disc(), np.zeros((96, 96), bool)]
     elif case == "blobs":
-        two = _disc(cx=16, r=8) | _disc(cx=48, r=8)
+        two = _disc(cx=24, r=14) | _disc(cx=72, r=14)
         masks = [two, two]
-        data["source"]["keypoints"] = {"centre": [16, 32]}
+        data["source"]["keypoints"] = {"centre": [24, 48]}
     elif case == "outside":
-        data["source"]["keypoints"] = {"centre": [32, 32], "far_away": [2, 2]}
+        data["source"]["keypoints"] = {"centre": [48, 48], "far_away": [2, 2]}
     elif case == "too_many_points":
-        masks = [_disc(r=3), _disc(r=3, cx=33)]
+        masks = [_disc(r=3), _disc(r=3, cx=49)]
         data["capture"] = {"contour": {"n_points": 400}}
     elif case == "no_keypoints":
         data["source"]["keypoints"] = {}
