@@ -1,0 +1,186 @@
+"""Benchmark: ARAPDeformer's per-frame solve vs libigl's arap_solve and a per-frame scipy spsolve.
+
+Same mesh (an AnimatedDrawings character's silhouette, ~1,800 vertices, its joints as handles) and the
+same handle paths for all three. Prints per-frame times and ratios measured in this run; the machine
+may be shared, so numbers are noisy. Also times 1,000 frames of a ~2,000-vertex mesh solved at once.
+
+    python scripts/bench_arap.py [--frames 1000] [--char char1]
+
+libigl (``pip install libigl``) is benchmark-only; without it that comparison is skipped (exit 0).
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import pathlib
+import sys
+import time
+
+import numpy as np
+import torch
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+DATA = ROOT.parent / "shared" / "data" / "characters" / "animated-drawings"
+
+
+def character(name: str, max_edge=None):
+    import imageio.v3 as iio
+    import yaml
+    from torchretarget.mesh2d.triangulate import triangulate_silhouette
+    folder = DATA / name
+    if not folder.is_dir():
+        print(f"real data folder {folder} is absent; nothing to benchmark")
+        sys.exit(0)
+    mask = iio.imread(folder / "mask.png") > 127
+    cfg = yaml.safe_load((folder / "char_cfg.yaml").read_text())
+    joints = {}
+    for j in cfg["skeleton"]:
+        if tuple(j["loc"]) not in {tuple(v) for v in joints.values()}:
+            joints[j["name"]] = j["loc"]
+    pts = torch.tensor(list(joints.values()), dtype=torch.float64)
+    mesh = triangulate_silhouette(mask, points=pts, max_edge=max_edge)
+    return mesh, pts, list(joints)
+
+
+def handle_paths(pts: torch.Tensor, frames: int) -> torch.Tensor:
+    """Each handle circles around its rest place with its own phase (a few pixels to ~15 px)."""
+    t = torch.arange(frames, dtype=torch.float64)[:, None] / 24.0
+    k = torch.arange(pts.shape[0], dtype=torch.float64)[None]
+    amp = 4.0 + 10.0 * (k % 3) / 2
+    dx = amp * torch.sin(2 * math.pi * t + k)
+    dy = amp * torch.cos(2 * math.pi * t + 0.5 * k)
+    return pts[None] + torch.stack([dx, dy], -1)
+
+
+def spsolve_per_frame(arap, rest, faces, q: torch.Tensor) -> np.ndarray:
+    """The same two-step system, assembled once, but solved from scratch every frame (no factor reuse)."""
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+    from torchretarget.warp.arap import _EDGES, local_coordinates, fitted_edges
+    V, T, K = rest.shape[0], faces.shape[0], q.shape[1]
+    fn = faces.numpy()
+    xy = local_coordinates(rest, faces).numpy()
+    rows, cols, vals = [], [], []
+    for n, (i, j, k) in enumerate(_EDGES):
+        vi, vj, vk = fn[:, i], fn[:, j], fn[:, k]
+        x, y = xy[:, n, 0], xy[:, n, 1]
+        rx = (np.arange(T) * 3 + n) * 2
+        ry = rx + 1
+        for r_, c_, v_ in ((rx, vk, 1 + 0 * x), (rx, vi, -(1 - x)), (rx, vj, -x), (rx, V + vj, -y), (rx, V + vi, y),
+                           (ry, V + vk, 1 + 0 * x), (ry, V + vi, -(1 - x)), (ry, V + vj, -x), (ry, vj, y), (ry, vi, -y)):
+            rows.append(r_)
+            cols.append(c_)
+            vals.append(v_)
+    R1 = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(6 * T, 2 * V))
+    G = R1.T @ R1
+    C = sp.csr_matrix((np.ones(K), (np.arange(K), np.arange(K))), shape=(K, V))  # handles are vertices 0..K-1
+    C2 = sp.block_diag([C, C])
+    KKT1 = sp.bmat([[G, C2.T], [C2, None]]).tocsc()
+    er = np.arange(3 * T)
+    ei, ej = fn[:, [0, 1, 2]].ravel(), fn[:, [1, 2, 0]].ravel()
+    D = sp.csr_matrix((np.concatenate([np.ones(3 * T), -np.ones(3 * T)]), (np.concatenate([er, er]),
+                                                                             np.concatenate([ej, ei]))), shape=(3 * T, V))
+    KKT2 = sp.bmat([[D.T @ D, C.T], [C, None]]).tocsc()
+    out = np.zeros((q.shape[0], V, 2))
+    for f in range(q.shape[0]):
+        qf = q[f].numpy()
+        z1 = spla.spsolve(KKT1, np.concatenate([np.zeros(2 * V), qf[:, 0], qf[:, 1]]))
+        inter = torch.from_numpy(np.stack([z1[:V], z1[V:2 * V]], 1))[None]
+        fe = fitted_edges(inter, rest, faces)[0].reshape(-1, 2).numpy()  # (3T, 2)
+        b = D.T @ fe
+        for d in range(2):
+            out[f, :, d] = spla.spsolve(KKT2, np.concatenate([b[:, d], qf[:, d]]))[:V]
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--char", default="char1")
+    ap.add_argument("--frames", type=int, default=1000)
+    ap.add_argument("--spsolve-frames", type=int, default=20, help="frames timed for the spsolve reference")
+    ap.add_argument("--igl-frames", type=int, default=20, help="frames timed for libigl")
+    ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    args = ap.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    from torchretarget.warp.arap import ARAPDeformer
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads")
+    mesh, pts, names = character(args.char)
+    rest, faces = mesh.vertices, mesh.faces
+    K = pts.shape[0]
+    print(f"mesh: {args.char}, {rest.shape[0]} vertices, {faces.shape[0]} triangles, {K} handles")
+    q = handle_paths(pts, args.frames)
+
+    t0 = time.perf_counter()
+    arap = ARAPDeformer(rest, faces, torch.arange(K))
+    t_setup = time.perf_counter() - t0
+    arap.solve(q[:8])  # warm-up
+    t0 = time.perf_counter()
+    ours = arap.solve(q)
+    t_all = time.perf_counter() - t0
+    per_ours = t_all / args.frames
+    print(f"ours: setup {t_setup * 1e3:.1f} ms; {args.frames} frames at once {t_all * 1e3:.1f} ms "
+          f"= {per_ours * 1e6:.1f} us/frame")
+    t0 = time.perf_counter()
+    for f in range(min(args.frames, 50)):
+        arap.solve(q[f])
+    per_single = (time.perf_counter() - t0) / min(args.frames, 50)
+    print(f"ours, one frame per call: {per_single * 1e3:.2f} ms/frame")
+
+    n = min(args.spsolve_frames, args.frames)
+    t0 = time.perf_counter()
+    ref = spsolve_per_frame(arap, rest, faces, q[:n])
+    per_sp = (time.perf_counter() - t0) / n
+    err = float(np.abs(ref - ours[:n].numpy()).max())
+    print(f"scipy spsolve per frame (same system, no factor reuse): {per_sp * 1e3:.2f} ms/frame "
+          f"(max difference to ours {err:.2e} px)")
+    print(f"  ratio spsolve / ours (clip at once): {per_sp / per_ours:.0f}x; "
+          f"spsolve / ours (one frame per call): {per_sp / per_single:.1f}x")
+
+    try:
+        import igl
+    except ImportError:
+        print("libigl is not installed (pip install libigl): libigl comparison skipped")
+        igl = None
+    if igl is not None:
+        V2, F2 = rest.numpy().astype(np.float64), faces.numpy().astype(np.int64)
+        b = np.arange(K, dtype=np.int32)
+        n = min(args.igl_frames, args.frames)
+        try:
+            t0 = time.perf_counter()
+            data = igl.ARAPData()
+            data.max_iter = 10
+            igl.arap_precomputation(V2, F2, 2, b, data)
+            precomp = time.perf_counter() - t0
+            U = V2.copy()
+            t0 = time.perf_counter()
+            for f in range(n):
+                U = igl.arap_solve(q[f].numpy(), data, U)
+            per_igl = (time.perf_counter() - t0) / n
+            print(f"libigl arap_solve, 10 iterations: precomputation "
+                  f"{precomp * 1e3:.1f} ms, {per_igl * 1e3:.2f} ms/frame")
+            print(f"  ratio libigl / ours (clip at once): {per_igl / per_ours:.0f}x; "
+                  f"libigl / ours (one frame per call): {per_igl / per_single:.1f}x")
+        except Exception as exc:  # the binding's API changes between releases
+            print(f"libigl present but its ARAP API could not be driven ({type(exc).__name__}: {exc}); skipped")
+
+    # 1,000 frames of a ~2,000-vertex mesh
+    mesh2, pts2, _ = character(args.char, max_edge=None)
+    for max_edge in (10.6, 10.4, 10.2, 10.0, 9.8, 9.6, 9.4, 9.2, 9.0):
+        mesh2, pts2, _ = character(args.char, max_edge=max_edge)
+        if mesh2.vertices.shape[0] >= 2000:
+            break
+    q2 = handle_paths(pts2, 1000)
+    for dtype in (torch.float64, torch.float32):
+        arap2 = ARAPDeformer(mesh2.vertices, mesh2.faces, torch.arange(pts2.shape[0]), dtype=dtype)
+        arap2.solve(q2[:40])
+        t0 = time.perf_counter()
+        arap2.solve(q2)
+        t = time.perf_counter() - t0
+        print(f"1000 frames of a {mesh2.vertices.shape[0]}-vertex mesh, operators in {dtype}: {t:.3f} s "
+              f"(target < 1 s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

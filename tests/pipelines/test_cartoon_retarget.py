@@ -1,0 +1,165 @@
+"""The retarget stage end to end: synthetic pair, a real AnimatedDrawings target, and bad input."""
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from torchretarget.config.cartoon_target import TargetSection
+from torchretarget.config.schema import from_dict
+from torchretarget.core.errors import ConfigError, InputError, OutputError
+from torchretarget.pipelines.cartoon_retarget import retarget_capture
+from torchretarget.track.result import CaptureResult
+from conftest import shared_file
+
+
+def _capture(keypoints, names, masks=None):
+    F, K = keypoints.shape[:2]
+    masks = masks if masks is not None else torch.zeros(F, 8, 8, dtype=torch.bool)
+    return CaptureResult(keypoints, torch.ones(F, K), list(names), [f"frame_{i:04d}" for i in range(F)],
+                         torch.zeros(F, 10, 2), masks, torch.zeros(F - 1, 10, dtype=torch.long), torch.zeros(F - 1), [])
+
+
+def _target(**kw):
+    kw.setdefault("render", {"mp4": False, "supersample": 1})
+    return from_dict(TargetSection, kw, "target")
+
+
+@pytest.fixture(scope="module")
+def synthetic_run(tmp_path_factory):
+    from torchretarget.synthetic.cartoon import synthetic_cartoon
+    clip = synthetic_cartoon(n_frames=8, width=128, height=128, motion="walk")
+    cap = _capture(clip.joints.to(torch.float64), clip.joint_names, clip.masks)
+    out = tmp_path_factory.mktemp("retarget")
+    target = _target(render={"mp4": True, "supersample": 2})
+    metrics = retarget_capture(target, cap, clip.images, out, fps=12, progress=False)
+    return out, metrics, cap
+
+
+@pytest.mark.slow
+def test_synthetic_outputs(synthetic_run):
+    out, metrics, cap = synthetic_run
+    for name in ("retarget.npz", "animation.gif", "animation.mp4", "side_by_side.gif", "debug_overlay.gif",
+                 "baseline.gif"):
+        assert (out / name).is_file() and (out / name).stat().st_size > 0, name
+    assert len(list((out / "frames").glob("frame_*.png"))) == 8
+    assert not list(out.glob(".*tmp*"))  # nothing half written left behind
+    npz = np.load(out / "retarget.npz")
+    F, K = cap.keypoints.shape[:2]
+    V = npz["rest_vertices"].shape[0]
+    assert npz["vertices"].shape == (F, V, 2) and npz["faces"].shape[1] == 3
+    assert npz["handle_positions"].shape == (F, K, 2) and npz["handle_vertices"].shape == (K,)
+    # handles hit their targets; the documented meaning of handle_vertices holds
+    hit = npz["vertices"][:, npz["handle_vertices"]]
+    assert np.abs(hit - npz["handle_positions"]).max() < 1e-6
+    # frame 0 is the rest pose (no user pose given)
+    assert np.abs(npz["vertices"][0] - npz["rest_vertices"]).max() < 1e-6
+    assert metrics["arap"]["flipped_triangles_max"] == 0
+    assert metrics["arap"]["handle_residual_max"] < 1e-6
+    assert metrics["arap"]["arap_energy_mean"] < metrics["baseline"]["arap_energy_mean"]
+
+
+def test_motion_is_scaled_source_motion(synthetic_run):
+    out, metrics, cap = synthetic_run
+    npz = np.load(out / "retarget.npz")
+    src = cap.keypoints.numpy()
+    disp = npz["handle_positions"] - npz["handle_positions"][:1]
+    assert np.allclose(disp, metrics["motion_scale"] * (src - src[:1]), atol=1e-6)
+    # the scale is the ratio of the key-point sets' bounding-box diagonals
+    tgt = npz["handle_positions"][0]
+    ratio = np.linalg.norm(np.ptp(tgt, 0)) / np.linalg.norm(np.ptp(src[0], 0))
+    assert metrics["motion_scale"] == pytest.approx(ratio, rel=1e-9)
+
+
+def test_first_frame_pose_and_rigidity(tmp_path):
+    from torchretarget.synthetic.cartoon import synthetic_character
+    ch = synthetic_character()
+    names = list(ch.joints)
+    kp = torch.tensor([ch.joints[n] for n in names], dtype=torch.float64)
+    F = 4
+    motion = kp[None].repeat(F, 1, 1)
+    motion[:, names.index("l_hand"), 0] += torch.arange(F) * 2.0
+    hand = kp[names.index("l_hand")]
+    pose = {"l_hand": [float(hand[0]) + 6.0, float(hand[1]) - 8.0]}
+    target = _target(keypoints={n: list(ch.joints[n]) for n in names}, pose=pose,
+                     arap={"rigidity": {"pelvis": 20.0}}, baseline=False,
+                     render={"mp4": False, "supersample": 1, "side_by_side": False, "debug_overlay": False,
+                             "png_frames": False})
+    m = retarget_capture(target, _capture(motion, names), torch.rand(F, 4, 32, 32), tmp_path, progress=False)
+    npz = np.load(tmp_path / "retarget.npz")
+    k = names.index("l_hand")
+    assert np.allclose(npz["handle_positions"][0, k], pose["l_hand"])
+    assert np.allclose(npz["handle_positions"][:, k, 0] - pose["l_hand"][0], m["motion_scale"] * np.arange(F) * 2.0)
+    assert np.abs(npz["vertices"][:, npz["handle_vertices"]] - npz["handle_positions"]).max() < 1e-6
+    assert npz["triangle_weights"].max() == 20.0 and npz["triangle_weights"].min() == 1.0
+    assert "baseline" not in m and not (tmp_path / "baseline.gif").exists()
+
+
+def test_bad_input(tmp_path):
+    from torchretarget.synthetic.cartoon import synthetic_character
+    ch = synthetic_character()
+    names = list(ch.joints)
+    kp = torch.tensor([ch.joints[n] for n in names], dtype=torch.float64)[None].repeat(3, 1, 1)
+    imgs = torch.rand(3, 4, 16, 16)
+    # names that differ between source and target
+    with pytest.raises(InputError, match=r"missing on the target: \['head'\]"):
+        retarget_capture(_target(keypoints={n: list(ch.joints[n]) for n in names if n != "head"}),
+                         _capture(kp, names), imgs, tmp_path / "a", progress=False)
+    wrong = names[:-1] + ["tail"]
+    with pytest.raises(InputError, match="tail"):
+        retarget_capture(_target(), _capture(kp, wrong), imgs, tmp_path / "b", progress=False)
+    # a key-point outside the target shape
+    outside = {n: list(ch.joints[n]) for n in names}
+    outside["head"] = [1.0, 1.0]
+    with pytest.raises(InputError, match="target.keypoints.head"):
+        retarget_capture(_target(keypoints=outside), _capture(kp, names), imgs, tmp_path / "c", progress=False)
+    # a target without a silhouette
+    import imageio.v3 as iio
+    blank = tmp_path / "blank.png"
+    iio.imwrite(blank, np.zeros((40, 40, 4), dtype=np.uint8))
+    with pytest.raises(InputError, match="no silhouette"):
+        retarget_capture(_target(image=str(blank), keypoints={n: [5.0, 5.0] for n in names}),
+                         _capture(kp, names), imgs, tmp_path / "d", progress=False)
+    # a degenerate mesh: a tolerance that leaves fewer than three outline points
+    with pytest.raises(InputError, match="at least 3"):
+        retarget_capture(_target(mesh={"tolerance": 1000.0}), _capture(kp, names), imgs, tmp_path / "e",
+                         progress=False)
+    # an unwritable output folder: nothing is written
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    with pytest.raises(OutputError):
+        retarget_capture(_target(), _capture(kp, names), imgs, blocker / "out", progress=False)
+    # config-level checks
+    with pytest.raises(ConfigError, match="target.pose"):
+        from_dict(TargetSection, {"keypoints": {"a": [1, 2]}, "pose": {"b": [1, 2]}}, "target")
+    with pytest.raises(ConfigError, match="target.keypoints"):
+        from_dict(TargetSection, {"image": str(blank)}, "target")
+
+
+@pytest.mark.slow
+def test_animated_drawings_target(shared_data, tmp_path):
+    import yaml
+    folder = shared_file("characters", "animated-drawings", "char4")
+    cfg = yaml.safe_load((folder / "char_cfg.yaml").read_text())
+    joints = {j["name"]: [float(c) for c in j["loc"]] for j in cfg["skeleton"]}
+    names = list(joints)
+    kp = torch.tensor([joints[n] for n in names], dtype=torch.float64)
+    # a waving motion: the left arm swings about the shoulder (a source twice the target's size)
+    F = 6
+    frames = []
+    for th in torch.linspace(0, 0.5, F).tolist():
+        q = kp.clone()
+        sh = q[names.index("left_shoulder")]
+        R = torch.tensor([[math.cos(th), -math.sin(th)], [math.sin(th), math.cos(th)]], dtype=torch.float64)
+        for n in ("left_elbow", "left_hand"):
+            q[names.index(n)] = (q[names.index(n)] - sh) @ R.T + sh
+        frames.append(q * 2.0)
+    target = _target(image=str(folder / "texture.png"), mask=str(folder / "mask.png"), keypoints=joints,
+                     arap={"rigidity": {"torso": 10.0}})
+    m = retarget_capture(target, _capture(torch.stack(frames), names), torch.rand(F, 4, 64, 48), tmp_path,
+                         progress=False)
+    assert m["motion_scale"] == pytest.approx(0.5)
+    assert m["arap"]["flipped_triangles_max"] == 0
+    assert m["arap"]["handle_residual_max"] < 1e-6
+    assert m["arap"]["arap_energy_mean"] < m["baseline"]["arap_energy_mean"]
+    assert 1000 <= m["n_vertices"] <= 2500

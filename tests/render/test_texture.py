@@ -1,0 +1,141 @@
+"""Texture-mapped rendering: identity, shifts, a naive rasteriser, anti-aliased coverage, overlays."""
+import pytest
+import torch
+
+from torchretarget.core.errors import InputError
+from torchretarget.mesh2d.triangulate import triangulate_silhouette
+from torchretarget.render.mesh_overlay import draw_mesh_overlay
+from torchretarget.render.texture import rasterize, render_textured
+
+
+def _texture(H=64, W=80):
+    yy, xx = torch.meshgrid(torch.arange(H, dtype=torch.float32), torch.arange(W, dtype=torch.float32), indexing="ij")
+    r = 0.5 + 0.5 * torch.sin(xx / 5)
+    g = 0.5 + 0.5 * torch.cos(yy / 7)
+    b = (xx + yy) / (H + W)
+    mask = torch.zeros(H, W, dtype=torch.bool)
+    mask[8:56, 10:70] = True
+    return torch.stack([r, g, b, mask.float()]), mask
+
+
+def test_identity_render_reproduces_texture():
+    tex, mask = _texture()
+    mesh = triangulate_silhouette(mask.numpy(), max_edge=6.0, tolerance=0.0)
+    inner = torch.zeros_like(mask)
+    inner[10:54, 12:68] = True
+    exact = render_textured(tex, mesh.vertices, mesh.faces, mesh.vertices, supersample=1)
+    assert float((exact[:, inner] - tex[:3, inner]).abs().max()) < 1e-4
+    out = render_textured(tex, mesh.vertices, mesh.faces, mesh.vertices, supersample=2, antialias="full")
+    assert out.shape == (3, 64, 80)
+    # 2x2 sub-pixels at +-1/4 px, each sampled bilinearly, averaged: the box-filtered texture
+    yy, xx = torch.meshgrid(torch.arange(64.0), torch.arange(80.0), indexing="ij")
+    ref = 0
+    for ox in (-0.25, 0.25):
+        for oy in (-0.25, 0.25):
+            grid = torch.stack([2 * (xx + ox) / 79 - 1, 2 * (yy + oy) / 63 - 1], -1)[None]
+            ref = ref + torch.nn.functional.grid_sample(tex[None, :3], grid, align_corners=True)[0] / 4
+    assert float((out[:, inner] - ref[:, inner]).abs().max()) < 1e-4
+    assert torch.allclose(out[:, ~mask], torch.ones(3, int((~mask).sum())))  # white background
+
+
+def test_edge_antialiasing_matches_full_supersampling_coverage():
+    tex, mask = _texture()
+    mesh = triangulate_silhouette(mask.numpy(), max_edge=6.0)
+    th = torch.tensor(0.3, dtype=torch.float64)
+    R = torch.stack([torch.stack([th.cos(), -th.sin()]), torch.stack([th.sin(), th.cos()])])
+    v = ((mesh.vertices - 40) @ R.T + 40.3)[None]
+    v = torch.cat([v, v * 0.9 + torch.tensor([3.7, 2.2], dtype=torch.float64)])
+    rgb = tex[:3]  # opaque texture: alpha is the coverage alone
+    for s in (2, 3):
+        edges = render_textured(rgb, mesh.vertices, mesh.faces, v, background=None, supersample=s)
+        full = render_textured(rgb, mesh.vertices, mesh.faces, v, background=None, supersample=s, antialias="full")
+        hard = render_textured(rgb, mesh.vertices, mesh.faces, v, background=None, supersample=1)
+        assert torch.allclose(edges[:, 3], full[:, 3], atol=1e-6)  # identical coverage everywhere
+        frac = (edges[:, 3] > 0) & (edges[:, 3] < 1)
+        assert int(frac.sum()) > 100  # the silhouette edge is anti-aliased
+        # pixels whose neighbours are all covered are farther than a pixel from the outline
+        inside = -torch.nn.functional.max_pool2d(-edges[:, 3:], 3, 1, 1)[:, 0] == 1
+        assert torch.allclose(edges[:, :3].permute(0, 2, 3, 1)[inside], hard[:, :3].permute(0, 2, 3, 1)[inside],
+                              atol=1e-6)  # colour at pixel centres inside
+
+
+def test_integer_shift_shifts_image_and_batch_matches():
+    tex, mask = _texture()
+    mesh = triangulate_silhouette(mask.numpy(), max_edge=6.0, tolerance=0.0)
+    v = mesh.vertices[None] + torch.tensor([[[0.0, 0.0]], [[5.0, -3.0]]], dtype=torch.float64)
+    out = render_textured(tex, mesh.vertices, mesh.faces, v, background=(0.0, 0.0, 0.0), supersample=2)
+    assert out.shape == (2, 3, 64, 80)
+    assert torch.allclose(out[1, :, :-3, 5:], out[0, :, 3:, :-5], atol=1e-5)  # x + 5, y - 3
+    single = render_textured(tex, mesh.vertices, mesh.faces, v[1], background=(0.0, 0.0, 0.0), supersample=2)
+    assert torch.allclose(single, out[1], atol=1e-6)
+
+
+def test_rasterize_matches_naive_loop():
+    torch.manual_seed(0)
+    v = torch.tensor([[[1.2, 1.7], [14.3, 2.1], [6.6, 12.9], [17.5, 15.2], [0.4, 18.8]]])
+    f = torch.tensor([[0, 2, 1], [1, 2, 3], [2, 4, 3]])
+    idx, tri, w = rasterize(v, f, (20, 20))
+    got = {int(i): (int(t), w[k]) for k, (i, t) in enumerate(zip(idx, tri))}
+    for y in range(20):
+        for x in range(20):
+            hit = None
+            for t, (a, b, c) in enumerate(f.tolist()):
+                A, B, C = v[0, a], v[0, b], v[0, c]
+                M = torch.stack([B - A, C - A], 1)
+                l = torch.linalg.solve(M, torch.tensor([x, y], dtype=torch.float32) - A)
+                if l.min() > 1e-3 and l.sum() < 1 - 1e-3:
+                    hit = (t, torch.stack([1 - l.sum(), l[0], l[1]]))
+            if hit is not None:
+                assert y * 20 + x in got
+                t, bw = got[y * 20 + x]
+                assert t == hit[0]
+                assert torch.allclose(bw, hit[1], atol=1e-5)
+                rebuilt = (v[0, f[t]] * bw[:, None]).sum(0)
+                assert torch.allclose(rebuilt, torch.tensor([x, y], dtype=torch.float32), atol=1e-4)
+    assert len(got) == len(set(got))  # each pixel once
+
+
+def test_antialiased_edge_has_fractional_coverage():
+    tex = torch.ones(4, 20, 20)
+    v = torch.tensor([[2.0, 2.0], [10.0, 2.0], [10.0, 14.0], [2.0, 14.0]], dtype=torch.float64)
+    f = torch.tensor([[0, 3, 2], [0, 2, 1]])
+    out = render_textured(tex, v, f, v, background=None, supersample=2)  # RGBA
+    alpha = out[3]
+    # the edge x = 10 passes through the centres of column 10: half covered; column 6 fully
+    assert float(alpha[8, 10]) == pytest.approx(0.5, abs=1e-6)
+    assert float(alpha[8, 6]) == pytest.approx(1.0, abs=1e-6)
+    assert float(alpha[8, 12]) == 0.0
+    hard = render_textured(tex, v, f, v, background=None, supersample=1)[3]
+    assert set(torch.unique(hard).tolist()) <= {0.0, 1.0}
+    assert float(render_textured(tex, v, f, v, background=None, supersample=4)[3][8, 10]) == pytest.approx(0.5)
+    three = render_textured(tex, v, f, v, background=None, supersample=3)[3]  # odd factor: middle sample on the edge
+    assert float(three[8, 6]) == pytest.approx(1.0) and float(three[8, 12]) == 0.0
+    assert float(three[8, 10]) == pytest.approx(2 / 3, abs=1e-6)
+
+
+def test_background_image_and_bad_input():
+    tex, mask = _texture()
+    mesh = triangulate_silhouette(mask.numpy(), max_edge=8.0)
+    bg = torch.rand(3, 64, 80)
+    out = render_textured(tex, mesh.vertices, mesh.faces, mesh.vertices, background=bg)
+    assert torch.allclose(out[:, 0, 0], bg[:, 0, 0])
+    with pytest.raises(InputError, match="texture"):
+        render_textured(tex[:2], mesh.vertices, mesh.faces, mesh.vertices)
+    with pytest.raises(InputError, match="supersample"):
+        render_textured(tex, mesh.vertices, mesh.faces, mesh.vertices, supersample=0)
+    with pytest.raises(InputError, match="vertices"):
+        render_textured(tex, mesh.vertices, mesh.faces, mesh.vertices[:-1])
+    with pytest.raises(InputError, match="background"):
+        render_textured(tex, mesh.vertices, mesh.faces, mesh.vertices, background=(1.0, 0.0))
+
+
+def test_overlay_draws_edges_and_handles():
+    tex, mask = _texture()
+    mesh = triangulate_silhouette(mask.numpy(), max_edge=8.0)
+    frame = torch.ones(1, 3, 64, 80)
+    hp = mesh.vertices[None, :2]
+    out = draw_mesh_overlay(frame, mesh.vertices[None], mesh.faces, hp)
+    x, y = (int(round(c)) for c in hp[0, 0].tolist())
+    assert torch.allclose(out[0, :, y, x], torch.tensor([0.9, 0.1, 0.1]))
+    changed = (out != frame).any(1)[0]
+    assert int(changed.sum()) > 200 and not bool(changed[0:4, 0:4].any())  # edges drawn, far corner clean

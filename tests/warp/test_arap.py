@@ -1,0 +1,240 @@
+"""Igarashi two-step ARAP: closed-form cases, the LBFGS minimum of the same energies, real meshes."""
+import math
+
+import pytest
+import torch
+
+from torchretarget.core.errors import InputError
+from torchretarget.mesh2d.handles import BarycentricHandles, handle_positions
+from torchretarget.mesh2d.triangulate import signed_areas, triangulate_silhouette
+from torchretarget.warp.arap import ARAPDeformer, fitted_edges, scale_adjust_energy, scale_free_energy
+from conftest import shared_file
+
+
+def _grid_mesh(n=6, size=50.0):
+    xs = torch.linspace(0, size, n, dtype=torch.float64)
+    gy, gx = torch.meshgrid(xs, xs, indexing="ij")
+    v = torch.stack([gx.ravel(), gy.ravel()], 1)
+    faces = []
+    for i in range(n - 1):
+        for j in range(n - 1):
+            a, b, c, d = i * n + j, i * n + j + 1, (i + 1) * n + j, (i + 1) * n + j + 1
+            faces += [[a, c, b], [b, c, d]]
+    return v, torch.tensor(faces)
+
+
+def _rot(th):
+    return torch.tensor([[math.cos(th), -math.sin(th)], [math.sin(th), math.cos(th)]], dtype=torch.float64)
+
+
+def _rigid(v, th, t):
+    return v @ _rot(th).T + torch.tensor(t, dtype=torch.float64)
+
+
+@pytest.fixture
+def grid():
+    v, f = _grid_mesh()
+    handles = torch.tensor([0, 5, 30, 35, 14])
+    return v, f, handles
+
+
+def test_rigid_motion_moves_mesh_rigidly(grid):
+    v, f, h = grid
+    arap = ARAPDeformer(v, f, h)
+    size = float((v.max(0).values - v.min(0).values).norm())
+    for th, t in [(0.7, (13.0, -4.0)), (-2.0, (0.0, 100.0)), (math.pi, (1.0, 1.0))]:
+        target = _rigid(v, th, t)
+        out, inter = arap.solve(target[h], return_intermediate=True)
+        assert (out - target).abs().max() < 1e-5 * size
+        assert (inter - target).abs().max() < 1e-5 * size
+
+
+def test_zero_motion_is_identity_and_batched_matches_single(grid):
+    v, f, h = grid
+    arap = ARAPDeformer(v, f, h)
+    assert torch.allclose(arap.solve(v[h]), v, atol=1e-9)
+    q = v[h][None] + torch.randn(4, len(h), 2, dtype=torch.float64) * 5
+    batched = arap.solve(q)
+    assert batched.shape == (4, v.shape[0], 2)
+    for b in range(4):
+        assert torch.allclose(batched[b], arap.solve(q[b]), atol=1e-9)
+    # handles are hard constraints
+    assert torch.allclose(batched[:, h], q, atol=1e-8)
+    # a long clip takes the dense path (precomputed inverse), a short one the sparse factor: same result
+    many = v[h][None] + torch.randn(40, len(h), 2, dtype=torch.float64) * 5
+    dense = arap.solve(many)
+    sparse = torch.cat([arap.solve(many[i:i + 4]) for i in range(0, 40, 4)])
+    assert torch.allclose(dense, sparse, atol=1e-8)
+
+
+def test_translation_invariance(grid):
+    v, f, h = grid
+    arap = ARAPDeformer(v, f, h)
+    q = v[h] + torch.randn(len(h), 2, dtype=torch.float64) * 6
+    shift = torch.tensor([37.0, -12.5], dtype=torch.float64)
+    assert torch.allclose(arap.solve(q + shift), arap.solve(q) + shift, atol=1e-8)
+    # and rotating the input rotates the output (the energies are rotation invariant)
+    R = _rot(0.9)
+    assert torch.allclose(arap.solve(q @ R.T), arap.solve(q) @ R.T, atol=1e-8)
+
+
+def test_single_triangle():
+    v = torch.tensor([[0.0, 0.0], [10.0, 0.0], [3.0, -7.0]], dtype=torch.float64)
+    f = torch.tensor([[0, 2, 1]])
+    arap = ARAPDeformer(v, f, torch.tensor([0, 1]))
+    # moving the two handles apart: step one scales uniformly, step two restores the rest edge lengths
+    q = torch.tensor([[0.0, 0.0], [20.0, 0.0]], dtype=torch.float64)
+    out, inter = arap.solve(q, return_intermediate=True)
+    assert torch.allclose(inter[2], torch.tensor([6.0, -14.0], dtype=torch.float64), atol=1e-9)  # similarity
+    # step two by hand: the fitted triangle is the rest one, unrotated; vertex 2 minimises
+    # |v2 - v0 - (p2 - p0)|^2 + |v2 - v1 - (p2 - p1)|^2 -> the mean of the two predictions
+    expected = 0.5 * ((q[0] + (v[2] - v[0])) + (q[1] + (v[2] - v[1])))
+    assert torch.allclose(out[2], expected, atol=1e-9)
+    # a rotation of the handles rotates the single triangle rigidly
+    R = _rot(1.1)
+    out = arap.solve(v[:2] @ R.T)
+    assert torch.allclose(out, v @ R.T, atol=1e-9)
+
+
+def test_one_handle_translates():
+    v, f = _grid_mesh(4)
+    arap = ARAPDeformer(v, f, torch.tensor([5]))
+    out = arap.solve(v[5:6] + torch.tensor([3.0, 4.0], dtype=torch.float64))
+    assert torch.allclose(out, v + torch.tensor([3.0, 4.0], dtype=torch.float64), atol=1e-12)
+
+
+def _lbfgs(fun, x0, iters=400):
+    x = x0.clone().requires_grad_(True)
+    opt = torch.optim.LBFGS([x], lr=1, max_iter=iters, tolerance_grad=1e-14, tolerance_change=1e-16,
+                            history_size=50, line_search_fn="strong_wolfe")
+
+    def closure():
+        opt.zero_grad()
+        e = fun(x)
+        e.backward()
+        return e
+
+    opt.step(closure)
+    return x.detach()
+
+
+@pytest.mark.parametrize("weighted", [False, True])
+def test_closed_form_is_lbfgs_minimum(grid, weighted):
+    v, f, h = grid
+    w = torch.rand(f.shape[0], dtype=torch.float64) * 4 + 0.5 if weighted else None
+    arap = ARAPDeformer(v, f, h, weights=w)
+    q = v[h] + torch.randn(len(h), 2, dtype=torch.float64) * 8
+    out, inter = arap.solve(q, return_intermediate=True)
+    free = torch.ones(v.shape[0], dtype=torch.bool)
+    free[h] = False
+
+    def assemble(x):
+        full = torch.zeros_like(v).index_put((torch.nonzero(free)[:, 0],), x)
+        return full.index_put((h,), q)
+
+    # step one: the scale-free energy, handles fixed
+    x1 = _lbfgs(lambda x: scale_free_energy(assemble(x), v, f, w), v[free].clone())
+    e1_lbfgs = scale_free_energy(assemble(x1), v, f, w)
+    e1_closed = scale_free_energy(inter, v, f, w)
+    assert e1_closed <= e1_lbfgs * (1 + 1e-8) + 1e-10
+    assert torch.allclose(assemble(x1), inter, atol=1e-4)
+    # step two: the scale-adjustment energy for the triangles fitted to step one's result
+    fe = fitted_edges(inter, v, f)
+    x2 = _lbfgs(lambda x: scale_adjust_energy(assemble(x), fe, f, w), v[free].clone())
+    e2_closed = scale_adjust_energy(out, fe, f, w)
+    assert e2_closed <= scale_adjust_energy(assemble(x2), fe, f, w) * (1 + 1e-8) + 1e-10
+    assert torch.allclose(assemble(x2), out, atol=1e-4)
+    # and the closed form is a strict minimum: any perturbation of a free vertex raises E2
+    bumped = out.clone()
+    bumped[free.nonzero()[0, 0]] += 0.1
+    assert scale_adjust_energy(bumped, fe, f, w) > e2_closed
+
+
+def test_fitted_triangle_is_rotated_rest():
+    v = torch.tensor([[0.0, 0.0], [4.0, 1.0], [1.0, 5.0]], dtype=torch.float64)
+    f = torch.tensor([[0, 1, 2]])
+    # a similarity (scale 3, rotation 0.4) plus noise: the fit is the rest triangle rotated by ~0.4
+    inter = (3 * v @ _rot(0.4).T)[None]
+    fe = fitted_edges(inter, v, f)[0, 0]
+    rest_edges = v[[1, 2, 0]] - v
+    assert torch.allclose(fe, rest_edges @ _rot(0.4).T, atol=1e-12)
+
+
+def test_barycentric_handles_hit_targets(grid):
+    v, f, _ = grid
+    handles = BarycentricHandles(torch.tensor([0, 17, 49, 30]),
+                                 torch.tensor([[0.2, 0.3, 0.5], [1 / 3, 1 / 3, 1 / 3], [0.6, 0.2, 0.2],
+                                               [0.1, 0.1, 0.8]], dtype=torch.float64))
+    arap = ARAPDeformer(v, f, handles)
+    rest_q = handle_positions(v, handles, f)
+    assert torch.allclose(arap.solve(rest_q), v, atol=1e-8)
+    q = _rigid(rest_q, 0.5, (3.0, 2.0))
+    assert torch.allclose(arap.solve(q), _rigid(v, 0.5, (3.0, 2.0)), atol=1e-6)
+    q = rest_q + torch.randn_like(rest_q) * 3
+    assert torch.allclose(handle_positions(arap.solve(q), handles, f), q, atol=1e-8)
+
+
+def test_stiffer_region_deforms_less(grid):
+    v, f, _ = grid
+    h = torch.tensor([0, 5, 30, 35, 16])
+    q = v[h].clone()
+    q[-1] += torch.tensor([10.0, 6.0], dtype=torch.float64)  # pull a handle on the right side
+    cen = v[f].mean(1)
+    left = cen[:, 0] < 25
+    from torchretarget.warp.distortion import arap_energy
+    soft = ARAPDeformer(v, f, h).solve(q)
+    w = torch.where(left, 100.0, 1.0).to(torch.float64)
+    stiff = ARAPDeformer(v, f, h, weights=w).solve(q)
+    e_soft = arap_energy(soft[None], v, f, per_triangle=True)[0]
+    e_stiff = arap_energy(stiff[None], v, f, per_triangle=True)[0]
+    assert e_stiff[left].sum() < 0.5 * e_soft[left].sum()
+
+
+def test_bad_input(grid):
+    v, f, h = grid
+    with pytest.raises(InputError, match="handles"):
+        ARAPDeformer(v, f, torch.tensor([0, 99]))
+    with pytest.raises(InputError, match="handles"):
+        ARAPDeformer(v, f, torch.tensor([1.0, 2.0]))
+    with pytest.raises(InputError, match="faces"):
+        ARAPDeformer(v, torch.tensor([[0, 1, 2], [0, 1, 100]]), h)
+    with pytest.raises(InputError, match="degenerate"):
+        ARAPDeformer(torch.tensor([[0.0, 0], [1, 0], [2, 0]]), torch.tensor([[0, 1, 2]]), torch.tensor([0, 1]))
+    with pytest.raises(InputError, match="weights"):
+        ARAPDeformer(v, f, h, weights=-torch.ones(f.shape[0]))
+    arap = ARAPDeformer(v, f, h)
+    with pytest.raises(InputError, match="handle_positions"):
+        arap.solve(torch.zeros(3, 2))
+    with pytest.raises(InputError, match="handle_positions"):
+        arap.solve(torch.full((len(h), 2), float("nan")))
+    # two disconnected parts with handles on one only: singular
+    v2 = torch.cat([v, v + 100])
+    f2 = torch.cat([f, f + v.shape[0]])
+    with pytest.raises(InputError, match="part of 36 vertices"):
+        ARAPDeformer(v2, f2, h)
+    assert ARAPDeformer(v2, f2, torch.cat([h, h + v.shape[0]])).solve(v2[torch.cat([h, h + 36])]).shape == (72, 2)
+
+
+def test_animated_drawings_character_deforms(shared_data):
+    import imageio.v3 as iio
+    import yaml
+    folder = shared_file("characters", "animated-drawings", "char1")
+    mask = iio.imread(folder / "mask.png") > 127
+    cfg = yaml.safe_load((folder / "char_cfg.yaml").read_text())
+    joints = {j["name"]: j["loc"] for j in cfg["skeleton"] if j["name"] != "root"}
+    pts = torch.tensor(list(joints.values()), dtype=torch.float64)
+    mesh = triangulate_silhouette(mask, points=pts)
+    h = torch.arange(len(pts))
+    arap = ARAPDeformer(mesh.vertices, mesh.faces, h)
+    # raise the right hand by rotating the right arm 40 degrees about the shoulder
+    names = list(joints)
+    q = pts.clone()
+    sh = q[names.index("right_shoulder")]
+    for n in ("right_elbow", "right_hand"):
+        q[names.index(n)] = (q[names.index(n)] - sh) @ _rot(0.7).T + sh
+    out = arap.solve(q)
+    assert torch.allclose(out[h], q, atol=1e-8)
+    assert int((signed_areas(out, mesh.faces) <= 0).sum()) == 0
+    size = float((mesh.vertices.max(0).values - mesh.vertices.min(0).values).norm())
+    target = _rigid(mesh.vertices, 0.3, (20.0, 5.0))
+    assert (arap.solve(target[h]) - target).abs().max() < 1e-5 * size

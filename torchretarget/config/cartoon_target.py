@@ -1,0 +1,114 @@
+"""Config of the retargeting half of ``task: cartoon``: the ``target`` section.
+
+With a ``target`` section, a cartoon run captures the clip's key-points and then drives a new
+character with them (Igarashi et al.'s as-rigid-as-possible manipulation of its triangulated
+silhouette). ``image: null`` uses the generated synthetic target character.
+"""
+from __future__ import annotations
+
+import pathlib
+from dataclasses import dataclass
+from typing import Dict, List, Literal, Optional, Tuple
+
+from ..core.errors import ConfigError
+from .schema import option
+
+
+@dataclass
+class TargetMeshSection:
+    """How the target's silhouette is triangulated."""
+
+    tolerance: float = option(1.0, "outline simplification (Douglas-Peucker) tolerance, pixels; 0 keeps the pixel "
+                                   "outline", min=0)
+    max_edge: Optional[float] = option(None, "target edge length, pixels; null picks it from the silhouette's area "
+                                             "(about 1.5k interior vertices)", min=0, exclusive_min=True)
+    min_angle: float = option(25.0, "smallest triangle angle wanted, degrees (sharp outline corners excepted)",
+                              min=5, max=34)
+    holes: bool = option(True, "respect holes in the silhouette (else fill them)")
+
+
+@dataclass
+class RigidRegion:
+    """A polygon of the target image whose triangles get their own rigidity."""
+
+    polygon: List[Tuple[float, float]] = option([], "vertices [x, y] of the polygon, target image pixels (>= 3)")
+    weight: float = option(10.0, "rigidity of the triangles whose centroid is inside (1 = default)",
+                           min=0, exclusive_min=True)
+
+    def validate(self, where: str) -> None:
+        if len(self.polygon) < 3:
+            raise ConfigError(f"{where}.polygon: expected at least 3 points [x, y], got {len(self.polygon)}")
+
+
+@dataclass
+class TargetARAPSection:
+    """As-rigid-as-possible deformation settings."""
+
+    rigidity: Dict[str, float] = option({}, "key-point name: weight; triangles closer to that key-point than to any "
+                                            "other get this rigidity (e.g. {torso: 10} for a stiff torso); 1 = "
+                                            "default", min=0, exclusive_min=True)
+    regions: List[RigidRegion] = option([], "polygons with their own rigidity (applied after 'rigidity')")
+
+
+@dataclass
+class TargetRenderSection:
+    """How the deformed character is drawn."""
+
+    background: Tuple[float, float, float] = option((1.0, 1.0, 1.0), "RGB in [0, 1] behind the character",
+                                                    min=0, max=1)
+    background_image: Optional[pathlib.Path] = option(None, "image drawn behind the character instead (resized to "
+                                                            "the canvas)")
+    supersample: int = option(2, "anti-aliasing: sub-pixels per pixel along each axis (1 = off)", min=1, max=8)
+    margin: int = option(0, "pixels added around the target image on every side of the canvas", min=0)
+    png_frames: bool = option(True, "write every frame as PNG in frames/")
+    mp4: bool = option(True, "write animation.mp4 (H.264)")
+    side_by_side: bool = option(True, "write side_by_side.gif: source | target")
+    debug_overlay: bool = option(True, "write debug_overlay.gif: the mesh and the handles over the frames")
+
+
+@dataclass
+class TargetSection:
+    """The character that performs the captured motion (omit the section to capture only)."""
+
+    image: Optional[pathlib.Path] = option(None, "the target character's picture (RGBA, or RGB with a mask or a "
+                                                 "plain background); null uses the synthetic target character")
+    mask: Optional[pathlib.Path] = option(None, "8-bit mask image (white = character), for silhouette 'mask'")
+    silhouette: Literal["auto", "alpha", "mask", "background"] = option(
+        "auto", "how the character is separated: its alpha channel, the mask file, or a plain background colour "
+                "(estimated from the image border); auto picks mask if given, else alpha if the image has "
+                "transparency, else background")
+    threshold: float = option(0.5, "alpha or mask cut-off; for 'background' the colour distance (0..1) above which "
+                                   "a pixel is the character", min=0, max=1)
+    keypoints: Dict[str, Tuple[float, float]] = option({}, "name: [x, y] on the target image, pixels, the same names "
+                                                             "as source.keypoints; empty uses the synthetic "
+                                                             "character's joints")
+    pose: Dict[str, Tuple[float, float]] = option({}, "first-frame pose: name: [x, y] where a handle is moved to at "
+                                                        "frame 0 (the others stay at rest); the motion is applied "
+                                                        "from there")
+    motion_scale: Optional[float] = option(None, "source-to-target scale of the motion; null: the ratio of the "
+                                                 "key-point sets' bounding-box diagonals (target / source frame 0)",
+                                           min=0, exclusive_min=True)
+    synthetic_seed: int = option(0, "seed of the synthetic target character (image: null)", min=0)
+    mesh: TargetMeshSection = option(TargetMeshSection(), "silhouette triangulation")
+    arap: TargetARAPSection = option(TargetARAPSection(), "as-rigid-as-possible deformation")
+    render: TargetRenderSection = option(TargetRenderSection(), "rendering of the frames")
+    baseline: bool = option(True, "also deform by Wang and Li's TPS baseline and write its distortion to "
+                                  "metrics.json (and baseline.gif)")
+
+    def validate(self, where: str) -> None:
+        for name, w in self.arap.rigidity.items():
+            if not w > 0:
+                raise ConfigError(f"{where}.arap.rigidity.{name}: expected a value > 0, got {w!r}")
+        if self.silhouette == "mask" and self.mask is None:
+            raise ConfigError(f"{where}.mask: required when silhouette is 'mask', got null")
+        if self.image is not None and not self.keypoints:
+            raise ConfigError(f"{where}.keypoints: required with an image (name: [x, y] for every source "
+                              "key-point), got none")
+        unknown = set(self.pose) - set(self.keypoints) if self.keypoints else set()
+        if unknown:
+            raise ConfigError(f"{where}.pose: names {sorted(unknown)} are not in {where}.keypoints "
+                              f"({sorted(self.keypoints)})")
+        unknown = set(self.arap.rigidity) - set(self.keypoints) if self.keypoints else set()
+        if unknown:
+            raise ConfigError(f"{where}.arap.rigidity: names {sorted(unknown)} are not in {where}.keypoints "
+                              f"({sorted(self.keypoints)})")

@@ -1,0 +1,316 @@
+"""The retargeting half of ``task: cartoon``: captured key-points drive a new character.
+
+Target image -> silhouette -> quality mesh with the key-points as vertices -> motion mapping ->
+Igarashi ARAP for all frames at once -> texture-mapped frames, animations, the TPS baseline and
+distortion metrics. :func:`retarget_capture` is called by the cartoon pipeline after capture.
+
+``retarget.npz`` holds ``rest_vertices (V, 2)`` (target image pixels), ``faces (T, 3)``,
+``vertices (F, V, 2)`` (canvas pixels: target image pixels shifted by ``render.margin``),
+``handle_vertices (K,)`` int64 (the vertex index of each key-point, in ``keypoint_names`` order;
+key-points inserted as mesh vertices, so ``vertices[:, handle_vertices]`` are the handles),
+``handle_positions (F, K, 2)`` (the handles' targets, canvas pixels), ``keypoint_names (K,)``,
+``triangle_weights (T,)`` (rigidity) and, with the baseline, ``baseline_vertices (F, V, 2)``.
+"""
+from __future__ import annotations
+
+import functools
+import logging
+import pathlib
+import tempfile
+from typing import Dict, List, Optional, Tuple
+
+import numpy as np
+import torch
+
+from ..config.cartoon_target import TargetSection
+from ..core.checks import as_tensor, check_shape
+from ..core.errors import InputError, OutputError
+from ..io.animation import write_gif, write_mp4, write_png_frames
+from ..io.files import write_npz
+
+
+class Target:
+    """A loaded target: ``image (4, H, W)`` float RGBA, ``mask (H, W)`` bool, ``keypoints`` name -> (x, y)."""
+
+    def __init__(self, image: torch.Tensor, mask: torch.Tensor, keypoints: Dict[str, Tuple[float, float]]):
+        self.image, self.mask, self.keypoints = image, mask, keypoints
+
+
+def _read_image(path: pathlib.Path, key: str) -> np.ndarray:
+    import imageio.v3 as iio
+    if not path.is_file():
+        raise InputError(f"{key}: file {path} does not exist")
+    try:
+        arr = iio.imread(path)
+    except Exception as exc:  # imageio raises many types for unreadable files
+        raise InputError(f"{key}: cannot read {path} as an image ({exc})") from None
+    if arr.ndim == 3 and arr.shape[0] > 1 and arr.shape[-1] not in (1, 3, 4):
+        arr = arr[0]  # first frame of an animated file
+    return arr
+
+
+@functools.lru_cache(maxsize=4)
+def _synthetic_target(seed: int):
+    from ..synthetic.cartoon import synthetic_character
+    ch = synthetic_character(seed=seed)
+    return ch.image.to(torch.float32), ch.mask.to(torch.bool), dict(ch.joints)
+
+
+def load_target(target: TargetSection) -> Target:
+    """Read the target image and find its silhouette (or generate the synthetic character).
+
+    Raises:
+        InputError: unreadable files, mismatched mask size, no silhouette found.
+    """
+    if target.image is None:
+        image, mask, joints = _synthetic_target(target.synthetic_seed)
+        kps = dict(target.keypoints) if target.keypoints else dict(joints)
+        return Target(image.clone(), mask.clone(), kps)
+    arr = _read_image(target.image, "target.image")
+    if arr.ndim == 2:
+        arr = np.stack([arr] * 3, -1)
+    if arr.shape[-1] == 1:
+        arr = np.repeat(arr, 3, -1)
+    scale = 65535.0 if arr.dtype == np.uint16 else 255.0 if arr.dtype == np.uint8 else 1.0
+    img = torch.from_numpy(arr.astype(np.float32) / scale).permute(2, 0, 1)
+    has_alpha = img.shape[0] == 4 and bool((img[3] < 0.999).any())
+    method = target.silhouette
+    if method == "auto":
+        method = "mask" if target.mask is not None else "alpha" if has_alpha else "background"
+    H, W = img.shape[1:]
+    if method == "mask":
+        if target.mask is None:
+            raise InputError("target.mask: required for silhouette 'mask', got null")
+        m = _read_image(target.mask, "target.mask")
+        m = m[..., :3].mean(-1) if m.ndim == 3 else m
+        if m.shape != (H, W):
+            raise InputError(f"target.mask: expected the image's size {H}x{W}, got {m.shape[0]}x{m.shape[1]}")
+        mscale = 65535.0 if m.dtype == np.uint16 else 255.0 if m.max() > 1 else 1.0
+        mask = torch.from_numpy(m.astype(np.float32) / mscale > target.threshold)
+    elif method == "alpha":
+        if img.shape[0] != 4:
+            raise InputError(f"target.image: silhouette 'alpha' needs an RGBA image, {target.image} has "
+                             f"{img.shape[0]} channels")
+        mask = img[3] > target.threshold
+    else:
+        rgb = img[:3]
+        border = torch.cat([rgb[:, 0], rgb[:, -1], rgb[:, :, 0], rgb[:, :, -1]], 1)  # (3, perimeter)
+        bg = border.median(1).values
+        mask = (rgb - bg[:, None, None]).norm(dim=0) / 3 ** 0.5 > target.threshold
+        from scipy import ndimage
+        mask = torch.from_numpy(ndimage.binary_fill_holes(ndimage.binary_opening(mask.numpy(), iterations=1)))
+    if not bool(mask.any()):
+        raise InputError(f"target.image: no silhouette found in {target.image} (method '{method}', threshold "
+                         f"{target.threshold}): every pixel is background")
+    if img.shape[0] == 3:
+        img = torch.cat([img, torch.ones(1, H, W)], 0)
+    if method != "alpha":
+        img = img.clone()
+        img[3] = mask.to(torch.float32)  # the texture's coverage is the silhouette
+    return Target(img, mask, dict(target.keypoints))
+
+
+def match_names(source_names: List[str], target_names: List[str]) -> List[str]:
+    """Check that source and target mark the same key-points; returns the source's order.
+
+    Raises:
+        InputError: naming the key-points missing on either side.
+    """
+    src, tgt = list(source_names), list(target_names)
+    missing = [n for n in src if n not in tgt]
+    extra = [n for n in tgt if n not in src]
+    if missing or extra or len(src) != len(tgt):
+        parts = []
+        if missing:
+            parts.append(f"missing on the target: {missing}")
+        if extra:
+            parts.append(f"not in the source: {extra}")
+        raise InputError(f"target.keypoints: expected the source's {len(src)} key-point names, got {len(tgt)} "
+                         f"({'; '.join(parts) or 'repeated names'})")
+    return src
+
+
+def triangle_weights(target: TargetSection, rest: torch.Tensor, faces: torch.Tensor, names: List[str],
+                     keypoints: torch.Tensor) -> torch.Tensor:
+    """``(T,)`` rigidity per triangle from ``target.arap`` (nearest key-point, then polygons)."""
+    cen = rest[faces].mean(1)
+    w = torch.ones(faces.shape[0], dtype=torch.float64)
+    if target.arap.rigidity:
+        nearest = torch.cdist(cen, keypoints.to(cen.dtype)).argmin(1)
+        for name, value in target.arap.rigidity.items():
+            if name not in names:
+                raise InputError(f"target.arap.rigidity.{name}: not a key-point name ({names})")
+            w[nearest == names.index(name)] = float(value)
+    if target.arap.regions:
+        from matplotlib.path import Path
+        for region in target.arap.regions:
+            inside = torch.from_numpy(Path(np.asarray(region.polygon)).contains_points(cen.numpy()))
+            w[inside] = float(region.weight)
+    return w
+
+
+def _composite(images: torch.Tensor) -> torch.Tensor:
+    """``(F, 3, H, W)`` from RGBA or RGB frames, alpha over white."""
+    if images.shape[1] == 4:
+        a = images[:, 3:]
+        return images[:, :3] * a + (1 - a)
+    return images[:, :3]
+
+
+def _side_by_side(left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
+    import torch.nn.functional as F
+    H = right.shape[-2]
+    if left.shape[-2] != H:
+        w = max(1, round(left.shape[-1] * H / left.shape[-2]))
+        left = F.interpolate(left, size=(H, w), mode="bilinear", align_corners=False, antialias=True)
+    gap = torch.ones(left.shape[0], 3, H, 4)
+    return torch.cat([left.clamp(0, 1), gap, right], -1)
+
+
+def retarget_capture(target: TargetSection, capture, source_images, out_dir, log: Optional[logging.Logger] = None,
+                     fps: float = 12.0, progress: bool = True) -> dict:
+    """Retarget a capture onto the target character and write its outputs into ``out_dir``.
+
+    Args:
+        target: the config's ``target`` section.
+        capture: a :class:`~torchretarget.track.result.CaptureResult` (key-points ``(F, K, 2)`` and names).
+        source_images: ``(F, 3 or 4, H, W)`` source frames in [0, 1] (for the side-by-side animation).
+        out_dir: folder to write into (the run folder).
+        log: logger for progress lines.
+        fps: frame rate of the written animations.
+        progress: show a progress bar while rendering.
+
+    Returns:
+        The metrics dict: ``arap`` and (with the baseline) ``baseline`` distortion reports, mesh sizes
+        and the motion scale.
+
+    Writes:
+        ``retarget.npz`` (see the module docstring), ``frames/frame_NNNN.png``, ``animation.gif``,
+        ``animation.mp4``, ``side_by_side.gif``, ``debug_overlay.gif`` and ``baseline.gif``.
+
+    Raises:
+        InputError: no silhouette, key-point names that differ, a key-point outside the target shape,
+            a degenerate mesh. OutputError: an unwritable ``out_dir``.
+    """
+    from ..mesh2d.motion import map_motion, motion_scale
+    from ..mesh2d.triangulate import triangulate_silhouette
+    from ..render.mesh_overlay import draw_mesh_overlay
+    from ..render.texture import render_textured
+    from ..warp.arap import ARAPDeformer
+    from ..warp.baseline import tps_baseline
+    from ..warp.distortion import distortion_report
+
+    log = log or logging.getLogger("torchretarget.retarget")
+    out_dir = pathlib.Path(out_dir)
+    try:  # fail before any work when the folder cannot be written
+        out_dir.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=out_dir):
+            pass
+    except OSError as exc:
+        raise OutputError(f"{out_dir}: cannot write the retargeting outputs here ({exc.strerror or exc})") from None
+    src_kp = as_tensor(capture.keypoints, "capture.keypoints").to(torch.float64)
+    F_, K = check_shape(src_kp, "capture.keypoints", ("F", "K", 2)).values()
+    src_names = list(capture.keypoint_names)
+    if len(src_names) != K:
+        raise InputError(f"capture.keypoint_names: expected {K} names, got {len(src_names)}")
+    images = as_tensor(source_images, "source_images", dtype=torch.float32)
+    check_shape(images, "source_images", (F_, None, "H", "W"))
+
+    tg = load_target(target)
+    names = match_names(src_names, list(tg.keypoints))
+    kp = torch.tensor([tg.keypoints[n] for n in names], dtype=torch.float64)  # (K, 2) target image pixels
+    H, W = tg.mask.shape
+    for n, (x, y) in zip(names, kp.tolist()):
+        xi, yi = int(round(x)), int(round(y))
+        if not (0 <= xi < W and 0 <= yi < H) or not bool(tg.mask[yi, xi]):
+            raise InputError(f"target.keypoints.{n}: expected inside the target shape, got [{x:g}, {y:g}] "
+                             f"({'outside the image' if not (0 <= xi < W and 0 <= yi < H) else 'a background pixel'})")
+    # coincident key-points (e.g. root and hip) share one vertex
+    uniq, group = torch.unique(kp, dim=0, return_inverse=True)
+    try:
+        mesh = triangulate_silhouette(tg.mask, tolerance=target.mesh.tolerance, max_edge=target.mesh.max_edge,
+                                      min_angle=target.mesh.min_angle, holes=target.mesh.holes, points=uniq)
+    except InputError as exc:
+        msg = str(exc)
+        for i in range(len(uniq)):  # name the key-point rather than its index
+            if msg.startswith(f"points[{i}]"):
+                n = names[int(torch.nonzero(group == i)[0])]
+                raise InputError(f"target.keypoints.{n}: expected inside the target shape, got {kp[names.index(n)].tolist()} "
+                                 "(outside the meshed outline; move it inwards or lower target.mesh.tolerance)") from None
+        raise InputError(f"target: cannot triangulate the silhouette: {msg}") from None
+    rest, faces = mesh.vertices, mesh.faces
+    handle_vertices = group.clone()  # uniq point i is vertex i of the mesh
+    log.info("target mesh: %d vertices, %d triangles, %d handles", rest.shape[0], faces.shape[0], len(uniq))
+
+    weights = triangle_weights(target, rest, faces, names, kp)
+    pose = None
+    if target.pose:
+        pose = kp.clone()
+        for n, xy in target.pose.items():
+            if n not in names:
+                raise InputError(f"target.pose.{n}: not a key-point name ({names})")
+            pose[names.index(n)] = torch.tensor(xy, dtype=torch.float64)
+    scale = target.motion_scale if target.motion_scale is not None else motion_scale(src_kp[0], kp)
+    paths = map_motion(src_kp, kp, scale=scale, pose=pose)  # (F, K, 2) target image pixels
+    # one target per unique handle: the mean over coincident key-points
+    uq_paths = torch.zeros(F_, len(uniq), 2, dtype=torch.float64).index_add_(1, group, paths)
+    uq_paths /= torch.bincount(group, minlength=len(uniq)).to(torch.float64)[None, :, None]
+
+    arap = ARAPDeformer(rest, faces, torch.arange(len(uniq)), weights=weights)
+    verts = arap.solve(uq_paths)  # (F, V, 2)
+    log.info("ARAP: %d frames solved", F_)
+    metrics = {"n_vertices": rest.shape[0], "n_triangles": faces.shape[0], "n_handles": len(uniq),
+               "motion_scale": float(scale),
+               "arap": distortion_report(verts, rest, faces, torch.arange(len(uniq)), uq_paths)}
+    base = None
+    if target.baseline:
+        if len(uniq) >= 3:
+            base = tps_baseline(rest, uniq, uq_paths)
+            metrics["baseline"] = distortion_report(base, rest, faces, torch.arange(len(uniq)), uq_paths)
+            a, b = metrics["arap"]["arap_energy_mean"], metrics["baseline"]["arap_energy_mean"]
+            metrics["arap_vs_baseline_energy_ratio"] = a / b if b > 0 else None
+        else:
+            log.warning("baseline skipped: a TPS needs at least 3 distinct key-points, got %d", len(uniq))
+
+    m = target.render.margin
+    shift = torch.tensor([m, m], dtype=torch.float64)
+    canvas = (H + 2 * m, W + 2 * m)
+    bg = torch.tensor(target.render.background, dtype=torch.float32)
+    if target.render.background_image is not None:
+        import torch.nn.functional as Fn
+        arr = _read_image(target.render.background_image, "target.render.background_image")
+        arr = np.stack([arr] * 3, -1) if arr.ndim == 2 else arr[..., :3]
+        t = torch.from_numpy(arr.astype(np.float32) / (255.0 if arr.dtype == np.uint8 else 1.0)).permute(2, 0, 1)
+        bg = Fn.interpolate(t[None], size=canvas, mode="bilinear", align_corners=False, antialias=True)[0]
+
+    def render(v: torch.Tensor) -> torch.Tensor:
+        out = []
+        from tqdm import tqdm
+        chunks = range(0, F_, 16)
+        for s in tqdm(chunks, desc="render", disable=not progress, leave=False):
+            out.append(render_textured(tg.image, rest, faces, v[s:s + 16] + shift, size=canvas, background=bg,
+                                       supersample=target.render.supersample))
+        return torch.cat(out)
+
+    frames = render(verts)
+    write_npz(out_dir / "retarget.npz", rest_vertices=rest, faces=faces, vertices=verts + shift,
+              handle_vertices=handle_vertices, handle_positions=paths + shift, keypoint_names=np.array(names),
+              triangle_weights=weights, **({"baseline_vertices": base + shift} if base is not None else {}))
+    if target.render.png_frames:
+        write_png_frames(out_dir / "frames", frames)
+    write_gif(out_dir / "animation.gif", frames, fps=fps)
+    if target.render.mp4:
+        write_mp4(out_dir / "animation.mp4", frames, fps=fps)
+    if target.render.side_by_side:
+        write_gif(out_dir / "side_by_side.gif", _side_by_side(_composite(images), frames), fps=fps)
+    if target.render.debug_overlay:
+        overlay = draw_mesh_overlay(frames, verts + shift, faces, (verts + shift)[:, handle_vertices],
+                                    targets=paths + shift)
+        write_gif(out_dir / "debug_overlay.gif", overlay, fps=fps)
+    if base is not None:
+        write_gif(out_dir / "baseline.gif", render(base), fps=fps)
+    log.info("retarget: ARAP energy %.4g (baseline %s), flipped triangles max %d",
+             metrics["arap"]["arap_energy_mean"],
+             f"{metrics['baseline']['arap_energy_mean']:.4g}" if "baseline" in metrics else "off",
+             metrics["arap"]["flipped_triangles_max"])
+    return metrics
