@@ -88,6 +88,9 @@ class TargetSection:
     motion_scale: Optional[float] = option(None, "source-to-target scale of the motion; null: the ratio of the "
                                                  "key-point sets' bounding-box diagonals (target / source frame 0)",
                                            min=0, exclusive_min=True)
+    builtin: Literal["synthetic", "skimage_horse"] = option(
+        "synthetic", "the built-in target used when image is null: the generated synthetic character, or "
+                     "scikit-image's horse silhouette (skimage.data.horse(), painted; give its keypoints)")
     synthetic_seed: int = option(0, "seed of the synthetic target character (image: null)", min=0)
     mesh: TargetMeshSection = option(TargetMeshSection(), "silhouette triangulation")
     arap: TargetARAPSection = option(TargetARAPSection(), "as-rigid-as-possible deformation")
@@ -101,7 +104,7 @@ class TargetSection:
                 raise ConfigError(f"{where}.arap.rigidity.{name}: expected a value > 0, got {w!r}")
         if self.silhouette == "mask" and self.mask is None:
             raise ConfigError(f"{where}.mask: required when silhouette is 'mask', got null")
-        if self.image is not None and not self.keypoints:
+        if (self.image is not None or self.builtin == "skimage_horse") and not self.keypoints:
             raise ConfigError(f"{where}.keypoints: required with an image (name: [x, y] for every source "
                               "key-point), got none")
         unknown = set(self.pose) - set(self.keypoints) if self.keypoints else set()

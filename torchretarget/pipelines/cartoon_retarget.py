@@ -56,12 +56,27 @@ def _synthetic_target(seed: int):
     return ch.image.to(torch.float32), ch.mask.to(torch.bool), dict(ch.joints)
 
 
+def _skimage_horse():
+    """scikit-image's horse (the horse is the False pixels), painted chestnut with a darker mane line."""
+    import skimage.data
+    mask = torch.from_numpy(~skimage.data.horse())
+    H, W = mask.shape
+    ys = torch.arange(H, dtype=torch.float32)[:, None].expand(H, W)
+    shade = 0.85 + 0.15 * torch.cos(ys / H * 3.0)  # a soft vertical gradient so warping shows
+    rgb = torch.stack([0.55 * shade, 0.32 * shade, 0.18 * shade])
+    image = torch.cat([rgb * mask, mask[None].float()], 0)
+    return image, mask
+
+
 def load_target(target: TargetSection) -> Target:
     """Read the target image and find its silhouette (or generate the synthetic character).
 
     Raises:
         InputError: unreadable files, mismatched mask size, no silhouette found.
     """
+    if target.image is None and target.builtin == "skimage_horse":
+        image, mask = _skimage_horse()
+        return Target(image, mask, dict(target.keypoints))
     if target.image is None:
         image, mask, joints = _synthetic_target(target.synthetic_seed)
         kps = dict(target.keypoints) if target.keypoints else dict(joints)
