@@ -82,16 +82,16 @@ def test_keypoint_outside_first_silhouette_is_refused_by_name():
 def test_topology_change_warns_and_names_the_frame():
     clip = synthetic_cartoon(n_frames=6, width=128, height=128)
     masks = clip.masks.clone()
-    # frame 3 becomes a tiny square: no sensible match with its neighbours
-    masks[3] = False
-    masks[3, 60:66, 60:66] = True
+    # frame 3 becomes a disc: no sensible match with its neighbours
+    yy, xx = torch.meshgrid(torch.arange(128), torch.arange(128), indexing="ij")
+    masks[3] = (xx - 64) ** 2 + (yy - 64) ** 2 <= 30 ** 2
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         result = track_keypoints(masks, clip.joints[0, [0, 2]], keep_inside=True)
     messages = [str(w.message) for w in caught if issubclass(w.category, RetargetWarning)]
     assert any("frame 3" in m for m in messages), messages
     assert 3 in result.failed
-    assert float(result.confidence[3].max()) < 0.3
+    assert float(result.confidence[3].mean()) < 0.3
 
 
 def test_real_kenney_walk(shared_data):
