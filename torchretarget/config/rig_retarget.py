@@ -13,7 +13,7 @@ from typing import Dict, List, Literal, Optional, Tuple, Union
 
 from ..core.errors import ConfigError
 from .common import RunSection
-from .deformation_transfer import DTCorrespondenceSection, DTSolveSection, DTWeightsSection
+from .deformation_transfer import DTCorrespondenceSection, DTMarkersSection, DTSolveSection, DTWeightsSection
 from .rig_recovery import RecoverySection
 from .schema import option
 
@@ -47,12 +47,10 @@ class RRTargetSection:
 
 
 @dataclass
-class RRMarkersSection:
-    """Marker pairs (source vertex, target vertex), 0-based, in the rigs' vertex order."""
+class RRMarkersSection(DTMarkersSection):
+    """Marker pairs (source vertex, target vertex), 0-based, in the rigs' vertex order; with neither a
+    file nor pairs, derived from the joints the two skeletons share."""
 
-    file: Optional[pathlib.Path] = option(None, "Sumner's .cons file or a YAML file with a 'markers' list of "
-                                                "'source:target' entries")
-    pairs: List[Tuple[int, int]] = option([], "inline [source, target] pairs (used when file is null)")
     directions: bool = option(True, "with neither file nor pairs (two glTF rigs), the markers come from the joints "
                                     "both skeletons name alike: per shared joint, the vertex nearest to it and "
                                     "(true) the vertices in the six axis directions from it; false: nearest only")
