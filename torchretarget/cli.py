@@ -32,6 +32,17 @@ def _parser() -> argparse.ArgumentParser:
     demo.add_argument("--out", help="output folder; default runs/demo-TIMESTAMP")
     demo.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
 
+    ref = sub.add_parser("refine", help="apply keyframe edits to a rig_recovery/rig_retarget run, into a new run "
+                                        "folder (the old one is kept)")
+    ref.add_argument("run_dir", metavar="RUN_DIR", help="a finished rig_recovery or rig_retarget run folder")
+    ref.add_argument("--key", dest="keys", action="append", default=[], metavar="FRAME:PARAM=VALUE", required=True,
+                     help="hold PARAM at VALUE in FRAME (0-based; repeatable), e.g. --key 6:LowerLeg.L.rx=0.4")
+    ref.add_argument("--out", help="output folder (must not exist or be empty); default RUN_DIR-refined-N")
+    ref.add_argument("--propagate", choices=["rig", "transfer"], default="rig",
+                     help="how the desired meshes follow the edits: rig (default: the rig's displacement of the "
+                          "blended edits) or transfer (rig_retarget runs: motion transfer re-run with E5/E6)")
+    ref.add_argument("--no-progress", dest="progress", action="store_false", help="hide progress bars")
+
     sub.add_parser("tasks", help="list the tasks this installation can run")
     return p
 
@@ -57,6 +68,12 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     try:
         from .config import available_tasks, config_from_data, dump_config, load_config
         from .pipelines import execute
+        if args.command == "refine":
+            from .pipelines.refine import refine_run
+            out, summary = refine_run(args.run_dir, args.keys, args.out, progress=args.progress,
+                                      propagate=args.propagate)
+            _print_summary(out, summary)
+            return 0
         if args.command == "tasks":
             print("\n".join(available_tasks()))
             return 0
