@@ -44,6 +44,9 @@ _API = {
     # 2D retargeting
     "triangulate_silhouette": "torchretarget.mesh2d.triangulate",
     "ARAPDeformer": "torchretarget.warp.arap",
+    "render_textured": "torchretarget.render.texture",
+    "map_motion": "torchretarget.mesh2d.motion",
+    "retarget_capture": "torchretarget.pipelines.cartoon_retarget",
     # 3D rigs and recovery
     "load_rig": "torchretarget.rig",
     "sample_animation": "torchretarget.rig",
@@ -51,6 +54,9 @@ _API = {
     "BlackBoxRig": "torchretarget.rig",
     "save_animation": "torchretarget.rig",
     "recover_rig_params": "torchretarget.recover",
+    "refine_rig_params": "torchretarget.recover.refine",
+    "refine_keypoints": "torchretarget.track.refine",
+    "refine_run": "torchretarget.pipelines.refine",
     # 3D transfer
     "deformation_transfer": "torchretarget.transfer",
     "DeformationTransfer": "torchretarget.transfer",

@@ -32,11 +32,12 @@ def _parser() -> argparse.ArgumentParser:
     demo.add_argument("--out", help="output folder; default runs/demo-TIMESTAMP")
     demo.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
 
-    ref = sub.add_parser("refine", help="apply keyframe edits to a rig_recovery/rig_retarget run, into a new run "
-                                        "folder (the old one is kept)")
-    ref.add_argument("run_dir", metavar="RUN_DIR", help="a finished rig_recovery or rig_retarget run folder")
+    ref = sub.add_parser("refine", help="apply keyframe edits to a finished run, into a new run folder (the old "
+                                        "one is kept)")
+    ref.add_argument("run_dir", metavar="RUN_DIR", help="a finished rig_recovery, rig_retarget or cartoon run folder")
     ref.add_argument("--key", dest="keys", action="append", default=[], metavar="FRAME:PARAM=VALUE", required=True,
-                     help="hold PARAM at VALUE in FRAME (0-based; repeatable), e.g. --key 6:LowerLeg.L.rx=0.4")
+                     help="hold PARAM at VALUE in FRAME (0-based; repeatable), e.g. --key 6:LowerLeg.L.rx=0.4; "
+                          "for cartoon runs move a key-point: --key 6:l_hand=140,120 (pixels)")
     ref.add_argument("--out", help="output folder (must not exist or be empty); default RUN_DIR-refined-N")
     ref.add_argument("--propagate", choices=["rig", "transfer"], default="rig",
                      help="how the desired meshes follow the edits: rig (default: the rig's displacement of the "

@@ -222,6 +222,11 @@ def refine_run(run_dir, keys, out=None, progress: bool = True, propagate: str = 
 
     start = time.perf_counter()
     run_dir = pathlib.Path(run_dir)
+    info = _read_json(run_dir / COMPLETE_MARKER) if is_run_folder(run_dir) else None
+    if isinstance(info, dict) and info.get("task") == "cartoon":  # key-point corrections (2D)
+        from .cartoon_refine import refine_cartoon_run
+        return refine_cartoon_run(run_dir, keys, pathlib.Path(out) if out is not None else default_refined_dir(run_dir),
+                                  progress=progress)
     edits_by_name = parse_keys(keys)
     if propagate not in ("rig", "transfer"):
         raise InputError(f"propagate: expected 'rig' or 'transfer', got {propagate!r}")
