@@ -81,7 +81,9 @@ def _angles(motion: str, t: torch.Tensor, phase: float) -> Dict[str, torch.Tenso
     if motion == "walk":
         return {"l_elbow": 0.35 * torch.sin(w), "r_elbow": 0.35 * torch.sin(w),
                 "l_hand": 0.25 * torch.sin(w - 0.6), "r_hand": 0.25 * torch.sin(w + 0.6),
-                "l_knee": 0.30 * torch.sin(w + math.pi), "r_knee": 0.30 * torch.sin(w),
+                # legs swing less than their rest spread, so they never touch (a closed crotch gap would
+                # change the silhouette's topology, which no contour tracker follows)
+                "l_knee": 0.24 * torch.sin(w + math.pi), "r_knee": 0.24 * torch.sin(w),
                 "l_foot": 0.25 * torch.clamp(torch.sin(w + math.pi - 0.8), min=0),
                 "r_foot": -0.25 * torch.clamp(torch.sin(w - 0.8), min=0),
                 "bob": 0.02 * torch.cos(2 * w), "sway": 0.015 * torch.sin(w), "lean": 0.04 * torch.sin(w)}
