@@ -119,3 +119,15 @@ def test_real_muybridge_horse(shared_data):
     # the body moves less than the whole silhouette's size between frames
     step = (result.keypoints[1:] - result.keypoints[:-1]).norm(dim=-1)
     assert float(step.max()) < 80.0
+
+
+def test_abrupt_silhouette_change_is_warned_with_its_frame():
+    clip = synthetic_cartoon(n_frames=6, width=128, height=128)
+    masks = clip.masks.clone()
+    masks[4, 75:, :] = False  # frame 4 loses its legs
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        track_keypoints(masks, clip.joints[0, [0, 2]])
+    messages = [str(w.message) for w in caught if issubclass(w.category, RetargetWarning)]
+    assert any(m.startswith("frame 4") and "topology" in m for m in messages), messages
+    assert not any(m.startswith("frame 2") and "topology" in m for m in messages)

@@ -82,6 +82,7 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
                          f"({_frame_name(frame_names, 0)}); outside: {', '.join(outside)}")
 
     diag = _bbox_diagonal(contours)  # (F,)
+    _warn_abrupt_changes(masks, contours, frame_names)
     # All consecutive pairs in one batched match: frame f -> f+1.
     step = match_shapes(contours[:-1], contours[1:], **match_options)
     step_q = _match_quality(step.cost, step.inlier_fraction)
@@ -145,6 +146,21 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
                          frames=list(frame_names) if frame_names is not None else [str(i) for i in range(F)],
                          contours=contours, masks=masks, matches=step.indices, match_cost=step.cost,
                          failed=sorted(set(failed) | set(low)))
+
+
+def _warn_abrupt_changes(masks: torch.Tensor, contours: torch.Tensor, frame_names, limit: float = 0.25) -> None:
+    """Warn where the silhouette's area or outline length jumps between frames: the usual sign of a
+    topology change (limbs merging with the body, a gap closing), which contour matching cannot follow."""
+    area = masks.flatten(1).sum(1).double()
+    length = (contours - contours.roll(1, dims=1)).norm(dim=-1).sum(1).double()
+    for f in range(1, masks.shape[0]):
+        da = abs(float(area[f] / area[f - 1].clamp_min(1)) - 1)
+        dl = abs(float(length[f] / length[f - 1].clamp_min(1e-9)) - 1)
+        if max(da, dl) > limit:
+            what = "area" if da >= dl else "outline length"
+            warnings.warn(f"{_frame_name(frame_names, f)}: the silhouette's {what} changed by {100 * max(da, dl):.0f}% "
+                          "from the previous frame (a topology change?); its key-points may be unreliable",
+                          RetargetWarning, stacklevel=3)
 
 
 def _bbox_diagonal(points: torch.Tensor) -> torch.Tensor:
