@@ -125,6 +125,11 @@ def run(cfg, out_dir, log) -> Dict:
     from ..io.images import write_masks
     from ..render.overlay import capture_overlay
 
+    if cfg.run.device != "cpu":
+        import warnings
+        from ..core.errors import RetargetWarning
+        warnings.warn(f"run.device={cfg.run.device!r} is not used by the cartoon task: its contour matching and "
+                      "ARAP solves are small and run on the CPU", RetargetWarning, stacklevel=2)
     result, images, fps, truth, timings = capture(cfg, log)
     out_fps = cfg.output.overlay_fps or fps
     H, W = result.masks.shape[1:]
