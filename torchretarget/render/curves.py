@@ -59,8 +59,10 @@ def plot_param_curves(path: Union[str, pathlib.Path], names: Sequence[str], valu
     t = np.arange(f) / float(fps)
     ncols = ncols or max(1, math.ceil(math.sqrt(p)))
     nrows = math.ceil(p / ncols)
-    fig, axes = plt.subplots(nrows, ncols, figsize=(2.2 * ncols, 1.5 * nrows + (0.4 if title else 0)), squeeze=False,
-                             sharex=True)
+    # a few curves get bigger panels, so a single edited curve is still readable with its title
+    panel_w, panel_h = (5.0, 2.8) if p <= 2 else (3.2, 2.0) if p <= 6 else (2.2, 1.5)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(panel_w * ncols, panel_h * nrows + (0.5 if title else 0)),
+                             squeeze=False, sharex=True)
     try:
         for k in range(nrows * ncols):
             ax = axes[k // ncols][k % ncols]
@@ -73,8 +75,10 @@ def plot_param_curves(path: Union[str, pathlib.Path], names: Sequence[str], valu
             for kf in keyframes or []:
                 if 0 <= kf < f:
                     ax.axvline(kf / fps, color="tab:red", lw=0.8, alpha=0.7)
-            ax.set_title(str(names[k]), fontsize=7)
-            ax.tick_params(labelsize=6)
+            ax.set_title(str(names[k]), fontsize=7 if p > 6 else 9)
+            ax.tick_params(labelsize=6 if p > 6 else 8)
+            if k // ncols == nrows - 1 or k + ncols >= p:
+                ax.set_xlabel("seconds", fontsize=6 if p > 6 else 8)
         if title:
             fig.suptitle(title, fontsize=10)
         fig.tight_layout()
