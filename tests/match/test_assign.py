@@ -152,3 +152,17 @@ def test_bad_input_raises_named_errors():
         sinkhorn_match(torch.rand(1, 3, 3), 0.2, iterations=0)
     with pytest.raises(InputError, match="inf"):
         sinkhorn_match(torch.full((1, 2, 2), float("inf")), 0.2)
+
+
+def test_hungarian_batch_over_threads_equals_one_by_one():
+    """A batch is split over a few threads (scipy releases the GIL): the same result as pair by pair."""
+    g = torch.Generator().manual_seed(5)
+    cost = torch.rand(7, 30, 25, generator=g, dtype=torch.float64)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        batched = hungarian_match(cost, 0.3)
+    finally:
+        torch.set_num_threads(threads)
+    one = torch.cat([hungarian_match(cost[b:b + 1], 0.3) for b in range(7)])
+    assert torch.equal(batched, one)

@@ -214,3 +214,34 @@ def test_bad_input_raises_named_errors():
         chi2_cost(torch.rand(1, 4, 6), torch.rand(1, 4, 5))
     with pytest.raises(InputError, match="non-negative"):
         chi2_cost(-torch.rand(1, 4, 6), torch.rand(1, 4, 6))
+
+
+@pytest.mark.parametrize("kw", [{}, dict(n_radial=8, n_angular=4), dict(r_outer=0.8), dict(rotation_invariant=True)])
+def test_sparse_count_chi2_equals_dense_chi2(kw):
+    """match_shapes' chi-square from bin counts (distinct terms + embedding_bag) equals chi2_cost."""
+    from torchretarget.match.shape_context import _chi2_counts, _sc_counts
+
+    g = torch.Generator().manual_seed(3)
+    t = torch.linspace(0, 2 * math.pi, 120)[:-1]
+    base = torch.stack([60 + 30 * torch.cos(t) * (1 + 0.5 * torch.cos(3 * t)), 60 + 20 * torch.sin(t)], -1)
+    src = base + 2 * torch.randn(5, 119, 2, generator=g)
+    dst = base + 2 * torch.randn(5, 119, 2, generator=g)
+    dst[1, :10] = 0.0  # coincident points
+    src[2, :60] = src[2, :60] * 4  # a spread shape: rows that do not see every point
+    full = {**dict(n_radial=5, n_angular=12, r_inner=0.125, r_outer=2.0, rotation_invariant=False), **kw}
+    counts = _sc_counts(src, **full)
+    assert counts.dtype == torch.int64 and bool((counts[..., -1] == 0).all())
+    h_src = shape_context(src, **kw)
+    torch.testing.assert_close(counts[..., :-1].float() / counts[..., :-1].sum(-1, keepdim=True).clamp_min(1), h_src)
+    h_dst = shape_context(dst, **kw)
+    top = 0.5 * (1.0 + h_dst.sum(-1))[:, None, :]
+    sparse = _chi2_counts(counts, 1.0 / h_dst.transpose(1, 2).contiguous(), top)
+    torch.testing.assert_close(sparse, chi2_cost(h_src, h_dst), atol=2e-6, rtol=0)
+    # float64 the same way, and an empty src histogram (one point alone far away, r_outer small)
+    lone = torch.cat([base[None].double(), torch.tensor([[[1e4, 1e4]]], dtype=torch.float64)], 1)
+    c64 = _sc_counts(lone, 5, 12, 0.125, 0.5, False)
+    assert int(c64[0, -1].sum()) == 0
+    h64 = shape_context(dst[:1].double(), r_outer=0.5)
+    ref = chi2_cost(shape_context(lone, r_outer=0.5), h64)
+    got = _chi2_counts(c64, 1.0 / h64.transpose(1, 2).contiguous(), 0.5 * (1.0 + h64.sum(-1))[:, None, :])
+    torch.testing.assert_close(got, ref, atol=1e-12, rtol=0)

@@ -215,3 +215,25 @@ def test_large_batched_fits_are_correct_with_threads():
     for _ in range(3):
         tps = fit_tps(src, dst)
         torch.testing.assert_close(tps_transform(tps, src), dst, atol=1e-6, rtol=0)
+
+
+def test_lapack_and_torch_solves_agree_and_singular_systems_still_raise():
+    """Without gradients, float64 CPU systems go to LAPACK's dgesv (over threads for batches); torch decides
+    near-singular ones."""
+    from torchretarget.warp.tps import _batched_solve
+
+    g = torch.Generator().manual_seed(2)
+    A = torch.randn(6, 153, 153, generator=g, dtype=D64) + 20 * torch.eye(153, dtype=D64)
+    b = torch.randn(6, 153, 2, generator=g, dtype=D64)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        x = _batched_solve(A, b)
+    finally:
+        torch.set_num_threads(threads)
+    torch.testing.assert_close(A @ x, b, atol=1e-10, rtol=0)
+    torch.testing.assert_close(x, torch.stack([torch.linalg.solve(A[i], b[i]) for i in range(6)]), atol=1e-12, rtol=0)
+    S = A.clone()
+    S[3, 5] = 0.0  # exactly singular: LAPACK reports it, torch raises
+    with pytest.raises(RuntimeError):
+        _batched_solve(S, b)

@@ -60,14 +60,38 @@ def _hungarian(cost: torch.Tensor, outlier_cost: float) -> torch.Tensor:
     B, N, M = cost.shape
     if N == 0 or M == 0:
         return torch.full((B, N), -1, dtype=torch.int64, device=cost.device)
-    clipped = torch.clamp(cost.detach(), max=2.0 * outlier_cost).cpu().to(torch.float64).numpy()
+    clipped = np.minimum(cost.detach().cpu().to(torch.float64).numpy(), 2.0 * outlier_cost)  # one float64 copy
     threshold = 2.0 * outlier_cost
     result = np.full((B, N), -1, dtype=np.int64)
-    for b in range(B):
-        rows, cols = linear_sum_assignment(clipped[b])
-        keep = clipped[b, rows, cols] < threshold
-        result[b, rows[keep]] = cols[keep]
+
+    def solve(b0: int, b1: int) -> None:
+        for b in range(b0, b1):
+            rows, cols = linear_sum_assignment(clipped[b])
+            keep = clipped[b, rows, cols] < threshold
+            result[b, rows[keep]] = cols[keep]
+
+    workers = min(B, torch.get_num_threads(), _MAX_WORKERS)
+    if workers > 1:
+        # scipy's solver releases the GIL: split the batch over a few threads.
+        bounds = np.linspace(0, B, workers + 1).astype(int)
+        list(_pool().map(lambda k: solve(bounds[k], bounds[k + 1]), range(workers)))
+    else:
+        solve(0, B)
     return torch.from_numpy(result).to(cost.device)
+
+
+_MAX_WORKERS = 4
+_POOL = None
+
+
+def _pool():
+    """A small shared thread pool for per-matrix work that releases the GIL (created on first use)."""
+    global _POOL
+    if _POOL is None:
+        from concurrent.futures import ThreadPoolExecutor
+
+        _POOL = ThreadPoolExecutor(_MAX_WORKERS, thread_name_prefix="torchretarget")
+    return _POOL
 
 
 class SinkhornResult(NamedTuple):

@@ -8,6 +8,8 @@ point's contour tangent, so it is invariant to rotation too.
 from __future__ import annotations
 
 import math
+
+import numpy as np
 import torch
 
 from ..core.checks import as_tensor, check_finite, check_shape
@@ -126,6 +128,22 @@ def shape_context(points, n_radial: int = 5, n_angular: int = 12, r_inner: float
         tangents = as_tensor(tangents, "tangents", dtype=points.dtype)
         check_shape(tangents, "tangents", (points.shape[0], points.shape[1], 2))
         check_finite(tangents, "tangents")
+    counts = _sc_counts(points, n_radial, n_angular, r_inner, r_outer, rotation_invariant, tangents)
+    return _normalise(counts, points.dtype)
+
+
+def _normalise(counts: torch.Tensor, dtype=None) -> torch.Tensor:
+    """Histograms ``(B, N, D)`` from the ``(B, N, D + 1)`` counts of :func:`_sc_counts`."""
+    counts = counts[..., :-1].to(dtype or torch.get_default_dtype())
+    return counts / counts.sum(-1, keepdim=True).clamp_min(1.0)
+
+
+def _sc_counts(points: torch.Tensor, n_radial: int, n_angular: int, r_inner: float, r_outer: float,
+               rotation_invariant: bool, tangents=None) -> torch.Tensor:
+    """``(B, N, n_radial * n_angular + 1)`` int64 bin counts of :func:`shape_context`, no input checks.
+
+    The last column (the spare bin of out-of-range pairs and i == j) is zeroed.
+    """
     B, N, _ = points.shape
 
     # Pairwise offsets p_j - p_i as separate x and y planes (cheaper than a (B, N, N, 2) tensor).
@@ -149,8 +167,9 @@ def shape_context(points, n_radial: int = 5, n_angular: int = 12, r_inner: float
     if rotation_invariant:
         if tangents is None:
             tangents = contour_tangents(points)
-        theta = theta - torch.atan2(tangents[..., 1], tangents[..., 0])[:, :, None]
-    theta = torch.remainder(theta, 2 * math.pi)
+        theta = torch.remainder(theta - torch.atan2(tangents[..., 1], tangents[..., 0])[:, :, None], 2 * math.pi)
+    else:  # atan2 lies in [-pi, pi]: remainder(theta, 2 pi) is theta + 2 pi where negative (same rounding)
+        theta += (theta < 0) * (2 * math.pi)
     a_bin = theta.mul_(n_angular / (2 * math.pi)).to(idx_dtype).clamp_(0, n_angular - 1)
 
     n_bins = n_radial * n_angular
@@ -160,8 +179,94 @@ def shape_context(points, n_radial: int = 5, n_angular: int = 12, r_inner: float
     flat.diagonal(dim1=1, dim2=2).fill_(n_bins)
     flat.add_(torch.arange(B * N, dtype=idx_dtype).view(B, N, 1) * (n_bins + 1))
     counts = torch.bincount(flat.view(-1), minlength=B * N * (n_bins + 1)).view(B, N, n_bins + 1)
-    counts = counts[..., :n_bins].to(points.dtype)
-    return counts / counts.sum(-1, keepdim=True).clamp_min(1.0)
+    counts[..., n_bins] = 0
+    return counts
+
+
+_CHI2_CHUNK = 1 << 18  # distinct (bin, count) rows times M per chunk of pairs (~2 MB of float32)
+
+
+def _chi2_counts(counts: torch.Tensor, inv_h2_t: torch.Tensor, top: torch.Tensor) -> torch.Tensor:
+    """Chi-square cost of count histograms ``counts`` (normalised here) against histograms ``h2``, on the CPU.
+
+    The same values as :func:`chi2_cost` of the normalised histograms (to round-off), computed
+    sparsely: ``chi2 = 0.5 (sum a + sum b) - 2 sum_k a_k b_k / (a_k + b_k)``, where only bins with
+    ``a_k > 0`` contribute to the last sum. A 150-point shape context has about 20 non-zero bins
+    of 60, and the points that see every other point (row total N - 1, the usual case) share few
+    distinct (bin, count) pairs (about 600 among 3200 non-zeros), so each term
+    ``-2 a b / (a + b) = -2 / (1/a + 1/b)`` is computed once per distinct pair (rows of other
+    totals get their own) against all M dst histograms, and summed per src point by
+    ``embedding_bag`` (a gather-sum): about 10x less arithmetic than the dense ``(N, M, D)``
+    form. The bookkeeping runs in numpy (cheap small ops).
+
+    Args:
+        counts: ``(B, N, D + 1)`` int64 bin counts with a zero last column (the spare bin of
+            :func:`_sc_counts`); each count and row total below N.
+        inv_h2_t: ``(B, D, M)`` contiguous ``1 / h2`` (``inf`` where 0), transposed.
+        top: ``(B, 1, M)`` ``0.5 * (1 + sum b)``, the cost of a src point with a non-empty histogram
+            when no bin is shared.
+
+    Returns:
+        ``(B, N, M)`` costs in the dtype of ``inv_h2_t``, clamped below at 0.
+    """
+    B, N, D1 = counts.shape
+    D = D1 - 1
+    M = inv_h2_t.shape[2]
+    dt = inv_h2_t.dtype
+    cnt = counts.numpy()
+    hb = inv_h2_t.numpy()
+    npdt = hb.dtype
+    acc = torch.empty(B, N, M, dtype=dt)
+    flat_all = cnt.reshape(B, -1)
+    step = max(1, _CHI2_CHUNK // (600 * M // 4))
+
+    def chunk(b0: int) -> None:
+        b1 = min(B, b0 + step)
+        nb = b1 - b0
+        flat = flat_all[b0:b1].reshape(-1)
+        nz = np.flatnonzero(flat)  # ascending: grouped by src point
+        c = flat[nz]
+        row = nz // D1  # (b - b0) * N + i
+        per_row = np.bincount(row, minlength=nb * N)
+        total = np.bincount(row, weights=c, minlength=nb * N).astype(np.int64)
+        bk = (row // N) * D + (nz - row * D1)  # (b - b0) * D + bin
+        tot = total[row]
+        full = tot == N - 1
+        key = bk * N + c
+        mark = np.zeros(nb * D * N, dtype=bool)
+        mark[key[full]] = True
+        uniq = np.flatnonzero(mark)
+        inv = (np.cumsum(mark) - 1)[key]
+        other = np.flatnonzero(~full)
+        inv_a = npdt.type(N - 1) / (uniq % N).astype(npdt)
+        src_rows = uniq // N
+        if other.size:  # rows of other totals: distinct (b, bin, total, count) by a sort
+            u2, inv2 = np.unique((bk[other] * N + tot[other]) * N + c[other], return_inverse=True)
+            inv[other] = uniq.size + inv2.reshape(-1)
+            c2, rest = u2 % N, u2 // N
+            inv_a = np.concatenate([inv_a, (rest % N).astype(npdt) / c2.astype(npdt)])
+            src_rows = np.concatenate([src_rows, rest // N])
+        terms = hb[b0:b1].reshape(nb * D, M)[src_rows]
+        terms += inv_a[:, None]
+        np.divide(npdt.type(-2.0), terms, out=terms)  # -2 a b / (a + b); -0 where b = 0
+        offsets = np.cumsum(per_row) - per_row
+        acc[b0:b1] = torch.nn.functional.embedding_bag(
+            torch.from_numpy(inv), torch.from_numpy(terms), torch.from_numpy(offsets), mode="sum").view(nb, N, M)
+        # Empty src histograms: cost 0.5 * sum b instead of 0.5 * (1 + sum b).
+        empty = np.flatnonzero(per_row == 0)
+        if empty.size:
+            acc.view(B * N, M)[b0 * N + torch.from_numpy(empty)] -= 0.5
+
+    starts = range(0, B, step)
+    workers = min(len(starts), torch.get_num_threads(), 4)
+    if workers > 1:  # numpy and embedding_bag release the GIL on these sizes
+        from .assign import _pool
+
+        list(_pool().map(chunk, starts))
+    else:
+        for b0 in starts:
+            chunk(b0)
+    return acc.add_(top).clamp_(min=0)
 
 
 def chi2_cost(h1, h2) -> torch.Tensor:

@@ -9,9 +9,9 @@ import torch
 
 from ..core.checks import as_tensor, check_finite, check_shape
 from ..core.errors import InputError, RetargetWarning
-from ..warp.tps import TPS, _precompute, _solve, _warp_controls, _wide
+from ..warp.tps import TPS, _precompute, _solve_raw, _to_tps, _warp_raw, _wide
 from .assign import _hungarian, _sinkhorn
-from .shape_context import _chi2, _mean_pairwise_distance, shape_context
+from .shape_context import _chi2, _chi2_counts, _mean_pairwise_distance, _normalise, _sc_counts, shape_context
 
 __all__ = ["ShapeMatch", "match_shapes"]
 
@@ -111,20 +111,44 @@ def match_shapes(src, dst, *, n_radial: int = 5, n_angular: int = 12, r_inner: f
             raise InputError(f"sinkhorn_iterations: expected an integer >= 1, got {sinkhorn_iterations!r}")
     sc_args = dict(n_radial=n_radial, n_angular=n_angular, r_inner=r_inner, r_outer=r_outer,
                    rotation_invariant=rotation_invariant)
+    # A few pairs make many small ops (150 x 150) where intra-op threads cost more than they save
+    # (measured: one pair at 150 points, 2 cores: ~1.3x faster on one thread); large batches keep
+    # torch's threads (and share per-pair solvers over a small thread pool). torch's thread count
+    # is process-wide: it is restored on return.
+    threads = torch.get_num_threads()
+    single_thread = threads > 1 and B * N * M <= _SINGLE_THREAD_MAX
+    if single_thread:
+        torch.set_num_threads(1)
+    try:
+        return _match(src, dst, B, N, M, sc_args, method, outlier_cost, locality, sinkhorn_epsilon,
+                      sinkhorn_iterations, regs)
+    finally:
+        if single_thread:
+            torch.set_num_threads(threads)
 
+
+_SINGLE_THREAD_MAX = 4 * 150 * 150  # B * N * M up to which match_shapes runs on one thread
+
+
+def _match(src, dst, B, N, M, sc_args, method, outlier_cost, locality, sinkhorn_epsilon, sinkhorn_iterations,
+           regs) -> ShapeMatch:
     # Precomputed once: dst descriptors and scale.
-    h_dst = shape_context(dst, **sc_args)
+    h_dst = shape_context(dst, **sc_args)  # also checks the shape context arguments
+    sparse_chi2 = src.device.type == "cpu"
+    if sparse_chi2:  # see _chi2_counts
+        inv_h_dst_t = 1.0 / h_dst.transpose(1, 2).contiguous()  # inf where a bin is empty
+        top = 0.5 * (1.0 + h_dst.sum(-1))[:, None, :]
     dst_scale = _mean_pairwise_distance(torch.cdist(dst, dst)).clamp_min(1e-12)
+    loc_scale = (locality / dst_scale)[:, None, None]
     wide = _wide(src.dtype)  # TPS work in float64 (see fit_tps)
     pre = _precompute(src.to(wide))  # the TPS system's src part, shared by all rounds
     dst_w = dst.to(wide)
     warped = src
     ones = torch.ones(B, N, dtype=wide)
-    tps = None
     for r in regs:
-        h_src = shape_context(warped, **sc_args)
-        chi = _chi2(h_src, h_dst)
-        cost = chi + (locality / dst_scale)[:, None, None] * torch.cdist(warped, dst) if locality > 0 else chi
+        counts = _sc_counts(warped, **sc_args)
+        chi = _chi2_counts(counts, inv_h_dst_t, top) if sparse_chi2 else _chi2(_normalise(counts, src.dtype), h_dst)
+        cost = torch.cdist(warped, dst).mul_(loc_scale).add_(chi) if locality > 0 else chi
         if method == "hungarian":
             idx = _hungarian(cost, outlier_cost)
             inlier = idx >= 0
@@ -141,15 +165,16 @@ def match_shapes(src, dst, *, n_radial: int = 5, n_angular: int = 12, r_inner: f
         few = inlier.sum(1) < 3
         if bool(few.any()):
             warnings.warn(f"match_shapes: batch elements {torch.nonzero(few).flatten().tolist()} have fewer than 3 "
-                          f"inlier matches; their previous warp is kept", RetargetWarning, stacklevel=2)
+                          f"inlier matches; their previous warp is kept", RetargetWarning, stacklevel=3)
             targets = torch.where(few[:, None, None], warped.to(wide), targets)
             weights = torch.where(few[:, None], ones, weights)
-        tps = _solve(pre, targets, r, weights)
-        warped = _warp_controls(pre, tps).to(src.dtype)
+        sol = _solve_raw(pre, targets, r, weights)
+        warped = _warp_raw(pre, sol).to(src.dtype)
 
     n_in = inlier.sum(1)
     matched_chi = torch.gather(chi, 2, idx.clamp_min(0)[..., None]).squeeze(2)
     mean_cost = torch.where(n_in > 0, (matched_chi * inlier).sum(1) / n_in.clamp_min(1), torch.ones_like(n_in,
                             dtype=src.dtype))
+    tps = _to_tps(pre, sol)
     tps = TPS(control=src, kernel=tps.kernel.to(src.dtype), affine=tps.affine.to(src.dtype))
     return ShapeMatch(indices=idx, tps=tps, cost=mean_cost, inlier_fraction=n_in.to(src.dtype) / N, warped=warped)

@@ -66,10 +66,11 @@ def fit_tps(src, dst, regularization: float = 0.0, weights=None) -> TPS:
     ``regularization=0`` the spline interpolates every point of non-zero weight exactly. The
     system is solved in coordinates centred and scaled to the spread of ``src`` (for conditioning),
     in float64 whatever the input dtype, and the coefficients mapped back and returned in the input
-    dtype; one ``torch.linalg.solve`` call serves all B fits (CPU batches of large systems go one
-    matrix at a time, working around an MKL threading bug) and is differentiable. An unregularised
-    fit of noisy points has large coefficients whose float32 rounding alone can move the map by
-    ~0.02 px: keep ``regularization > 0`` (or use float64) for such data.
+    dtype. Differentiable inputs go through ``torch.linalg.solve`` (CPU batches of large systems one
+    matrix at a time, working around an MKL threading bug); without gradients, CPU systems of
+    100+ points are solved by LAPACK's ``dgesv`` (scipy) over a few threads (same results). An
+    unregularised fit of noisy points has large coefficients whose float32 rounding alone can move
+    the map by ~0.02 px: keep ``regularization > 0`` (or use float64) for such data.
 
     Weights: ``weights[b, i] = 0`` removes point i from the fit (its row becomes ``kernel_i = 0``),
     so outliers or dummy matches can be passed without compacting the arrays; a weight in (0, 1]
@@ -137,64 +138,156 @@ class _Pre(NamedTuple):
     """What a TPS fit needs from src alone; reused across rounds that change only targets and weights."""
 
     src: torch.Tensor  # (B, N, 2)
-    K: torch.Tensor  # (B, N, N) kernel matrix of src in normalised units
-    K_orig: torch.Tensor  # (B, N, N) kernel matrix in original units (evaluates the spline at src)
+    K: torch.Tensor  # (B, N, N) kernel matrix of src in normalised units (a view into L)
     P: torch.Tensor  # (B, N, 3) [1, x', y']
     p2: torch.Tensor  # (B, N, 1) |x'|^2
     centre: torch.Tensor  # (B, 1, 2)
     s: torch.Tensor  # (B,) scale
+    L: torch.Tensor  # (B, N+3, N+3) the unregularised, unweighted system [[K, P], [P^T, 0]]
 
 
 def _precompute(src: torch.Tensor) -> _Pre:
     B, N, _ = src.shape
-    # Normalise for conditioning: x' = (x - c) / s, s^2 the mean squared pairwise distance.
+    # Normalise for conditioning: x' = (x - c) / s, s^2 the mean squared pairwise distance,
+    # sum_ij |x_i - x_j|^2 / (N (N - 1)) = 2 sum_i |x_i - c|^2 / (N - 1) (no N x N pass).
     centre = src.mean(1, keepdim=True)
-    d2 = _sqdist(src, src)
-    mean_d2 = d2.sum((1, 2)) / (N * (N - 1))
-    s = torch.sqrt(mean_d2).clamp_min(torch.finfo(src.dtype).tiny ** 0.25)
-    p = (src - centre) / s[:, None, None]
-    K_orig = tps_kernel(d2)
-    s2 = (s * s)[:, None, None]
-    # U(d2 / s^2) = U(d2) / s^2 - log(s^2) d2 / s^2
-    K = K_orig / s2 - torch.log(s2) * d2 / s2
-    P = torch.cat([torch.ones(B, N, 1, dtype=src.dtype), p], dim=2)
-    return _Pre(src, K, K_orig, P, (p * p).sum(-1, keepdim=True), centre, s)
+    q = src - centre
+    q2 = (q * q).sum(-1, keepdim=True)
+    s = torch.sqrt(2.0 * q2.sum((1, 2)) / (N - 1)).clamp_min(torch.finfo(src.dtype).tiny ** 0.25)
+    p = q / s[:, None, None]
+    L = torch.zeros(B, N + 3, N + 3, dtype=src.dtype, device=src.device)
+    P = torch.cat([torch.ones(B, N, 1, dtype=src.dtype, device=src.device), p], dim=2)
+    if src.requires_grad:
+        K = tps_kernel(_sqdist(p, p))
+        L = torch.cat([torch.cat([K, P], dim=2), torch.cat([P.transpose(1, 2), L[:, :3, :3]], dim=2)], dim=1)
+    else:
+        K = L[:, :N, :N]
+        K.copy_(_sqdist(p, p))  # the kernel U(d2) = d2 log d2 of the normalised points, in place
+        K.mul_(torch.log(torch.where(K > 0, K, torch.ones_like(K))))
+        L[:, :N, N:] = P
+        L[:, N:, :N] = P.transpose(1, 2)
+    return _Pre(src, L[:, :N, :N], P, q2 / (s * s)[:, None, None], centre, s, L)
 
 
 def _solve(pre: _Pre, dst: torch.Tensor, regularization: float, weights: Optional[torch.Tensor]) -> TPS:
+    return _to_tps(pre, _solve_raw(pre, dst, regularization, weights))
+
+
+def _solve_raw(pre: _Pre, dst: torch.Tensor, regularization: float, weights: Optional[torch.Tensor]) -> torch.Tensor:
+    """``(B, N + 3, 2)`` coefficients ``[w; a]`` in normalised units (``w`` exactly 0 for weight-0 points)."""
     B, N, _ = pre.src.shape
     dt = pre.src.dtype
-    K, P = pre.K, pre.P
     # lambda = regularization * mean_d2 in original units; in normalised units (mean_d2' = 1, and the
     # bending energy scales by 1/s^2) the same smoothness is lambda' = regularization itself.
     active = None if weights is None else weights > 0
-    if regularization > 0:
-        if weights is None:
-            K = K + regularization * torch.eye(N, dtype=dt)
-        else:
-            diag = regularization / torch.where(active, weights, torch.ones_like(weights))
-            K = K + torch.diag_embed(diag)
-    rhs_top = dst
-    P_rows = P
-    if active is not None:
-        # Inactive rows: kernel_i = 0, right-hand side 0.
-        K = torch.where(active[:, :, None], K, torch.eye(N, dtype=dt))
-        P_rows = P * active[..., None]
-        rhs_top = dst * active[..., None]
-    L = torch.cat([torch.cat([K, P_rows], dim=2),
-                   torch.cat([P.transpose(1, 2), torch.zeros(B, 3, 3, dtype=dt)], dim=2)], dim=1)
-    rhs = torch.cat([rhs_top, torch.zeros(B, 3, 2, dtype=dt)], dim=1)
-    try:
-        sol = _batched_solve(L, rhs)
-    except RuntimeError as exc:  # torch.linalg.LinAlgError subclasses RuntimeError
-        raise ConvergenceError(f"fit_tps: singular thin-plate spline system (are the weighted src points "
-                               f"collinear or repeated?): {exc}") from None
+    if (pre.L.device.type == "cpu" and dt == torch.float64 and B * N * N >= 2 * 100 * 100
+            and not (pre.L.requires_grad or dst.requires_grad or (weights is not None and weights.requires_grad))):
+        sol = _lapack_tps(pre, dst, regularization, weights, active)
+    else:
+        sol = _torch_tps(pre, dst, regularization, weights, active)
     if not bool(torch.isfinite(sol).all()):
         raise ConvergenceError("fit_tps: the thin-plate spline system gave non-finite coefficients "
                                "(are the weighted src points collinear or repeated?)")
-    w, a = sol[:, :N], sol[:, N:]  # f(x) = a0 + x' @ A' + sum w U(|x' - p'|)
     if active is not None:
-        w = w * active[..., None]  # exactly 0 for ignored points, not solver round-off
+        # exactly 0 for ignored points, not solver round-off
+        sol = torch.cat([sol[:, :N] * active[..., None], sol[:, N:]], dim=1)
+    return sol
+
+
+def _lapack_tps(pre: _Pre, dst, regularization: float, weights, active) -> torch.Tensor:
+    """:func:`_torch_tps` by LAPACK's dgesv, building each system in the Fortran-ordered copy dgesv needs.
+
+    ``pre.L`` is exactly symmetric, so its C-ordered matrices read as Fortran-ordered are the same
+    matrices: one contiguous copy per system, modified in place (regulariser on the diagonal,
+    inactive rows set to the identity) and factored in place; systems are shared over a few threads
+    (LAPACK releases the GIL). Near-singular systems (a pivot below n * eps of the largest) are
+    left to torch, which raises on a singular one as before.
+    """
+    import numpy as np
+    from scipy.linalg.lapack import dgesv
+
+    B, N, _ = pre.src.shape
+    n = N + 3
+    Ln = pre.L.detach().numpy()
+    diag = np.zeros((B, N))
+    if regularization > 0:
+        diag[:] = regularization if weights is None else (
+            regularization / torch.where(active, weights, torch.ones_like(weights))).detach().numpy()
+    act = None if active is None else active.numpy()
+    rhs = np.zeros((B, n, 2))
+    rhs[:, :N] = dst.detach().numpy()
+    if act is not None:
+        rhs[:, :N] *= act[..., None]
+    out = np.empty((B, n, 2))
+    eps_n = n * np.finfo(np.float64).eps
+    ii = np.arange(N)
+
+    def system(i: int) -> np.ndarray:
+        A = Ln[i].T.copy(order="F")  # == L[i] (symmetric), Fortran-ordered
+        A[ii, ii] += diag[i]
+        if act is not None and not act[i].all():
+            off = np.flatnonzero(~act[i])
+            A[off, :] = 0.0
+            A[off, off] = 1.0
+        return A
+
+    def solve(i0: int, i1: int) -> None:
+        for i in range(i0, i1):
+            lu, _, x, info = dgesv(system(i), rhs[i], overwrite_a=1)
+            u = np.abs(np.diagonal(lu))
+            if info != 0 or not u.min() > u.max() * eps_n:
+                out[i] = torch.linalg.solve(torch.from_numpy(np.ascontiguousarray(system(i))),
+                                            torch.from_numpy(rhs[i])).numpy()
+            else:
+                out[i] = x
+
+    workers = min(B // 2, torch.get_num_threads(), 4)
+    try:
+        if workers > 1:
+            from ..match.assign import _pool
+
+            bounds = np.linspace(0, B, workers + 1).astype(int)
+            list(_pool().map(lambda k: solve(bounds[k], bounds[k + 1]), range(workers)))
+        else:
+            solve(0, B)
+    except RuntimeError as exc:  # torch.linalg.LinAlgError subclasses RuntimeError
+        raise ConvergenceError(f"fit_tps: singular thin-plate spline system (are the weighted src points "
+                               f"collinear or repeated?): {exc}") from None
+    return torch.from_numpy(out)
+
+
+def _torch_tps(pre: _Pre, dst, regularization: float, weights, active) -> torch.Tensor:
+    B, N, _ = pre.src.shape
+    dt = pre.src.dtype
+    L = pre.L.clone()
+    diag = L.diagonal(dim1=1, dim2=2)[:, :N]  # a view: writes go to L
+    if regularization > 0:
+        if weights is None:
+            diag += regularization
+        else:
+            diag += regularization / torch.where(active, weights, torch.ones_like(weights))
+    rhs = torch.zeros(B, N + 3, 2, dtype=dt)
+    if active is None:
+        rhs[:, :N] = dst
+    else:
+        # Inactive rows: kernel_i = 0, right-hand side 0.
+        rhs[:, :N] = dst * active[..., None]
+        off = torch.nonzero(~active)
+        if off.shape[0]:
+            b_i, i_i = off[:, 0], off[:, 1]
+            L[b_i, i_i] = 0.0
+            L[b_i, i_i, i_i] = 1.0
+    try:
+        return _batched_solve(L, rhs)
+    except RuntimeError as exc:  # torch.linalg.LinAlgError subclasses RuntimeError
+        raise ConvergenceError(f"fit_tps: singular thin-plate spline system (are the weighted src points "
+                               f"collinear or repeated?): {exc}") from None
+
+
+def _to_tps(pre: _Pre, sol: torch.Tensor) -> TPS:
+    """The spline in original units from the coefficients of :func:`_solve_raw`."""
+    N = pre.src.shape[1]
+    w, a = sol[:, :N], sol[:, N:]  # f(x) = a0 + x' @ A' + sum w U(|x' - p'|)
     # Back to original units: U(|x'-p'|) = U(|x-p|)/s^2 - log(s^2) |x'-p'|^2, and
     # sum_i w_i |x'-p'_i|^2 = sum_i w_i |p'_i|^2 by the constraints sum w = 0, sum w p' = 0.
     s2 = (pre.s * pre.s)[:, None, None]
@@ -205,22 +298,58 @@ def _solve(pre: _Pre, dst: torch.Tensor, regularization: float, weights: Optiona
     return TPS(control=pre.src, kernel=kernel, affine=torch.cat([trans, lin], dim=1))
 
 
+def _warp_raw(pre: _Pre, sol: torch.Tensor) -> torch.Tensor:
+    """The spline of :func:`_solve_raw` coefficients evaluated at its own control points."""
+    N = pre.src.shape[1]
+    return torch.baddbmm(pre.P @ sol[:, N:], pre.K, sol[:, :N])
+
+
 def _batched_solve(A: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """``torch.linalg.solve`` over a batch, one matrix at a time where batching is unsafe.
+    """``torch.linalg.solve`` over a batch, one matrix at a time where batching is unsafe or slow.
 
     With torch 2.13's CPU build (MKL), a batched solve of B >= 2 systems of size >= ~150 with more
     than one intra-op thread fails ("oneMKL ERROR: Parameter 6 was incorrect on entry to DLASWP")
-    or hangs; single systems are fine, and as fast here (the LU is the work, not the loop).
+    or hangs; single systems are fine. Without gradients, CPU float64 systems go to LAPACK's
+    ``dgesv`` (scipy) one at a time: at 153 unknowns it is ~1.3x faster than ``torch.linalg.solve``
+    and ~2x faster than a batched single-thread solve (the LU is latency-bound at this size).
     """
     B, n = A.shape[0], A.shape[-1]
-    if B == 1 or n < 100 or A.device.type != "cpu" or torch.get_num_threads() == 1:
+    if A.device.type == "cpu" and A.dtype == torch.float64 and not (A.requires_grad or b.requires_grad):
+        import numpy as np
+
+        An, bn = A.detach().numpy(), b.detach().numpy()
+        out = torch.empty(B, n, b.shape[-1], dtype=A.dtype)
+        on = out.numpy()
+        workers = min(B // 2, torch.get_num_threads(), 4)
+        if workers > 1:  # LAPACK releases the GIL: a few threads, each solving a share of the batch
+            from ..match.assign import _pool
+
+            bounds = np.linspace(0, B, workers + 1).astype(int)
+            list(_pool().map(lambda k: _dgesv_range(A, b, An, bn, on, out, n, bounds[k], bounds[k + 1]),
+                             range(workers)))
+        else:
+            _dgesv_range(A, b, An, bn, on, out, n, 0, B)
+        return out
+    if B == 1 or n < 100 or A.device.type != "cpu":
         return torch.linalg.solve(A, b)
     return torch.stack([torch.linalg.solve(A[i], b[i]) for i in range(B)])
 
 
-def _warp_controls(pre: _Pre, tps: TPS) -> torch.Tensor:
-    """The spline evaluated at its own control points, reusing the precomputed kernel matrix."""
-    return tps.affine[:, :1] + pre.src @ tps.affine[:, 1:] + pre.K_orig @ tps.kernel
+def _dgesv_range(A, b, An, bn, on, out, n: int, i0: int, i1: int) -> None:
+    """Solves systems i0..i1-1 of :func:`_batched_solve` by LAPACK's dgesv into ``out`` (numpy view ``on``)."""
+    import numpy as np
+    from scipy.linalg.lapack import dgesv
+
+    for i in range(i0, i1):
+        lu, _, x, info = dgesv(An[i], bn[i])  # copies the C-ordered input to Fortran order
+        # MKL's LU (torch) meets exact zero pivots where OpenBLAS's leaves round-off: where a
+        # pivot is below n * eps of the largest (a sound, moderately regularised TPS system
+        # has ~1e-4), torch decides (it raises on a singular system, as before).
+        u = np.abs(np.diagonal(lu))
+        if info != 0 or not u.min() > u.max() * n * np.finfo(np.float64).eps:
+            out[i] = torch.linalg.solve(A[i], b[i])
+        else:
+            on[i] = x
 
 
 def _check_tps(tps) -> TPS:
