@@ -68,7 +68,7 @@ def main() -> None:
     diag = float((result.contours[0].amax(0) - result.contours[0].amin(0)).norm())
     err = float((result.keypoints - clip.joints).norm(dim=-1).mean()) / diag * 100
     print(f"clip: {args.frames} frames of {args.size}x{args.size}, {clip.joints.shape[1]} key-points")
-    print(f"stages (one run): " + ", ".join(f"{k} {v:.3f}s" for k, v in timings.items()))
+    print("stages (one run): " + ", ".join(f"{k} {v:.3f}s" for k, v in timings.items()))
     print(f"capture, batched (ours):     {ours_s:.3f} s   target < 2 s: {'OK' if ours_s < 2 else 'MISSED'}")
     print(f"capture, pair by pair (ref): {ref_s:.3f} s")
     print(f"ratio ref/ours: {ref_s / ours_s:.1f}x   mean key-point error {err:.2f}% of the bbox diagonal")

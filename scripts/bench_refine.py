@@ -17,7 +17,6 @@ import pathlib
 import time
 import warnings
 
-import torch
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 MODEL = ROOT.parent / "shared" / "data" / "rigged" / "CesiumMan.glb"

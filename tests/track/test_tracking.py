@@ -1,5 +1,4 @@
 """Key-point tracking: closed-form motions, synthetic ground truth, real clips, bad input."""
-import math
 import warnings
 
 import pytest
@@ -7,7 +6,7 @@ import torch
 
 from torchretarget.core.errors import InputError, RetargetWarning
 from torchretarget.synthetic.cartoon import synthetic_cartoon
-from torchretarget.track import track_contours, track_keypoints
+from torchretarget.track import track_keypoints
 
 
 def test_rigid_translation_is_tracked_exactly():

@@ -13,6 +13,7 @@ from typing import List, NamedTuple, Optional
 
 import numpy as np
 import torch
+from scipy.spatial import cKDTree
 
 from ..core.checks import as_tensor, check_finite, check_shape
 from ..core.errors import InputError, RetargetWarning
@@ -188,7 +189,6 @@ def _lattice(loops: List[np.ndarray], h: float) -> np.ndarray:
     grid = grid[_inside(grid, loops)]
     if len(grid) == 0:
         return grid
-    from scipy.spatial import cKDTree
     dense = np.concatenate([_resample_loop(l, 0.25 * h) for l in loops])
     dist, _ = cKDTree(dense).query(grid)
     return grid[dist > 0.6 * h]
@@ -283,7 +283,6 @@ def triangulate_silhouette(mask, *, tolerance: float = 1.0, max_edge: Optional[f
         offset += len(l)
     lattice = _lattice(loops, h)
     if len(extra) and len(lattice):  # keep lattice points off the extra points
-        from scipy.spatial import cKDTree
         d, _ = cKDTree(extra).query(lattice)
         lattice = lattice[d > 0.5 * h]
     pts_list.append(lattice)
@@ -343,7 +342,6 @@ def triangulate_silhouette(mask, *, tolerance: float = 1.0, max_edge: Optional[f
         if len(cc) == 0:
             break
         # greedy thinning so that nearby circumcentres are not inserted together
-        from scipy.spatial import cKDTree
         tree = cKDTree(cc)
         taken = np.zeros(len(cc), dtype=bool)
         blocked = np.zeros(len(cc), dtype=bool)

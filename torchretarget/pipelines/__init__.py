@@ -7,12 +7,13 @@ the run folder, the resolved config, seeding, threads, the log, and the completi
 """
 from __future__ import annotations
 
+import contextlib
 import logging
 import pathlib
 import random
 import time
 import warnings
-from typing import Optional
+from typing import Iterator, Optional
 
 import numpy as np
 import torch
@@ -21,6 +22,28 @@ from ..config import dump_config
 from ..config.loader import pipeline_module
 from ..io.files import write_json, write_text
 from ..io.run_folder import COMPLETE_MARKER, RunFolder, default_run_dir
+
+
+@contextlib.contextmanager
+def run_log(folder: pathlib.Path, name: str = "run") -> Iterator[logging.Logger]:
+    """A logger writing ``folder/run.log`` for the duration of the block (one per run folder)."""
+    log = logging.getLogger(f"torchretarget.{name}.{folder.name}")
+    log.setLevel(logging.INFO)
+    log.propagate = False
+    handler = logging.FileHandler(folder / "run.log", encoding="utf-8")
+    handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
+    log.addHandler(handler)
+    try:
+        yield log
+    finally:
+        log.removeHandler(handler)
+        handler.close()
+
+
+def write_run_marker(folder: pathlib.Path, **record) -> None:
+    """``run.json``: written last, it is what makes a folder a finished run (see ``is_run_folder``)."""
+    import torchretarget
+    write_json(folder / COMPLETE_MARKER, {"version": torchretarget.__version__, **record})
 
 
 def seed_everything(seed: int) -> None:
@@ -37,13 +60,7 @@ def execute(cfg, out: Optional[pathlib.Path] = None, extra: Optional[dict] = Non
         torch.set_num_threads(cfg.run.threads)
     module = pipeline_module(cfg.task)
     with RunFolder(out) as folder:
-        log = logging.getLogger(f"torchretarget.run.{folder.path.name}")
-        log.setLevel(logging.INFO)
-        log.propagate = False
-        handler = logging.FileHandler(folder.path / "run.log", encoding="utf-8")
-        handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
-        log.addHandler(handler)
-        try:
+        with run_log(folder.path) as log:
             write_text(folder.path / "config.yaml", dump_config(cfg))
             start = time.perf_counter()
             with warnings.catch_warnings(record=True) as caught:
@@ -54,11 +71,6 @@ def execute(cfg, out: Optional[pathlib.Path] = None, extra: Optional[dict] = Non
                 log.warning("%s", w.message)
                 warnings.showwarning(w.message, w.category, w.filename, w.lineno)
             log.info("finished in %.2f s", seconds)
-            import torchretarget
-            write_json(folder.path / COMPLETE_MARKER, {
-                "task": cfg.task, "name": cfg.name, "seconds": seconds, "version": torchretarget.__version__,
-                "summary": summary, "warnings": [str(w.message) for w in caught], **(extra or {})})
-        finally:
-            log.removeHandler(handler)
-            handler.close()
+            write_run_marker(folder.path, task=cfg.task, name=cfg.name, seconds=seconds, summary=summary,
+                             warnings=[str(w.message) for w in caught], **(extra or {}))
     return out, summary

@@ -10,7 +10,6 @@ the run's resolved config (deterministic), so the source files must still be the
 from __future__ import annotations
 
 import json
-import logging
 import pathlib
 import re
 import time
@@ -21,7 +20,7 @@ import yaml
 
 from ..core.errors import InputError
 from ..io.files import write_json, write_text
-from ..io.run_folder import COMPLETE_MARKER, RunFolder
+from ..io.run_folder import RunFolder
 
 _KEY = re.compile(r"^\s*(-?\d+)\s*:\s*([^=\s]+)\s*=\s*([^,]+),([^,]+)\s*$")
 
@@ -62,6 +61,7 @@ def refine_cartoon_run(run_dir, keys, out, progress: bool = True) -> Tuple[pathl
     from ..render.overlay import capture_overlay
     from ..track.refine import refine_keypoints
     from ..track.result import CaptureResult
+    from . import run_log, write_run_marker
     from .cartoon import capture_metrics, foreground_options, load_source
 
     start = time.perf_counter()
@@ -105,12 +105,7 @@ def refine_cartoon_run(run_dir, keys, out, progress: bool = True) -> Tuple[pathl
     out_fps = cfg.output.overlay_fps or fps
     with folder:
         path = folder.path
-        log = logging.getLogger(f"torchretarget.refine.{path.name}")
-        log.setLevel(logging.INFO)
-        log.propagate = False
-        handler = logging.FileHandler(path / "run.log", encoding="utf-8")
-        log.addHandler(handler)
-        try:
+        with run_log(path, "refine") as log:
             log.info("refining %s: %s", run_dir, ", ".join(record["keys"]))
             write_text(path / "config.yaml", dump_config(cfg))
             write_json(path / "capture.json", {**cap, "keypoints": refined.keypoints, "confidence": refined.confidence})
@@ -130,12 +125,6 @@ def refine_cartoon_run(run_dir, keys, out, progress: bool = True) -> Tuple[pathl
             write_json(path / "metrics.json", new_metrics)
             summary = {"refined from": str(run_dir), "corrections": ", ".join(record["keys"]),
                        "keyframes": res.keyframes, "recomputed frames": len(res.recomputed)}
-            import torchretarget
-            write_json(path / COMPLETE_MARKER, {"task": "cartoon", "name": cfg.name, "refined_from":
-                                                str(run_dir.resolve()), "seconds": record["seconds"],
-                                                "version": torchretarget.__version__, "summary": summary,
-                                                "warnings": []})
-        finally:
-            log.removeHandler(handler)
-            handler.close()
+            write_run_marker(path, task="cartoon", name=cfg.name, refined_from=str(run_dir.resolve()),
+                             seconds=record["seconds"], summary=summary, warnings=[])
     return pathlib.Path(out), summary

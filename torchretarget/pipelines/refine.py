@@ -23,7 +23,6 @@ follow the edits in rig space by default (``propagate="rig"``); ``propagate="tra
 from __future__ import annotations
 
 import json
-import logging
 import pathlib
 import re
 import shutil
@@ -219,6 +218,7 @@ def refine_run(run_dir, keys, out=None, progress: bool = True, propagate: str = 
         OutputError: ``out`` exists and is not empty.
     """
     from ..rig import save_animation
+    from . import run_log, write_run_marker
 
     start = time.perf_counter()
     run_dir = pathlib.Path(run_dir)
@@ -281,13 +281,7 @@ def refine_run(run_dir, keys, out=None, progress: bool = True, propagate: str = 
     names = list(rig.param_names)
     with folder:
         path = folder.path
-        log = logging.getLogger(f"torchretarget.refine.{path.name}")
-        log.setLevel(logging.INFO)
-        log.propagate = False
-        handler = logging.FileHandler(path / "run.log", encoding="utf-8")
-        handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
-        log.addHandler(handler)
-        try:
+        with run_log(path, "refine") as log:
             log.info("refining %s (%s): %s", run_dir, task, ", ".join(record["keys"]))
             log.info("keyframes %s; recomputed %d frames in %d spans", res.keyframes, len(res.recomputed),
                      len(res.spans))
@@ -324,14 +318,8 @@ def refine_run(run_dir, keys, out=None, progress: bool = True, propagate: str = 
                        "keyframes": res.keyframes,
                        "recomputed": f"{len(res.recomputed)} of {n_frames} frames ({_ranges(res.recomputed)})",
                        "max vertex error": f"{record['vertex_error']['max_relative'] * 100:.3f} % of the diagonal"}
-            import torchretarget
-            write_json(path / COMPLETE_MARKER, {"task": task, "name": info.get("name", task), "refined_from":
-                                                str(run_dir.resolve()), "seconds": record["seconds"],
-                                                "version": torchretarget.__version__, "summary": summary,
-                                                "warnings": []})
-        finally:
-            log.removeHandler(handler)
-            handler.close()
+            write_run_marker(path, task=task, name=info.get("name", task), refined_from=str(run_dir.resolve()),
+                             seconds=record["seconds"], summary=summary, warnings=[])
     return out, summary
 
 

@@ -154,7 +154,6 @@ class Rig(RigBase):
                              f"(skins: {len(model.skins)}, mesh nodes: {len(model.mesh_nodes)})")
         order = model.order
         pos = {node: k for k, node in enumerate(order)}
-        n = len(order)
         self._node_of = list(order)
         self._pos = pos
         parents = [pos[int(model.parents[i])] if model.parents[i] >= 0 else -1 for i in order]

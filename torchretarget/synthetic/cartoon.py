@@ -11,7 +11,7 @@ turning from +y towards +x... i.e. a limb with angle ``a`` points along ``(sin a
 from __future__ import annotations
 
 import math
-from typing import Dict, List, NamedTuple, Optional, Tuple
+from typing import Dict, List, NamedTuple, Tuple
 
 import numpy as np
 import torch

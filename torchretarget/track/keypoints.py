@@ -8,7 +8,6 @@ and the two estimates are fused, weighted by how well each match went.
 """
 from __future__ import annotations
 
-import math
 import warnings
 from typing import Dict, List, Optional, Sequence, Union
 

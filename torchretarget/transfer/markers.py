@@ -107,12 +107,12 @@ def load_markers(spec: Union[str, pathlib.Path, Sequence, np.ndarray, torch.Tens
     if isinstance(spec, torch.Tensor):
         arr = spec.detach().cpu()
         if arr.is_floating_point() and not bool((arr == arr.round()).all()):
-            raise InputError(f"markers: expected integer vertex indices, got non-integer values")
+            raise InputError("markers: expected integer vertex indices, got non-integer values")
         arr = arr.long()
     elif isinstance(spec, np.ndarray) and spec.dtype.kind in "iuf":
         arr = torch.as_tensor(spec)
         if arr.is_floating_point() and not bool((arr == arr.round()).all()):
-            raise InputError(f"markers: expected integer vertex indices, got non-integer values")
+            raise InputError("markers: expected integer vertex indices, got non-integer values")
         arr = arr.long()
     else:
         try:

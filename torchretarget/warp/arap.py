@@ -348,7 +348,7 @@ class ARAPDeformer:
         return out[0] if unbatched else out
 
     def _step_one(self, q: torch.Tensor) -> torch.Tensor:
-        B, K, V = q.shape[0], self.n_handles, self.n_vertices
+        B, V = q.shape[0], self.n_vertices
         if self._translation_only:
             return self._translate(q)
         z = self._Q1 @ torch.cat([q[..., 0].T, q[..., 1].T], 0)  # (2V, B): [x; y] per frame as columns
