@@ -192,21 +192,7 @@ def _recover(rig, desired, first, ref, idx, wu, ws, mode, max_iter, tolerance, h
         """
         h = 1e-3 * scale
         st = full(held, _stencil(z0, h, idx))
-        with torch.no_grad():
-            if skinned is not None:
-                h_m, joints = skinned.gauss_newton(st, h)
-            else:
-                out = rig.forward(st)
-                joints = out.joints
-                dv = ((out.vertices[1:] - out.vertices[:1]).double() / h.double()[:, None, None]
-                      / energy.length).reshape(n_s, -1)
-                h_m = dv @ dv.T / rig.n_vertices
-            lengths = energy.bone_lengths(joints).double()
-            dl = (lengths[1:] - lengths[:1]) / h.double()[:, None] / energy.length
-            hess = h_m + wu * dl @ dl.T + torch.diag(ws / scale.double() ** 2)
-            hess = hess + (1e-9 * hess.diagonal().mean() + 1e-12) * torch.eye(n_s, dtype=hess.dtype)
-            chol = torch.linalg.cholesky(hess)
-            return torch.linalg.solve_triangular(chol.T, torch.eye(n_s, dtype=hess.dtype), upper=True).to(rig.dtype)
+        return whitening_metric(rig, energy, skinned, st, h, wu, ws)
 
     if precondition == "diagonal":
         fixed_metric = torch.diag(curvature_scale(rig, energy, ref, idx, ws))
@@ -282,6 +268,34 @@ def _recover(rig, desired, first, ref, idx, wu, ws, mode, max_iter, tolerance, h
             en.append(energy.total(out, p, desired[s:s + 64], wu=wu, ws=ws, prev=prevs[s:s + 64]))
     return RecoveryResult(params.detach(), torch.cat(err), torch.cat(rel), iterations, evaluations,
                           torch.cat(en).detach(), idx, time.perf_counter() - start)
+
+
+def whitening_metric(rig: RigBase, energy: RecoveryEnergy, skinned, stencil: torch.Tensor, h: torch.Tensor,
+                     wu: float, temporal: float) -> torch.Tensor:
+    """``T (S, S)`` with ``T^T H T = I``, ``H`` the Gauss-Newton matrix of one frame's energy.
+
+    ``stencil (S + 1, P)`` holds the base parameters and ``S`` forward steps ``h (S,)``: the rig is
+    evaluated once for all of them, through the skinning transforms when ``skinned`` is given (no
+    vertex-sized work), else through the vertices. ``temporal`` is the weight of the parameter
+    terms (``ws``, or ``ws alpha + wb (1 - alpha)`` in refinement).
+    """
+    n_s = len(h)
+    scale = h / 1e-3
+    with torch.no_grad():
+        if skinned is not None:
+            h_m, joints = skinned.gauss_newton(stencil, h)
+        else:
+            out = rig.forward(stencil)
+            joints = out.joints
+            dv = ((out.vertices[1:] - out.vertices[:1]).double() / h.double()[:, None, None]
+                  / energy.length).reshape(n_s, -1)
+            h_m = dv @ dv.T / rig.n_vertices
+        lengths = energy.bone_lengths(joints).double()
+        dl = (lengths[1:] - lengths[:1]) / h.double()[:, None] / energy.length
+        hess = h_m + wu * dl @ dl.T + torch.diag(temporal / scale.double() ** 2)
+        hess = hess + (1e-9 * hess.diagonal().mean() + 1e-12) * torch.eye(n_s, dtype=hess.dtype)
+        chol = torch.linalg.cholesky(hess)
+        return torch.linalg.solve_triangular(chol.T, torch.eye(n_s, dtype=hess.dtype), upper=True).to(rig.dtype)
 
 
 def curvature_scale(rig: RigBase, energy: RecoveryEnergy, at: torch.Tensor, idx: torch.Tensor, ws: float,

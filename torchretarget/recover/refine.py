@@ -47,6 +47,7 @@ from ..core.errors import InputError
 from ..rig.rig import RigBase, RigOutput
 from .bounds import SoftBounds
 from .energy import RecoveryEnergy, SkinnedVertexTerm
+from .recovery import _stencil, whitening_metric
 
 Keyframes = Mapping[int, Mapping[str, float]]
 
@@ -338,24 +339,6 @@ def _solve_span(rig, energy: RecoveryEnergy, desired: torch.Tensor, guess: torch
 
 def _gauss_newton_metric(rig, energy, skinned, held_row, z0, idx, bounds, wu, w_t) -> torch.Tensor:
     """``T (S, S)`` with ``T^T H T = I`` for one frame's Gauss-Newton matrix ``H`` (as in recovery)."""
-    n_s = len(idx)
-    scale = rig.param_scale[idx].to(rig.dtype)
-    h = 1e-3 * scale
-    st = z0.expand(n_s + 1, -1).clone()
-    st[1 + torch.arange(n_s), torch.arange(n_s)] += h
-    p = held_row.expand(n_s + 1, -1).index_copy(1, idx, bounds.to_params(st))
-    with torch.no_grad():
-        if skinned is not None:
-            h_m, joints = skinned.gauss_newton(p, h)
-        else:
-            out = rig.forward(p)
-            joints = out.joints
-            dv = ((out.vertices[1:] - out.vertices[:1]).double() / h.double()[:, None, None]
-                  / energy.length).reshape(n_s, -1)
-            h_m = dv @ dv.T / rig.n_vertices
-        lengths = energy.bone_lengths(joints).double()
-        dl = (lengths[1:] - lengths[:1]) / h.double()[:, None] / energy.length
-        hess = h_m + wu * dl @ dl.T + torch.diag(max(w_t, 1e-6) / scale.double() ** 2)
-        hess = hess + (1e-9 * hess.diagonal().mean() + 1e-12) * torch.eye(n_s, dtype=hess.dtype)
-        chol = torch.linalg.cholesky(hess)
-        return torch.linalg.solve_triangular(chol.T, torch.eye(n_s, dtype=hess.dtype), upper=True).to(rig.dtype)
+    h = 1e-3 * rig.param_scale[idx].to(rig.dtype)
+    p = held_row.expand(len(idx) + 1, -1).index_copy(1, idx, bounds.to_params(_stencil(z0, h, idx)))
+    return whitening_metric(rig, energy, skinned, p, h, wu, max(w_t, 1e-6))
