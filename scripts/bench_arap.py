@@ -56,30 +56,14 @@ def spsolve_per_frame(arap, rest, faces, q: torch.Tensor) -> np.ndarray:
     """The same two-step system, assembled once, but solved from scratch every frame (no factor reuse)."""
     import scipy.sparse as sp
     import scipy.sparse.linalg as spla
-    from torchretarget.warp.arap import _EDGES, local_coordinates, fitted_edges
-    V, T, K = rest.shape[0], faces.shape[0], q.shape[1]
-    fn = faces.numpy()
-    xy = local_coordinates(rest, faces).numpy()
-    rows, cols, vals = [], [], []
-    for n, (i, j, k) in enumerate(_EDGES):
-        vi, vj, vk = fn[:, i], fn[:, j], fn[:, k]
-        x, y = xy[:, n, 0], xy[:, n, 1]
-        rx = (np.arange(T) * 3 + n) * 2
-        ry = rx + 1
-        for r_, c_, v_ in ((rx, vk, 1 + 0 * x), (rx, vi, -(1 - x)), (rx, vj, -x), (rx, V + vj, -y), (rx, V + vi, y),
-                           (ry, V + vk, 1 + 0 * x), (ry, V + vi, -(1 - x)), (ry, V + vj, -x), (ry, vj, y), (ry, vi, -y)):
-            rows.append(r_)
-            cols.append(c_)
-            vals.append(v_)
-    R1 = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(6 * T, 2 * V))
+    from torchretarget.warp.arap import edge_operator, fitted_edges, step_one_operator
+    V, K = rest.shape[0], q.shape[1]
+    R1 = step_one_operator(rest, faces)
     G = R1.T @ R1
     C = sp.csr_matrix((np.ones(K), (np.arange(K), np.arange(K))), shape=(K, V))  # handles are vertices 0..K-1
     C2 = sp.block_diag([C, C])
     KKT1 = sp.bmat([[G, C2.T], [C2, None]]).tocsc()
-    er = np.arange(3 * T)
-    ei, ej = fn[:, [0, 1, 2]].ravel(), fn[:, [1, 2, 0]].ravel()
-    D = sp.csr_matrix((np.concatenate([np.ones(3 * T), -np.ones(3 * T)]), (np.concatenate([er, er]),
-                                                                             np.concatenate([ej, ei]))), shape=(3 * T, V))
+    D = edge_operator(faces, None, V)
     KKT2 = sp.bmat([[D.T @ D, C.T], [C, None]]).tocsc()
     out = np.zeros((q.shape[0], V, 2))
     for f in range(q.shape[0]):

@@ -50,6 +50,49 @@ def local_coordinates(rest_vertices: torch.Tensor, faces: torch.Tensor) -> torch
     return torch.stack(out, 1)
 
 
+def step_one_operator(rest_vertices: torch.Tensor, faces: torch.Tensor, weights=None):
+    """Sparse ``R1 (6T, 2V)``: the step-one residuals (equation (2)) over ``z = [x (V); y (V)]``.
+
+    ``E1 = |R1 z|^2``; rows are scaled by the square roots of the per-triangle ``weights``.
+    """
+    import scipy.sparse as sp
+    V, T = rest_vertices.shape[0], faces.shape[0]
+    fn = faces.numpy()
+    sw = np.ones(T) if weights is None else np.sqrt(np.asarray(weights, dtype=np.float64))
+    xy = local_coordinates(rest_vertices, faces).numpy()  # (T, 3, 2)
+    rows, cols, vals = [], [], []
+    for n, (i, j, k) in enumerate(_EDGES):
+        vi, vj, vk = fn[:, i], fn[:, j], fn[:, k]
+        x, y = xy[:, n, 0], xy[:, n, 1]
+        rx = (np.arange(T) * 3 + n) * 2
+        ry = rx + 1
+        # r_x = vk_x - (1-x) vi_x - x vj_x - y vj_y + y vi_y
+        for r_, c_, v_ in ((rx, vk, 1.0 + 0 * x), (rx, vi, -(1 - x)), (rx, vj, -x), (rx, V + vj, -y),
+                           (rx, V + vi, y),
+                           # r_y = vk_y - (1-x) vi_y - x vj_y + y vj_x - y vi_x
+                           (ry, V + vk, 1.0 + 0 * x), (ry, V + vi, -(1 - x)), (ry, V + vj, -x), (ry, vj, y),
+                           (ry, vi, -y)):
+            rows.append(r_)
+            cols.append(c_)
+            vals.append(v_ * sw)
+    return sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(6 * T, 2 * V))
+
+
+def edge_operator(faces: torch.Tensor, weights=None, n_vertices: int = None):
+    """Sparse ``D (3T, V)``: the edges ``v_j - v_i`` of every triangle (equation (4)), rows scaled by
+    the square roots of the per-triangle ``weights``."""
+    import scipy.sparse as sp
+    fn = faces.numpy()
+    T = fn.shape[0]
+    V = int(fn.max()) + 1 if n_vertices is None else n_vertices
+    sw = np.ones(T) if weights is None else np.sqrt(np.asarray(weights, dtype=np.float64))
+    er = np.arange(3 * T)
+    ei, ej = fn[:, [0, 1, 2]].ravel(), fn[:, [1, 2, 0]].ravel()
+    swe = np.repeat(sw, 3)
+    return sp.csr_matrix((np.concatenate([swe, -swe]), (np.concatenate([er, er]), np.concatenate([ej, ei]))),
+                         shape=(3 * T, V))
+
+
 def scale_free_energy(vertices, rest_vertices, faces, weights=None) -> torch.Tensor:
     """Step-one energy ``E1`` (equation (3)) of deformed vertices.
 
@@ -244,35 +287,12 @@ class ARAPDeformer:
         C = constraint_matrix(handles, f, V)  # (K, V)
         fn = f.numpy()
         _check_components(fn, V, hidx.numpy(), hw.numpy(), self.rest_handles.numpy(), 1e-9 * scale)
-        sw = np.sqrt(w.numpy())
-        # ---- step one: residual rows R1 (6T x 2V) over z = [x (V); y (V)] ----
-        xy = local_coordinates(rest, f).numpy()  # (T, 3, 2)
-        rows, cols, vals = [], [], []
-        for n, (i, j, k) in enumerate(_EDGES):
-            vi, vj, vk = fn[:, i], fn[:, j], fn[:, k]
-            x, y = xy[:, n, 0], xy[:, n, 1]
-            rx = (np.arange(T) * 3 + n) * 2
-            ry = rx + 1
-            # r_x = vk_x - (1-x) vi_x - x vj_x - y vj_y + y vi_y
-            for r_, c_, v_ in ((rx, vk, 1.0 + 0 * x), (rx, vi, -(1 - x)), (rx, vj, -x), (rx, V + vj, -y),
-                               (rx, V + vi, y),
-                               # r_y = vk_y - (1-x) vi_y - x vj_y + y vj_x - y vi_x
-                               (ry, V + vk, 1.0 + 0 * x), (ry, V + vi, -(1 - x)), (ry, V + vj, -x), (ry, vj, y),
-                               (ry, vi, -y)):
-                rows.append(r_)
-                cols.append(c_)
-                vals.append(v_ * sw)
-        R1 = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(6 * T, 2 * V))
+        R1 = step_one_operator(rest, f, w.numpy())
         G = (R1.T @ R1).tocsc()
         C2 = sp.block_diag([C, C]).tocsc()  # (2K, 2V)
         Gr = (G + C2.T @ C2).tocsc()
-        # ---- step two: edge operator D (3T x V) with sqrt weights ----
-        er = np.arange(3 * T)
-        ei = fn[:, [0, 1, 2]].ravel()
-        ej = fn[:, [1, 2, 0]].ravel()
-        swe = np.repeat(sw, 3)
-        D = sp.csr_matrix((np.concatenate([swe, -swe]), (np.concatenate([er, er]), np.concatenate([ej, ei]))),
-                          shape=(3 * T, V))
+        D = edge_operator(f, w.numpy(), V)
+
         H = (D.T @ D).tocsc()
         Hr = (H + C.T @ C).tocsc()
         try:
@@ -312,6 +332,7 @@ class ARAPDeformer:
         # D^T W f with f = (cos ex - sin ey, sin ex + cos ey): R (2V x 2T) acting on [cos; sin]
         wt = np.repeat(w.numpy(), 3)
         ex, ey, te = ex.ravel() * wt, ey.ravel() * wt, tt
+        ei, ej = fn[:, [0, 1, 2]].ravel(), fn[:, [1, 2, 0]].ravel()  # the edges of edge_operator
         r_rows = np.concatenate([ej, ei, ej, ei, V + ej, V + ei, V + ej, V + ei])
         r_cols = np.concatenate([te, te, T + te, T + te, te, te, T + te, T + te])
         r_vals = np.concatenate([ex, -ex, -ey, ey, ey, -ey, ex, -ex])
