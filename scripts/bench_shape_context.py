@@ -5,7 +5,10 @@ Compares :func:`torchretarget.match.match_shapes` with OpenCV's
 Hungarian matching and 3 TPS rounds, but returns only a distance) on the same 150-point contours
 of two consecutive frames of the Kenney walk cycle (a synthetic bent shape when the data is
 absent). Prints medians of several repeats, the ratio, and the per-pair time of one batched call
-on 99 pairs (a 100-frame clip). OpenCV is a benchmark-only dependency:
+on 99 pairs (a 100-frame clip); the Hungarian rows run the compiled kernels
+(:mod:`torchretarget.match.kernels`), the "torch ops" rows the batched torch path they replace
+(what Sinkhorn, gradients and GPUs use). The compiled kernels are loaded (or compiled, the first
+time) before timing. OpenCV is a benchmark-only dependency:
 ``pip install "opencv-contrib-python-headless<5"``.
 
 Usage: ``python scripts/bench_shape_context.py [--repeats 7] [--points 150] [--threads N] [--omp-active]``
@@ -30,6 +33,7 @@ if "--omp-active" not in sys.argv:
 import torch  # noqa: E402
 
 from torchretarget.match import match_shapes  # noqa: E402
+from torchretarget.match import shape_match  # noqa: E402
 
 DATA = pathlib.Path(__file__).resolve().parents[1].parent / "shared" / "data" / "cartoon" / "kenney-toon"
 
@@ -151,14 +155,22 @@ def main() -> int:
     srcs = src.expand(P, -1, -1) + 0.3 * torch.randn(P, args.points, 2, generator=g)
     dsts = dst.expand(P, -1, -1) + 0.3 * torch.randn(P, args.points, 2, generator=g)
     single = {"hungarian 5x12": {}, "hungarian 8x4 (paper)": dict(n_radial=8, n_angular=4),
-              "sinkhorn 5x12": dict(method="sinkhorn")}
-    batched = {"hungarian 5x12": {}, "hungarian 8x4 (paper)": dict(n_radial=8, n_angular=4)}
+              "hungarian 5x12, torch ops": dict(torch_ops=True), "sinkhorn 5x12": dict(method="sinkhorn")}
+    batched = {"hungarian 5x12": {}, "hungarian 8x4 (paper)": dict(n_radial=8, n_angular=4),
+               "hungarian 5x12, torch ops": dict(torch_ops=True)}
+
+    def call(s_, d_, kw):
+        kw = dict(kw)
+        shape_match.use_compiled = not kw.pop("torch_ops", False)
+        try:
+            return match_shapes(s_, d_, **kw)
+        finally:
+            shape_match.use_compiled = True
 
     # OpenCV before and after ours (the machine's load drifts); the median of the two runs' medians.
     cv_before = time_opencv(a, b, args.repeats)
-    t = interleaved_medians({k: (lambda kw=kw: match_shapes(src, dst, **kw)) for k, kw in single.items()},
-                            args.repeats)
-    t_b = interleaved_medians({k: (lambda kw=kw: match_shapes(srcs, dsts, **kw)) for k, kw in batched.items()},
+    t = interleaved_medians({k: (lambda kw=kw: call(src, dst, kw)) for k, kw in single.items()}, args.repeats)
+    t_b = interleaved_medians({k: (lambda kw=kw: call(srcs, dsts, kw)) for k, kw in batched.items()},
                               max(3, args.repeats // 2))
     cv_after = time_opencv(a, b, args.repeats)
     t_cv, c_cv = (cv_before[0] + cv_after[0]) / 2, (cv_before[1] + cv_after[1]) / 2
@@ -166,14 +178,14 @@ def main() -> int:
           f"OpenCV {cv_before[3]} (own process); OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY', 'default')}; "
           f"medians of {args.repeats}")
     print(f"  OpenCV wall before/after ours: {cv_before[0] * 1e3:.2f} / {cv_after[0] * 1e3:.2f} ms")
-    print(f"  {'':<54} {'wall':>9} {'ratio':>7}   {'CPU':>9} {'ratio':>7}   (ratio = OpenCV / ours, per pair)")
-    print(f"  {'OpenCV computeDistance (distance only)':<54} {t_cv * 1e3:7.2f}ms {'':>7}   {c_cv * 1e3:7.2f}ms")
+    print(f"  {'':<62} {'wall':>9} {'ratio':>7}   {'CPU':>9} {'ratio':>7}   (ratio = OpenCV / ours, per pair)")
+    print(f"  {'OpenCV computeDistance (distance only)':<62} {t_cv * 1e3:7.2f}ms {'':>7}   {c_cv * 1e3:7.2f}ms")
     for k in single:
         w, c = t[k]
-        print(f"  {'match_shapes, 1 pair, ' + k:<54} {w * 1e3:7.2f}ms {t_cv / w:6.1f}x   "
+        print(f"  {'match_shapes, 1 pair, ' + k:<62} {w * 1e3:7.2f}ms {t_cv / w:6.1f}x   "
               f"{c * 1e3:7.2f}ms {c_cv / c:6.1f}x")
     for k, (w, c) in t_b.items():
-        print(f"  {f'match_shapes, {P} pairs batched, ' + k:<54} {w / P * 1e3:7.2f}ms {t_cv / (w / P):6.1f}x   "
+        print(f"  {f'match_shapes, {P} pairs batched, ' + k:<62} {w / P * 1e3:7.2f}ms {t_cv / (w / P):6.1f}x   "
               f"{c / P * 1e3:7.2f}ms {c_cv / (c / P):6.1f}x   ({w:.2f} s wall for the clip)")
     r = match_shapes(src, dst)
     print(f"  correspondences returned: {int((r.indices >= 0).sum())}/{args.points} inliers, "

@@ -119,17 +119,21 @@ def shape_context(points, n_radial: int = 5, n_angular: int = 12, r_inner: float
         torch.Size([2, 50, 60])
     """
     points = _check_points(points, "points", min_points=3 if rotation_invariant and tangents is None else 2)
-    for name, v in (("n_radial", n_radial), ("n_angular", n_angular)):
-        if not isinstance(v, int) or isinstance(v, bool) or v < 1:
-            raise InputError(f"{name}: expected an integer >= 1, got {v!r}")
-    if not (r_inner > 0 and r_outer > r_inner):
-        raise InputError(f"r_inner, r_outer: expected 0 < r_inner < r_outer, got r_inner={r_inner}, r_outer={r_outer}")
+    _check_bins(n_radial, n_angular, r_inner, r_outer)
     if tangents is not None:
         tangents = as_tensor(tangents, "tangents", dtype=points.dtype)
         check_shape(tangents, "tangents", (points.shape[0], points.shape[1], 2))
         check_finite(tangents, "tangents")
     counts = _sc_counts(points, n_radial, n_angular, r_inner, r_outer, rotation_invariant, tangents)
     return _normalise(counts, points.dtype)
+
+
+def _check_bins(n_radial, n_angular, r_inner, r_outer) -> None:
+    for name, v in (("n_radial", n_radial), ("n_angular", n_angular)):
+        if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+            raise InputError(f"{name}: expected an integer >= 1, got {v!r}")
+    if not (r_inner > 0 and r_outer > r_inner):
+        raise InputError(f"r_inner, r_outer: expected 0 < r_inner < r_outer, got r_inner={r_inner}, r_outer={r_outer}")
 
 
 def _normalise(counts: torch.Tensor, dtype=None) -> torch.Tensor:

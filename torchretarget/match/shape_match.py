@@ -8,10 +8,11 @@ from typing import NamedTuple, Sequence, Union
 import torch
 
 from ..core.checks import as_tensor, check_finite, check_shape
-from ..core.errors import InputError, RetargetWarning
+from ..core.errors import ConvergenceError, InputError, RetargetWarning
 from ..warp.tps import TPS, _precompute, _solve_raw, _to_tps, _warp_raw, _wide
-from .assign import _hungarian, _sinkhorn
-from .shape_context import _chi2, _chi2_counts, _mean_pairwise_distance, _normalise, _sc_counts, shape_context
+from .assign import _hungarian, _pool, _sinkhorn
+from .shape_context import (_check_bins, _chi2, _chi2_counts, _mean_pairwise_distance, _normalise, _sc_counts,
+                            shape_context)
 
 __all__ = ["ShapeMatch", "match_shapes"]
 
@@ -111,6 +112,13 @@ def match_shapes(src, dst, *, n_radial: int = 5, n_angular: int = 12, r_inner: f
             raise InputError(f"sinkhorn_iterations: expected an integer >= 1, got {sinkhorn_iterations!r}")
     sc_args = dict(n_radial=n_radial, n_angular=n_angular, r_inner=r_inner, r_outer=r_outer,
                    rotation_invariant=rotation_invariant)
+    if (use_compiled and method == "hungarian" and src.device.type == "cpu" and dst.device.type == "cpu"
+            and not (src.requires_grad or dst.requires_grad)):
+        from . import kernels  # numba loads here, not with the package
+
+        if kernels.available():
+            _check_bins(n_radial, n_angular, r_inner, r_outer)
+            return _match_compiled(src, dst, sc_args, outlier_cost, locality, regs)
     # A few pairs make many small ops (150 x 150) where intra-op threads cost more than they save
     # (measured: one pair at 150 points, 2 cores: ~1.3x faster on one thread); large batches keep
     # torch's threads (and share per-pair solvers over a small thread pool). torch's thread count
@@ -128,6 +136,56 @@ def match_shapes(src, dst, *, n_radial: int = 5, n_angular: int = 12, r_inner: f
 
 
 _SINGLE_THREAD_MAX = 4 * 150 * 150  # B * N * M up to which match_shapes runs on one thread
+use_compiled = True  # the compiled CPU path where it applies (tests switch it off to compare)
+
+
+def _match_compiled(src, dst, sc_args, outlier_cost, locality, regs) -> ShapeMatch:
+    """:func:`match_shapes` with ``method='hungarian'`` by :func:`kernels.match_pair`, pair by pair."""
+    import numpy as np
+
+    from . import kernels
+
+    B, N, _ = src.shape
+    a = src.detach().to(torch.float64).contiguous().numpy()
+    b = dst.detach().to(torch.float64).contiguous().numpy()
+    indices = np.empty((B, N), dtype=np.int64)
+    warped = np.empty((B, N, 2))
+    kernel = np.empty((B, N, 2))
+    affine = np.empty((B, 3, 2))
+    chi = np.empty((B, N))
+    status = np.zeros(B, dtype=np.int64)
+    args = (sc_args["n_radial"], sc_args["n_angular"], float(sc_args["r_inner"]), float(sc_args["r_outer"]),
+            bool(sc_args["rotation_invariant"]), outlier_cost, locality, np.asarray(regs, dtype=np.float64))
+
+    def run(b0: int, b1: int) -> None:
+        for i in range(b0, b1):
+            status[i] = kernels.match_pair(a[i], b[i], *args, indices[i], warped[i], kernel[i], affine[i], chi[i])
+
+    workers = min(B, torch.get_num_threads(), 4)
+    try:
+        if workers > 1:  # the kernel releases the GIL
+            bounds = np.linspace(0, B, workers + 1).astype(int)
+            list(_pool().map(lambda k: run(bounds[k], bounds[k + 1]), range(workers)))
+        else:
+            run(0, B)
+    except np.linalg.LinAlgError as exc:
+        raise ConvergenceError(f"match_shapes: singular thin-plate spline system (are the matched src points "
+                               f"collinear or repeated?): {exc}") from None
+    if (status == 1).any():
+        raise ConvergenceError(f"match_shapes: the thin-plate spline of batch elements "
+                               f"{np.flatnonzero(status == 1).tolist()} gave non-finite coefficients "
+                               f"(are the matched src points collinear or repeated?)")
+    few = np.flatnonzero(status < 0)
+    if few.size:
+        warnings.warn(f"match_shapes: batch elements {few.tolist()} have fewer than 3 inlier matches in some "
+                      f"round; their previous warp is kept", RetargetWarning, stacklevel=3)
+    n_in = (indices >= 0).sum(1)
+    mean_cost = np.where(n_in > 0, chi.sum(1) / np.maximum(n_in, 1), 1.0)
+    dt = src.dtype
+    return ShapeMatch(indices=torch.from_numpy(indices),
+                      tps=TPS(control=src, kernel=torch.from_numpy(kernel).to(dt), affine=torch.from_numpy(affine).to(dt)),
+                      cost=torch.from_numpy(mean_cost).to(dt), inlier_fraction=torch.from_numpy(n_in / N).to(dt),
+                      warped=torch.from_numpy(warped).to(dt))
 
 
 def _match(src, dst, B, N, M, sc_args, method, outlier_cost, locality, sinkhorn_epsilon, sinkhorn_iterations,
