@@ -11,7 +11,7 @@ on 99 pairs (a 100-frame clip); the Hungarian rows run the compiled kernels
 time) before timing. OpenCV is a benchmark-only dependency:
 ``pip install "opencv-contrib-python-headless<5"``.
 
-Usage: ``python scripts/bench_shape_context.py [--repeats 7] [--points 150] [--threads N] [--omp-active]``
+Usage: ``python scripts/bench_shape_context.py [--repeats 7] [--points 150] [--block 10] [--threads N] [--omp-active]``
 """
 from __future__ import annotations
 
@@ -72,11 +72,13 @@ def load_pair(n: int):
     return a, b, "synthetic star and its bent copy (Kenney frames absent)"
 
 
-def interleaved_medians(fns: dict, repeats: int) -> dict:
-    """Median wall and CPU (process, all threads) time of each function, run in turn in every repeat.
+def interleaved_medians(fns: dict, repeats: int, block: int = 1) -> dict:
+    """Median wall and CPU (process, all threads) time per call of each function.
 
-    Interleaving keeps the comparison fair when the machine's load changes; CPU time is less
-    sensitive to waiting for a busy core than wall time.
+    Every repeat runs each function in turn, ``block`` calls back to back (the per-call mean of
+    the block is one sample): interleaving keeps the comparison fair when the machine's load
+    changes, and a block of calls on the same input is what OpenCV's timing loop measures too.
+    CPU time is less sensitive to waiting for a busy core than wall time.
     """
     for fn in fns.values():
         fn()  # warm-up
@@ -85,9 +87,10 @@ def interleaved_medians(fns: dict, repeats: int) -> dict:
     for _ in range(repeats):
         for k, fn in fns.items():
             c0, t0 = time.process_time(), time.perf_counter()
-            fn()
-            wall[k].append(time.perf_counter() - t0)
-            cpu[k].append(time.process_time() - c0)
+            for _ in range(block):
+                fn()
+            wall[k].append((time.perf_counter() - t0) / block)
+            cpu[k].append((time.process_time() - c0) / block)
     return {k: (statistics.median(wall[k]), statistics.median(cpu[k])) for k in fns}
 
 
@@ -97,7 +100,10 @@ import numpy as np
 import cv2
 a, b = np.load(sys.argv[1]), np.load(sys.argv[2])
 repeats = int(sys.argv[3])
-ext = cv2.createShapeContextDistanceExtractor()  # 5x12 bins, 3 iterations, TPS: like our defaults
+# Our default bins (OpenCV's own default is 4 x 12 with inner radius 0.2: about the same time),
+# 3 iterations and a TPS transformer like ours.
+ext = cv2.createShapeContextDistanceExtractor(nAngularBins=12, nRadialBins=5, innerRadius=0.125, outerRadius=2.0,
+                                              iterations=3)
 ca, cb = a.astype(np.float32).reshape(-1, 1, 2), b.astype(np.float32).reshape(-1, 1, 2)
 d = ext.computeDistance(ca, cb)  # warm-up
 wall, cpu = [], []
@@ -133,6 +139,8 @@ def main() -> int:
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--points", type=int, default=150)
     ap.add_argument("--pairs", type=int, default=99, help="pairs in the batched call (a clip of pairs+1 frames)")
+    ap.add_argument("--block", type=int, default=10,
+                    help="single-pair calls back to back per sample, as in OpenCV's loop (default 10)")
     ap.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
     ap.add_argument("--omp-active", action="store_true",
                     help="keep OpenMP's default spinning wait policy (default here: OMP_WAIT_POLICY=PASSIVE)")
@@ -169,7 +177,8 @@ def main() -> int:
 
     # OpenCV before and after ours (the machine's load drifts); the median of the two runs' medians.
     cv_before = time_opencv(a, b, args.repeats)
-    t = interleaved_medians({k: (lambda kw=kw: call(src, dst, kw)) for k, kw in single.items()}, args.repeats)
+    t = interleaved_medians({k: (lambda kw=kw: call(src, dst, kw)) for k, kw in single.items()}, args.repeats,
+                            block=args.block)
     t_b = interleaved_medians({k: (lambda kw=kw: call(srcs, dsts, kw)) for k, kw in batched.items()},
                               max(3, args.repeats // 2))
     cv_after = time_opencv(a, b, args.repeats)
@@ -179,7 +188,7 @@ def main() -> int:
           f"medians of {args.repeats}")
     print(f"  OpenCV wall before/after ours: {cv_before[0] * 1e3:.2f} / {cv_after[0] * 1e3:.2f} ms")
     print(f"  {'':<62} {'wall':>9} {'ratio':>7}   {'CPU':>9} {'ratio':>7}   (ratio = OpenCV / ours, per pair)")
-    print(f"  {'OpenCV computeDistance (distance only)':<62} {t_cv * 1e3:7.2f}ms {'':>7}   {c_cv * 1e3:7.2f}ms")
+    print(f"  {'OpenCV computeDistance, 5x12 (distance only)':<62} {t_cv * 1e3:7.2f}ms {'':>7}   {c_cv * 1e3:7.2f}ms")
     for k in single:
         w, c = t[k]
         print(f"  {'match_shapes, 1 pair, ' + k:<62} {w * 1e3:7.2f}ms {t_cv / w:6.1f}x   "

@@ -146,8 +146,11 @@ def _match_compiled(src, dst, sc_args, outlier_cost, locality, regs) -> ShapeMat
     from . import kernels
 
     B, N, _ = src.shape
-    a = src.detach().to(torch.float64).contiguous().numpy()
-    b = dst.detach().to(torch.float64).contiguous().numpy()
+    # numpy conversions: a few microseconds each where torch's cost ten (this wrapper was a tenth
+    # of one pair's time).
+    plain = src.dtype in (torch.float32, torch.float64)  # else (half precisions) through torch
+    a = np.ascontiguousarray((src.detach() if plain else src.detach().double()).numpy(), dtype=np.float64)
+    b = np.ascontiguousarray((dst.detach() if plain else dst.detach().double()).numpy(), dtype=np.float64)
     indices = np.empty((B, N), dtype=np.int64)
     warped = np.empty((B, N, 2))
     kernel = np.empty((B, N, 2))
@@ -171,21 +174,22 @@ def _match_compiled(src, dst, sc_args, outlier_cost, locality, regs) -> ShapeMat
     except np.linalg.LinAlgError as exc:
         raise ConvergenceError(f"match_shapes: singular thin-plate spline system (are the matched src points "
                                f"collinear or repeated?): {exc}") from None
-    if (status == 1).any():
-        raise ConvergenceError(f"match_shapes: the thin-plate spline of batch elements "
-                               f"{np.flatnonzero(status == 1).tolist()} gave non-finite coefficients "
-                               f"(are the matched src points collinear or repeated?)")
-    few = np.flatnonzero(status < 0)
-    if few.size:
-        warnings.warn(f"match_shapes: batch elements {few.tolist()} have fewer than 3 inlier matches in some "
-                      f"round; their previous warp is kept", RetargetWarning, stacklevel=3)
+    if status.any():
+        if (status == 1).any():
+            raise ConvergenceError(f"match_shapes: the thin-plate spline of batch elements "
+                                   f"{np.flatnonzero(status == 1).tolist()} gave non-finite coefficients "
+                                   f"(are the matched src points collinear or repeated?)")
+        warnings.warn(f"match_shapes: batch elements {np.flatnonzero(status < 0).tolist()} have fewer than 3 "
+                      f"inlier matches in some round; their previous warp is kept", RetargetWarning, stacklevel=3)
     n_in = (indices >= 0).sum(1)
     mean_cost = np.where(n_in > 0, chi.sum(1) / np.maximum(n_in, 1), 1.0)
-    dt = src.dtype
-    return ShapeMatch(indices=torch.from_numpy(indices),
-                      tps=TPS(control=src, kernel=torch.from_numpy(kernel).to(dt), affine=torch.from_numpy(affine).to(dt)),
-                      cost=torch.from_numpy(mean_cost).to(dt), inlier_fraction=torch.from_numpy(n_in / N).to(dt),
-                      warped=torch.from_numpy(warped).to(dt))
+    def out(x):
+        if plain:
+            return torch.from_numpy(x.astype(np.float32 if src.dtype == torch.float32 else np.float64, copy=False))
+        return torch.from_numpy(x).to(src.dtype)
+
+    return ShapeMatch(indices=torch.from_numpy(indices), tps=TPS(control=src, kernel=out(kernel), affine=out(affine)),
+                      cost=out(mean_cost), inlier_fraction=out(n_in / N), warped=out(warped))
 
 
 def _match(src, dst, B, N, M, sc_args, method, outlier_cost, locality, sinkhorn_epsilon, sinkhorn_iterations,
