@@ -150,3 +150,9 @@ def test_compiled_path_raises_on_a_singular_spline():
     src = h.repeat_interleave(2, dim=1)
     with pytest.raises(ConvergenceError, match="thin-plate spline"):
         match_shapes(src, src + 1.0, regularization=0.0)
+
+
+def test_will_compile_is_false_once_the_kernel_ran():
+    h = torch.tensor(horse(40), dtype=torch.float64)[None]
+    match_shapes(h, h + 1.0)
+    assert kernels.match_pair.signatures and not kernels.will_compile()

@@ -21,6 +21,7 @@ cannot be imported, and callers then use the torch path.
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 
@@ -35,6 +36,17 @@ __all__ = ["available", "match_pair"]
 def available() -> bool:
     """Whether the compiled kernels can be used (numba imports)."""
     return _nb is not None
+
+
+def will_compile() -> bool:
+    """Whether the next :func:`match_pair` call compiles (no up-to-date cache on disk): a guess for messages."""
+    if _nb is None or match_pair.signatures:
+        return False
+    try:  # numba's cache index; stale when older than this file
+        index = match_pair._cache._cache_file._index_path
+        return not os.path.exists(index) or os.path.getmtime(index) < os.path.getmtime(__file__)
+    except Exception:  # numba internals moved: no message rather than a wrong one
+        return False
 
 
 def _jit(fn=None, *, reassoc=False):

@@ -5,6 +5,7 @@ retargeting outputs of :mod:`torchretarget.pipelines.cartoon_retarget`).
 """
 from __future__ import annotations
 
+import sys
 import time
 from typing import Dict, Optional
 
@@ -86,6 +87,15 @@ def capture(cfg, log=None, progress: Optional[bool] = None):
     timings["contours_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     tr = cfg.capture.tracking
+    if cfg.capture.matching.method == "hungarian":
+        from ..match import kernels
+
+        if kernels.will_compile():  # say why the first run sits still
+            note = "compiling the shape-matching kernels (first run only, about 20 s; cached afterwards)"
+            if progress:
+                print(note, file=sys.stderr)
+            if log is not None:
+                log.info(note)
     result = track_contours(contours, masks, kps, keypoint_names=kp_names, frame_names=names, anchor=tr.anchor,
                             anchor_weight=tr.anchor_weight, keep_inside=tr.keep_inside,
                             min_confidence=tr.min_confidence, progress=progress, **match_options(cfg.capture))
