@@ -468,12 +468,14 @@ def _tps_fit(K, q, targets, active, lam, sol):
     n = q.shape[0]
     S = np.flatnonzero(active)
     k = S.shape[0]
-    A = np.zeros((k + 3, k + 3))
+    A = np.empty((k + 3, k + 3))
     rhs = np.zeros((k + 3, 2))
+    A[k:, k:] = 0.0
     for a in range(k):
         ia = S[a]
+        Ka, Aa = K[ia], A[a]
         for b in range(k):
-            A[a, b] = K[ia, S[b]]
+            Aa[b] = Ka[S[b]]
         A[a, a] += lam
         A[a, k] = 1.0
         A[a, k + 1] = q[ia, 0]
