@@ -42,8 +42,16 @@ def test_refine_writes_a_new_run_and_keeps_the_old(run_dir):
     new = run_dir.parent / "syn-refined-1"
     assert _hashes(run_dir) == before  # every file of the earlier run, byte for byte
     for name in ("rig_params.json", "recovered.npz", "retargeted.glb", "metrics.json", "refined_curves.png",
-                 "param_curves.png", "config.yaml", "run.json", "model.glb"):
+                 "param_curves.png", "config.yaml", "run.json", "model.glb", "before_after.gif"):
         assert (new / name).is_file(), name
+    import imageio.v3 as iio
+
+    gif = iio.imread(new / "before_after.gif")  # before | after, one frame per recovered frame
+    assert gif.shape[0] == values.shape[0] and gif.shape[2] == 2 * 256 + 4
+    silhouette = gif.min(-1) < 250  # not the white background
+    left, right = silhouette[..., :256], silhouette[..., 260:]
+    assert (left[0] == right[0]).all()  # frame 0 is a kept keyframe: the same silhouette
+    assert (left[6] != right[6]).sum() > 20  # the edited frame 6 moved
     refined = np.array(json.loads((new / "rig_params.json").read_text())["values"])
     assert refined[6, i] == pytest.approx(target, abs=1e-5)
     metrics = json.loads((new / "metrics.json").read_text())

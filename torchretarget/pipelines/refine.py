@@ -10,8 +10,8 @@ the sibling ``RUNNAME-refined-N``) holds the same outputs as the original, refin
   ``transfer.npz`` (same arrays; ``desired`` moved by the edits, ``vertices``/``recovered`` and
   ``params`` refined);
 * ``retargeted.glb`` (the model with the refined animation), ``param_curves.png`` (all moving
-  parameters, dashed: before) and ``refined_curves.png`` (the edited parameters before and after,
-  keyframes marked);
+  parameters, dashed: before), ``refined_curves.png`` (the edited parameters before and after,
+  keyframes marked) and ``before_after.gif`` (the meshes before the edits | after);
 * ``metrics.json``: the original's metrics plus a ``refinement`` record: ``from``, ``keys``, ``edits``,
   ``keyframes`` (all held frames, reused by the next refinement of this run), ``recomputed``,
   ``spans``, ``vertex_error`` after refinement, ``seconds``.
@@ -290,6 +290,7 @@ def refine_run(run_dir, keys, out=None, progress: bool = True, propagate: str = 
                 shutil.copyfile(run_dir / "model.glb", path / "model.glb")
             write_json(path / "rig_params.json", {**rp, "values": res.params})
             arrays = dict(arrays)
+            before_verts = torch.as_tensor(arrays[verts_key])
             arrays["desired"] = res.desired.float()
             arrays[verts_key] = verts.float()
             if "params" in arrays:
@@ -311,6 +312,9 @@ def refine_run(run_dir, keys, out=None, progress: bool = True, propagate: str = 
                 plot_param_curves(path / "param_curves.png", [names[i] for i in keep], res.params[:, keep], fps,
                                   before=params[:, keep], keyframes=res.keyframes,
                                   title="refined rig parameters (dashed: before refinement)")
+            if output.get("gif", True):
+                _before_after_gif(path / "before_after.gif", before_verts, verts,
+                                  arrays["faces"] if "faces" in arrays else rig.faces, output, fps, progress)
             record["seconds"] = time.perf_counter() - start
             write_json(path / "metrics.json", {**(metrics if isinstance(metrics, dict) else {}),
                                                "refinement": record})
@@ -321,6 +325,24 @@ def refine_run(run_dir, keys, out=None, progress: bool = True, propagate: str = 
             write_run_marker(path, task=task, name=info.get("name", task), refined_from=str(run_dir.resolve()),
                              seconds=record["seconds"], summary=summary, warnings=[])
     return out, summary
+
+
+def _before_after_gif(path: pathlib.Path, before, after, faces, output: dict, fps: float, progress: bool) -> None:
+    """``before_after.gif``: the run's meshes before the edits | after, shaded, one camera for both."""
+    import numpy as np
+
+    from ..io.animation import write_gif
+    from ..render.mesh3d import camera_bounds, render_meshes, side_by_side, view_rotation
+
+    size = int(output.get("gif_size", 256))
+    view = output.get("view", "front")
+    both = torch.cat([torch.as_tensor(before, dtype=torch.float64), torch.as_tensor(after, dtype=torch.float64)])
+    bounds = camera_bounds(both.numpy() @ np.asarray(view_rotation(view)).T)
+    faces = torch.as_tensor(faces)
+    a = render_meshes(before, faces, size=(size, size), view=view, color=(0.7, 0.7, 0.7), bounds=bounds,
+                      progress=progress)
+    b = render_meshes(after, faces, size=(size, size), view=view, bounds=bounds, progress=progress)
+    write_gif(path, side_by_side(a, b), fps=output.get("gif_fps") or fps)
 
 
 def _ranges(frames) -> str:
