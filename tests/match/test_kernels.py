@@ -4,6 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from horse_shapes import bend, horse_contour
 from scipy.optimize import linear_sum_assignment
 
 from torchretarget.core.errors import ConvergenceError
@@ -54,17 +55,7 @@ def test_sparse_assignment_is_optimal_like_scipy(ties):
 
 
 def horse(n=150):
-    from skimage import data, measure
-
-    mask = ~data.horse()
-    c = max(measure.find_contours(np.pad(mask.astype(float), 1), 0.5), key=len)[:, ::-1] - 1.0
-    closed = np.vstack([c, c[:1]])
-    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(closed, axis=0), axis=1))])
-    t = np.linspace(0.0, s[-1], n, endpoint=False)
-    p = np.stack([np.interp(t, s, closed[:, 0]), np.interp(t, s, closed[:, 1])], 1)
-    if 0.5 * np.sum(p[:, 0] * np.roll(p[:, 1], -1) - np.roll(p[:, 0], -1) * p[:, 1]) > 0:
-        p = p[::-1].copy()
-    return p
+    return horse_contour(n, dtype=torch.float64)[0].numpy().copy()
 
 
 @pytest.mark.parametrize("bins", [(5, 12), (8, 4), (3, 5), (1, 1)])
@@ -97,14 +88,6 @@ def torch_path(monkeypatch, *args, **kw):
     with monkeypatch.context() as m:
         m.setattr(sm, "use_compiled", False)
         return match_shapes(*args, **kw)
-
-
-def bend(p: torch.Tensor, k: float) -> torch.Tensor:
-    c = p.mean(1, keepdim=True)
-    q = p - c
-    a = k * q[..., 0]
-    return torch.stack([q[..., 0] * torch.cos(a) - q[..., 1] * torch.sin(a),
-                        q[..., 0] * torch.sin(a) + q[..., 1] * torch.cos(a)], -1) + c
 
 
 @pytest.mark.parametrize("options", [{}, dict(n_radial=8, n_angular=4), dict(locality=0.0),

@@ -6,6 +6,7 @@ import math
 import numpy as np
 import pytest
 import torch
+from horse_shapes import horse_contour
 
 from torchretarget.core.errors import InputError
 from torchretarget.match import chi2_cost, contour_tangents, mean_pairwise_distance, shape_context
@@ -18,24 +19,6 @@ def star(n=150, arms=5, cx=60.0, cy=50.0, r0=30.0, r1=12.0):
     t = torch.arange(n, dtype=D64) * (2 * math.pi / n)
     r = r0 + r1 * torch.cos(arms * t)
     return torch.stack([cx + r * torch.cos(t), cy - r * torch.sin(t)], -1)[None]
-
-
-def horse_contour(n=150):
-    """The outer contour of scikit-image's horse (the False pixels), resampled uniformly by arc length."""
-    from skimage import data, measure
-
-    mask = ~data.horse()
-    c = max(measure.find_contours(np.pad(mask.astype(float), 1), 0.5), key=len)[:, ::-1] - 1.0
-    if np.allclose(c[0], c[-1]):
-        c = c[:-1]
-    closed = np.vstack([c, c[:1]])
-    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(closed, axis=0), axis=1))])
-    t = np.linspace(0.0, s[-1], n, endpoint=False)
-    pts = np.stack([np.interp(t, s, closed[:, 0]), np.interp(t, s, closed[:, 1])], 1)
-    x, y = pts[:, 0], pts[:, 1]
-    if 0.5 * np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y) > 0:
-        pts = pts[::-1].copy()
-    return torch.tensor(pts, dtype=D64)[None]
 
 
 def naive_shape_context(pts, n_r, n_a, r_in, r_out, tangents=None):
@@ -90,7 +73,7 @@ def test_rotation_invariant_matches_naive_with_tangents():
 
 
 def test_invariant_to_translation_and_scale():
-    pts = horse_contour()
+    pts = horse_contour(dtype=D64)
     h = shape_context(pts)
     moved = shape_context(pts * 3.7 + torch.tensor([-120.5, 33.25], dtype=D64))
     same = (h == moved).all(-1).double().mean()
@@ -99,7 +82,7 @@ def test_invariant_to_translation_and_scale():
 
 
 def test_rotation_invariance_only_when_asked():
-    pts = horse_contour()
+    pts = horse_contour(dtype=D64)
     a = 0.9
     R = torch.tensor([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]], dtype=D64)
     rot = (pts - 100) @ R.T + 100
@@ -150,7 +133,7 @@ def test_chi2_against_naive_loop_and_range():
     got = chi2_cost(big_a, big_b)
     sub = 0.5 * ((big_a[:, :20, None] - big_b[:, None, :20]) ** 2 / (big_a[:, :20, None] + big_b[:, None, :20])).sum(-1)
     torch.testing.assert_close(got[:, :20, :20], sub)
-    h = shape_context(horse_contour())
+    h = shape_context(horse_contour(dtype=D64))
     c = chi2_cost(h, h)
     assert float(torch.diagonal(c, dim1=1, dim2=2).abs().max()) < 1e-12
     assert float(c.min()) >= 0 and float(c.max()) <= 1

@@ -7,39 +7,13 @@ import warnings
 import numpy as np
 import pytest
 import torch
+from horse_shapes import bend, horse_contour
 
 from torchretarget.core.errors import InputError, RetargetWarning
 from torchretarget.match import ShapeMatch, match_shapes
 from torchretarget.warp import tps_transform
 
 N = 150
-
-
-def horse_contour(n=N):
-    """The outer contour of scikit-image's horse (the False pixels), counter-clockwise on screen, by arc length."""
-    from skimage import data, measure
-
-    mask = ~data.horse()
-    c = max(measure.find_contours(np.pad(mask.astype(float), 1), 0.5), key=len)[:, ::-1] - 1.0
-    if np.allclose(c[0], c[-1]):
-        c = c[:-1]
-    closed = np.vstack([c, c[:1]])
-    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(closed, axis=0), axis=1))])
-    t = np.linspace(0.0, s[-1], n, endpoint=False)
-    pts = np.stack([np.interp(t, s, closed[:, 0]), np.interp(t, s, closed[:, 1])], 1)
-    x, y = pts[:, 0], pts[:, 1]
-    if 0.5 * np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y) > 0:
-        pts = pts[::-1].copy()
-    return torch.tensor(pts, dtype=torch.float32)[None]
-
-
-def bend(p, k):
-    """Rotate each point about the centroid by an angle growing linearly with x: a smooth bend."""
-    c = p.mean(1, keepdim=True)
-    q = p - c
-    a = k * q[..., 0]
-    return torch.stack([q[..., 0] * torch.cos(a) - q[..., 1] * torch.sin(a),
-                        q[..., 0] * torch.sin(a) + q[..., 1] * torch.cos(a)], -1) + c
 
 
 def cyclic_error(idx, truth, n):
