@@ -85,8 +85,11 @@ def match_shapes(src, dst, *, n_radial: int = 5, n_angular: int = 12, r_inner: f
     dst = as_tensor(dst, "dst", dtype=src.dtype)
     b = check_shape(src, "src", ("B", "N", 2))
     check_shape(dst, "dst", (b["B"], "M", 2))
-    check_finite(src, "src")
-    check_finite(dst, "dst")
+    compiled = (use_compiled and method == "hungarian" and src.device.type == "cpu" and dst.device.type == "cpu"
+                and not (src.requires_grad or dst.requires_grad))
+    if not compiled:  # the compiled path checks its numpy copies (cheaper than torch's reductions)
+        check_finite(src, "src")
+        check_finite(dst, "dst")
     B, N, _ = src.shape
     M = dst.shape[1]
     if N < 3 or M < 3:
@@ -112,13 +115,14 @@ def match_shapes(src, dst, *, n_radial: int = 5, n_angular: int = 12, r_inner: f
             raise InputError(f"sinkhorn_iterations: expected an integer >= 1, got {sinkhorn_iterations!r}")
     sc_args = dict(n_radial=n_radial, n_angular=n_angular, r_inner=r_inner, r_outer=r_outer,
                    rotation_invariant=rotation_invariant)
-    if (use_compiled and method == "hungarian" and src.device.type == "cpu" and dst.device.type == "cpu"
-            and not (src.requires_grad or dst.requires_grad)):
+    if compiled:
         from . import kernels  # numba loads here, not with the package
 
         if kernels.available():
             _check_bins(n_radial, n_angular, r_inner, r_outer)
             return _match_compiled(src, dst, sc_args, outlier_cost, locality, regs)
+        check_finite(src, "src")
+        check_finite(dst, "dst")
     # A few pairs make many small ops (150 x 150) where intra-op threads cost more than they save
     # (measured: one pair at 150 points, 2 cores: ~1.3x faster on one thread); large batches keep
     # torch's threads (and share per-pair solvers over a small thread pool). torch's thread count
@@ -151,6 +155,9 @@ def _match_compiled(src, dst, sc_args, outlier_cost, locality, regs) -> ShapeMat
     plain = src.dtype in (torch.float32, torch.float64)  # else (half precisions) through torch
     a = np.ascontiguousarray((src.detach() if plain else src.detach().double()).numpy(), dtype=np.float64)
     b = np.ascontiguousarray((dst.detach() if plain else dst.detach().double()).numpy(), dtype=np.float64)
+    for t, x, name in ((src, a, "src"), (dst, b, "dst")):
+        if not np.isfinite(x).all():
+            check_finite(t, name)  # raises, naming the first bad value
     indices = np.empty((B, N), dtype=np.int64)
     warped = np.empty((B, N, 2))
     kernel = np.empty((B, N, 2))
