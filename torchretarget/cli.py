@@ -10,7 +10,7 @@ import sys
 import warnings
 from typing import Optional, Sequence
 
-from .core.errors import RetargetError, RetargetWarning
+from .core.errors import InputError, RetargetError, RetargetWarning
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -35,9 +35,12 @@ def _parser() -> argparse.ArgumentParser:
     ref = sub.add_parser("refine", help="apply keyframe edits to a finished run, into a new run folder (the old "
                                         "one is kept)")
     ref.add_argument("run_dir", metavar="RUN_DIR", help="a finished rig_recovery, rig_retarget or cartoon run folder")
-    ref.add_argument("--key", dest="keys", action="append", default=[], metavar="FRAME:PARAM=VALUE", required=True,
+    ref.add_argument("--key", dest="keys", action="append", default=[], metavar="FRAME:PARAM=VALUE",
                      help="hold PARAM at VALUE in FRAME (0-based; repeatable), e.g. --key 6:LowerLeg.L.rx=0.4; "
                           "for cartoon runs move a key-point: --key 6:l_hand=140,120 (pixels)")
+    ref.add_argument("--keys", dest="keys_file", metavar="FILE.yaml",
+                     help="edits from a YAML file, FRAME: {NAME: VALUE} (VALUE: a number, or [x, y] for a key-point); "
+                          "combines with --key")
     ref.add_argument("--out", help="output folder (must not exist or be empty); default RUN_DIR-refined-N")
     ref.add_argument("--propagate", choices=["rig", "transfer"], default="rig",
                      help="how the desired meshes follow the edits: rig (default: the rig's displacement of the "
@@ -70,8 +73,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         from .config import available_tasks, config_from_data, dump_config, load_config
         from .pipelines import execute
         if args.command == "refine":
-            from .pipelines.refine import refine_run
-            out, summary = refine_run(args.run_dir, args.keys, args.out, progress=args.progress,
+            from .pipelines.refine import keys_from_file, refine_run
+            keys = list(args.keys) + (keys_from_file(args.keys_file) if args.keys_file else [])
+            if not keys:
+                raise InputError("refine: expected edits, got none: give --key FRAME:PARAM=VALUE or --keys FILE.yaml")
+            out, summary = refine_run(args.run_dir, keys, args.out, progress=args.progress,
                                       propagate=args.propagate)
             _print_summary(out, summary)
             return 0

@@ -60,3 +60,17 @@ def test_bad_corrections_exit_2_and_write_nothing(run, tmp_path, capsys, key, fr
     err = capsys.readouterr().err
     assert err.startswith("error:") and fragment in err and "Traceback" not in err
     assert not new.exists()
+
+
+def test_keys_file_moves_key_points_like_key_flags(run, tmp_path):
+    cap = json.loads((run / "capture.json").read_text())
+    k = cap["keypoint_names"].index("l_hand")
+    x, y = cap["keypoints"][4][k]
+    (tmp_path / "fix.yaml").write_text(f"4: {{l_hand: [{x + 6:.3f}, {y - 4:.3f}]}}\n")
+    assert main(["refine", str(run), "--keys", str(tmp_path / "fix.yaml"), "--out", str(tmp_path / "a"),
+                 "--no-progress"]) == 0
+    assert main(["refine", str(run), "--key", f"4:l_hand={x + 6:.3f},{y - 4:.3f}", "--out", str(tmp_path / "b"),
+                 "--no-progress"]) == 0
+    a = json.loads((tmp_path / "a" / "capture.json").read_text())["keypoints"]
+    b = json.loads((tmp_path / "b" / "capture.json").read_text())["keypoints"]
+    assert np.allclose(a, b, atol=1e-6)

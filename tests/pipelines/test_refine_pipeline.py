@@ -165,3 +165,43 @@ def test_existing_output_folder_is_refused(run_dir, tmp_path, capsys):
     assert "already exists" in capsys.readouterr().err
     assert sorted(p.name for p in taken.iterdir()) == ["keep.txt"] and (taken / "keep.txt").read_text() == "mine"
     assert not [p for p in tmp_path.iterdir() if "partial" in p.name]
+
+
+def test_keys_file_gives_the_same_refinement_as_key_flags(run_dir, tmp_path):
+    old = json.loads((run_dir / "rig_params.json").read_text())
+    i = old["names"].index(NAME)
+    target = float(np.array(old["values"])[6, i]) + 0.25
+    (tmp_path / "edits.yaml").write_text(f"# frame: {{parameter: value}}\n6: {{{NAME}: {target!r}}}\n")
+    assert main(["refine", str(run_dir), "--keys", str(tmp_path / "edits.yaml"), "--no-progress",
+                 "--out", str(tmp_path / "from_file")]) == 0
+    assert main(["refine", str(run_dir), "--key", f"6:{NAME}={target!r}", "--no-progress",
+                 "--out", str(tmp_path / "from_flag")]) == 0
+    a = json.loads((tmp_path / "from_file" / "rig_params.json").read_text())["values"]
+    b = json.loads((tmp_path / "from_flag" / "rig_params.json").read_text())["values"]
+    assert np.array_equal(np.array(a), np.array(b))
+
+
+@pytest.mark.parametrize("text, message", [
+    (None, "no such keys file"),
+    ("- 1\n- 2\n", "expected a mapping FRAME: {NAME: VALUE}, got list"),
+    ("six: {Middle.rz: 0.1}\n", "frame 'six': expected a 0-based frame number"),
+    ("6: 0.1\n", "frame 6: expected a mapping {NAME: VALUE}"),
+    ("6: {Middle.rz: fast}\n", "frame 6, Middle.rz: expected a number (rig parameter) or [x, y] (key-point)"),
+    ("6: {Midle.rz: 0.1}\n", "no parameter named 'Midle.rz'"),
+    ("6: [\n", "cannot read the keys file"),
+])
+def test_bad_keys_file_gives_status_2_naming_it(run_dir, tmp_path, capsys, text, message):
+    path = tmp_path / "edits.yaml"
+    if text is not None:
+        path.write_text(text)
+    before = _siblings(run_dir)
+    assert main(["refine", str(run_dir), "--keys", str(path), "--no-progress", "--out", str(tmp_path / "bad")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and message in err
+    assert (str(path) in err or "Midle" in message) and not (tmp_path / "bad").exists()
+    assert _siblings(run_dir) == before
+
+
+def test_refine_without_edits_is_refused(run_dir, capsys):
+    assert main(["refine", str(run_dir), "--no-progress"]) == 2
+    assert "expected edits, got none" in capsys.readouterr().err

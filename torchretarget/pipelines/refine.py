@@ -77,6 +77,51 @@ def parse_keys(keys: Union[Sequence[str], Mapping]) -> Dict[int, Dict[str, float
     return out
 
 
+def keys_from_file(path) -> list:
+    """The edits of a YAML file as ``--key`` strings, so one parser checks both.
+
+    The file maps frames (0-based) to ``{name: value}``: a number for a rig parameter, ``[x, y]``
+    (pixels) for a cartoon key-point::
+
+        6: {LowerLeg.L.rx: 0.4, Middle.rz: -0.2}
+        12: {l_hand: [140, 120]}
+
+    Raises:
+        InputError: the file is missing or unreadable, is not such a mapping, or holds another kind
+            of value (naming the file, frame and name).
+    """
+    import yaml
+
+    path = pathlib.Path(path)
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such keys file") from None
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+        raise InputError(f"{path}: cannot read the keys file: {exc}") from None
+    if not isinstance(data, Mapping) or not data:
+        raise InputError(f"{path}: expected a mapping FRAME: {{NAME: VALUE}}, got {type(data).__name__}")
+
+    def number(v) -> bool:
+        return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+    keys = []
+    for frame, edits in data.items():
+        if isinstance(frame, bool) or not isinstance(frame, int):
+            raise InputError(f"{path}: frame {frame!r}: expected a 0-based frame number")
+        if not isinstance(edits, Mapping) or not edits:
+            raise InputError(f"{path}: frame {frame}: expected a mapping {{NAME: VALUE}}, got {edits!r}")
+        for name, value in edits.items():
+            if number(value):
+                keys.append(f"{frame}:{name}={value!r}")
+            elif isinstance(value, (list, tuple)) and len(value) == 2 and all(number(v) for v in value):
+                keys.append(f"{frame}:{name}={value[0]!r},{value[1]!r}")
+            else:
+                raise InputError(f"{path}: frame {frame}, {name}: expected a number (rig parameter) or "
+                                 f"[x, y] (key-point), got {value!r}")
+    return keys
+
+
 def default_refined_dir(run_dir: pathlib.Path) -> pathlib.Path:
     """The sibling ``RUNNAME-refined-N`` with the first free ``N`` (a refined run's suffix is replaced)."""
     base = re.sub(r"-refined-\d+$", "", run_dir.name)
