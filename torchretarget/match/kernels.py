@@ -324,9 +324,9 @@ def _assign_with_dummies(ptr, cols, vals, M, col4row):
     row i may take column j where ``cost[i, j] < threshold``, or its own dummy column ``M + i``
     at ``threshold``; columns may stay unmatched. The pairs come as row lists from
     :func:`_cost` (``ptr``, ``cols``, ``vals``, each row's dummy last). About a fifth of the
-    pairs are that cheap at 150 points, and a search ends as soon as it reaches a row whose
-    dummy is free, so searches are short (the dense matrix's flat, clipped part made them long:
-    4x slower).
+    pairs are that cheap at 150 points, and a search ends at the nearest free column, the start
+    row's own dummy at the latest, so searches are short (the dense matrix's flat, clipped part
+    made them long: 4x slower).
 
     Jonker & Volgenant's shortest augmenting paths over the rows' pair lists (the augmentation
     step as in scipy's ``linear_sum_assignment``, Crouse 2016): rows first take their cheapest
