@@ -1,5 +1,6 @@
 # Kenney's maleAdventurer walk onto AnimatedDrawings' char1 (both in ../shared/data). The key-point
-# names are char1's char_cfg.yaml joints; the sprite faces us, so its screen-left hand is its right.
+# names are char1's char_cfg.yaml joints, read from the folder; the sprite faces us, so its
+# screen-left hand is its right.
 task: cartoon
 name: kenney-to-char1
 source:
@@ -15,15 +16,8 @@ source:
 capture:
   foreground: {method: alpha}
 target:
-  image: ../../shared/data/characters/animated-drawings/char1/texture.png
-  mask: ../../shared/data/characters/animated-drawings/char1/mask.png
-  keypoints:              # char1's char_cfg.yaml joint locations
-    neck: [231, 119]
-    hip: [264, 397]
-    right_hand: [46, 311]
-    left_hand: [449, 278]
-    right_foot: [138, 556]
-    left_foot: [409, 549]
+  # texture.png, mask.png and char_cfg.yaml: the joints named like the source's key-points are the handles
+  character: ../../shared/data/characters/animated-drawings/char1
   arap:
     rigidity: {neck: 5.0, hip: 5.0}
   render:

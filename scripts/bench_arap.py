@@ -25,18 +25,17 @@ DATA = ROOT.parent / "shared" / "data" / "characters" / "animated-drawings"
 
 def character(name: str, max_edge=None):
     import imageio.v3 as iio
-    import yaml
+    from torchretarget.io.characters import read_animated_drawing
     from torchretarget.mesh2d.triangulate import triangulate_silhouette
     folder = DATA / name
     if not folder.is_dir():
         print(f"real data folder {folder} is absent; nothing to benchmark")
         sys.exit(0)
     mask = iio.imread(folder / "mask.png") > 127
-    cfg = yaml.safe_load((folder / "char_cfg.yaml").read_text())
     joints = {}
-    for j in cfg["skeleton"]:
-        if tuple(j["loc"]) not in {tuple(v) for v in joints.values()}:
-            joints[j["name"]] = j["loc"]
+    for name, loc in read_animated_drawing(folder).joints.items():  # one name per location (root = hip)
+        if loc not in joints.values():
+            joints[name] = loc
     pts = torch.tensor(list(joints.values()), dtype=torch.float64)
     mesh = triangulate_silhouette(mask, points=pts, max_edge=max_edge)
     return mesh, pts, list(joints)

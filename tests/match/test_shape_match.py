@@ -159,3 +159,13 @@ def test_bad_input_raises_named_errors(horse):
         match_shapes(horse, horse, locality=-1)
     with pytest.raises(InputError, match="at least 3"):
         match_shapes(horse[:, :2], horse)
+
+
+@pytest.mark.parametrize("method", ["hungarian", "sinkhorn"])  # the compiled path checks its numpy copies
+@pytest.mark.parametrize("which", ["src", "dst"])
+def test_non_finite_points_are_named(horse, method, which):
+    bad = horse.clone()
+    bad[0, 7, 1] = float("nan")
+    args = (bad, horse) if which == "src" else (horse, bad)
+    with pytest.raises(InputError, match=rf"{which}: expected finite values, found nan at index \(0, 7, 1\)"):
+        match_shapes(*args, method=method)

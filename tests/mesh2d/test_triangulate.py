@@ -107,14 +107,13 @@ def test_bad_input():
 @pytest.mark.parametrize("name", ["char1", "char2", "char3", "char4", "char5", "char6"])
 def test_animated_drawings_characters(shared_data, name):
     import imageio.v3 as iio
-    import yaml
+    from torchretarget.io.characters import read_animated_drawing
     folder = shared_file("characters", "animated-drawings", name)
     mask = iio.imread(folder / "mask.png") > 127
-    cfg = yaml.safe_load((folder / "char_cfg.yaml").read_text())
     joints = {}
-    for j in cfg["skeleton"]:
-        if tuple(j["loc"]) not in {tuple(v) for v in joints.values()}:
-            joints[j["name"]] = j["loc"]
+    for name, loc in read_animated_drawing(folder).joints.items():  # one name per location (root = hip)
+        if loc not in joints.values():
+            joints[name] = loc
     pts = torch.tensor(list(joints.values()), dtype=torch.float64)
     from scipy import ndimage
     labels, _ = ndimage.label(mask)

@@ -138,10 +138,9 @@ def test_bad_input(tmp_path):
 
 @pytest.mark.slow
 def test_animated_drawings_target(shared_data, tmp_path):
-    import yaml
+    from torchretarget.io.characters import read_animated_drawing
     folder = shared_file("characters", "animated-drawings", "char4")
-    cfg = yaml.safe_load((folder / "char_cfg.yaml").read_text())
-    joints = {j["name"]: [float(c) for c in j["loc"]] for j in cfg["skeleton"]}
+    joints = read_animated_drawing(folder).joints
     names = list(joints)
     kp = torch.tensor([joints[n] for n in names], dtype=torch.float64)
     # a waving motion: the left arm swings about the shoulder (a source twice the target's size)
@@ -154,8 +153,7 @@ def test_animated_drawings_target(shared_data, tmp_path):
         for n in ("left_elbow", "left_hand"):
             q[names.index(n)] = (q[names.index(n)] - sh) @ R.T + sh
         frames.append(q * 2.0)
-    target = _target(image=str(folder / "texture.png"), mask=str(folder / "mask.png"), keypoints=joints,
-                     arap={"rigidity": {"torso": 10.0}})
+    target = _target(character=str(folder), arap={"rigidity": {"torso": 10.0}})  # picture, mask, joints
     m = retarget_capture(target, _capture(torch.stack(frames), names), torch.rand(F, 4, 64, 48), tmp_path,
                          progress=False)
     assert m["motion_scale"] == pytest.approx(0.5)
@@ -163,3 +161,57 @@ def test_animated_drawings_target(shared_data, tmp_path):
     assert m["arap"]["handle_residual_max"] < 1e-6
     assert m["arap"]["arap_energy_mean"] < m["baseline"]["arap_energy_mean"]
     assert 1000 <= m["n_vertices"] <= 2500
+
+
+def _character_folder(folder, joints=None):
+    """The synthetic character written as an AnimatedDrawings folder."""
+    import imageio.v3 as iio
+    import yaml
+    from torchretarget.synthetic.cartoon import synthetic_character
+    ch = synthetic_character()
+    folder.mkdir()
+    rgba = (ch.image.permute(1, 2, 0).clamp(0, 1) * 255).round().to(torch.uint8).numpy()
+    iio.imwrite(folder / "texture.png", rgba)
+    iio.imwrite(folder / "mask.png", ch.mask.to(torch.uint8).numpy() * 255)
+    joints = joints if joints is not None else [{"name": n, "loc": [float(x), float(y)], "parent": None}
+                                                for n, (x, y) in ch.joints.items()]
+    (folder / "char_cfg.yaml").write_text(yaml.safe_dump({"skeleton": joints}))
+    return ch
+
+
+def test_character_folder_target_picks_the_sources_joints(tmp_path):
+    ch = _character_folder(tmp_path / "char")
+    names = [n for n in ch.joints if n != "head"]  # the source marks fewer joints than the drawing has
+    kp = torch.tensor([ch.joints[n] for n in names], dtype=torch.float64)[None].repeat(3, 1, 1)
+    moved = dict(ch.joints)
+    moved["l_hand"] = (moved["l_hand"][0] + 1.0, moved["l_hand"][1])  # a keypoints entry overrides the file
+    target = _target(character=str(tmp_path / "char"), keypoints={"l_hand": list(moved["l_hand"])}, baseline=False,
+                     render={"mp4": False, "supersample": 1, "side_by_side": False, "debug_overlay": False})
+    retarget_capture(target, _capture(kp, names), torch.rand(3, 4, 16, 16), tmp_path / "out", progress=False)
+    npz = np.load(tmp_path / "out" / "retarget.npz")
+    assert list(npz["keypoint_names"]) == names
+    rest = npz["rest_vertices"][npz["handle_vertices"]]
+    want = np.array([moved[n] for n in names])
+    assert np.abs(rest - want).max() < 1e-3  # the handles sit on the joints (and the override)
+    # a source key-point the drawing lacks is named
+    with pytest.raises(InputError, match=r"missing on the target: \['tail'\]"):
+        retarget_capture(_target(character=str(tmp_path / "char")), _capture(kp, names[:-1] + ["tail"]),
+                         torch.rand(3, 4, 16, 16), tmp_path / "out2", progress=False)
+
+
+@pytest.mark.parametrize("joints, fragment", [
+    ([{"name": "a"}], "skeleton[0]: expected {name, loc: [x, y]}"),
+    ([{"name": "a", "loc": [1, "x"]}], "skeleton[0]"),
+    ("nothing", "skeleton: expected a list of joints"),
+])
+def test_bad_character_folder_is_named(tmp_path, joints, fragment):
+    from torchretarget.io.characters import read_animated_drawing
+    _character_folder(tmp_path / "char", joints=joints)
+    with pytest.raises(InputError, match="char_cfg.yaml") as info:
+        read_animated_drawing(tmp_path / "char")
+    assert fragment in str(info.value)
+    (tmp_path / "char" / "mask.png").unlink()
+    with pytest.raises(InputError, match=r"mask.png: missing"):
+        read_animated_drawing(tmp_path / "char")
+    with pytest.raises(InputError, match="no such character folder"):
+        read_animated_drawing(tmp_path / "elsewhere")

@@ -75,12 +75,11 @@ def test_handle_residuals_and_jitter():
 
 def test_arap_less_distorted_than_tps_baseline(shared_data):
     import imageio.v3 as iio
-    import yaml
+    from torchretarget.io.characters import read_animated_drawing
     from conftest import shared_file
     folder = shared_file("characters", "animated-drawings", "char1")
     mask = iio.imread(folder / "mask.png") > 127
-    cfg = yaml.safe_load((folder / "char_cfg.yaml").read_text())
-    joints = {j["name"]: j["loc"] for j in cfg["skeleton"] if j["name"] != "root"}
+    joints = {n: loc for n, loc in read_animated_drawing(folder).joints.items() if n != "root"}
     names = list(joints)
     pts = torch.tensor(list(joints.values()), dtype=torch.float64)
     mesh = triangulate_silhouette(mask, points=pts)

@@ -73,6 +73,10 @@ class TargetSection:
     image: Optional[pathlib.Path] = option(None, "the target character's picture (RGBA, or RGB with a mask or a "
                                                  "plain background); null uses the synthetic target character")
     mask: Optional[pathlib.Path] = option(None, "8-bit mask image (white = character), for silhouette 'mask'")
+    character: Optional[pathlib.Path] = option(None, "an AnimatedDrawings character folder (texture.png, mask.png, "
+                                                     "char_cfg.yaml): its picture and mask (unless image / mask "
+                                                     "are given) and its joints as key-points, those named like "
+                                                     "the source's (keypoints entries override them)")
     silhouette: Literal["auto", "alpha", "mask", "background"] = option(
         "auto", "how the character is separated: its alpha channel, the mask file, or a plain background colour "
                 "(estimated from the image border); auto picks mask if given, else alpha if the image has "
@@ -104,7 +108,7 @@ class TargetSection:
                 raise ConfigError(f"{where}.arap.rigidity.{name}: expected a value > 0, got {w!r}")
         if self.silhouette == "mask" and self.mask is None:
             raise ConfigError(f"{where}.mask: required when silhouette is 'mask', got null")
-        if (self.image is not None or self.builtin == "skimage_horse") and not self.keypoints:
+        if (self.image is not None or self.builtin == "skimage_horse") and self.character is None and not self.keypoints:
             raise ConfigError(f"{where}.keypoints: required with an image (name: [x, y] for every source "
                               "key-point), got none")
         unknown = set(self.pose) - set(self.keypoints) if self.keypoints else set()

@@ -74,14 +74,21 @@ def load_target(target: TargetSection) -> Target:
     Raises:
         InputError: unreadable files, mismatched mask size, no silhouette found.
     """
-    if target.image is None and target.builtin == "skimage_horse":
+    image_path, mask_path, keypoints = target.image, target.mask, dict(target.keypoints)
+    if target.character is not None:
+        from ..io.characters import read_animated_drawing
+
+        ch = read_animated_drawing(target.character)
+        image_path, mask_path = image_path or ch.image, mask_path or ch.mask
+        keypoints = {**ch.joints, **keypoints}
+    if image_path is None and target.builtin == "skimage_horse":
         image, mask = _skimage_horse()
-        return Target(image, mask, dict(target.keypoints))
-    if target.image is None:
+        return Target(image, mask, keypoints)
+    if image_path is None:
         image, mask, joints = _synthetic_target(target.synthetic_seed)
         kps = dict(target.keypoints) if target.keypoints else dict(joints)
         return Target(image.clone(), mask.clone(), kps)
-    arr = _read_image(target.image, "target.image")
+    arr = _read_image(image_path, "target.image")
     if arr.ndim == 2:
         arr = np.stack([arr] * 3, -1)
     if arr.shape[-1] == 1:
@@ -91,12 +98,12 @@ def load_target(target: TargetSection) -> Target:
     has_alpha = img.shape[0] == 4 and bool((img[3] < 0.999).any())
     method = target.silhouette
     if method == "auto":
-        method = "mask" if target.mask is not None else "alpha" if has_alpha else "background"
+        method = "mask" if mask_path is not None else "alpha" if has_alpha else "background"
     H, W = img.shape[1:]
     if method == "mask":
-        if target.mask is None:
+        if mask_path is None:
             raise InputError("target.mask: required for silhouette 'mask', got null")
-        m = _read_image(target.mask, "target.mask")
+        m = _read_image(mask_path, "target.mask")
         m = m[..., :3].mean(-1) if m.ndim == 3 else m
         if m.shape != (H, W):
             raise InputError(f"target.mask: expected the image's size {H}x{W}, got {m.shape[0]}x{m.shape[1]}")
@@ -104,7 +111,7 @@ def load_target(target: TargetSection) -> Target:
         mask = torch.from_numpy(m.astype(np.float32) / mscale > target.threshold)
     elif method == "alpha":
         if img.shape[0] != 4:
-            raise InputError(f"target.image: silhouette 'alpha' needs an RGBA image, {target.image} has "
+            raise InputError(f"target.image: silhouette 'alpha' needs an RGBA image, {image_path} has "
                              f"{img.shape[0]} channels")
         mask = img[3] > target.threshold
     else:
@@ -115,14 +122,14 @@ def load_target(target: TargetSection) -> Target:
         from scipy import ndimage
         mask = torch.from_numpy(ndimage.binary_fill_holes(ndimage.binary_opening(mask.numpy(), iterations=1)))
     if not bool(mask.any()):
-        raise InputError(f"target.image: no silhouette found in {target.image} (method '{method}', threshold "
+        raise InputError(f"target.image: no silhouette found in {image_path} (method '{method}', threshold "
                          f"{target.threshold}): every pixel is background")
     if img.shape[0] == 3:
         img = torch.cat([img, torch.ones(1, H, W)], 0)
     if method != "alpha":
         img = img.clone()
         img[3] = mask.to(torch.float32)  # the texture's coverage is the silhouette
-    return Target(img, mask, dict(target.keypoints))
+    return Target(img, mask, keypoints)
 
 
 def match_names(source_names: List[str], target_names: List[str]) -> List[str]:
@@ -232,6 +239,8 @@ def retarget_capture(target: TargetSection, capture, source_images, out_dir, log
     check_shape(images, "source_images", (F_, None, "H", "W"))
 
     tg = load_target(target)
+    if target.character is not None:  # a character's joints: those the source marks
+        tg.keypoints = {n: p for n, p in tg.keypoints.items() if n in src_names}
     names = match_names(src_names, list(tg.keypoints))
     kp = torch.tensor([tg.keypoints[n] for n in names], dtype=torch.float64)  # (K, 2) target image pixels
     H, W = tg.mask.shape
