@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 import pathlib
-from typing import Dict, NamedTuple, Tuple
+from typing import Dict, NamedTuple, Optional, Tuple
 
 from ..core.errors import InputError
 
@@ -16,11 +16,13 @@ __all__ = ["DrawnCharacter", "read_animated_drawing"]
 
 
 class DrawnCharacter(NamedTuple):
-    """``image`` and ``mask``: the files; ``joints``: name -> (x, y), pixels, x right, y down, file order."""
+    """``image`` and ``mask``: the files; ``joints``: name -> (x, y), pixels, x right, y down, file order;
+    ``parents``: name -> the parent joint's name (None for the root), the skeleton's bones."""
 
     image: pathlib.Path
     mask: pathlib.Path
     joints: Dict[str, Tuple[float, float]]
+    parents: Dict[str, Optional[str]] = {}
 
 
 def read_animated_drawing(folder) -> DrawnCharacter:
@@ -52,6 +54,7 @@ def read_animated_drawing(folder) -> DrawnCharacter:
         raise InputError(f"{cfg_path}: skeleton: expected a list of joints {{name, loc: [x, y]}}, got "
                          f"{type(skeleton).__name__}")
     joints: Dict[str, Tuple[float, float]] = {}
+    parents: Dict[str, Optional[str]] = {}
     for i, joint in enumerate(skeleton):
         name = joint.get("name") if isinstance(joint, dict) else None
         loc = joint.get("loc") if isinstance(joint, dict) else None
@@ -60,4 +63,12 @@ def read_animated_drawing(folder) -> DrawnCharacter:
         if not isinstance(name, str) or not name or not ok:
             raise InputError(f"{cfg_path}: skeleton[{i}]: expected {{name, loc: [x, y]}}, got {joint!r}")
         joints[name] = (float(loc[0]), float(loc[1]))
-    return DrawnCharacter(files["texture.png"], files["mask.png"], joints)
+        parent = joint.get("parent")
+        if parent is not None and not isinstance(parent, str):
+            raise InputError(f"{cfg_path}: skeleton[{i}] ({name}): parent: expected a joint name or null, got {parent!r}")
+        parents[name] = parent
+    for name, parent in parents.items():
+        if parent is not None and parent not in joints:
+            raise InputError(f"{cfg_path}: joint {name!r}: parent {parent!r} is not a joint of the skeleton "
+                             f"(joints: {', '.join(joints)})")
+    return DrawnCharacter(files["texture.png"], files["mask.png"], joints, parents)
