@@ -9,6 +9,6 @@ target:
   reference: ../../shared/data/meshes/sumner/lion-poses/lion-reference.obj
 markers:
   file: ../../shared/data/meshes/sumner/markers-cat-lion.yml    # 'source:target' entries, 0-based
-weights: {w1: 1.0, w2: 1.0, w3: 2.0, w4: 1.0, w5: 1.0}
+weights: {w1: 1.0, w2: 1.0, w3: 2.0, w4: 1.0}   # w5 (temporal) null: 0 for these separate poses
 output:
   view: side

@@ -122,7 +122,8 @@ def test_example_configs_load_and_point_at_the_data():
     for p in paths:
         cfg = load_config(p)
         assert cfg.task == "deformation_transfer"
-        assert (cfg.weights.w1, cfg.weights.w2, cfg.weights.w3, cfg.weights.w4, cfg.weights.w5) == (1, 1, 2, 1, 1)
+        assert (cfg.weights.w1, cfg.weights.w2, cfg.weights.w3, cfg.weights.w4, cfg.weights.w5) == (1, 1, 2, 1, None)
+        assert not cfg.source.sequence  # separate poses: E5 off by default
         assert str(cfg.source.reference).startswith(str(ROOT / "configs"))
 
 

@@ -21,6 +21,8 @@ class DTSourceSection:
     start: int = option(0, "first pose used", min=0)
     stop: Optional[int] = option(None, "pose after the last one used (null: to the end)", min=1)
     step: int = option(1, "use every step-th pose", min=1)
+    sequence: bool = option(False, "the poses are frames of one animation (temporal terms on by default); false: "
+                                   "separate poses, each transferred on its own (weights.w5 null means 0)")
 
 
 @dataclass
@@ -56,8 +58,9 @@ class DTWeightsSection:
     w2: float = option(1.0, "E2: orphan triangles follow the triangles around them", min=0)
     w3: float = option(2.0, "E3: close vertex pairs across components keep their offsets (Zhou et al. 2010)", min=0)
     w4: float = option(1.0, "E4: Laplacian detail on components without correspondence", min=0)
-    w5: float = option(1.0, "E5: each triangle's transform close to the previous frame's (temporal coherence)",
-                       min=0)
+    w5: Optional[float] = option(None, "E5: each triangle's transform close to its neighbouring frames' (temporal "
+                                       "coherence); null: 1 for an animation (rig_retarget, or source.sequence: "
+                                       "true), 0 for a set of separate poses", min=0)
 
 
 @dataclass

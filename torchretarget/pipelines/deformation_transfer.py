@@ -18,7 +18,7 @@ from ..core.errors import InputError, RetargetWarning
 from ..io.files import write_json, write_npz
 from ..io.mesh import load_mesh, load_mesh_sequence, resolve_mesh_paths, write_obj
 from ..transfer import DeformationTransfer, TransferWeights, correspond, load_markers, validate_markers
-from ..transfer.deformation_transfer import edge_length_distortion, jitter
+from ..transfer.deformation_transfer import edge_length_distortion, jitter, temporal_weight
 from ..transfer.gradients import frames_np
 
 
@@ -86,7 +86,7 @@ def run(cfg, out_dir: pathlib.Path, log: logging.Logger) -> dict:
         w = cfg.weights
         t0 = time.perf_counter()
         dt = DeformationTransfer(src_ref, src_faces, tgt_ref, tgt_faces, corr,
-                                 TransferWeights(w.w1, w.w2, w.w3, w.w4, w.w5),
+                                 TransferWeights(w.w1, w.w2, w.w3, w.w4, temporal_weight(w.w5, cfg.source.sequence)),
                                  weld_tolerance=cfg.solve.weld_tolerance, proximity=cfg.solve.proximity)
         t_build = time.perf_counter() - t0
         t0 = time.perf_counter()

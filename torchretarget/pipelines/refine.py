@@ -221,8 +221,9 @@ def _refined_transfer(cfg, run_dir: pathlib.Path, arrays, rig, params, new_param
     w = cfg.get("weights") or {}
     c = dict(cfg.get("correspondence") or {})
     solve = cfg.get("solve") or {}
-    weights = TransferWeights(*(float(w.get(k, d)) for k, d in (("w1", 1.0), ("w2", 1.0), ("w3", 2.0),
-                                                                  ("w4", 1.0), ("w5", 1.0))))
+    # a null weight (w5: null, "automatic") is the rig_retarget default: an animation, E5 on
+    weights = TransferWeights(*(float(d if w.get(k) is None else w[k]) for k, d in (
+        ("w1", 1.0), ("w2", 1.0), ("w3", 2.0), ("w4", 1.0), ("w5", 1.0))))
     with torch.no_grad():
         target_ref = rig.forward(rig.default_params()).vertices[0].double()
     mt = build_transfer(src.reference, src.faces, target_ref, rig.faces, torch.as_tensor(arrays["markers"]).long(),

@@ -565,7 +565,7 @@ def run(cfg, out_dir: pathlib.Path, log: logging.Logger) -> dict:
     res = retarget_rig(
         source, tgt, markers, first, fps=s.fps, animation=s.animation, source_reference=s.reference, start=s.start,
         stop=s.stop, step=s.step, solve_first_frame=cfg.first_frame.solve, marker_directions=m.directions,
-        w1=w.w1, w2=w.w2, w3=w.w3, w4=w.w4, w5=w.w5,
+        w1=w.w1, w2=w.w2, w3=w.w3, w4=w.w4, w5=1.0 if w.w5 is None else w.w5,  # an animation
         correspondence_options=dict(smoothness_weight=c.smoothness_weight, identity_weight=c.identity_weight,
                                     closest_weights=c.closest_weights, max_distance=c.max_distance,
                                     centroid_threshold=c.centroid_threshold),

@@ -552,14 +552,19 @@ class DeformationTransfer:
         y += (target_centroid - self._centroids(y))[self._group]
         return y[self._weld]
 
-    def transfer(self, source_poses, initial=None, progress: bool = True) -> torch.Tensor:
-        """Transfer a clip frame by frame, each frame pulled towards the previous one (E5).
+    def transfer(self, source_poses, initial=None, progress: bool = True, two_sided: bool = True) -> torch.Tensor:
+        """Transfer a clip, each frame pulled towards its neighbours (E5).
 
         Args:
             source_poses: ``(F, Vs, 3)`` source vertices.
             initial: ``(Vt, 3)`` target pose that frame 0 follows through E5 (the thesis's first-frame
                 keyframe); None solves frame 0 without E5.
             progress: show a progress bar.
+            two_sided: E5 both ways: a forward pass (each frame pulled towards the previous one, as
+                in the thesis) and a backward pass (towards the next one), averaged. One pass alone
+                lags (or leads) its source by about a frame; the average of the two is a zero-phase
+                smoothing, so the smoothed clip stays in time with the unsmoothed one. False: the
+                forward pass alone. Without E5 (``w5 = 0``) both give the same frames.
 
         Returns:
             ``(F, Vt, 3)`` float32 target poses.
@@ -574,17 +579,31 @@ class DeformationTransfer:
         prev = None if initial is None else as_tensor(initial, "initial").double().numpy()
         if prev is not None:
             check_shape(torch.from_numpy(prev), "initial", (self.target_reference.shape[0], 3))
-        out = np.empty((poses.shape[0], self.target_reference.shape[0], 3))
-        for f in tqdm(range(poses.shape[0]), desc="deformation transfer", disable=not progress, leave=False):
-            inputs, wt = self._inputs(self._source_edges(poses_np[f]), None, prev, None, 1.0)
+        n = poses.shape[0]
+        out = np.empty((n, self.target_reference.shape[0], 3))
+        backward = two_sided and self.weights.w5 > 0 and n > 1
+        edges = [None] * n
+        for f in tqdm(range(n), desc="deformation transfer", disable=not progress, leave=False):
+            edges[f] = self._source_edges(poses_np[f])
+            inputs, wt = self._inputs(edges[f], None, prev, None, 1.0)
             out[f] = self._solve(inputs, wt, poses[f] - self.source_reference, [(prev, self.weights.w5)])
             prev = out[f]
+        if backward:
+            # the same recursion in reverse time: the last frame starts alone, as frame 0 does without
+            # `initial`; each earlier frame is pulled towards its successor's backward result
+            nxt, back = None, np.empty_like(out)
+            for f in range(n - 1, -1, -1):
+                inputs, wt = self._inputs(edges[f], None, nxt, None, 1.0)
+                back[f] = self._solve(inputs, wt, poses[f] - self.source_reference, [(nxt, self.weights.w5)])
+                nxt = back[f]
+            out = 0.5 * (out + back)
         return torch.from_numpy(out).float()
 
 
 def deformation_transfer(source_reference, source_poses, source_faces, target_reference, target_faces,
                          markers=None, *, w1: float = 1.0, w2: float = 1.0, w3: float = 2.0, w4: float = 1.0,
-                         w5: float = 1.0, correspondence: Optional[Correspondence] = None, initial=None,
+                         w5: Optional[float] = None, sequence: bool = False,
+                         correspondence: Optional[Correspondence] = None, initial=None, two_sided: bool = True,
                          progress: bool = True, **options) -> torch.Tensor:
     """Transfer a source animation onto a target mesh (thesis eq. 3.3; Sumner and Popovic 2004).
 
@@ -596,7 +615,11 @@ def deformation_transfer(source_reference, source_poses, source_faces, target_re
         markers: ``(M, 2)`` (source vertex, target vertex) pairs, or a marker file; needed unless
             ``correspondence`` is given.
         w1, w2, w3, w4, w5: weights of E1 (correspondence), E2 (orphans), E3 (between components),
-            E4 (Laplacian detail) and E5 (temporal); the thesis's defaults.
+            E4 (Laplacian detail) and E5 (temporal); the thesis's defaults. ``w5=None``:
+            :func:`temporal_weight` (1 for an animation, 0 for a pose set).
+        sequence: the poses are frames of one animation (temporal coherence makes sense); False
+            (default): a set of separate poses, each transferred on its own.
+        two_sided: E5 towards both neighbours (see :meth:`DeformationTransfer.transfer`).
         correspondence: a precomputed :class:`Correspondence` (skips :func:`correspond`).
         initial: ``(Vt, 3)`` pose frame 0 is pulled towards by E5 (None: frame 0 without E5).
         progress: show progress bars.
@@ -625,8 +648,18 @@ def deformation_transfer(source_reference, source_poses, source_faces, target_re
         correspondence = correspond(source_reference, source_faces, target_reference, target_faces, markers,
                                     progress=progress, **{k: v for k, v in options.items() if k in corr_keys})
     dt = DeformationTransfer(source_reference, source_faces, target_reference, target_faces, correspondence,
-                             TransferWeights(w1, w2, w3, w4, w5), **{k: v for k, v in options.items() if k in dt_keys})
-    return dt.transfer(source_poses, initial=initial, progress=progress)
+                             TransferWeights(w1, w2, w3, w4, temporal_weight(w5, sequence)),
+                             **{k: v for k, v in options.items() if k in dt_keys})
+    return dt.transfer(source_poses, initial=initial, progress=progress, two_sided=two_sided)
+
+
+def temporal_weight(w5: Optional[float], sequence: bool) -> float:
+    """E5's weight: ``w5`` when given, else 1 (the thesis's ``w5 = w1``) for an animation and 0 for a
+    pose set. Separate poses (Sumner's horse, cat) are not a clip: pulling each towards the previous
+    one blends them (the horse onto itself lands 17 % of the diagonal off its poses with ``w5 = 1``)."""
+    if w5 is None:
+        return 1.0 if sequence else 0.0
+    return float(w5)
 
 
 def edge_length_distortion(reference, poses, faces) -> dict:
