@@ -61,6 +61,8 @@ class DTWeightsSection:
     w5: Optional[float] = option(None, "E5: each triangle's transform close to its neighbouring frames' (temporal "
                                        "coherence); null: 1 for an animation (rig_retarget, or source.sequence: "
                                        "true), 0 for a set of separate poses", min=0)
+    two_sided: bool = option(True, "E5 towards both neighbouring frames (forward and backward passes averaged: "
+                                   "smoothing without lag); false: towards the previous frame only (the thesis)")
 
 
 @dataclass

@@ -71,6 +71,27 @@ class RRFirstFrameSection:
 
 
 @dataclass
+class RRRecoverySection(RecoverySection):
+    """Rig parameter recovery (eq. 3.5), with what makes its curves usable by an animator."""
+
+    parameters: Literal["auto", "all"] = option(
+        "auto", "which parameters are solved when recovery.solve is empty: auto picks those the source animation "
+                "moves (by name; posed-but-still ones on the first frame only; a mesh-sequence source solves all), "
+                "all solves every parameter (the thesis's energy alone then leaves twist null spaces free)")
+    hold: Optional[float] = option(1.0, "with parameters: auto, the weight pulling the parameters the source does "
+                                         "not move towards their first-frame values: a soft hold (they move only "
+                                         "where the desired meshes need them, e.g. for a channel the rig lacks); "
+                                         "null: held exactly", min=0)
+    prior: float = option(0.01, "weight of a pull towards the first frame's parameters (squared scale units, "
+                                "against Em in squared percent of the diagonal): settles what the meshes leave free",
+                          min=0)
+    periodic: Optional[bool] = option(None, "the clip loops: the last frame is pulled towards the first frame's "
+                                            "parameters so that the recovered loop closes; null: when the source's "
+                                            "last pose is its first (within 1 % of the diagonal)")
+    periodic_weight: float = option(1.0, "weight of that pull (an Es-like term; ws is 0.01)", min=0)
+
+
+@dataclass
 class RROutputSection:
     """What is written besides rig_params.json, transfer.npz and metrics.json."""
 
@@ -79,8 +100,11 @@ class RROutputSection:
     curves: bool = option(True, "write param_curves.png")
     max_curves: int = option(36, "plot at most this many parameters (those that move most)", min=1)
     gif: bool = option(True, "write side_by_side.gif: the source beside the recovered target, shaded")
-    gif_size: int = option(256, "height and width of each half of the GIF, pixels", min=16)
-    view: Literal["front", "side", "back", "top"] = option("front", "camera of the GIF (front: from +z)")
+    gif_size: int = option(256, "height and width of each panel of the GIF, pixels", min=16)
+    view: Literal["front", "side", "back", "top"] = option("front", "camera of the GIF's first row (front: from +z)")
+    second_view: Optional[Literal["front", "side", "back", "top", "three_quarter"]] = option(
+        "side", "camera of a second row of the GIF (side: from +x, where a walk's feet can be judged; "
+                "three_quarter: 45 degrees between front and side); null: one row")
     gif_fps: Optional[float] = option(None, "frame rate of the GIF (null: the output's)", min=0, exclusive_min=True)
 
 
@@ -97,7 +121,8 @@ class RigRetargetConfig:
     weights: DTWeightsSection = option(DTWeightsSection(), "deformation transfer weights w1..w5 (eq. 3.3)")
     correspondence: DTCorrespondenceSection = option(DTCorrespondenceSection(), "correspondence settings")
     solve: DTSolveSection = option(DTSolveSection(), "mesh connectivity for the transfer's solves")
-    recovery: RecoverySection = option(RecoverySection(), "rig parameter recovery (eq. 3.5): weights and solver")
+    recovery: RRRecoverySection = option(RRRecoverySection(), "rig parameter recovery (eq. 3.5): weights, solver, "
+                                                               "parameter choice, prior, loops")
     output: RROutputSection = option(RROutputSection(), "optional outputs")
     run: RunSection = option(RunSection(), "execution settings")
 

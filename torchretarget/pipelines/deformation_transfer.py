@@ -90,7 +90,7 @@ def run(cfg, out_dir: pathlib.Path, log: logging.Logger) -> dict:
                                  weld_tolerance=cfg.solve.weld_tolerance, proximity=cfg.solve.proximity)
         t_build = time.perf_counter() - t0
         t0 = time.perf_counter()
-        desired = dt.transfer(poses, initial=first, progress=progress)
+        desired = dt.transfer(poses, initial=first, progress=progress, two_sided=w.two_sided)
         t_transfer = time.perf_counter() - t0
     for wrn in record:
         caught.append(str(wrn.message))

@@ -29,6 +29,7 @@ import difflib
 import logging
 import math
 import pathlib
+import re
 import time
 import warnings
 from typing import Dict, List, NamedTuple, Optional, Sequence, Union
@@ -57,6 +58,9 @@ class SourceAnimation(NamedTuple):
         faces: ``(Ts, 3)`` int64.
         rig: the source :class:`~torchretarget.rig.Rig` (None for a mesh sequence).
         frames: indices of the frames used in the full animation.
+        joints: ``(F, J, 3)`` the source rig's joint positions per frame (None for a mesh sequence).
+        animation: the glTF animation used (None for a mesh sequence).
+        fps: its sampling rate.
     """
 
     reference: torch.Tensor
@@ -64,6 +68,9 @@ class SourceAnimation(NamedTuple):
     faces: torch.Tensor
     rig: Optional[Rig]
     frames: List[int]
+    joints: Optional[torch.Tensor] = None
+    animation: Union[None, int, str] = None
+    fps: float = 30.0
 
 
 class RigRetargetResult(NamedTuple):
@@ -80,6 +87,8 @@ class RigRetargetResult(NamedTuple):
         source_faces: ``(Ts, 3)`` int64.
         joints: ``(F, J, 3)`` the target's joint positions for ``params``.
         markers: ``(M, 2)`` the marker pairs used.
+        solved: names of the parameters solved after the first frame.
+        source_joints: ``(F, Js, 3)`` the source rig's joints (None for a mesh sequence).
     """
 
     params: torch.Tensor
@@ -92,6 +101,8 @@ class RigRetargetResult(NamedTuple):
     source_faces: torch.Tensor
     joints: torch.Tensor
     markers: torch.Tensor
+    solved: Optional[List[str]] = None
+    source_joints: Optional[torch.Tensor] = None
 
 
 # ---------------------------------------------------------------------------------------------- stages
@@ -139,7 +150,7 @@ def load_source_animation(source, animation: Union[None, int, str] = None, fps: 
     if not (isinstance(step, int) and step >= 1 and isinstance(start, int) and start >= 0):
         raise InputError(f"start, step: expected integers start >= 0 and step >= 1, got {start!r}, {step!r}")
     sel = slice(start, stop, step)
-    rig = None
+    rig, joints = None, None
     if isinstance(source, Rig) or _is_gltf(source):
         if reference is not None:
             raise InputError("reference: only for mesh sequences (a glTF's rest mesh is its bind pose)")
@@ -148,7 +159,7 @@ def load_source_animation(source, animation: Union[None, int, str] = None, fps: 
             exact, pose = rig.pose_from_animation(animation, fps=fps)
             ref = rig.forward(rig.default_params()).vertices[0]
         n = len(pose.times)
-        poses, faces = exact.vertices, rig.faces
+        poses, faces, joints = exact.vertices, rig.faces, exact.joints
     elif isinstance(source, tuple) and len(source) == 3:
         ref = as_tensor(source[0], "source[0] (reference)")
         poses = as_tensor(source[1], "source[1] (poses)")
@@ -174,7 +185,8 @@ def load_source_animation(source, animation: Union[None, int, str] = None, fps: 
     if not frames:
         raise InputError(f"source: start={start}, stop={stop}, step={step} select no frame out of {n}")
     check_finite(poses, "source poses")
-    return SourceAnimation(ref.double(), poses[frames].double(), faces.long(), rig, frames)
+    return SourceAnimation(ref.double(), poses[frames].double(), faces.long(), rig, frames,
+                           None if joints is None else joints[frames].double(), animation, fps)
 
 
 def _bind(rig: Rig):
@@ -396,6 +408,99 @@ def retarget_metrics(rig, params: torch.Tensor, desired: torch.Tensor, recovered
     return out
 
 
+_FOOT = re.compile(r"foot|toe|ankle", re.I)
+_THIGH = re.compile(r"upper_?leg|up_?leg|thigh", re.I)
+
+
+def _side(name: str) -> str:
+    m = re.search(r"(\.|_|\b)(l|r|left|right)$", name, re.I) or re.search(r"^(left|right)", name, re.I)
+    return (m.group(m.lastindex) if m else "")[:1].lower()
+
+
+def leg_length(rig: Rig, foot: str) -> float:
+    """Bind-pose distance from a foot joint to the thigh joint of its side (``UpperLeg.L``, ``LeftUpLeg``,
+    ``thigh_r``...); without one, 0.45 of the bind mesh's height (a humanoid's leg)."""
+    _, joints = _bind(rig)
+    names = rig.joint_names
+    k = names.index(foot)
+    thighs = [i for i, n in enumerate(names) if _THIGH.search(n) and _side(n) == _side(foot)]
+    if thighs:
+        return float((joints[thighs[0]] - joints[k]).norm())
+    v, _ = _bind(rig)
+    return 0.45 * float(v[:, 1].max() - v[:, 1].min())
+
+
+def foot_skate(source_joints: torch.Tensor, target_joints: torch.Tensor, source_rig: Rig, target_rig: Rig, *,
+               height: float = 0.05, speed: float = 0.05) -> dict:
+    """Horizontal travel of planted feet per frame, source and target, in percent of leg length.
+
+    A source foot (a joint both rigs name alike, matching foot/toe/ankle) is planted between
+    frames ``f`` and ``f + 1`` when it is within ``height`` leg lengths of its lowest height (y up)
+    in both and moves less than ``speed`` leg lengths horizontally (x, z). Over those frame pairs,
+    ``source`` is the source foot's mean horizontal travel per frame and ``target`` the target
+    foot's (the same joint name), each over its own leg length: where the source's foot stays put,
+    the target's should too.
+
+    Args:
+        source_joints: ``(F, Js, 3)``. target_joints: ``(F, Jt, 3)``. source_rig, target_rig: for
+            names and leg lengths.
+
+    Returns:
+        ``{"source": %, "target": %, "planted_frames": n, "feet": {name: {...}}}``; the figures are
+        None when no shared foot is planted.
+    """
+    feet = [n for n in target_rig.joint_names if _FOOT.search(n) and n in set(source_rig.joint_names)]
+    out, tot_s, tot_t, tot_n = {}, 0.0, 0.0, 0
+    for name in feet:
+        s = source_joints[:, source_rig.joint_names.index(name)].double()
+        t = target_joints[:, target_rig.joint_names.index(name)].double()
+        ls, lt = leg_length(source_rig, name), leg_length(target_rig, name)
+        low = (s[:, 1] - s[:, 1].min()) <= height * ls
+        step_s = (s[1:, [0, 2]] - s[:-1, [0, 2]]).norm(dim=-1)
+        step_t = (t[1:, [0, 2]] - t[:-1, [0, 2]]).norm(dim=-1)
+        planted = low[1:] & low[:-1] & (step_s <= speed * ls)
+        n = int(planted.sum())
+        if n == 0:
+            continue
+        fs, ft = float(step_s[planted].sum() / ls * 100), float(step_t[planted].sum() / lt * 100)
+        out[name] = {"source": fs / n, "target": ft / n, "planted_frames": n, "leg_length_source": ls,
+                     "leg_length_target": lt}
+        tot_s, tot_t, tot_n = tot_s + fs, tot_t + ft, tot_n + n
+    return {"source": tot_s / tot_n if tot_n else None, "target": tot_t / tot_n if tot_n else None,
+            "planted_frames": tot_n, "unit": "percent of leg length per frame", "feet": out}
+
+
+def parameter_ranges(source_params: torch.Tensor, source_rig: Rig, params: torch.Tensor, target_rig: Rig) -> dict:
+    """Per parameter both rigs name alike: the source's and the recovered span over the clip (scale units:
+    radians for rotations), and the worst excess of a recovered rotation's span over its source's."""
+    s_index = {n: i for i, n in enumerate(source_rig.param_names)}
+    per, worst, worst_name = {}, -math.inf, None
+    units = list(getattr(target_rig, "param_units", []))
+    for k, n in enumerate(target_rig.param_names):
+        i = s_index.get(n)
+        if i is None:
+            continue
+        a = float((source_params[:, i].max() - source_params[:, i].min()) / source_rig.param_scale[i])
+        b = float((params[:, k].max() - params[:, k].min()) / target_rig.param_scale[k])
+        per[n] = [a, b]
+        if (not units or units[k] == "rad") and b - a > worst:
+            worst, worst_name = b - a, n
+    return {"worst_rotation_excess": worst if worst_name else None, "worst_rotation_parameter": worst_name,
+            "spans": per, "unit": "parameter scale units: [source span, recovered span]"}
+
+
+def loop_closure(params: torch.Tensor, scale: torch.Tensor) -> float:
+    """Largest difference between the first and the last frame's parameters, in scale units."""
+    return float(((params[-1] - params[0]).abs().double() / scale.double()).max()) if params.shape[0] > 1 else 0.0
+
+
+def is_loop(poses: torch.Tensor, tolerance: float = 0.01) -> bool:
+    """The clip's last pose is its first (within ``tolerance`` of the bounding-box diagonal)."""
+    ref = poses[0].double()
+    diag = float((ref.max(0).values - ref.min(0).values).norm()) or 1.0
+    return poses.shape[0] > 2 and float((poses[-1].double() - ref).norm(dim=-1).max()) <= tolerance * diag
+
+
 # ---------------------------------------------------------------------------------------------- the API
 
 def retarget_rig(source, target, markers=None, first_params=None, *, fps: float = 30.0,
@@ -405,7 +510,9 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
                  w5: float = 1.0, correspondence_options: Optional[dict] = None, weld_tolerance: float = 1e-6,
                  proximity: float = 0.01, wu: float = 5000.0, ws: float = 0.01, solve: Optional[Sequence[str]] = None,
                  mode: str = "per_frame", max_iter: int = 100, recovery_options: Optional[dict] = None,
-                 threads: Optional[int] = 1, log: Optional[logging.Logger] = None,
+                 parameters: str = "auto", prior: float = 0.01, hold: Optional[float] = 1.0,
+                 periodic: Optional[bool] = None,
+                 two_sided: bool = True, threads: Optional[int] = 1, log: Optional[logging.Logger] = None,
                  progress: bool = True) -> RigRetargetResult:
     """Retarget a source animation onto a target rig: its rig parameters per frame (thesis fig. 3.2).
 
@@ -436,7 +543,19 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
         mode: ``"per_frame"`` or ``"clip"`` (see :func:`~torchretarget.recover.recover_rig_params`).
         max_iter: LBFGS iterations per frame.
         recovery_options: further options of ``recover_rig_params`` (``tolerance``, ``history_size``,
-            ``warm_start``, ``precondition``, ``clip_max_iter``).
+            ``warm_start``, ``precondition``, ``clip_max_iter``, ``periodic_weight``).
+        parameters: ``"auto"``: :func:`~torchretarget.recover.chooser.choose_parameters` picks what
+            to solve from what the source moves (a glTF source; a mesh sequence solves all);
+            ``"all"``: every parameter. ``solve`` given overrides it.
+        hold: with ``parameters="auto"``, the prior weight that keeps the parameters the source does
+            not move at their first-frame values (a soft hold: they still move where the desired
+            meshes need them, e.g. for a channel the rig lacks); None: held exactly (not solved).
+        prior: weight of the recovery's pull towards the first frame's parameters (see
+            :func:`~torchretarget.recover.recover_rig_params`); 0: the thesis's energy.
+        periodic: the clip is a loop whose recovered ends must meet (None: when the source's last
+            pose is its first, :func:`is_loop`).
+        two_sided: E5 towards both neighbouring frames (no lag; see
+            :meth:`~torchretarget.transfer.DeformationTransfer.transfer`).
         threads: torch threads of the recovery (None: torch's setting).
         log: a logger for stage summaries.
         progress: progress bars.
@@ -481,7 +600,26 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
     with torch.no_grad():
         target_ref = tgt.forward(tgt.default_params()).vertices[0].double()
     rec_opts = dict(recovery_options or {})
-    rec_kw = dict(wu=wu, ws=ws, solve=solve, max_iter=max_iter, threads=threads, **rec_opts)
+    if parameters not in ("auto", "all"):
+        raise InputError(f"parameters: expected 'auto' or 'all', got {parameters!r}")
+    from ..recover.chooser import choose_parameters
+    choice, solve_first, prior_first = None, solve, prior
+    if solve is None and parameters == "auto":
+        src_params = None
+        if src.rig is not None:
+            with torch.no_grad():
+                src_params = src.rig.params_from_animation(src.animation, fps=src.fps, warn=False)[src.frames]
+        choice = choose_parameters(tgt, src.rig, src_params)
+        if hold is None:
+            solve, solve_first = choice.solve, choice.solve_first
+        else:
+            names = list(tgt.param_names)
+            prior_first = choice.prior_weights(names, prior, hold, first_frame=True)
+            prior = choice.prior_weights(names, prior, hold)
+        log.info("parameters: %d solved, %d more on the first frame, %d held (from what the source moves)",
+                 len(choice.solve), len(choice.solve_first) - len(choice.solve), len(choice.held))
+    loop = is_loop(src.poses) if periodic is None else bool(periodic)
+    rec_kw = dict(wu=wu, ws=ws, solve=solve, max_iter=max_iter, threads=threads, prior=prior, **rec_opts)
 
     mt = build_transfer(src.reference, src.faces, target_ref, tgt.faces, markers, weights=weights,
                         correspondence_options=correspondence_options, weld_tolerance=weld_tolerance,
@@ -494,7 +632,7 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
         d0 = mt.transfer.transfer(src.poses[:1], progress=False)
         with torch.no_grad():
             start_mesh = tgt.forward(first).vertices
-        kw = dict(rec_kw, max_iter=max(max_iter, 300))
+        kw = dict(rec_kw, max_iter=max(max_iter, 300), solve=solve_first, prior=prior_first)
         r0 = recover_rig_params(tgt, torch.cat([start_mesh, d0.to(start_mesh.dtype)]), first, progress=False, **kw)
         first = r0.params[1].clone()
         seconds["first_frame"] = time.perf_counter() - t0
@@ -503,11 +641,11 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
     with torch.no_grad():
         initial = tgt.forward(first).vertices[0].double()
     t0 = time.perf_counter()
-    desired = mt.transfer.transfer(src.poses, initial=initial, progress=progress)
+    desired = mt.transfer.transfer(src.poses, initial=initial, progress=progress, two_sided=two_sided)
     seconds["transfer"] = time.perf_counter() - t0
     log.info("transfer: %d frames in %.2f s", desired.shape[0], seconds["transfer"])
     desired = desired.to(tgt.dtype)
-    res = recover_rig_params(tgt, desired, first, mode=mode, progress=progress, **rec_kw)
+    res = recover_rig_params(tgt, desired, first, mode=mode, progress=progress, periodic=loop, **rec_kw)
     seconds["recovery"] = res.seconds
     with torch.no_grad():
         outs = [tgt.forward(res.params[i:i + 64]) for i in range(0, res.params.shape[0], 64)]
@@ -520,6 +658,16 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
         ref_joints = tgt.forward(first).joints[0]
     metrics = retarget_metrics(tgt, res.params, desired, recovered, joints, ref_joints)
     src_diag = float((src.reference.max(0).values - src.reference.min(0).values).norm())
+    loop_fig = {"periodic": loop, "source_loop": is_loop(src.poses),
+                "recovered_first_last": loop_closure(res.params, tgt.param_scale)}
+    if src.rig is not None:
+        with torch.no_grad():
+            sp_all = src.rig.params_from_animation(src.animation, fps=src.fps, warn=False)[src.frames]
+        loop_fig["source_first_last"] = loop_closure(sp_all, src.rig.param_scale)
+    skate = foot_skate(src.joints, joints, src.rig, tgt) if src.joints is not None else None
+    ranges = None
+    if src.rig is not None:
+        ranges = parameter_ranges(sp_all, src.rig, res.params, tgt)
     metrics = {
         "frames": int(res.params.shape[0]), "source_frames": src.frames, "target_vertices": int(tgt.n_vertices),
         "parameters": int(tgt.n_params), "solved": int(len(res.solved)), "markers": int(markers.shape[0]),
@@ -529,14 +677,21 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
                      "desired_jitter_relative": metrics.pop("desired_jitter_relative"),
                      "edge_stretch": edge_stretch(target_ref, desired.double(), tgt.faces),
                      "source_edge_stretch": edge_stretch(src.reference, src.poses, src.faces),
-                     "weights": dict(w1=w1, w2=w2, w3=w3, w4=w4, w5=w5)},
+                     "weights": dict(w1=w1, w2=w2, w3=w3, w4=w4, w5=w5), "two_sided": two_sided},
         "recovery": {**metrics, "iterations_mean": float(res.iterations[1:].float().mean())
                      if res.params.shape[0] > 1 else 0.0, "evaluations": int(res.evaluations.sum()),
-                     "weights": {"wu": wu, "ws": ws}, "mode": mode},
+                     "weights": {"wu": wu, "ws": ws, "prior": rec_kw["prior"] if isinstance(rec_kw["prior"], float)
+                                 else "per parameter", "hold": hold}, "mode": mode, "loop": loop_fig,
+                     "parameters": choice.summary() if choice is not None else
+                     {"solved": int(len(res.solved)), "mode": "given" if solve is not None else "all"}},
+        "foot_skate": skate,
+        "parameter_ranges": ranges,
         "seconds": {**seconds, "total": time.perf_counter() - t_start},
     }
     return RigRetargetResult(res.params, list(tgt.param_names), desired.float(), recovered.float(), tgt.faces,
-                             metrics, src.poses.float(), src.faces, joints.float(), markers)
+                             metrics, src.poses.float(), src.faces, joints.float(), markers,
+                             [tgt.param_names[i] for i in res.solved.tolist()],
+                             None if src.joints is None else src.joints.float())
 
 
 # ---------------------------------------------------------------------------------------------- the task
@@ -572,14 +727,16 @@ def run(cfg, out_dir: pathlib.Path, log: logging.Logger) -> dict:
         weld_tolerance=cfg.solve.weld_tolerance, proximity=cfg.solve.proximity, wu=r.wu, ws=r.ws,
         solve=r.solve or None, mode=r.mode, max_iter=r.max_iter,
         recovery_options=dict(tolerance=r.tolerance, history_size=r.history_size, warm_start=r.warm_start,
-                              precondition=r.precondition, clip_max_iter=r.clip_max_iter),
+                              precondition=r.precondition, clip_max_iter=r.clip_max_iter,
+                              periodic_weight=r.periodic_weight),
+        parameters=r.parameters, prior=r.prior, hold=r.hold, periodic=r.periodic, two_sided=w.two_sided,
         threads=cfg.run.threads or 1, log=log, progress=cfg.run.progress)
 
     fps = s.fps / s.step
     names = res.names
     write_json(out_dir / "rig_params.json", {"names": names, "values": res.params, "fps": fps,
                                              "units": list(getattr(tgt, "param_units", [])),
-                                             "solved": [names[i] for i in tgt.resolve(r.solve or None).tolist()],
+                                             "solved": res.solved,
                                              "frames": res.metrics["source_frames"]})
     write_npz(out_dir / "transfer.npz", desired=res.desired.numpy(), recovered=res.recovered.numpy(),
               faces=res.faces.numpy(), params=res.params.float().numpy(), markers=res.markers.numpy())
@@ -594,12 +751,15 @@ def run(cfg, out_dir: pathlib.Path, log: logging.Logger) -> dict:
                           keyframes=[0], title=f"{cfg.name}: retargeted rig parameters")
     if o.gif:
         from ..io.animation import write_gif
-        from ..render.mesh3d import render_meshes, side_by_side
+        from ..render.mesh3d import render_meshes, side_by_side, stack_rows
         size = (o.gif_size, o.gif_size)
-        a = render_meshes(res.source, res.source_faces, size=size, view=o.view, color=(0.85, 0.6, 0.45),
-                          progress=cfg.run.progress)
-        b = render_meshes(res.recovered, res.faces, size=size, view=o.view, progress=cfg.run.progress)
-        write_gif(out_dir / "side_by_side.gif", side_by_side(a, b), fps=o.gif_fps or fps)
+        rows = []
+        for view in [o.view] + ([o.second_view] if o.second_view else []):
+            a = render_meshes(res.source, res.source_faces, size=size, view=view, color=(0.85, 0.6, 0.45),
+                              progress=cfg.run.progress)
+            b = render_meshes(res.recovered, res.faces, size=size, view=view, progress=cfg.run.progress)
+            rows.append(side_by_side(a, b))
+        write_gif(out_dir / "side_by_side.gif", stack_rows(rows), fps=o.gif_fps or fps)
     rec = res.metrics["recovery"]
     return {"frames": res.metrics["frames"], "markers": res.metrics["markers"],
             "parameters": f"{res.metrics['solved']} solved of {res.metrics['parameters']}",

@@ -62,6 +62,7 @@ def recover_rig_params(rig: RigBase, desired_vertices, first_params, *, wu: floa
                        solve: Optional[Sequence[str]] = None, mode: str = "per_frame", max_iter: int = 100,
                        tolerance: float = 1e-5, history_size: int = 20, reference_params=None,
                        warm_start: str = "extrapolate", precondition: str = "gauss_newton", clip_max_iter: int = 500,
+                       prior: float = 0.0, prior_params=None, periodic: bool = False, periodic_weight: float = 1.0,
                        threads: Optional[int] = 1, progress: bool = True) -> RecoveryResult:
     """Recover rig parameters whose meshes match ``desired_vertices``, frame by frame.
 
@@ -89,6 +90,15 @@ def recover_rig_params(rig: RigBase, desired_vertices, first_params, *, wu: floa
             few iterations, as Newton would), ``"diagonal"`` scales by the diagonal curvature at the
             reference pose (computed once), ``"none"`` uses the parameters as they are.
         clip_max_iter: LBFGS iterations of the joint solve in clip mode.
+        prior: weight of ``Ep = sum_p w_p ((g_p - g0_p) / s_p)^2`` over the solved parameters, towards
+            ``prior_params`` (default ``first_params``): among parameter sets that fit a frame
+            equally (a twist null space), the one with least motion away from where the clip started.
+            A number (one weight for all) or ``(P,)`` weights per parameter (the chooser's soft
+            hold); 0 (default) leaves the thesis's energy unchanged.
+        prior_params: ``(P,)`` where the prior pulls (None: ``first_params``).
+        periodic: the clip is a loop: the last frame is also pulled towards frame 0's parameters
+            with weight ``periodic_weight`` (an ``Es``-like term), so the recovered loop closes.
+        periodic_weight: weight of that term (1: a hundred times ``ws``).
         threads: torch CPU threads during the solve (restored after); the rig's tensors are small and
             intra-op threading costs more than it gains. None keeps torch's setting.
         progress: show a progress bar.
@@ -128,7 +138,12 @@ def recover_rig_params(rig: RigBase, desired_vertices, first_params, *, wu: floa
         raise InputError(f"precondition: expected 'gauss_newton', 'diagonal' or 'none', got {precondition!r}")
     if mode not in ("per_frame", "clip"):
         raise InputError(f"mode: expected 'per_frame' or 'clip', got {mode!r}")
-    for name, value in (("wu", wu), ("ws", ws), ("tolerance", tolerance)):
+    prior_w = as_tensor(prior, "prior", dtype=rig.dtype).reshape(-1) if not isinstance(prior, (int, float)) else \
+        torch.full((rig.n_params,), float(prior), dtype=rig.dtype)
+    if prior_w.shape[0] != rig.n_params or not bool(torch.isfinite(prior_w).all()) or bool((prior_w < 0).any()):
+        raise InputError(f"prior: expected a weight >= 0 or {rig.n_params} of them (one per parameter), got "
+                         f"shape {tuple(prior_w.shape)}")
+    for name, value in (("wu", wu), ("ws", ws), ("tolerance", tolerance), ("periodic_weight", periodic_weight)):
         if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
             raise InputError(f"{name}: expected a finite number >= 0, got {value!r}")
     if not (isinstance(max_iter, int) and max_iter >= 1):
@@ -139,13 +154,17 @@ def recover_rig_params(rig: RigBase, desired_vertices, first_params, *, wu: floa
         raise InputError(f"reference_params: expected {rig.n_params} values, got {tuple(ref.shape)}")
     check_finite(ref, "reference_params")
     idx = rig.resolve(solve)
+    prior_at = first if prior_params is None else as_tensor(prior_params, "prior_params", dtype=rig.dtype).reshape(-1)
+    if prior_at.shape != first.shape:
+        raise InputError(f"prior_params: expected {rig.n_params} values, got {tuple(prior_at.shape)}")
+    extra = _ExtraTerms(rig, idx, prior_w, prior_at, periodic_weight if periodic else 0.0)
 
     old_threads = torch.get_num_threads()
     if threads:
         torch.set_num_threads(int(threads))
     try:
         return _recover(rig, desired, first, ref, idx, wu, ws, mode, max_iter, tolerance, history_size, warm_start,
-                        precondition, clip_max_iter, progress)
+                        precondition, clip_max_iter, progress, extra)
     finally:
         torch.set_num_threads(old_threads)
 
@@ -157,8 +176,32 @@ def _stencil(z0: torch.Tensor, h: torch.Tensor, idx: torch.Tensor) -> torch.Tens
     return st
 
 
+class _ExtraTerms:
+    """The prior ``prior * Ep`` towards ``at`` and, for a loop, the last frame's pull towards frame 0."""
+
+    def __init__(self, rig, idx, prior: torch.Tensor, at: torch.Tensor, closing: float):
+        self.idx, self.closing = idx, float(closing)
+        self.prior = prior.to(at.dtype)[idx]  # (S,)
+        self.at = at.detach()
+        self.scale = rig.param_scale.to(at.dtype)
+
+    def __call__(self, p: torch.Tensor, frames: torch.Tensor, n_frames: int, first: torch.Tensor) -> torch.Tensor:
+        """``(B,)`` extra energy of parameters ``p (B, P)`` at frame numbers ``frames (B,)``."""
+        e = p.new_zeros(p.shape[0])
+        if bool((self.prior > 0).any()):
+            e = e + (self.prior * ((p - self.at) / self.scale)[:, self.idx].pow(2)).sum(-1)
+        if self.closing > 0 and n_frames > 2:
+            last = (frames == n_frames - 1).to(p.dtype)
+            e = e + self.closing * last * ((p - first) / self.scale)[:, self.idx].pow(2).sum(-1)
+        return e
+
+    def weight(self, frame: int, n_frames: int) -> torch.Tensor:
+        """``(S,)`` the diagonal weights these terms add to a frame's Gauss-Newton matrix."""
+        return self.prior.double() + (self.closing if (frame == n_frames - 1 and n_frames > 2) else 0.0)
+
+
 def _recover(rig, desired, first, ref, idx, wu, ws, mode, max_iter, tolerance, history_size, warm_start,
-             precondition, clip_max_iter, progress) -> RecoveryResult:
+             precondition, clip_max_iter, progress, extra=None) -> RecoveryResult:
     from ..rig.rig import Rig
     from tqdm.auto import tqdm
 
@@ -170,6 +213,9 @@ def _recover(rig, desired, first, ref, idx, wu, ws, mode, max_iter, tolerance, h
     # the held parameters (morph weights included) are those of the first frame for every frame
     skinned = SkinnedVertexTerm(rig, first, idx, desired, energy.length) if isinstance(rig, Rig) else None
     n_s = len(idx)
+    n_frames = desired.shape[0]
+    if extra is None:
+        extra = _ExtraTerms(rig, idx, torch.zeros_like(first), first, 0.0)
 
     def full(held: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
         """``(B, P)`` parameters from held values ``(P,)`` and free variables ``(B, S)``."""
@@ -177,13 +223,15 @@ def _recover(rig, desired, first, ref, idx, wu, ws, mode, max_iter, tolerance, h
 
     def frame_energy(p: torch.Tensor, frames, prev: torch.Tensor) -> torch.Tensor:
         """Summed energy of parameters ``p (B, P)`` against desired ``frames``, temporal term to ``prev``."""
+        numbers = torch.arange(n_frames)[frames]
+        more = extra(p, numbers, n_frames, first)
         if skinned is not None:
             em, joints = skinned(p, frames)
-            return energy.total(RigOutput(None, joints), p, None, wu=wu, ws=ws, prev=prev, em=em).sum()
+            return (energy.total(RigOutput(None, joints), p, None, wu=wu, ws=ws, prev=prev, em=em) + more).sum()
         out = rig.forward(p, active=idx)
-        return energy.total(out, p, desired[frames], wu=wu, ws=ws, prev=prev).sum()
+        return (energy.total(out, p, desired[frames], wu=wu, ws=ws, prev=prev) + more).sum()
 
-    def gauss_newton_metric(held: torch.Tensor, z0: torch.Tensor) -> torch.Tensor:
+    def gauss_newton_metric(held: torch.Tensor, z0: torch.Tensor, f: int = 1) -> torch.Tensor:
         """``T (S, S)`` with ``T^T H T = I`` for the Gauss-Newton matrix ``H`` of the energy at ``z0``.
 
         Forward differences of the rig in one batched evaluation of ``S + 1`` parameter vectors: of
@@ -192,7 +240,7 @@ def _recover(rig, desired, first, ref, idx, wu, ws, mode, max_iter, tolerance, h
         """
         h = 1e-3 * scale
         st = full(held, _stencil(z0, h, idx))
-        return whitening_metric(rig, energy, skinned, st, h, wu, ws)
+        return whitening_metric(rig, energy, skinned, st, h, wu, ws + extra.weight(f, n_frames))
 
     if precondition == "diagonal":
         fixed_metric = torch.diag(curvature_scale(rig, energy, ref, idx, ws))
@@ -201,7 +249,6 @@ def _recover(rig, desired, first, ref, idx, wu, ws, mode, max_iter, tolerance, h
     else:
         fixed_metric = None
 
-    n_frames = desired.shape[0]
     params = first.expand(n_frames, -1).clone()
     metrics = [torch.eye(n_s, dtype=rig.dtype)] * n_frames
     iterations = torch.zeros(n_frames, dtype=torch.long)
@@ -212,7 +259,7 @@ def _recover(rig, desired, first, ref, idx, wu, ws, mode, max_iter, tolerance, h
         prev = params[f - 1].detach()
         guess = prev if (warm_start == "previous" or f < 2) else 2 * prev - params[f - 2]
         z0 = bounds.to_free(guess[idx])
-        metric = gauss_newton_metric(prev, z0) if fixed_metric is None else fixed_metric
+        metric = gauss_newton_metric(prev, z0, f) if fixed_metric is None else fixed_metric
         metrics[f] = metric
         u = torch.zeros(n_s, dtype=rig.dtype, requires_grad=True)
         frames = slice(f, f + 1)

@@ -15,14 +15,15 @@ from ..core.checks import as_tensor, check_finite, check_shape
 from ..core.errors import InputError
 
 View = Union[str, Tuple[float, float]]
-VIEWS = {"front": (0.0, 0.0), "side": (90.0, 0.0), "back": (180.0, 0.0), "top": (0.0, 89.9)}
+VIEWS = {"front": (0.0, 0.0), "side": (90.0, 0.0), "back": (180.0, 0.0), "top": (0.0, 89.9),
+         "three_quarter": (45.0, 10.0)}
 
 
 def view_rotation(view: View) -> np.ndarray:
     """The rotation from world to camera for ``view``: camera looks along -z, y up.
 
     ``"front"`` looks at the model from +z, ``"side"`` from +x, ``"back"`` from -z, ``"top"`` from
-    +y; ``(azimuth, elevation)`` in degrees turns the camera about the y axis from the front, then
+    +y, ``"three_quarter"`` from between +z and +x, a little above; ``(azimuth, elevation)`` in degrees turns the camera about the y axis from the front, then
     raises it.
     """
     if isinstance(view, str):
@@ -171,3 +172,26 @@ def side_by_side(a, b, gap: int = 4, background: int = 255) -> np.ndarray:
     out[:, :a.shape[1], :a.shape[2]] = a
     out[:, :b.shape[1], a.shape[2] + gap:] = b
     return out
+
+
+def stack_rows(rows, gap: int = 4, background: int = 255) -> np.ndarray:
+    """Stack image sequences top to bottom (e.g. a front row over a side row).
+
+    Args:
+        rows: ``(F, Hk, Wk, 3)`` uint8 sequences with the same ``F``; narrower rows are padded right.
+        gap: pixels of background between rows.
+
+    Returns:
+        ``(F, sum(Hk) + gap * (K - 1), max(Wk), 3)`` uint8.
+    """
+    rows = [np.asarray(r) for r in rows]
+    if not rows or any(r.ndim != 4 or r.shape[0] != rows[0].shape[0] for r in rows):
+        raise InputError(f"stack_rows: expected FxHxWxC sequences with one F, got {[r.shape for r in rows]}")
+    w = max(r.shape[2] for r in rows)
+    out = []
+    for k, r in enumerate(rows):
+        if k:
+            out.append(np.full((r.shape[0], gap, w, r.shape[3]), background, dtype=np.uint8))
+        pad = np.full((r.shape[0], r.shape[1], w - r.shape[2], r.shape[3]), background, dtype=np.uint8)
+        out.append(np.concatenate([r.astype(np.uint8), pad], axis=2))
+    return np.concatenate(out, axis=1)
