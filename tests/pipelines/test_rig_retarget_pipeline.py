@@ -40,7 +40,9 @@ def test_robot_to_female_recovered_rig_follows_transfer(rigs, shared_data):
     robot, female = rigs["robot"], rigs["female"]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RetargetWarning)
-        res = retarget_rig(robot, female, animation="Walking", stop=6, solve_first_frame=True, progress=False)
+        # the thesis's energy (every parameter, no prior): the figures below were measured with it
+        res = retarget_rig(robot, female, animation="Walking", stop=6, solve_first_frame=True, parameters="all",
+                           prior=0.0, progress=False)
     assert res.params.shape == (6, female.n_params) and res.names == female.param_names
     assert res.desired.shape == res.recovered.shape == (6, female.n_vertices, 3)
     # the recovered meshes are the rig's meshes for the returned parameters

@@ -310,6 +310,80 @@ def first_frame_params(rig, values=None, *, where: str = "first_params") -> torc
     return first
 
 
+def triangle_joints(rig: Rig) -> List[str]:
+    """Per triangle, the name of the joint that moves it most (its vertices' summed skin weights)."""
+    w = rig._weights.double()  # (V, G) skin weights per influence
+    names = [rig.skeleton.names[int(n)] for n in rig._infl_nodes.tolist()]
+    tri = w[rig.faces].sum(1).argmax(-1)  # (T,)
+    return [names[int(g)] for g in tri.tolist()]
+
+
+def _as_list(x) -> list:
+    return x.tolist() if hasattr(x, "tolist") else list(x)
+
+
+def _ancestor_in(rig: Rig, name: str, names: set) -> str:
+    """``name`` or its nearest ancestor whose name is in ``names`` (``name`` itself when none is)."""
+    sk = rig.skeleton
+    parents = _as_list(sk.parents)
+    k = list(sk.names).index(name)
+    while k >= 0:
+        if sk.names[k] in names:
+            return sk.names[k]
+        k = parents[k]
+    return name
+
+
+def _neighbour_names(rig: Rig) -> Dict[str, set]:
+    """Per joint name, itself, its parent and its children (by skeleton node)."""
+    sk = rig.skeleton
+    out = {n: {n} for n in sk.names}
+    for k, p in enumerate(_as_list(sk.parents)):
+        if p >= 0:
+            out[sk.names[k]].add(sk.names[p])
+            out[sk.names[p]].add(sk.names[k])
+    return out
+
+
+def joint_consistent_pairs(correspondence, source_rig: Rig, target_rig: Rig):
+    """The correspondence less the pairs whose triangles two rigs skin to unrelated joints.
+
+    Closest-point correspondence pairs whatever lies close once the source is deformed onto the
+    target; where limbs differ in proportion (a robot's fists and thin upper arms against a woman's
+    forearms) a target limb's triangles pair with triangles of the joint next to it, which turn
+    differently, and the transferred limb stretches (Running: a leg to twice its length). Two rigs
+    that name joints alike say which triangles belong together: a pair is kept when the joint that
+    moves the target triangle most has the source triangle's joint's name, or its parent's or a
+    child's (a source joint the target lacks counts as its nearest ancestor the target has). The target
+    triangles left without a pair become orphans (E2: they follow their
+    neighbours). Returns a new :class:`~torchretarget.transfer.Correspondence` and the count dropped.
+    """
+    import dataclasses as _dc
+    t_names = triangle_joints(target_rig)
+    t_set = set(target_rig.skeleton.names)
+    # a source joint the target lacks (a robot's finger) counts as its nearest ancestor the target has
+    lift = {n: _ancestor_in(source_rig, n, t_set) for n in set(source_rig.skeleton.names)}
+    s_names = [lift[n] for n in triangle_joints(source_rig)]
+    near = _neighbour_names(target_rig)
+    pairs = correspondence.pairs
+    pl = pairs.tolist()
+    exact = torch.tensor([s_names[s] == t_names[t] for s, t in pl], dtype=torch.bool)
+    has_exact = torch.zeros(correspondence.n_target_triangles, dtype=torch.bool)
+    has_exact[pairs[exact][:, 1]] = True
+    # a neighbouring joint's triangle only where the target triangle has no partner of its own joint:
+    # partners on two rigid segments that turn apart (an elbow) would pull the triangle both ways
+    near_ok = torch.tensor([t_names[t] in near and s_names[s] in near[t_names[t]] for s, t in pl], dtype=torch.bool)
+    keep = exact | (near_ok & ~has_exact[pairs[:, 1]])
+    kept = pairs[keep]
+    matched = torch.zeros(correspondence.n_target_triangles, dtype=torch.bool)
+    matched[kept[:, 1]] = True
+    matched_s = torch.zeros(correspondence.n_source_triangles, dtype=torch.bool)
+    matched_s[kept[:, 0]] = True
+    new = _dc.replace(correspondence, pairs=kept, orphans=torch.nonzero(~matched).flatten(),
+                      unmatched_source=torch.nonzero(~matched_s).flatten())
+    return new, int((~keep).sum())
+
+
 class MotionTransfer(NamedTuple):
     """What :func:`build_transfer` returns: the solver (``transfer.transfer(poses, initial=...)`` gives
     desired meshes; reusable for more frames and for refinement), the correspondence and timings."""
@@ -322,7 +396,7 @@ class MotionTransfer(NamedTuple):
 def build_transfer(source_reference, source_faces, target_reference, target_faces, markers, *,
                    weights: TransferWeights = TransferWeights(), correspondence_options: Optional[dict] = None,
                    weld_tolerance: float = 1e-6, proximity: float = 0.01, marker_source: Optional[str] = None,
-                   progress: bool = True) -> MotionTransfer:
+                   progress: bool = True, rigs: Optional[tuple] = None) -> MotionTransfer:
     """The correspondence and the factored deformation transfer (eq. 3.3) from source to target rest meshes.
 
     Args:
@@ -334,6 +408,8 @@ def build_transfer(source_reference, source_faces, target_reference, target_face
         weld_tolerance, proximity: as :class:`~torchretarget.transfer.DeformationTransfer`.
         marker_source: where the markers came from, for messages.
         progress: progress bars.
+        rigs: ``(source_rig, target_rig)`` whose skeletons name joints alike: the pairs are filtered
+            by :func:`joint_consistent_pairs` (None: closest-point pairs as they are).
 
     Raises:
         InputError: markers out of range or too few, bad meshes (see ``correspond``).
@@ -342,9 +418,13 @@ def build_transfer(source_reference, source_faces, target_reference, target_face
     corr = correspond(source_reference, source_faces, target_reference, target_faces, markers,
                       weld_tolerance=weld_tolerance, marker_source=marker_source, progress=progress,
                       **(correspondence_options or {}))
+    dropped = 0
+    if rigs is not None:
+        corr, dropped = joint_consistent_pairs(corr, *rigs)
     t1 = time.perf_counter()
     dt = DeformationTransfer(source_reference, source_faces, target_reference, target_faces, corr, weights,
                              weld_tolerance=weld_tolerance, proximity=proximity)
+    dt.stats["pairs_dropped_by_joint"] = dropped
     return MotionTransfer(dt, corr, {"correspondence": t1 - t0, "factor_setup": time.perf_counter() - t1})
 
 
@@ -512,7 +592,7 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
                  mode: str = "per_frame", max_iter: int = 100, recovery_options: Optional[dict] = None,
                  parameters: str = "auto", prior: float = 0.01, hold: Optional[float] = 1.0,
                  periodic: Optional[bool] = None,
-                 two_sided: bool = True, threads: Optional[int] = 1, log: Optional[logging.Logger] = None,
+                 two_sided: bool = True, joint_pairs: bool = True, threads: Optional[int] = 1, log: Optional[logging.Logger] = None,
                  progress: bool = True) -> RigRetargetResult:
     """Retarget a source animation onto a target rig: its rig parameters per frame (thesis fig. 3.2).
 
@@ -554,6 +634,8 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
             :func:`~torchretarget.recover.recover_rig_params`); 0: the thesis's energy.
         periodic: the clip is a loop whose recovered ends must meet (None: when the source's last
             pose is its first, :func:`is_loop`).
+        joint_pairs: with two rigs, keep only correspondence pairs whose triangles the rigs skin to
+            joints of one name (or parent/child): :func:`joint_consistent_pairs`.
         two_sided: E5 towards both neighbouring frames (no lag; see
             :meth:`~torchretarget.transfer.DeformationTransfer.transfer`).
         threads: torch threads of the recovery (None: torch's setting).
@@ -623,7 +705,8 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
 
     mt = build_transfer(src.reference, src.faces, target_ref, tgt.faces, markers, weights=weights,
                         correspondence_options=correspondence_options, weld_tolerance=weld_tolerance,
-                        proximity=proximity, marker_source=m_source, progress=progress)
+                        proximity=proximity, marker_source=m_source, progress=progress,
+                        rigs=(src.rig, tgt) if (joint_pairs and src.rig is not None) else None)
     seconds = dict(mt.seconds)
     log.info("correspondence: %s", mt.correspondence.summary())
     if solve_first_frame:
@@ -677,6 +760,7 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
                      "desired_jitter_relative": metrics.pop("desired_jitter_relative"),
                      "edge_stretch": edge_stretch(target_ref, desired.double(), tgt.faces),
                      "source_edge_stretch": edge_stretch(src.reference, src.poses, src.faces),
+                     "recovered_edge_stretch": edge_stretch(target_ref, recovered.double(), tgt.faces),
                      "weights": dict(w1=w1, w2=w2, w3=w3, w4=w4, w5=w5), "two_sided": two_sided},
         "recovery": {**metrics, "iterations_mean": float(res.iterations[1:].float().mean())
                      if res.params.shape[0] > 1 else 0.0, "evaluations": int(res.evaluations.sum()),

@@ -97,7 +97,8 @@ def recover_rig_params(rig: RigBase, desired_vertices, first_params, *, wu: floa
             hold); 0 (default) leaves the thesis's energy unchanged.
         prior_params: ``(P,)`` where the prior pulls (None: ``first_params``).
         periodic: the clip is a loop: the last frame is also pulled towards frame 0's parameters
-            with weight ``periodic_weight`` (an ``Es``-like term), so the recovered loop closes.
+            with weight ``periodic_weight`` (an ``Es``-like term) while solving, and what gap is
+            left is spread over the last frames (:func:`close_loop`), so the recovered loop closes.
         periodic_weight: weight of that term (1: a hundred times ``ws``).
         threads: torch CPU threads during the solve (restored after); the rig's tensors are small and
             intra-op threading costs more than it gains. None keeps torch's setting.
@@ -174,6 +175,22 @@ def _stencil(z0: torch.Tensor, h: torch.Tensor, idx: torch.Tensor) -> torch.Tens
     st = z0.expand(len(idx) + 1, -1).clone()
     st[1 + torch.arange(len(idx)), torch.arange(len(idx))] += h
     return st
+
+
+def close_loop(params: torch.Tensor, window: Optional[int] = None) -> torch.Tensor:
+    """``(F, S)`` parameters whose last frame is the first, the gap spread over the last frames.
+
+    The remaining gap ``g = p[F-1] - p[0]`` is removed by ``p[f] -= r(f) g`` with a ramp ``r`` from
+    0 to 1 over the last ``window`` frames (default a quarter of the clip, 2 to 8 frames): no pop
+    at the loop's seam, the rest of the clip untouched.
+    """
+    n = params.shape[0]
+    k = window or max(2, min(8, n // 4))
+    k = min(k, n - 1)
+    gap = params[-1] - params[0]
+    ramp = torch.zeros(n, dtype=params.dtype)
+    ramp[n - k:] = torch.linspace(0, 1, k + 1, dtype=params.dtype)[1:]
+    return params - ramp[:, None] * gap[None]
 
 
 class _ExtraTerms:
@@ -302,6 +319,10 @@ def _recover(rig, desired, first, ref, idx, wu, ws, mode, max_iter, tolerance, h
         evaluations[1:] += int(state.get("func_evals", 0))
         with torch.no_grad():
             params[1:] = full(base, z0 + (tm @ u.detach()[..., None])[..., 0])
+
+    if extra.closing > 0 and n_frames > 2:
+        with torch.no_grad():
+            params[:, idx] = torch.maximum(torch.minimum(close_loop(params[:, idx]), rig.upper[idx]), rig.lower[idx])
 
     with torch.no_grad():
         prevs = torch.cat([params[:1], params[:-1]])

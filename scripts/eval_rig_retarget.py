@@ -1,0 +1,96 @@
+"""Evaluate rig-space retargeting (issue 13's figures) on RobotExpressive's clips onto Casual Female.
+
+Per clip, runs ``task: rig_retarget`` with the example config (and any ``--set`` overrides) and prints:
+the worst excess of a recovered rotation parameter's span over its source counterpart's (joints both
+skeletons share; target <= 0.35 rad) and which one, the source's and the recovered first/last frame
+difference (target: recovered <= source + 0.05 rad when the source loops), the recovered-vs-desired
+worst vertex (% of the diagonal; target <= 2 %), the desired meshes' edge-stretch p95 against the
+source's (target <= 1.5x), and foot skate of source and target (% of leg length per planted frame;
+target <= source + 1). Writes one JSON with everything to ``--out``.
+
+    python scripts/eval_rig_retarget.py [--clips Walking Running ...] [--set source.stop=12] [--out eval.json]
+
+Re-run it after a rig change: the measurement is the script, not the numbers in the README.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import pathlib
+import sys
+import tempfile
+import time
+import warnings
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+CLIPS = ["Walking", "Running", "Dance", "Jump", "Wave", "Punch"]
+
+
+def evaluate(clip: str, sets: list, config: pathlib.Path) -> dict:
+    from torchretarget.config.loader import load_config
+    from torchretarget.core.errors import RetargetWarning
+    from torchretarget.pipelines import rig_retarget
+
+    cfg = load_config(config, [f"source.animation={clip}", "output.gif=false", "output.glb=false",
+                               "output.curves=false", "run.progress=false", *sets])
+    with tempfile.TemporaryDirectory() as tmp, warnings.catch_warnings():
+        warnings.simplefilter("ignore", RetargetWarning)
+        t0 = time.perf_counter()
+        rig_retarget.run(cfg, pathlib.Path(tmp), logging.getLogger("eval"))
+        m = json.loads((pathlib.Path(tmp) / "metrics.json").read_text())
+        m["seconds_wall"] = time.perf_counter() - t0
+    return m
+
+
+def row(clip: str, m: dict) -> dict:
+    rec, tr = m["recovery"], m["transfer"]
+    loop, ranges, skate = rec["loop"], m["parameter_ranges"] or {}, m["foot_skate"] or {}
+    p95, p95_src = tr["edge_stretch"]["p95"], tr["source_edge_stretch"]["p95"]
+    return {"clip": clip, "frames": m["frames"],
+            "worst_span_excess_rad": ranges.get("worst_rotation_excess"),
+            "worst_span_parameter": ranges.get("worst_rotation_parameter"),
+            "source_first_last": loop.get("source_first_last"), "recovered_first_last": loop["recovered_first_last"],
+            "source_loops": loop["source_loop"], "periodic": loop["periodic"],
+            "worst_vertex_pct": 100 * rec["vertex_error"]["max_relative"],
+            "mean_vertex_pct": 100 * rec["vertex_error"]["mean_relative"],
+            "desired_stretch_p95": p95, "source_stretch_p95": p95_src, "stretch_ratio": p95 / max(p95_src, 1e-12),
+            "recovered_stretch_p95": tr.get("recovered_edge_stretch", {}).get("p95"),
+            "skate_source_pct": skate.get("source"), "skate_target_pct": skate.get("target"),
+            "solved": rec["parameters"].get("solved"), "seconds": m["seconds_wall"]}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--clips", nargs="+", default=CLIPS)
+    ap.add_argument("--config", default=str(ROOT / "configs" / "rig_retarget_robot_to_female.yaml"))
+    ap.add_argument("--set", action="append", default=["source.stop=null"], dest="sets",
+                    help="config override KEY=VALUE (repeatable; default source.stop=null: whole clips)")
+    ap.add_argument("--out", default=None, help="write every clip's metrics and the table rows as JSON")
+    args = ap.parse_args()
+    rows, full = [], {}
+    fmt = lambda x, f: "-" if x is None else format(x, f)  # noqa: E731
+    print("clip      frames  span+ rad (param)          first/last src rec   worst %  mean %  stretch p95 des/src "
+          "(x)   skate src/tgt %   s")
+    for clip in args.clips:
+        try:
+            m = evaluate(clip, args.sets, pathlib.Path(args.config))
+        except Exception as exc:  # report and go on: "all clips run without error" is one of the figures
+            print(f"{clip:9s} ERROR {type(exc).__name__}: {exc}")
+            rows.append({"clip": clip, "error": f"{type(exc).__name__}: {exc}"})
+            continue
+        r = row(clip, m)
+        rows.append(r)
+        full[clip] = m
+        print(f"{clip:9s} {r['frames']:5d}  {fmt(r['worst_span_excess_rad'], '5.2f')} ({str(r['worst_span_parameter']):14s})"
+              f"   {fmt(r['source_first_last'], '5.2f')} {r['recovered_first_last']:5.2f}{' loop' if r['source_loops'] else '     '}"
+              f"  {r['worst_vertex_pct']:6.2f}  {r['mean_vertex_pct']:6.2f}  {r['desired_stretch_p95']:6.3f}/"
+              f"{r['source_stretch_p95']:6.3f} ({r['stretch_ratio']:4.1f})  {fmt(r['skate_source_pct'], '5.2f')}/"
+              f"{fmt(r['skate_target_pct'], '5.2f')}  {r['seconds']:5.1f}", flush=True)
+    if args.out:
+        pathlib.Path(args.out).write_text(json.dumps({"rows": rows, "metrics": full, "sets": args.sets}, indent=1))
+    sys.exit(1 if any("error" in r for r in rows) else 0)
+
+
+if __name__ == "__main__":
+    main()

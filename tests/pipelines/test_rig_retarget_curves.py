@@ -1,0 +1,61 @@
+"""Issue 13 on the real pair: the chooser's curves against the thesis's energy, foot skate, the GIF's rows."""
+import json
+import pathlib
+import warnings
+
+import numpy as np
+import pytest
+import torch
+
+from torchretarget.core.errors import RetargetWarning
+from torchretarget.pipelines.rig_retarget import foot_skate, is_loop, joint_consistent_pairs, retarget_rig
+from torchretarget.rig import load_rig
+
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+DATA = ROOT.parent / "shared" / "data" / "rigged"
+
+
+@pytest.fixture(scope="module")
+def pair():
+    if not (DATA / "RobotExpressive.glb").is_file() or not (DATA / "QuaterniusCasualFemale.glb").is_file():
+        pytest.skip(f"real data folder {DATA} is absent")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RetargetWarning)
+        return load_rig(DATA / "RobotExpressive.glb"), load_rig(DATA / "QuaterniusCasualFemale.glb")
+
+
+@pytest.mark.slow
+def test_auto_parameters_compensate_less_than_all(pair):
+    robot, female = pair
+    kw = dict(animation="Walking", stop=10, solve_first_frame=True, progress=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RetargetWarning)
+        auto = retarget_rig(robot, female, **kw)
+        every = retarget_rig(robot, female, parameters="all", prior=0.0, **kw)
+    ra, re = auto.metrics["parameter_ranges"], every.metrics["parameter_ranges"]
+    # the joints the source holds still move much less than with every parameter free (the
+    # thesis's energy), where neighbours cancel each other; the worst excess over the whole rig is
+    # the feet and root, which today's default rig can only move by rotation (no translation channels)
+    for name in ("Abdomen.rz", "Torso.rz"):
+        src, rec = ra["spans"][name]
+        assert src < 0.02 and rec < 0.8 * re["spans"][name][1]
+    assert auto.metrics["recovery"]["parameters"]["reasons"]["still"] > 10
+    skate = auto.metrics["foot_skate"]
+    assert skate is None or skate["source"] is None or skate["source"] >= 0
+
+
+def test_foot_skate_closed_form(pair):
+    robot, female = pair
+    # a foot that stays planted on one side and slides by 1 % of its leg per frame on the other
+    js, jt = robot.n_joints, female.n_joints
+    f = 6
+    s = torch.zeros(f, js, 3, dtype=torch.float64)
+    t = torch.zeros(f, jt, 3, dtype=torch.float64)
+    k = female.joint_names.index("Foot.L")
+    from torchretarget.pipelines.rig_retarget import leg_length
+    t[:, k, 0] = 0.01 * leg_length(female, "Foot.L") * torch.arange(f, dtype=torch.float64)
+    out = foot_skate(s, t, robot, female)
+    assert out["source"] == pytest.approx(0.0)
+    assert out["feet"]["Foot.L"]["target"] == pytest.approx(1.0, rel=1e-6)
+    assert out["feet"]["Foot.L"]["planted_frames"] == f - 1
+    assert is_loop(torch.zeros(4, 3, 3)) and not is_loop(torch.arange(12.0).reshape(4, 1, 3).expand(4, 3, 3))
