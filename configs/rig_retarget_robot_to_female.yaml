@@ -21,4 +21,4 @@ recovery:
   wu: 5000.0
   ws: 0.01
 output:
-  gif_size: 192
+  gif_size: 256               # per panel; two rows: front and side (output.second_view)

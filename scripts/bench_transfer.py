@@ -3,10 +3,13 @@
 Prints the correspondence time (target < 30 s), the per-frame solve of DeformationTransfer (Schur-
 reduced, symmetric-ordered factor reused) against a plain ``scipy.sparse.linalg.splu``
 back-substitution of the same full system measured side by side (target: ratio >= 1), and 100
-frames (the 10 poses cycled) end to end (target < 5 s). The machine is shared: numbers are noisy;
-each timing is the best of a few repeats.
+frames (the 10 poses cycled) end to end (target < 5 s); and (issue 13) the 10 horse poses onto the
+camel, correspondence included, against the plain scipy implementation of Sumner and Popovic in
+``scripts/plain_transfer.py`` run beside it (target: ours >= 3x faster), with the two results'
+mean vertex distance. The machine is shared: numbers are noisy; each timing is the best of a few
+repeats.
 
-    python scripts/bench_transfer.py [--data ../shared/data] [--frames 100]
+    python scripts/bench_transfer.py [--data ../shared/data] [--frames 100] [--plain-only]
 """
 from __future__ import annotations
 
@@ -34,10 +37,46 @@ def best(fn, repeats=3):
     return min(times), out
 
 
+def against_plain(sv, sf, poses, tv, tf, markers, repeats: int) -> None:
+    """The 10 poses, correspondence included: ours (w5 = 0, a pose set) against plain_transfer.py."""
+    import sys
+    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+    import plain_transfer
+
+    from torchretarget.transfer import deformation_transfer
+    svn, sfn, tvn, tfn = sv.double().numpy(), sf.numpy(), tv.double().numpy(), tf.numpy()
+    pn, mn = [p.double().numpy() for p in poses], markers.numpy()
+
+    def ours():
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RetargetWarning)
+            return deformation_transfer(sv, poses, sf, tv, tf, markers, progress=False).double().numpy()
+
+    def plain():
+        return plain_transfer.transfer_poses(svn, sfn, tvn, tfn, mn, pn)[0]
+
+    t_plain, t_ours = [], []
+    for _ in range(repeats):  # interleaved, so both see the same load
+        t, a = best(plain, 1)
+        t_plain.append(t)
+        t, b = best(ours, 1)
+        t_ours.append(t)
+    diag = float(np.linalg.norm(tvn.max(0) - tvn.min(0)))
+    d = [float(np.linalg.norm((x - x.mean(0)) - (y - y.mean(0)), axis=1).mean()) / diag for x, y in zip(a, b)]
+    ratio = min(t_plain) / min(t_ours)
+    print(f"{len(pn)} poses, correspondence included: plain scipy (scripts/plain_transfer.py) {min(t_plain):.2f} s, "
+          f"ours {min(t_ours):.2f} s (best of {repeats}; all: plain {', '.join(f'{t:.2f}' for t in t_plain)}, ours "
+          f"{', '.join(f'{t:.2f}' for t in t_ours)}) -> ours {ratio:.2f}x faster (target >= 3x: "
+          f"{'met' if ratio >= 3 else 'NOT met'}); mean vertex distance after centring {100 * max(d):.3f} % of the "
+          f"diagonal at most")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", default=str(pathlib.Path(__file__).resolve().parents[2] / "shared" / "data"))
     ap.add_argument("--frames", type=int, default=100)
+    ap.add_argument("--plain-only", action="store_true", help="only the comparison with plain_transfer.py")
+    ap.add_argument("--repeats", type=int, default=2, help="repeats of the plain comparison (best is kept)")
     args = ap.parse_args()
     d = pathlib.Path(args.data) / "meshes" / "sumner"
     sv, sf = load_mesh(d / "horse_ref.obj")
@@ -46,6 +85,9 @@ def main() -> None:
     markers = load_markers(d / "horse_camel.cons")
     print(f"torch threads: {torch.get_num_threads()}; source {sv.shape[0]} V, target {tv.shape[0]} V, "
           f"{markers.shape[0]} markers")
+    against_plain(sv, sf, poses, tv, tf, markers, args.repeats)
+    if args.plain_only:
+        return
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RetargetWarning)

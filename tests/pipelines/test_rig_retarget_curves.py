@@ -30,7 +30,7 @@ def test_auto_parameters_compensate_less_than_all(pair):
     kw = dict(animation="Walking", stop=10, solve_first_frame=True, progress=False)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RetargetWarning)
-        auto = retarget_rig(robot, female, **kw)
+        auto = retarget_rig(robot, female, parameters="auto", **kw)
         every = retarget_rig(robot, female, parameters="all", prior=0.0, **kw)
     ra, re = auto.metrics["parameter_ranges"], every.metrics["parameter_ranges"]
     # the joints the source holds still move much less than with every parameter free (the

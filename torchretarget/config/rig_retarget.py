@@ -25,6 +25,9 @@ class RRSourceSection:
     path: Optional[pathlib.Path] = option(None, "rigged glTF/GLB whose animation is retargeted (evaluated exactly, "
                                                 "every channel); null: an OBJ sequence (meshes)")
     animation: Optional[str] = option(None, "animation name of the glTF; null: the first")
+    controllers: Optional[pathlib.Path] = option(None, "controllers YAML of the source's rig (the parameters the "
+                                                       "chooser reads the source's motion from); null: the default "
+                                                       "rig")
     meshes: Optional[Union[pathlib.Path, List[pathlib.Path]]] = option(
         None, "source animation as a mesh sequence (OBJ/PLY/OFF: a folder, a glob or a list, one topology), "
               "used when path is null")
@@ -75,9 +78,9 @@ class RRRecoverySection(RecoverySection):
     """Rig parameter recovery (eq. 3.5), with what makes its curves usable by an animator."""
 
     parameters: Literal["auto", "all"] = option(
-        "auto", "which parameters are solved when recovery.solve is empty: auto picks those the source animation "
-                "moves (by name; posed-but-still ones on the first frame only; a mesh-sequence source solves all), "
-                "all solves every parameter (the thesis's energy alone then leaves twist null spaces free)")
+        "all", "which parameters are solved when recovery.solve is empty: all (every parameter; the prior settles "
+               "the null spaces), or auto: the chooser keeps those the source animation does not move at their "
+               "first-frame values (see recovery.hold; a mesh-sequence source solves all)")
     hold: Optional[float] = option(1.0, "with parameters: auto, the weight pulling the parameters the source does "
                                          "not move towards their first-frame values: a soft hold (they move only "
                                          "where the desired meshes need them, e.g. for a channel the rig lacks); "
@@ -132,6 +135,9 @@ class RigRetargetConfig:
         if (s.path is None) == (s.meshes is None):
             raise ConfigError(f"{pre}source: expected source.path (a rigged glTF) or source.meshes (a mesh "
                               f"sequence), got {'both' if s.path is not None else 'neither'}")
+        if s.controllers is not None and s.path is None:
+            raise ConfigError(f"{pre}source.controllers: only used with source.path (a rigged glTF), got "
+                              f"{s.controllers}")
         if s.path is not None and s.reference is not None:
             raise ConfigError(f"{pre}source.reference: only used with source.meshes (a glTF's rest pose is its "
                               f"bind pose), got {s.reference}")

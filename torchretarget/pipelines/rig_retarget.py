@@ -590,7 +590,7 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
                  w5: float = 1.0, correspondence_options: Optional[dict] = None, weld_tolerance: float = 1e-6,
                  proximity: float = 0.01, wu: float = 5000.0, ws: float = 0.01, solve: Optional[Sequence[str]] = None,
                  mode: str = "per_frame", max_iter: int = 100, recovery_options: Optional[dict] = None,
-                 parameters: str = "auto", prior: float = 0.01, hold: Optional[float] = 1.0,
+                 parameters: str = "all", prior: float = 0.01, hold: Optional[float] = 1.0,
                  periodic: Optional[bool] = None,
                  two_sided: bool = True, joint_pairs: bool = True, threads: Optional[int] = 1, log: Optional[logging.Logger] = None,
                  progress: bool = True) -> RigRetargetResult:
@@ -624,9 +624,9 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
         max_iter: LBFGS iterations per frame.
         recovery_options: further options of ``recover_rig_params`` (``tolerance``, ``history_size``,
             ``warm_start``, ``precondition``, ``clip_max_iter``, ``periodic_weight``).
-        parameters: ``"auto"``: :func:`~torchretarget.recover.chooser.choose_parameters` picks what
-            to solve from what the source moves (a glTF source; a mesh sequence solves all);
-            ``"all"``: every parameter. ``solve`` given overrides it.
+        parameters: ``"all"``: every parameter (the prior settles what the meshes leave free);
+            ``"auto"``: :func:`~torchretarget.recover.chooser.choose_parameters` holds what the source
+            does not move (a glTF source; a mesh sequence solves all). ``solve`` given overrides it.
         hold: with ``parameters="auto"``, the prior weight that keeps the parameters the source does
             not move at their first-frame values (a soft hold: they still move where the desired
             meshes need them, e.g. for a channel the rig lacks); None: held exactly (not solved).
@@ -799,6 +799,8 @@ def run(cfg, out_dir: pathlib.Path, log: logging.Logger) -> dict:
         markers = [list(p) for p in m.pairs]
     source = s.path if s.path is not None else (s.meshes if isinstance(s.meshes, (str, pathlib.Path))
                                                  else list(s.meshes))
+    if s.path is not None and s.controllers is not None:
+        source = load_rig(s.path, s.controllers)
     c = cfg.correspondence
     w = cfg.weights
     res = retarget_rig(

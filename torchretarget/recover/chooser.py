@@ -8,7 +8,11 @@ the body the other, an abdomen twist undone by the torso), curves an animator ca
 The chooser reads what the source animation moves. For each target parameter ``J.c`` (any
 channel: rotations ``rx/ry/rz``, translations ``tx/ty/tz``, morph weights) whose name the source
 rig also has, it measures the source's span of that parameter over the clip, in the parameter's
-scale units (radians; 1 % of the diagonal for lengths; weights):
+scale units (radians; 1 % of the diagonal for lengths; weights). Rotations and translations are
+first expressed in the target joint's own axes: two rigs' joints of one name need not share
+local frames (a robot's leg bone and a woman's), so the source's rotation vector ``w_s`` (in its
+joint's bind frame ``W_s``) counts as ``W_t^T W_s w_s`` about the target's axes (translations
+likewise, in the parents' bind frames):
 
 * **moving** (span above ``threshold``): solved on every frame;
 * **static but posed** (the clip holds it away from the rig's rest value): solved on the first
@@ -82,6 +86,7 @@ def choose_parameters(target_rig, source_rig=None, source_params: Optional[torch
     s_index = {n: i for i, n in enumerate(source_rig.param_names)}
     s_scale = source_rig.param_scale.double()
     s_rest = source_rig.default_params().double()
+    mapped = _in_target_axes(target_rig, source_rig, sp - s_rest, s_index)
     span, reason = {}, {}
     solve, first, held = [], [], []
     for n in names:
@@ -91,9 +96,9 @@ def choose_parameters(target_rig, source_rig=None, source_params: Optional[torch
             solve.append(n)
             first.append(n)
             continue
-        col = sp[:, i] / s_scale[i]
+        col = (mapped[n] if n in mapped else sp[:, i] - s_rest[i]) / s_scale[i]
         span[n] = float(col.max() - col.min())
-        offset = float((col - s_rest[i] / s_scale[i]).abs().max())
+        offset = float(col.abs().max())
         if span[n] > threshold:
             reason[n] = "moving"
             solve.append(n)
@@ -106,3 +111,51 @@ def choose_parameters(target_rig, source_rig=None, source_params: Optional[torch
             reason[n] = "still"
             held.append(n)
     return ParameterChoice(solve, first, held, span, reason)
+
+
+def _world_rest_rotations(rig) -> Dict[str, torch.Tensor]:
+    """Per skeleton node name, its bind-pose world orientation ``(3, 3)`` (scale removed)."""
+    sk = rig.skeleton
+    parents = sk.parents.tolist() if hasattr(sk.parents, "tolist") else list(sk.parents)
+    world = []
+    for k, p in enumerate(parents):
+        r = sk.rest_rotation[k].double()
+        world.append(r if p < 0 else world[p] @ r)
+    out = {}
+    for k, name in enumerate(sk.names):
+        u, _, vt = torch.linalg.svd(world[k])
+        out[name] = u @ vt
+    return out
+
+
+def _in_target_axes(target_rig, source_rig, delta: torch.Tensor, s_index: Dict[str, int]) -> Dict[str, torch.Tensor]:
+    """``{target name: (F,) source motion about/along that target axis}`` for rotation and translation
+    triples both rigs have (``J.rx/ry/rz``, ``J.tx/ty/tz``); ``delta`` is the source's motion from rest."""
+    ws, wt = _world_rest_rotations(source_rig), _world_rest_rotations(target_rig)
+    t_parent = dict(zip(target_rig.skeleton.names, _parent_names(target_rig)))
+    s_parent = dict(zip(source_rig.skeleton.names, _parent_names(source_rig)))
+    t_names = set(target_rig.param_names)
+    out: Dict[str, torch.Tensor] = {}
+    for joint in target_rig.skeleton.names:
+        if joint not in ws:
+            continue
+        for kind, axes in (("r", ("rx", "ry", "rz")), ("t", ("tx", "ty", "tz"))):
+            names = [f"{joint}.{a}" for a in axes]
+            if not all(n in t_names and n in s_index for n in names):
+                continue
+            if kind == "r":
+                a, b = ws[joint], wt[joint]
+            else:  # translations live in the parent's frame
+                ps, pt = s_parent.get(joint), t_parent.get(joint)
+                a = ws[ps] if ps in ws else torch.eye(3, dtype=torch.float64)
+                b = wt[pt] if pt in wt else torch.eye(3, dtype=torch.float64)
+            v = delta[:, [s_index[n] for n in names]] @ (b.T @ a).T  # (F, 3) in the target's axes
+            for c, n in enumerate(names):
+                out[n] = v[:, c]
+    return out
+
+
+def _parent_names(rig) -> List[Optional[str]]:
+    sk = rig.skeleton
+    parents = sk.parents.tolist() if hasattr(sk.parents, "tolist") else list(sk.parents)
+    return [sk.names[p] if p >= 0 else None for p in parents]

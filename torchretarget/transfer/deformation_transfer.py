@@ -592,7 +592,10 @@ class DeformationTransfer:
             # the same recursion in reverse time: the last frame starts alone, as frame 0 does without
             # `initial`; each earlier frame is pulled towards its successor's backward result
             nxt, back = None, np.empty_like(out)
+            first = None if initial is None else as_tensor(initial, "initial").double().numpy()
             for f in range(n - 1, -1, -1):
+                if f == 0 and first is not None:
+                    nxt = first  # the given first frame is a keyframe: frame 0 follows it both ways
                 inputs, wt = self._inputs(edges[f], None, nxt, None, 1.0)
                 back[f] = self._solve(inputs, wt, poses[f] - self.source_reference, [(nxt, self.weights.w5)])
                 nxt = back[f]
