@@ -59,3 +59,16 @@ def test_foot_skate_closed_form(pair):
     assert out["feet"]["Foot.L"]["target"] == pytest.approx(1.0, rel=1e-6)
     assert out["feet"]["Foot.L"]["planted_frames"] == f - 1
     assert is_loop(torch.zeros(4, 3, 3)) and not is_loop(torch.arange(12.0).reshape(4, 1, 3).expand(4, 3, 3))
+
+
+def test_stack_rows_and_three_quarter_view():
+    from torchretarget.render.mesh3d import stack_rows, view_rotation
+    a = np.zeros((3, 10, 20, 3), np.uint8)
+    b = np.full((3, 6, 12, 3), 7, np.uint8)
+    out = stack_rows([a, b], gap=2)
+    assert out.shape == (3, 18, 20, 3)
+    assert (out[:, 12:, :12] == 7).all() and (out[:, 12:, 12:] == 255).all() and (out[:, 10:12] == 255).all()
+    r = view_rotation("three_quarter")
+    # the camera looks along -z: +x and +z both face it, halfway round
+    assert r[2] @ np.array([1.0, 0, 0]) == pytest.approx(r[2] @ np.array([0, 0, 1.0]), abs=1e-9)
+    assert r[2] @ np.array([1.0, 0, 0]) > 0.5

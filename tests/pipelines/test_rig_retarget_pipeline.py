@@ -153,7 +153,9 @@ def test_cli_run_writes_every_output(shared_data, tmp_path):
     pose = sample_pose(glb, "retargeted", fps=30.0)
     assert len(pose.times) == 4
     import imageio.v3 as iio
-    assert iio.imread(out / "side_by_side.gif").shape[0] == 4
+    gif = iio.imread(out / "side_by_side.gif")
+    assert gif.shape[0] == 4
+    assert gif.shape[1] == 2 * 40 + 4  # two rows: front, then side (output.second_view), 4 px apart
 
 
 def _config(tmp_path, **sections) -> pathlib.Path:
