@@ -32,7 +32,8 @@ def evaluate(clip: str, sets: list, config: pathlib.Path) -> dict:
     from torchretarget.core.errors import RetargetWarning
     from torchretarget.pipelines import rig_retarget
 
-    cfg = load_config(config, [f"source.animation={clip}", "output.gif=false", "output.glb=false",
+    # quoted: YAML reads a bare No or Yes (two of the clips) as a boolean
+    cfg = load_config(config, [f"source.animation={json.dumps(clip)}", "output.gif=false", "output.glb=false",
                                "output.curves=false", "run.progress=false", *sets])
     with tempfile.TemporaryDirectory() as tmp, warnings.catch_warnings():
         warnings.simplefilter("ignore", RetargetWarning)
