@@ -592,7 +592,7 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
                  mode: str = "per_frame", max_iter: int = 100, recovery_options: Optional[dict] = None,
                  parameters: str = "all", prior: float = 0.01, hold: Optional[float] = 1.0,
                  periodic: Optional[bool] = None,
-                 two_sided: bool = True, joint_pairs: bool = True, threads: Optional[int] = 1, log: Optional[logging.Logger] = None,
+                 two_sided: bool = True, joint_pairs: bool = True, settle_first_frame: bool = True, threads: Optional[int] = 1, log: Optional[logging.Logger] = None,
                  progress: bool = True) -> RigRetargetResult:
     """Retarget a source animation onto a target rig: its rig parameters per frame (thesis fig. 3.2).
 
@@ -634,6 +634,9 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
             :func:`~torchretarget.recover.recover_rig_params`); 0: the thesis's energy.
         periodic: the clip is a loop whose recovered ends must meet (None: when the source's last
             pose is its first, :func:`is_loop`).
+        settle_first_frame: with ``solve_first_frame``, solve frame 0 once more after the clip,
+            started from frame 1's parameters, and the clip again from it (no kink between frames
+            0 and 1; the recovery runs twice).
         joint_pairs: with two rigs, keep only correspondence pairs whose triangles the rigs skin to
             joints of one name (or parent/child): :func:`joint_consistent_pairs`.
         two_sided: E5 towards both neighbouring frames (no lag; see
@@ -730,6 +733,19 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
     desired = desired.to(tgt.dtype)
     res = recover_rig_params(tgt, desired, first, mode=mode, progress=progress, periodic=loop, **rec_kw)
     seconds["recovery"] = res.seconds
+    if solve_first_frame and res.params.shape[0] > 1 and settle_first_frame:
+        # frame 0 came from a solve of its own, started at the rest pose: it may sit in another basin
+        # than frame 1 (a twist frame 1 then undoes in one step, a kink in every curve). Solve it again
+        # against its desired mesh, started from frame 1 and pulled towards it (Es), as any frame is,
+        # then the clip again from there.
+        t0 = time.perf_counter()
+        with torch.no_grad():
+            m1 = tgt.forward(res.params[1]).vertices
+        kw0 = dict(rec_kw, max_iter=max(max_iter, 300))
+        r1 = recover_rig_params(tgt, torch.cat([m1, desired[:1]]), res.params[1], progress=False, **kw0)
+        first = r1.params[1].clone()
+        res = recover_rig_params(tgt, desired, first, mode=mode, progress=progress, periodic=loop, **rec_kw)
+        seconds["first_frame_settled"] = time.perf_counter() - t0
     with torch.no_grad():
         outs = [tgt.forward(res.params[i:i + 64]) for i in range(0, res.params.shape[0], 64)]
     recovered = torch.cat([o.vertices for o in outs])
