@@ -25,23 +25,22 @@ def pair():
 
 
 @pytest.mark.slow
-def test_auto_parameters_compensate_less_than_all(pair):
+def test_auto_parameters_hold_what_the_source_does_not_move(pair):
     robot, female = pair
-    kw = dict(animation="Walking", stop=10, solve_first_frame=True, progress=False)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RetargetWarning)
-        auto = retarget_rig(robot, female, parameters="auto", **kw)
-        every = retarget_rig(robot, female, parameters="all", prior=0.0, **kw)
-    ra, re = auto.metrics["parameter_ranges"], every.metrics["parameter_ranges"]
-    # the joints the source holds still move much less than with every parameter free (the
-    # thesis's energy), where neighbours cancel each other; the worst excess over the whole rig is
-    # the feet and root, which today's default rig can only move by rotation (no translation channels)
-    for name in ("Abdomen.rz", "Torso.rz"):
-        src, rec = ra["spans"][name]
-        assert src < 0.02 and rec < 0.8 * re["spans"][name][1]
-    assert auto.metrics["recovery"]["parameters"]["reasons"]["still"] > 10
-    skate = auto.metrics["foot_skate"]
-    assert skate is None or skate["source"] is None or skate["source"] >= 0
+        res = retarget_rig(robot, female, animation="Walking", stop=6, solve_first_frame=True, parameters="auto",
+                           hold=None, progress=False)
+    chosen = res.metrics["recovery"]["parameters"]
+    spans = res.metrics["parameter_ranges"]["spans"]
+    assert chosen["reasons"]["still"] > 10 and chosen["reasons"]["moving"] > 10
+    # held exactly: the still ones keep their first-frame values (no compensating twist can appear)
+    for name in chosen["held_names"]:
+        assert spans[name][1] < 1e-6, name
+    assert "Abdomen.rz" in chosen["held_names"] and "Torso.rz" in chosen["held_names"]  # source span 0.00
+    assert set(res.solved) == set(female.param_names) - set(chosen["held_names"])
+    skate = res.metrics["foot_skate"]
+    assert skate["unit"].startswith("percent")
 
 
 def test_foot_skate_closed_form(pair):
