@@ -111,6 +111,8 @@ def run(cfg, out_dir: pathlib.Path, log: logging.Logger) -> dict:
         "source_files": [p.name for p in paths],
         "correspondence": corr.summary(),
         "solve": dt.stats,
+        "weights": {**dt.weights.__dict__, "w5_given": cfg.weights.w5, "sequence": cfg.source.sequence,
+                    "two_sided": cfg.weights.two_sided},  # w5 as used (null resolves by source.sequence)
         "fit_residual_per_frame": residuals,
         "fit_residual_mean": float(np.mean(residuals)),
         "edge_length_distortion": {"target": edge_length_distortion(tgt_ref, desired, tgt_faces),
