@@ -276,7 +276,10 @@ def test_bind_pose_is_the_stored_mesh_on_real_files(shared_data, name):
 
 def test_real_files_counts_and_joint_types(shared_data):
     rig = load_rig(shared_data / "rigged" / "CesiumMan.glb")
-    assert (rig.n_vertices, rig.n_joints, rig.n_params) == (3273, 19, 60)
+    # 19 FK joints + root translation (60), plus the translations (7 joints, root included) and
+    # scales (2 joints) its walk drives
+    assert (rig.n_vertices, rig.n_joints, rig.n_params) == (3273, 19, 84)
+    assert {"Skeleton_torso_joint_2.tx", "leg_joint_L_2.sx"} <= set(rig.param_names)
     fox = load_gltf(shared_data / "rigged" / "Fox.glb")  # JOINTS_0 as unsigned short
     assert fox.mesh_nodes[0].primitives[0].joints.max() == 23
     robot = load_rig(shared_data / "rigged" / "RobotExpressive.glb")

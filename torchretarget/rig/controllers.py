@@ -5,6 +5,8 @@ A controller maps some rig parameters to joints (many to many, as in production 
 * ``fk``: a joint's rotation relative to its rest rotation, as a rotation vector (radians) with
   per-axis limits; ``axes`` picks the free components (``"x"`` for a hinge).
 * ``translation``: a joint's translation offset from rest, in its parent's frame and units.
+* ``scale``: a joint's local scale as a factor of its rest scale minus one (0 at rest, 0.1 = 10 %
+  larger along that local axis), for files that animate scale.
 * ``two_bone_ik``: a three-joint chain (root, middle, end) reaching for an effector; parameters are
   the effector's world offset from the end joint's rest position and, with ``pole: true``, the
   pole's world offset from its rest position (which sits in the chain's bend plane). The chain's
@@ -50,7 +52,7 @@ class FKSpec:
     name: Optional[str] = option(None, "controller name (default: the joint's name); parameters are NAME.rx/ry/rz")
     axes: str = option("xyz", "free rotation-vector components, a subset of 'xyz'")
     limits_deg: Optional[List[Tuple[float, float]]] = option(None, "[lower, upper] in degrees per free axis "
-                                                                   "(default [-360, 360])")
+                                                                   "(default [-720, 720]: rolls pass 360)")
 
 
 @dataclass
@@ -62,6 +64,17 @@ class TranslationSpec:
     axes: str = option("xyz", "free components, a subset of 'xyz'")
     limits: Optional[List[Tuple[float, float]]] = option(None, "[lower, upper] per free axis in the parent's units "
                                                                "(default unbounded)")
+
+
+@dataclass
+class ScaleSpec:
+    type: Literal["scale"] = option("scale", "local scale of a joint relative to its rest scale")
+    joint: str = option(doc="the joint (glTF node name)")
+    name: Optional[str] = option(None, "controller name (default: JOINT.s); parameters are NAME.sx/sy/sz "
+                                       "(JOINT.sx... by default)")
+    axes: str = option("xyz", "free components, a subset of 'xyz'")
+    limits: Optional[List[Tuple[float, float]]] = option(None, "[lower, upper] of scale / rest scale - 1 per free "
+                                                               "axis (default [-0.99, inf))")
 
 
 @dataclass
@@ -92,7 +105,7 @@ class MorphSpec:
     limits: Tuple[float, float] = option((0.0, 1.0), "[lower, upper] of each weight")
 
 
-SPECS = {"fk": FKSpec, "translation": TranslationSpec, "two_bone_ik": IKSpec, "aggregate": AggregateSpec,
+SPECS = {"fk": FKSpec, "translation": TranslationSpec, "scale": ScaleSpec, "two_bone_ik": IKSpec, "aggregate": AggregateSpec,
          "morph": MorphSpec}
 
 
@@ -149,7 +162,7 @@ def parse_controllers(data: Any, source: str, joints: Sequence[str], mesh_target
             spec = from_dict(SPECS[kind], item, where)
         except ConfigError as exc:
             raise ConfigError(f"{source}: {exc}") from None
-        if kind in ("fk", "translation"):
+        if kind in ("fk", "translation", "scale"):
             need_joint(spec.joint, f"{where}.joint")
             if not spec.axes or any(a not in AXES for a in spec.axes) or len(set(spec.axes)) != len(spec.axes):
                 raise ConfigError(f"{source}: {where}.axes: expected a subset of 'xyz', got {spec.axes!r}")
@@ -210,15 +223,23 @@ def controller_name(spec) -> str:
         return spec.name or spec.joint
     if isinstance(spec, TranslationSpec):
         return spec.name or f"{spec.joint}.t"
+    if isinstance(spec, ScaleSpec):
+        return spec.name or f"{spec.joint}.s"
     if isinstance(spec, MorphSpec):
         return f"{spec.node}.morph"
     return spec.name
 
 
-def default_specs(joints: Sequence[str], roots: Sequence[str], mesh_targets: Dict[str, List[str]]) -> list:
-    """The default rig: translation of each root joint, FK of every joint, morph weights of every mesh."""
+def default_specs(joints: Sequence[str], roots: Sequence[str], mesh_targets: Dict[str, List[str]],
+                  translated: Sequence[str] = (), scaled: Sequence[str] = (), rotated: Sequence[str] = ()) -> list:
+    """The default rig: translation of each root joint, FK of every joint, then what the file's
+    animations drive beyond that (FK of ``rotated`` non-joint nodes, translation of ``translated``
+    non-root joints, scale of ``scaled`` joints), morph weights of every mesh."""
     specs: list = [TranslationSpec(joint=r) for r in roots]
     specs += [FKSpec(joint=j) for j in joints]
+    specs += [FKSpec(joint=n) for n in rotated if n not in set(joints)]
+    specs += [TranslationSpec(joint=n) for n in translated if n not in set(roots)]
+    specs += [ScaleSpec(joint=n) for n in scaled]
     specs += [MorphSpec(node=n) for n, t in mesh_targets.items() if t]
     return specs
 

@@ -34,8 +34,8 @@ import torch
 from ..core.checks import as_tensor, check_finite
 from ..core.errors import ConfigError, InputError, RetargetWarning
 from ..io.gltf import GltfModel, load_gltf, quat_to_matrix, sample_pose, trs_matrix
-from .controllers import (AggregateSpec, FKSpec, IKSpec, MorphSpec, TranslationSpec, controller_name, default_specs,
-                          merge_specs, parse_controllers, read_controllers_file)
+from .controllers import (AggregateSpec, FKSpec, IKSpec, MorphSpec, ScaleSpec, TranslationSpec, controller_name,
+                          default_specs, merge_specs, parse_controllers, read_controllers_file)
 from .rotations import axis_angle_to_matrix, matrix_to_axis_angle, rotation_between, unwrap_axis_angle
 from .skeleton import Skeleton
 from .skinning import _lbs
@@ -146,7 +146,7 @@ class Rig(RigBase):
     """
 
     def __init__(self, model: GltfModel, specs: Optional[list] = None, dtype: torch.dtype = torch.float32,
-                 source: str = "controllers"):
+                 source: str = "controllers", include_default: bool = False):
         self.model = model
         self.path = model.path
         if not model.skins or not any(mn.skin is not None for mn in model.mesh_nodes):
@@ -297,15 +297,32 @@ class Rig(RigBase):
 
         # bounding-box diagonal of the bind pose: the length unit of the recovery's energies
         self._dtype = f64
-        self._compile(default_specs(self.joint_names, [self.joint_names[k] for k in range(self.n_joints)
-                                                        if joint_parent(joints_nodes[k]) is None], mesh_targets)
-                      if specs is None else specs, source)
+        self._iks = []
         bind = self._evaluate_local(self.skeleton.rest_rotation[None], self.skeleton.rest_translation[None],
                                     torch.tensor([morph_defaults], dtype=f64).reshape(1, -1))
         v = bind.vertices[0]
         self.diagonal = float((v.max(0).values - v.min(0).values).norm())
         if not self.diagonal > 0:
             raise InputError(f"{model.path}: the bind pose has a zero-size bounding box")
+        # nodes whose transform moves a vertex: the influences and their ancestors; channels on any
+        # other node (a camera, a prop) are ignored
+        movers = set()
+        for k in infl_nodes:
+            while k >= 0 and k not in movers:
+                movers.add(k)
+                k = int(parents[k])
+        self._movers = sorted(movers)
+        self._parent_scale = np.array([1.0 if parents[k] < 0 else
+                                       float(np.cbrt(abs(np.linalg.det(world_b[order[parents[k]]][:3, :3]))))
+                                       for k in range(len(order))])
+        if specs is None or include_default:
+            driven = self.driven_channels(range(len(model.animations)))
+            roots = [self.joint_names[k] for k in range(self.n_joints) if joint_parent(joints_nodes[k]) is None]
+            names_of = lambda ks: [self.skeleton.names[k] for k in ks]  # noqa: E731
+            base = default_specs(self.joint_names, roots, mesh_targets, translated=names_of(driven["translation"]),
+                                 scaled=names_of(driven["scale"]), rotated=names_of(driven["rotation"]))
+            specs = base if specs is None else merge_specs(base, specs)
+        self._compile(specs, source)
         scale = []
         for kind, node in self._param_kinds:
             if kind == "length":
@@ -330,7 +347,7 @@ class Rig(RigBase):
         kinds: List[Tuple[str, int]] = []
         controllers: Dict[str, List[int]] = {}
         npos = {name: k for k, name in enumerate(self.skeleton.names)}
-        fk_nodes, fk_idx, tr_nodes, tr_idx = [], [], [], []
+        fk_nodes, fk_idx, tr_nodes, tr_idx, sc_nodes, sc_idx = [], [], [], [], [], []
         agg, iks, morph = [], [], []
         self.controller_specs = list(specs)
 
@@ -345,10 +362,10 @@ class Rig(RigBase):
         for spec in specs:
             cname = controller_name(spec)
             first = len(names)
-            if isinstance(spec, (FKSpec, TranslationSpec)):
+            if isinstance(spec, (FKSpec, TranslationSpec, ScaleSpec)):
                 node = npos[spec.joint]
-                is_fk = isinstance(spec, FKSpec)
-                targets = fk_nodes if is_fk else tr_nodes
+                is_fk, is_sc = isinstance(spec, FKSpec), isinstance(spec, ScaleSpec)
+                targets, rows = (fk_nodes, fk_idx) if is_fk else (sc_nodes, sc_idx) if is_sc else (tr_nodes, tr_idx)
                 if node in targets:
                     raise ConfigError(f"{source}: joint {spec.joint!r} has two {spec.type} controllers")
                 idx = [-1, -1, -1]
@@ -357,14 +374,17 @@ class Rig(RigBase):
                 for k, axis in enumerate(spec.axes):
                     a = "xyz".index(axis)
                     if is_fk:
-                        lo, hi = (math.radians(lims[k][0]), math.radians(lims[k][1])) if lims else (-2 * math.pi,
-                                                                                                    2 * math.pi)
+                        lo, hi = (math.radians(lims[k][0]), math.radians(lims[k][1])) if lims else (-4 * math.pi,
+                                                                                                    4 * math.pi)
                         idx[a] = add(f"{prefix}.r{axis}", lo, hi, 0.0, "rad", node)
+                    elif is_sc:  # a factor 1 + p of the rest scale, kept positive
+                        lo, hi = (lims[k][0], lims[k][1]) if lims else (-0.99, math.inf)
+                        idx[a] = add(f"{prefix}.s{axis}", lo, hi, 0.0, "scale", node)
                     else:
                         lo, hi = (lims[k][0], lims[k][1]) if lims else (-math.inf, math.inf)
                         idx[a] = add(f"{prefix}.t{axis}", lo, hi, 0.0, "length", node)
                 targets.append(node)
-                (fk_idx if is_fk else tr_idx).append(idx)
+                rows.append(idx)
             elif isinstance(spec, AggregateSpec):
                 lo, hi = math.radians(spec.limits_deg[0]), math.radians(spec.limits_deg[1])
                 p = add(spec.name, lo, hi, math.radians(spec.default), "rad", -1)
@@ -416,6 +436,8 @@ class Rig(RigBase):
         self._fk_idx = torch.as_tensor(pad(fk_idx), dtype=torch.long).reshape(-1, 3)
         self._tr_nodes = torch.as_tensor(tr_nodes, dtype=torch.long)
         self._tr_idx = torch.as_tensor(pad(tr_idx), dtype=torch.long).reshape(-1, 3)
+        self._sc_nodes = torch.as_tensor(sc_nodes, dtype=torch.long)
+        self._sc_idx = torch.as_tensor(pad(sc_idx), dtype=torch.long).reshape(-1, 3)
         self._agg = agg
         self._iks = iks
         for ik in iks:
@@ -472,6 +494,12 @@ class Rig(RigBase):
         for pi, nodes, gains in self._agg:
             d = axis_angle_to_matrix(p[:, pi, None, None] * gains)
             rot = rot.index_copy(1, nodes, rot[:, nodes] @ d)
+        if len(self._sc_nodes):
+            # scale folded into the local "rotation": forward kinematics multiplies it by the rest
+            # scale, so R diag(1 + p) gives R diag(rest_scale * (1 + p)); the recovery's energy calls
+            # _pose/_transforms and needs no change
+            factor = 1.0 + pad[:, self._sc_idx]
+            rot = rot.index_copy(1, self._sc_nodes, rot[:, self._sc_nodes] * factor[:, :, None, :])
         tr = sk.rest_translation.expand(b, -1, -1)
         if len(self._tr_nodes):
             tr = tr.index_add(1, self._tr_nodes, pad[:, self._tr_idx])
@@ -565,14 +593,58 @@ class Rig(RigBase):
 
     # ------------------------------------------------------------------------------------------
 
+    def driven_channels(self, animations: Sequence[int], tolerance: float = 1e-6) -> Dict[str, List[int]]:
+        """Skeleton positions whose ``rotation`` (non-joint nodes only: joints always have FK),
+        ``translation`` or ``scale`` the given animations (indices) move off the bind pose, among the
+        nodes that move the mesh.
+
+        A node an animation leaves alone plays its file transform (see :meth:`pose_from_animation`),
+        so that counts too. "Moves" means by more than ``tolerance`` times the bind pose's diagonal
+        (translations, in world units) or relatively (scales, rotation angles in radians).
+        """
+        model, sk = self.model, self.skeleton
+        bind_r = sk.rest_rotation.double().numpy()
+        bind_t = sk.rest_translation.double().numpy()
+        bind_s = sk.rest_scale.double().numpy()
+        joints = set(self._joint_pos.tolist())
+        out: Dict[str, set] = {"rotation": set(), "translation": set(), "scale": set()}
+
+        def moved(path: str, k: int, vals: np.ndarray) -> bool:
+            if path == "translation":
+                return np.abs(vals - bind_t[k]).max() * self._parent_scale[k] > tolerance * self.diagonal
+            if path == "scale":
+                return np.abs(vals / bind_s[k] - 1.0).max() > tolerance
+            if k in joints:
+                return False
+            rel = np.einsum("ji,fjk->fik", bind_r[k], quat_to_matrix(vals))
+            return np.abs(rel - np.eye(3)).max() > tolerance
+
+        rest = {"translation": model.rest_translation, "rotation": model.rest_rotation, "scale": model.rest_scale}
+        for a in animations:
+            keyed: Dict[Tuple[str, int], np.ndarray] = {}
+            for ch in model.animations[a].channels:
+                if ch.path in out:
+                    vals = ch.values
+                    if ch.interpolation == "CUBICSPLINE":  # keys, and the tangents as offsets from them
+                        vals = np.concatenate([vals[:, 1], vals[:, 1] + vals[:, 0], vals[:, 1] + vals[:, 2]])
+                    keyed[(ch.path, ch.node)] = vals
+            for k in self._movers:
+                node = self._node_of[k]
+                for path in out:
+                    vals = keyed.get((path, node), rest[path][node][None])
+                    if k not in out[path] and moved(path, k, vals):
+                        out[path].add(k)
+        return {path: sorted(ks) for path, ks in out.items()}
+
     def pose_from_animation(self, animation: Union[None, int, str] = None, fps: float = 30.0, times=None
                             ) -> Tuple[RigOutput, "np.ndarray"]:
         """Evaluate a glTF animation of the rig's own model exactly (every channel, not via the
-        parameters): ``(RigOutput, times)``. Scale channels are not supported by the rig (rest
-        scales are kept)."""
+        parameters): ``(RigOutput, pose)``."""
         pose = sample_pose(self.model, animation, times=times, fps=fps)
         order = self._node_of
-        rot = torch.tensor(quat_to_matrix(pose.rotation[:, order]), dtype=self._dtype)
+        # the scale relative to the bind scale rides in the local linear part (see _pose)
+        factor = pose.scale[:, order] / self.skeleton.rest_scale.double().numpy()
+        rot = torch.tensor(quat_to_matrix(pose.rotation[:, order]) * factor[:, :, None, :], dtype=self._dtype)
         tr = torch.tensor(pose.translation[:, order], dtype=self._dtype)
         # Nodes the animation leaves alone keep the file's node transform (the glTF rule, as three.js
         # and Blender play it), not the bind pose: RobotExpressive's Walking does not animate
@@ -597,18 +669,13 @@ class Rig(RigBase):
         tr = torch.tensor(pose.translation[:, order], dtype=torch.float64)
         sk_r = self.skeleton.rest_rotation.to(torch.float64)
         sk_t = self.skeleton.rest_translation.to(torch.float64)
-        lost = []
-        fk = set(self._fk_nodes.tolist())
-        tra = set(self._tr_nodes.tolist())
-        for k, node in enumerate(order):
-            if node in pose.animated["rotation"] and k not in fk:
-                lost.append(f"{self.skeleton.names[k]}.rotation")
-            if node in pose.animated["translation"] and k not in tra:
-                if (tr[:, k] - sk_t[k]).abs().max() > 1e-4 * self.diagonal:
-                    lost.append(f"{self.skeleton.names[k]}.translation")
-            if node in pose.animated["scale"]:
-                if np.abs(pose.scale[:, node] - self.skeleton.rest_scale[k].double().numpy()).max() > 1e-4:
-                    lost.append(f"{self.skeleton.names[k]}.scale")
+        have = {"rotation": set(self._fk_nodes.tolist()), "translation": set(self._tr_nodes.tolist()),
+                "scale": set(self._sc_nodes.tolist())}
+        lost = [f"{self.skeleton.names[k]}.{path}"
+                for path, ks in self.driven_channels([self.model.animation_index(animation)]).items()
+                for k in ks if k not in have[path]]
+        lost += [f"{self.skeleton.names[k]}.rotation" for k in self._joint_pos.tolist()
+                 if self._node_of[k] in pose.animated["rotation"] and k not in have["rotation"]]
         for row, node in enumerate(self._fk_nodes.tolist()):
             r = rot[:, node]  # animated or not: the node's transform in the clip (see pose_from_animation)
             omega = unwrap_axis_angle(matrix_to_axis_angle(sk_r[node].T @ r))
@@ -622,6 +689,13 @@ class Rig(RigBase):
                 i = int(self._tr_idx[row, a])
                 if i < self.n_params:
                     out[:, i] = t[:, a] - sk_t[node, a]
+        sk_s = self.skeleton.rest_scale.double().numpy()
+        for row, k in enumerate(self._sc_nodes.tolist()):
+            factor = pose.scale[:, order[k]] / sk_s[k] - 1.0
+            for a in range(3):
+                i = int(self._sc_idx[row, a])
+                if i < self.n_params:
+                    out[:, i] = torch.as_tensor(factor[:, a])
         for p, m in zip(self._morph_param.tolist(), self._morph_row.tolist()):
             node = self._morph_node[m]
             mn = next(x for x in self.model.mesh_nodes if x.node == node)
@@ -631,16 +705,17 @@ class Rig(RigBase):
                           f"{', '.join(lost[:8])}{'...' if len(lost) > 8 else ''}", RetargetWarning, stacklevel=2)
         return torch.maximum(torch.minimum(out, self.upper.double()), self.lower.double()).to(self._dtype)
 
-    def local_transforms(self, params) -> Tuple[torch.Tensor, torch.Tensor]:
-        """Local rotations ``(B, N, 3, 3)`` and translations ``(B, N, 3)`` of every scene node (after IK),
-        ordered like :attr:`node_indices`; used to write glTF animations."""
+    def local_transforms(self, params) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Local rotations ``(B, N, 3, 3)``, translations ``(B, N, 3)`` and scales ``(B, N, 3)`` of every
+        scene node (after IK), ordered like :attr:`node_indices`; used to write glTF animations."""
         p, _ = self.check_params(params)
         sk = self.skeleton
         rot, tr, _, pad = self._pose(p)
         for ik in self._iks:
             lin, wt = sk.forward_kinematics(rot, tr)
             rot = self._solve_ik(ik, rot, lin, wt, pad)
-        return rot, tr
+        factor = rot.norm(dim=-2)  # (B, N, 3): the scale factors folded in by _pose (positive)
+        return rot / factor[..., None, :], tr, sk.rest_scale * factor
 
     def morph_weights(self, params) -> Dict[int, torch.Tensor]:
         """glTF mesh node index -> ``(B, M)`` morph weights for ``params``."""
@@ -666,8 +741,9 @@ def save_animation(rig: Rig, path: PathLike, params, fps: float = 30.0, name: st
                    keep_animations: bool = True) -> pathlib.Path:
     """Write the rig's model with ``params (F, P)`` as a new glTF animation (GLB).
 
-    Every joint gets rotation and translation channels (local, as the rig computes them after IK),
-    every mesh with morph targets a weights channel; LINEAR samplers at ``fps``. Reading the file
+    Every joint and every other node with a controller gets rotation, translation and scale channels
+    (local, as the rig computes them after IK), every mesh with morph targets a weights channel;
+    LINEAR samplers at ``fps``. Reading the file
     back and evaluating the animation gives the rig's vertices for ``params``.
 
     Raises:
@@ -680,24 +756,26 @@ def save_animation(rig: Rig, path: PathLike, params, fps: float = 30.0, name: st
     if not (isinstance(fps, (int, float)) and math.isfinite(fps) and fps > 0):
         raise InputError(f"fps: expected a positive number, got {fps!r}")
     with torch.no_grad():
-        rot, tr = rig.local_transforms(p.double() if rig.dtype == torch.float64 else p)
+        rot, tr, sc = rig.local_transforms(p.double() if rig.dtype == torch.float64 else p)
         morph = rig.morph_weights(p)
-    rot, tr = rot.double().numpy(), tr.double().numpy()
+    rot, tr, sc = rot.double().numpy(), tr.double().numpy(), sc.double().numpy()
     f = p.shape[0]
     times = np.arange(f) / float(fps)
-    rotation, translation = {}, {}
-    for k in rig._joint_pos.tolist():
+    rotation, translation, scale = {}, {}, {}
+    nodes = set(rig._joint_pos.tolist()) | set(rig._fk_nodes.tolist()) | set(rig._tr_nodes.tolist()) \
+        | set(rig._sc_nodes.tolist())
+    for k in sorted(nodes):
         node = rig._node_of[k]
         rotation[node] = matrix_to_quat(rot[:, k])
         translation[node] = tr[:, k]
+        scale[node] = sc[:, k]
     weights = {node: w.double().numpy() for node, w in morph.items()}
     if f == 1:  # a sampler needs increasing times: hold the single pose for one frame
         times = np.array([0.0, 1.0 / fps])
-        rotation = {k: np.repeat(v, 2, 0) for k, v in rotation.items()}
-        translation = {k: np.repeat(v, 2, 0) for k, v in translation.items()}
-        weights = {k: np.repeat(v, 2, 0) for k, v in weights.items()}
+        rotation, translation, scale, weights = ({k: np.repeat(v, 2, 0) for k, v in d.items()}
+                                                 for d in (rotation, translation, scale, weights))
     return write_animated_gltf(rig.path, path, times, name=name, translation=translation, rotation=rotation,
-                               weights=weights, keep_animations=keep_animations)
+                               scale=scale, weights=weights, keep_animations=keep_animations)
 
 
 def load_rig(path: PathLike, controllers: Union[None, PathLike, dict, list] = None, *,
@@ -706,9 +784,12 @@ def load_rig(path: PathLike, controllers: Union[None, PathLike, dict, list] = No
 
     Args:
         path: the ``.glb``/``.gltf`` model.
-        controllers: a controllers YAML file (or its parsed data); None gives the default rig: FK
-            rotations for every joint (``JOINT.rx/ry/rz``), translation of the root joints
-            (``ROOT.tx/ty/tz``) and morph weights of every mesh with morph targets.
+        controllers: a controllers YAML file (or its parsed data); None gives the default rig, which
+            represents every channel the file's animations drive: FK rotations for every joint
+            (``JOINT.rx/ry/rz``), translation of the root joints (``ROOT.tx/ty/tz``) and of every joint
+            an animation translates (``JOINT.tx/ty/tz``), scale of every joint an animation scales
+            (``JOINT.sx/sy/sz``, a factor of the rest scale minus one), FK of animated non-joint
+            ancestors, and morph weights of every mesh with morph targets.
         dtype: the rig's float type.
 
     Returns:
@@ -743,10 +824,8 @@ def load_rig(path: PathLike, controllers: Union[None, PathLike, dict, list] = No
             parents[model.names[j]] = model.names[p] if p >= 0 and p in jset else None
         mesh_targets = {model.names[mn.node]: list(mn.target_names) for mn in model.mesh_nodes if mn.target_names}
         include_default, specs = parse_controllers(data, source, joint_names, mesh_targets, parents)
-        if include_default:
-            roots = [n for n in joint_names if parents[n] is None]
-            specs = merge_specs(default_specs(joint_names, roots, mesh_targets), specs)
-    return Rig(model, specs, dtype=dtype, source=source)
+        return Rig(model, specs, dtype=dtype, source=source, include_default=include_default)
+    return Rig(model, None, dtype=dtype, source=source)
 
 
 def sample_animation(path: PathLike, animation: Union[None, int, str] = None, fps: float = 30.0, *,
