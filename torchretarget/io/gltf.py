@@ -705,6 +705,32 @@ def read_glb_raw(path: PathLike) -> tuple:
     return doc, blob
 
 
+def _normalise_skin_weights(g, buffers, doc: dict, add_accessor, model_path: pathlib.Path) -> None:
+    """Point skinned primitives whose weights do not sum to one at normalised copies (float32).
+
+    The rig normalises weights when it is built, as three.js does when it plays such a file, so the
+    written file plays the same; without this, a model like RobotExpressive (hand weights summing to
+    up to 1.755) makes every output fail the Khronos validator (ACCESSOR_WEIGHTS_NON_NORMALIZED).
+    """
+    done: Dict[tuple, tuple] = {}
+    for m_i, mesh in enumerate(doc.get("meshes", [])):
+        for prim in mesh.get("primitives", []):
+            attrs = prim.get("attributes", {})
+            keys = [k for k in (f"WEIGHTS_{i}" for i in range(8)) if k in attrs]
+            if not keys:
+                continue
+            ids = tuple(attrs[k] for k in keys)
+            if ids not in done:
+                sets = [read_accessor(g, buffers, i, model_path) for i in ids]
+                total = sum(w.sum(1) for w in sets)
+                if np.abs(total - 1.0).max() <= 2e-4 or np.any(total <= 0):  # fine, or beyond repair here
+                    done[ids] = ids
+                else:
+                    done[ids] = tuple(add_accessor(w / total[:, None], "VEC4") for w in sets)
+            for k, acc in zip(keys, done[ids]):
+                attrs[k] = acc
+
+
 def write_animated_gltf(model_path: PathLike, out_path: PathLike, times, *, name: str = "retargeted",
                         translation: Optional[Dict[int, np.ndarray]] = None,
                         rotation: Optional[Dict[int, np.ndarray]] = None,
@@ -802,6 +828,7 @@ def write_animated_gltf(model_path: PathLike, out_path: PathLike, times, *, name
         doc.setdefault("accessors", []).append(acc)
         return len(doc["accessors"]) - 1
 
+    _normalise_skin_weights(g, buffers, doc, add_accessor, model_path)
     samplers, channels = [], []
     t_acc = add_accessor(times[:, None], "SCALAR", with_bounds=True)
     groups = (("translation", translation, 3, "VEC3"), ("rotation", rotation, 4, "VEC4"), ("scale", scale, 3, "VEC3"))
