@@ -347,6 +347,13 @@ def _faces(g, buffers, prim, n_vertices: int, where: str, path: pathlib.Path) ->
     return np.zeros((0, 3), dtype=np.int64)
 
 
+def _in_context(exc: InputError, path: pathlib.Path, where: str) -> InputError:
+    """``exc`` (an accessor's error) with the channel or skin that reads the accessor named first."""
+    msg = str(exc)
+    prefix = f"{path}: "
+    return InputError(f"{path}: {where}: {msg[len(prefix):] if msg.startswith(prefix) else msg}")
+
+
 def load_gltf(path: PathLike) -> GltfModel:
     """Read a glTF 2.0 file (``.glb`` or ``.gltf``) into a :class:`GltfModel`.
 
@@ -436,10 +443,22 @@ def load_gltf(path: PathLike) -> GltfModel:
         if not joints or any(not 0 <= j < n for j in joints):
             raise InputError(f"{path}: skins[{k}].joints must name existing nodes, got {joints[:8]}")
         if skin.inverseBindMatrices is not None:
-            ibm = read_accessor(g, buffers, skin.inverseBindMatrices, path)
-            if ibm.shape != (len(joints), 4, 4):
-                raise InputError(f"{path}: skins[{k}].inverseBindMatrices: expected {len(joints)} MAT4, "
-                                 f"got shape {ibm.shape}")
+            try:
+                ibm = read_accessor(g, buffers, skin.inverseBindMatrices, path)
+            except InputError as exc:
+                raise _in_context(exc, path, f"skins[{k}].inverseBindMatrices") from None
+            if ibm.ndim != 3 or ibm.shape != (len(joints), 4, 4):
+                raise InputError(f"{path}: skins[{k}].inverseBindMatrices (accessor {skin.inverseBindMatrices}): "
+                                 f"expected {len(joints)} MAT4 (one per joint), got shape {ibm.shape}")
+            det = np.abs(np.linalg.det(ibm[:, :3, :3]))
+            size = np.abs(ibm[:, :3, :3]).max(axis=(1, 2))
+            bad = np.nonzero(~(det > 1e-9 * np.maximum(size, 1e-30) ** 3))[0]
+            if bad.size:
+                j = int(bad[0])
+                name = g.nodes[joints[j]].name or f"node{joints[j]}"
+                raise InputError(f"{path}: skins[{k}].inverseBindMatrices (accessor {skin.inverseBindMatrices}) "
+                                 f"[{j}] for joint {name!r} is singular (determinant {det[j]:.3g}); "
+                                 "expected an invertible matrix")
         else:
             ibm = np.tile(np.eye(4), (len(joints), 1, 1))
         skins.append(GltfSkin(joints, ibm))
@@ -531,8 +550,13 @@ def load_gltf(path: PathLike) -> GltfModel:
             if interp not in ("LINEAR", "STEP", "CUBICSPLINE"):
                 raise InputError(f"{path}: animations[{a_i}].samplers[{ch.sampler}]: unsupported interpolation "
                                  f"{interp!r}")
-            times = read_accessor(g, buffers, smp.input, path)[:, 0].astype(np.float64)
-            vals = read_accessor(g, buffers, smp.output, path).astype(np.float64)
+            node_name = g.nodes[tgt.node].name or f"node{tgt.node}"
+            where = f"{where} ({node_name!r} {tgt.path}, samplers[{ch.sampler}])"
+            try:
+                times = read_accessor(g, buffers, smp.input, path)[:, 0].astype(np.float64)
+                vals = read_accessor(g, buffers, smp.output, path).astype(np.float64)
+            except InputError as exc:
+                raise _in_context(exc, path, where) from None
             k = len(times)
             if k == 0:
                 continue
@@ -549,7 +573,8 @@ def load_gltf(path: PathLike) -> GltfModel:
             want = 3 * k if interp == "CUBICSPLINE" else k
             if vals.shape[0] != want:
                 raise InputError(f"{path}: {where}: expected {want} output values for {k} keyframes "
-                                 f"({interp}), got {vals.shape[0]}")
+                                 f"({interp}, input accessor {smp.input}), got {vals.shape[0]} in output accessor "
+                                 f"{smp.output}")
             if interp == "CUBICSPLINE":
                 vals = vals.reshape(k, 3, -1)
             channels.append(GltfChannel(tgt.node, tgt.path, times, vals, interp))
