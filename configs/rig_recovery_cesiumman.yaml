@@ -1,9 +1,10 @@
-# Recover CesiumMan's own walk as parameters of its default rig (19 FK joints + root translation =
-# 60 parameters), with the thesis's weights.
+# Recover CesiumMan's own walk as parameters of its default rig (19 FK joints, translations of the
+# root and of the 6 joints the walk translates, scales of the 2 it scales: 84 parameters), with the
+# thesis's weights.
 #   torchretarget run configs/rig_recovery_cesiumman.yaml
-# Paths are relative to this file. The desired meshes are the glTF walk evaluated exactly (with the
-# joint translations the file animates but the default rig does not have), so the fit is close but
-# not exact; metrics.json reports the error relative to the bounding-box diagonal.
+# Paths are relative to this file. The desired meshes are the glTF walk evaluated exactly, every
+# channel of which the default rig represents; metrics.json reports the error relative to the
+# bounding-box diagonal.
 task: rig_recovery
 name: cesiumman_walk
 model:
@@ -17,7 +18,7 @@ first_frame:
 recovery:
   wu: 5000.0
   ws: 0.01
-  solve: []             # all 60 parameters
+  solve: []             # all 84 parameters
   mode: per_frame
 output:
   animation_name: recovered

@@ -9,6 +9,12 @@ Targets (issue 4): ratio >= 20x at equal error, >= 30 frames/s on 2 cores. The m
 each timing is the best of --repeat runs, and CPU time is printed next to wall time.
 
     python scripts/bench_rig_recovery.py [--frames 61] [--bb-frames 8] [--repeat 3] [--threads 1]
+    python scripts/bench_rig_recovery.py --clips [--fps 30]   # also: every clip of every file in rigged/
+
+``--clips`` recovers every animation of every file in ``../shared/data/rigged/`` with the file's
+default rig (the meshes are the clip as glTF plays it, frame 0 given) and prints, per clip, the worst
+frame's and the mean per-frame max vertex error relative to the diagonal (issue 11: <= 0.5 % and
+< 0.1 %) and the frames per second.
 """
 from __future__ import annotations
 
@@ -41,7 +47,14 @@ def main() -> None:
     ap.add_argument("--bb-frames", type=int, default=8, help="frames both rigs recover for the ratio")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--threads", type=int, default=1, help="torch threads during the solves")
+    ap.add_argument("--clips", action="store_true", help="also recover every clip of every file in rigged/")
+    ap.add_argument("--fps", type=float, default=30.0, help="sampling rate of the clips for --clips")
+    ap.add_argument("--only-clips", action="store_true", help="skip the CesiumMan comparison, run --clips")
+    ap.add_argument("--ws", type=float, default=0.01, help="temporal weight for --clips (the thesis's 0.01)")
+    ap.add_argument("--files", nargs="*", default=None, help="file names in rigged/ for --clips (default: all)")
     args = ap.parse_args()
+    if args.only_clips:
+        return every_clip(args)
 
     from torchretarget import recover_rig_params
     from torchretarget.core.errors import RetargetWarning
@@ -93,6 +106,36 @@ def main() -> None:
     print(f"\nwhole walk ({len(params)} frames), differentiable rig: {fps:.1f} frames/s wall "
           f"({(len(params) - 1) / cpu_f:.1f} per cpu-second; target >= 30), max error "
           f"{res_f.relative_error.max() * 100:.3f} %, mean iterations {res_f.iterations[1:].float().mean():.1f}")
+    if args.clips:
+        every_clip(args)
+
+
+def every_clip(args) -> None:
+    from torchretarget import recover_rig_params
+    from torchretarget.rig import load_rig, sample_animation
+
+    print(f"\nevery clip, default rig, {args.fps:g} fps, wu 5000, ws {args.ws:g}, frame 0 given; error = per-frame "
+          "max vertex error / diagonal")
+    print(f"{'file':28s} {'clip':16s} {'P':>4s} {'frames':>6s} {'worst %':>8s} {'mean %':>8s} {'frames/s':>8s}")
+    worst_all, failed = 0.0, []
+    for path in sorted((ROOT.parent / "shared" / "data" / "rigged").glob("*.glb")):
+        if args.files and path.name not in args.files:
+            continue
+        rig = load_rig(path)
+        for anim in rig.model.animations:
+            params, verts = sample_animation(path, anim.name, fps=args.fps, rig=rig)
+            w = time.perf_counter()
+            res = recover_rig_params(rig, verts, params[0], ws=args.ws, progress=False, threads=args.threads)
+            w = time.perf_counter() - w
+            err = res.relative_error[1:] if len(params) > 1 else res.relative_error
+            worst, mean = float(err.max()), float(err.mean())
+            worst_all = max(worst_all, worst)
+            if worst > 0.005 or mean >= 0.001:
+                failed.append(f"{path.name}:{anim.name}")
+            print(f"{path.name:28s} {anim.name:16s} {rig.n_params:4d} {len(params):6d} {worst * 100:8.3f} "
+                  f"{mean * 100:8.4f} {(len(params) - 1) / max(w, 1e-9):8.1f}", flush=True)
+    print(f"worst frame of all clips: {worst_all * 100:.3f} %; clips off target (worst > 0.5 % or mean >= 0.1 %): "
+          f"{', '.join(failed) or 'none'}")
 
 
 if __name__ == "__main__":

@@ -18,7 +18,9 @@ class RigModelSection:
     path: Optional[pathlib.Path] = option(None, "skinned glTF/GLB model; null builds the synthetic rigged cylinder "
                                                 "(written into the run folder as model.glb)")
     controllers: Optional[pathlib.Path] = option(None, "controllers YAML on top of the model's skeleton; null: the "
-                                                       "default rig (FK for every joint, root translation, morphs)")
+                                                       "default rig (FK for every joint, root translation, the "
+                                                       "translations and scales the file's animations drive, "
+                                                       "morphs)")
 
 
 @dataclass

@@ -56,9 +56,9 @@ class RigBase:
     Attributes:
         param_names: ``P`` names.
         lower, upper: ``(P,)`` bounds (``-inf``/``inf`` where unbounded).
-        param_scale: ``(P,)`` typical size of a unit change (1 for radians and weights; 1 % of the
-            model's bounding-box diagonal for lengths), used to make the temporal term and the
-            optimiser's variables unit-free.
+        param_scale: ``(P,)`` typical size of a unit change (1 for radians, scale factors and weights;
+            10 % of the model's bounding-box diagonal for lengths, about what a radian moves a limb),
+            used to make the temporal term and the optimiser's variables unit-free.
         controllers: controller name -> indices of its parameters.
         bone_pairs: ``(K, 2)`` int64 joint index pairs (parent, child) for bone lengths.
     """
@@ -209,8 +209,8 @@ class Rig(RigBase):
             return int(p) if p >= 0 else None
 
         jindex = {j: k for k, j in enumerate(joints_nodes)}
-        pairs = [(jindex[joint_parent(j)], jindex[j]) for j in joints_nodes if joint_parent(j) is not None]
-        self.bone_pairs = torch.as_tensor(pairs, dtype=torch.long).reshape(-1, 2)
+        self._all_bones = [(joint_parent(j), j) for j in joints_nodes if joint_parent(j) is not None]
+        self._jindex = jindex
 
         # influences: (node position, offset matrix); vertices, weights, morphs
         infl_nodes: List[int] = []
@@ -323,6 +323,7 @@ class Rig(RigBase):
                                  scaled=names_of(driven["scale"]), rotated=names_of(driven["rotation"]))
             specs = base if specs is None else merge_specs(base, specs)
         self._compile(specs, source)
+        self.bone_pairs = self._fixed_bones()
         scale = []
         for kind, node in self._param_kinds:
             if kind == "length":
@@ -330,7 +331,10 @@ class Rig(RigBase):
                 s = 1.0
                 if parent >= 0:
                     s = float(np.cbrt(abs(np.linalg.det(world_b[self._node_of[parent]][:3, :3]))))
-                scale.append(self.diagonal / 100.0 / max(s, 1e-12))
+                # 10 % of the diagonal: a radian of a limb moves its vertices about that much, so the
+                # temporal term weighs translations and rotations alike (1 % made it lag 2-3x behind
+                # clips that translate joints: CesiumMan's walk 0.21 % -> 0.06 % worst frame)
+                scale.append(self.diagonal / 10.0 / max(s, 1e-12))
             else:
                 scale.append(1.0)
         self.param_scale = torch.tensor(scale, dtype=f64)
@@ -590,6 +594,31 @@ class Rig(RigBase):
         loc_b = torch.linalg.solve(new_a, new_b) / s[b][None, None, :]
         idx = torch.as_tensor([a, b])
         return rot.index_copy(1, idx, torch.stack([loc_a, loc_b], 1))
+
+    def _fixed_bones(self) -> torch.Tensor:
+        """``(K, 2)`` joint index pairs (parent, child) whose length no parameter changes: the bones the
+        recovery's Eu keeps. A bone's length changes with a translation of the child or of a node
+        between the two, a rotation of a node between them, or a scale of the parent, a node
+        between them, or any ancestor."""
+        pos = self._pos
+        parents = self.skeleton.parents.tolist()
+        moved_t = set(self._tr_nodes.tolist())
+        moved_r = set(self._fk_nodes.tolist()) - set(self._joint_pos.tolist())
+        scaled = set(self._sc_nodes.tolist())
+        keep = []
+        for p, c in self._all_bones:
+            kp, k = pos[p], pos[c]
+            between = []
+            while k != kp:
+                between.append(k)
+                k = parents[k]
+            above, k = [], kp
+            while k >= 0:
+                above.append(k)
+                k = parents[k]
+            if not (moved_t & set(between) or moved_r & set(between[1:]) or scaled & set(between[1:] + above)):
+                keep.append((self._jindex[p], self._jindex[c]))
+        return torch.as_tensor(keep, dtype=torch.long).reshape(-1, 2)
 
     # ------------------------------------------------------------------------------------------
 
