@@ -125,8 +125,8 @@ def test_cesiumman_config(shared_data, tmp_path):
     assert main(["run", str(CONFIGS / "rig_recovery_cesiumman.yaml"), "--out", str(out),
                  "--set", "desired.stop=20", "--set", "desired.step=2", "--set", "run.progress=false"]) == 0
     metrics = json.loads((out / "metrics.json").read_text())
-    assert metrics["frames"] == 10 and metrics["parameters"] == 60 and metrics["first_frame"] == "animation"
-    # the exact glTF walk also moves joint translations the default rig lacks: close, not exact
+    # the default rig has every channel of the walk: 60 FK and root translation, + 6 translated, 2 scaled joints
+    assert metrics["frames"] == 10 and metrics["parameters"] == 84 and metrics["first_frame"] == "animation"
     assert metrics["vertex_error"]["max_relative"] < 0.005
 
 
