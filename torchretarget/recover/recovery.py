@@ -150,6 +150,9 @@ def recover_rig_params(rig: RigBase, desired_vertices, first_params, *, wu: floa
         torch.set_num_threads(old_threads)
 
 
+_RESTARTS = 2  # per frame, when LBFGS stops at max_iter
+
+
 def _stencil(z0: torch.Tensor, h: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
     """``(S + 1, S)`` free variables: ``z0`` and ``z0 + h_i e_i``."""
     st = z0.expand(len(idx) + 1, -1).clone()
@@ -212,25 +215,31 @@ def _recover(rig, desired, first, ref, idx, wu, ws, mode, max_iter, tolerance, h
         prev = params[f - 1].detach()
         guess = prev if (warm_start == "previous" or f < 2) else 2 * prev - params[f - 2]
         z0 = bounds.to_free(guess[idx])
-        metric = gauss_newton_metric(prev, z0) if fixed_metric is None else fixed_metric
-        metrics[f] = metric
-        u = torch.zeros(n_s, dtype=rig.dtype, requires_grad=True)
         frames = slice(f, f + 1)
+        # a frame that uses up max_iter starts again from where it got, whitened there: the metric of
+        # the warm start misleads on fast frames (Casual Female's Jump: 1.06 % -> see docs/rigs.md)
+        for attempt in range(1 + _RESTARTS):
+            metric = gauss_newton_metric(prev, z0) if fixed_metric is None else fixed_metric
+            u = torch.zeros(n_s, dtype=rig.dtype, requires_grad=True)
 
-        def closure():
-            opt.zero_grad()
-            e = frame_energy(full(prev, (z0 + metric @ u)[None]), frames, prev[None])
-            e.backward()
-            return e
+            def closure():
+                opt.zero_grad()
+                e = frame_energy(full(prev, (z0 + metric @ u)[None]), frames, prev[None])
+                e.backward()
+                return e
 
-        opt = torch.optim.LBFGS([u], lr=1.0, max_iter=max_iter, history_size=history_size,
-                                tolerance_grad=1e-9, tolerance_change=tolerance, line_search_fn="strong_wolfe")
-        opt.step(closure)
-        state = opt.state[opt._params[0]]
-        iterations[f] = int(state.get("n_iter", 0))
-        evaluations[f] = int(state.get("func_evals", 0))
+            opt = torch.optim.LBFGS([u], lr=1.0, max_iter=max_iter, history_size=history_size,
+                                    tolerance_grad=1e-9, tolerance_change=tolerance, line_search_fn="strong_wolfe")
+            opt.step(closure)
+            state = opt.state[opt._params[0]]
+            iterations[f] += int(state.get("n_iter", 0))
+            evaluations[f] += int(state.get("func_evals", 0))
+            z0 = (z0 + metric @ u.detach()).detach()
+            if int(state.get("n_iter", 0)) < max_iter or fixed_metric is not None:
+                break
+        metrics[f] = metric
         with torch.no_grad():
-            params[f] = full(prev, (z0 + metric @ u.detach())[None])[0]
+            params[f] = full(prev, z0[None])[0]
         bar.update(1)
     bar.close()
 
