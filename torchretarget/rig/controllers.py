@@ -23,6 +23,7 @@ A controllers YAML file::
     include_default: false      # true: start from the default rig (FK everywhere + root translation)
     controllers:
       - {type: translation, joint: Hips}
+      - {type: scale, joint: UpperLeg.L, axes: y}
       - {type: fk, joint: Hips}
       - {type: fk, joint: LowerLeg.L, axes: x, limits_deg: [[-5, 150]]}
       - {type: two_bone_ik, name: arm_l, joints: [UpperArm.L, LowerArm.L, Hand.L], pole: true}

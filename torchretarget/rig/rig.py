@@ -9,6 +9,11 @@ What the rig does, and why:
   (transformed by the mesh node's world transform, identity in most files). Many files store a
   node pose that is not the bind pose (RobotExpressive, Quaternius); their animations still play
   right because channels replace local transforms.
+* **The default rig represents every channel the file's animations drive** (FK of every joint,
+  translations and scales wherever a clip moves them off the bind pose, morph weights), so
+  ``sample_animation`` reproduces what a glTF viewer plays; channels on nodes that move no vertex
+  are ignored. Scale parameters ride in the local "rotation" (``R diag(1 + s)``), so forward
+  kinematics and the recovery's energy need no scale input.
 * **Skinned meshes ignore their node transform** (glTF rule): vertex = sum_j w_j W_j IBM_j v.
   Meshes without a skin follow their node's world transform (rigidly attached to the joint above).
 * **Weights are normalised** per vertex when the rig is built (as three.js does for malformed

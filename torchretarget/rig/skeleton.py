@@ -24,7 +24,8 @@ class Skeleton:
         parents: ``N`` parent indices (-1 for roots), each parent before its children.
         rest_translation: ``(N, 3)`` local rest translations.
         rest_rotation: ``(N, 3, 3)`` local rest rotations.
-        rest_scale: ``(N, 3)`` local rest scales (constant: the rig does not animate scale).
+        rest_scale: ``(N, 3)`` local rest scales (an animated scale rides in the local "rotation" as a
+            factor of these: see ``Rig._pose``).
     """
 
     def __init__(self, names: Sequence[str], parents: Sequence[int], rest_translation: torch.Tensor,
@@ -78,7 +79,7 @@ class Skeleton:
 
     def forward_kinematics(self, local_rotation: torch.Tensor, local_translation: torch.Tensor
                            ) -> Tuple[torch.Tensor, torch.Tensor]:
-        """World transforms from local rotations and translations (scales are the rest scales).
+        """World transforms from local linear parts (times the rest scales) and translations.
 
         Args:
             local_rotation: ``(B, N, 3, 3)`` local rotations.
