@@ -9,7 +9,7 @@ from torchretarget.rig import load_rig, sample_animation, save_animation
 
 
 def _three(path, animation, times):
-    out = run_js("three_vertices.mjs", path, animation, *map(repr, times), package="three")
+    out = run_js("three_vertices.mjs", path, animation, *(repr(float(t)) for t in times), package="three")
     return np.asarray(out["frames"], dtype=np.float64).reshape(len(times), -1, 3)
 
 

@@ -6,6 +6,7 @@ import path from "node:path";
 import { pathToFileURL } from "node:url";
 
 const [modules, model, animName, ...ts] = process.argv.slice(2);
+if (ts.some((t) => Number.isNaN(Number(t)))) { console.error(`times must be numbers, got ${ts}`); process.exit(2); }
 const THREE = await import(pathToFileURL(path.join(modules, "three/build/three.module.js")));
 const { GLTFLoader } = await import(pathToFileURL(path.join(modules, "three/examples/jsm/loaders/GLTFLoader.js")));
 const buf = fs.readFileSync(model);
