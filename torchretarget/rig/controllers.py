@@ -106,8 +106,8 @@ class MorphSpec:
     limits: Tuple[float, float] = option((0.0, 1.0), "[lower, upper] of each weight")
 
 
-SPECS = {"fk": FKSpec, "translation": TranslationSpec, "scale": ScaleSpec, "two_bone_ik": IKSpec, "aggregate": AggregateSpec,
-         "morph": MorphSpec}
+SPECS = {"fk": FKSpec, "translation": TranslationSpec, "scale": ScaleSpec, "two_bone_ik": IKSpec,
+         "aggregate": AggregateSpec, "morph": MorphSpec}
 
 
 @dataclass
