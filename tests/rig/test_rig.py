@@ -307,3 +307,32 @@ def test_robot_morph_params_move_the_face(shared_data):
     d = (rig.forward(p).vertices - rig.forward(rig.default_params()).vertices).norm(dim=-1)
     moved = d > 1e-6
     assert moved.any() and moved.float().mean() < 0.2  # only the head's primitives move
+
+
+def test_scale_controller_scales_the_child_offset_in_closed_form(shared_data):
+    path = shared_data / "rigged" / "RiggedSimple.glb"
+    rig = load_rig(path, controllers={"controllers": [{"type": "fk", "joint": "Root"},
+                                                      {"type": "scale", "joint": "Root.001", "axes": "y"}]},
+                   dtype=torch.float64)
+    assert rig.param_names == ["Root.rx", "Root.ry", "Root.rz", "Root.001.sy"]
+    sk = rig.skeleton
+    j = sk.names.index("Root.001")
+    c = sk.names.index("Root.002")
+    lin0, wt0 = sk.forward_kinematics(sk.rest_rotation[None], sk.rest_translation[None])
+    p = rig.default_params()
+    p[3] = 0.5  # local scale 1.5 x rest along y
+    rot, tr, _ = rig.local_transforms(p)
+    assert torch.allclose(rot[0, j], sk.rest_rotation[j]) and torch.allclose(tr[0, j], sk.rest_translation[j])
+    _, wt = sk.forward_kinematics(rot * rig.local_transforms(p)[2][..., None, :] / sk.rest_scale[None, :, None, :], tr)
+    expect = wt0[0, j] + lin0[0, j] @ (torch.tensor([1.0, 1.5, 1.0], dtype=torch.float64) * sk.rest_translation[c])
+    assert torch.allclose(wt[0, c], expect, atol=1e-9)
+    assert torch.allclose(rig.forward(p).joints[0, rig.joint_names.index("Root.002")], expect, atol=1e-9)
+
+
+def test_a_restricted_rig_still_warns_about_dropped_channels(shared_data):
+    from torchretarget.core.errors import RetargetWarning
+    from torchretarget.rig import sample_animation
+    path = shared_data / "rigged" / "CesiumMan.glb"
+    rig = load_rig(path, controllers={"controllers": [{"type": "fk", "joint": "Skeleton_torso_joint_1"}]})
+    with pytest.warns(RetargetWarning, match=r"dropped: .*Skeleton_torso_joint_1\.translation"):
+        sample_animation(path, rig=rig)
