@@ -122,7 +122,7 @@ def _lbfgs(fun, x0, iters=400):
 def test_closed_form_is_lbfgs_minimum(grid, weighted):
     v, f, h = grid
     w = torch.rand(f.shape[0], dtype=torch.float64) * 4 + 0.5 if weighted else None
-    arap = ARAPDeformer(v, f, h, weights=w)
+    arap = ARAPDeformer(v, f, h, weights=w, iterations=0, flip_rounds=0)  # the two-step closed form
     q = v[h] + torch.randn(len(h), 2, dtype=torch.float64) * 8
     out, inter = arap.solve(q, return_intermediate=True)
     free = torch.ones(v.shape[0], dtype=torch.bool)

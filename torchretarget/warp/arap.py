@@ -17,6 +17,7 @@ costs two matrix products, and a clip of F frames is solved at once as ``(V, V) 
 """
 from __future__ import annotations
 
+from typing import List, NamedTuple, Optional
 
 import numpy as np
 import torch
@@ -25,6 +26,9 @@ from ..core.checks import as_tensor, batchify, check_finite, check_shape
 from ..core.errors import ConvergenceError, InputError
 from ..mesh2d.handles import Handles, as_barycentric, constraint_matrix
 
+DEFAULT_ITERATIONS = 10  # local/global refinement iterations after the two-step solution (see docs/retarget2d.md)
+DEFAULT_FLIP_ROUNDS = 6  # flip guard: stiffening rounds on a frame that still holds inverted triangles
+FLIP_STIFFENING = 4.0  # factor applied per round to the rigidity of inverted triangles and their neighbours
 _SPARSE_COLUMNS = 32  # up to this many right-hand sides (2 per frame), step two uses the sparse LU factor
 _EDGES = ((0, 1, 2), (1, 2, 0), (2, 0, 1))  # (i, j, k): corner k expressed in the frame of edge i -> j
 
@@ -196,6 +200,52 @@ def scale_adjust_energy(vertices, fitted, faces, weights=None) -> torch.Tensor:
     return out[0] if unbatched else out
 
 
+def _rotation_rhs_operator(rest: torch.Tensor, faces: torch.Tensor, weights: np.ndarray, V: int):
+    """Sparse ``(2V, 2T)``: ``D^T W f`` (step two's right-hand side) from the rotations' ``[cos; sin]``,
+    with ``f = (cos ex - sin ey, sin ex + cos ey)`` the rotated rest edges."""
+    import scipy.sparse as sp
+    fn = faces.numpy()
+    T = fn.shape[0]
+    _, _, ex, ey = (t.numpy() for t in _rest_frames(rest, faces))
+    wt = np.repeat(np.asarray(weights, dtype=np.float64), 3)
+    ex, ey, te = ex.ravel() * wt, ey.ravel() * wt, np.repeat(np.arange(T), 3)
+    ei, ej = fn[:, [0, 1, 2]].ravel(), fn[:, [1, 2, 0]].ravel()  # the edges of edge_operator
+    r_rows = np.concatenate([ej, ei, ej, ei, V + ej, V + ei, V + ej, V + ei])
+    r_cols = np.concatenate([te, te, T + te, T + te, te, te, T + te, T + te])
+    r_vals = np.concatenate([ex, -ex, -ey, ey, ey, -ey, ex, -ex])
+    return sp.coo_matrix((r_vals, (r_rows, r_cols)), shape=(2 * V, 2 * T)).tocsr()
+
+
+class ARAPSolution(NamedTuple):
+    """What :meth:`ARAPDeformer.solve_report` returns.
+
+    ``vertices`` ``(B, V, 2)`` (or ``(V, 2)``); ``energy`` ``(iterations + 1, B)`` float64: the refinement's
+    energy ``sum_t w_t sum_edges |(v_j - v_i) - R_t (p_j - p_i)|^2`` (pixels squared) of the two-step result
+    (row 0) and after each iteration (non-increasing); ``flipped`` ``(B,)`` inverted triangles per frame at
+    the end, ``flipped_before_guard`` before the flip guard's extra iterations; ``guarded_frames`` the frames
+    the guard iterated on, ``unresolved_frames`` those still inverted after it.
+    """
+
+    vertices: torch.Tensor
+    energy: torch.Tensor
+    flipped: torch.Tensor
+    flipped_before_guard: torch.Tensor
+    guarded_frames: List[int]
+    unresolved_frames: List[int]
+
+
+def _count(value, name: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
+        raise InputError(f"{name}: expected an integer >= 0, got {value!r}")
+    return int(value)
+
+
+def _stack_xy(X: np.ndarray) -> np.ndarray:
+    """``[x | y] (V, 2B)`` -> ``[x; y] (2V, B)``."""
+    B = X.shape[1] // 2
+    return np.concatenate([X[:, :B], X[:, B:]], 0)
+
+
 def _check_components(faces: np.ndarray, V: int, hidx: np.ndarray, hw: np.ndarray, hpos: np.ndarray,
                       eps: float) -> None:
     """Every connected part of the mesh needs two distinct handle points, else the system is singular."""
@@ -229,7 +279,11 @@ class ARAPDeformer:
         faces: ``(T, 3)`` int64 triangles (either orientation).
         handles: ``(K,)`` int64 vertex indices or :class:`~torchretarget.mesh2d.handles.BarycentricHandles`.
         weights: optional ``(T,)`` positive per-triangle rigidity (larger = stiffer), default 1.
-        dtype: precision of the precomputed operators and of the solves (float64 by default).
+        dtype: precision of the dense operator used for long clips (float64 by default; the local steps and
+            the sparse solves of short clips run in float64).
+        iterations: local/global refinement iterations after the two-step closed form (Sorkine and Alexa
+            2007 on step two's factored system); 0 gives Igarashi et al.'s closed form alone.
+        flip_rounds: extra iterations, on the frames that still hold inverted triangles only.
 
     Convention: pixel coordinates, x right, y down.
 
@@ -238,7 +292,8 @@ class ARAPDeformer:
         >>> verts = arap.solve(handle_paths)  # (F, K, 2) -> (F, V, 2)  # doctest: +SKIP
     """
 
-    def __init__(self, rest_vertices, faces, handles: Handles, weights=None, dtype: torch.dtype = torch.float64):
+    def __init__(self, rest_vertices, faces, handles: Handles, weights=None, dtype: torch.dtype = torch.float64,
+                 iterations: int = DEFAULT_ITERATIONS, flip_rounds: int = DEFAULT_FLIP_ROUNDS):
         import scipy.sparse as sp
         import scipy.sparse.linalg as spla
 
@@ -273,6 +328,10 @@ class ARAPDeformer:
         if K == 0:
             raise InputError("handles: expected at least one handle, got none")
         self.rest_vertices, self.faces, self.weights = rest, f, w
+        self.iterations = _count(iterations, "iterations")
+        self.flip_rounds = _count(flip_rounds, "flip_rounds")
+        self._faces_np = f.numpy()
+        self._rest_sign = np.sign(((b - a)[:, 0] * (c - a)[:, 1] - (c - a)[:, 0] * (b - a)[:, 1]).numpy())
         self.handles = handles
         self.n_handles, self.dtype = K, dtype
         self._hidx, self._hw = hidx, hw
@@ -327,20 +386,16 @@ class ARAPDeformer:
         Mcs = sp.csr_matrix((np.concatenate([pcx.ravel(), pcy.ravel(), pcx.ravel(), -pcy.ravel()]),
                              (np.concatenate([tt, tt, T + tt, T + tt]), np.concatenate([fi, V + fi, V + fi, fi]))),
                             shape=(2 * T, 2 * V))
+        self._Mcs_csr = Mcs.tocsr()  # the refinement's local step: (c, s) of the current vertices
+        self._Dcsr = D.tocsr()  # (3T, V), rows scaled by sqrt(w): the refinement's energy
         self._Mq_np = Mcs @ Q1  # (2T, 2K)
-        self._Mq = torch.from_numpy(self._Mq_np).to(dtype)
-        # D^T W f with f = (cos ex - sin ey, sin ex + cos ey): R (2V x 2T) acting on [cos; sin]
-        wt = np.repeat(w.numpy(), 3)
-        ex, ey, te = ex.ravel() * wt, ey.ravel() * wt, tt
-        ei, ej = fn[:, [0, 1, 2]].ravel(), fn[:, [1, 2, 0]].ravel()  # the edges of edge_operator
-        r_rows = np.concatenate([ej, ei, ej, ei, V + ej, V + ei, V + ej, V + ei])
-        r_cols = np.concatenate([te, te, T + te, T + te, te, te, T + te, T + te])
-        r_vals = np.concatenate([ex, -ex, -ey, ey, ey, -ey, ex, -ex])
-        self._R_csr = sp.coo_matrix((r_vals, (r_rows, r_cols)), shape=(2 * V, 2 * T)).tocsr()
-        R = self._R_csr.tocoo()
-        self._R = torch.sparse_coo_tensor(torch.from_numpy(np.stack([R.row, R.col]).astype(np.int64)),
-                                          torch.from_numpy(R.data), size=R.shape,
-                                          check_invariants=True).to(dtype).coalesce()
+        self._R_csr = _rotation_rhs_operator(rest, f, w.numpy(), V)
+        tri_of = np.repeat(np.arange(T), 3)
+        A = sp.csr_matrix((np.ones(3 * T), (tri_of, fn.ravel())), shape=(T, V))
+        self._adjacency = (A @ A.T).tocsr()  # triangles sharing a vertex (the flip guard's neighbourhoods)
+        _, _, rex, rey = _rest_frames(rest, f)
+        sw3 = np.sqrt(np.repeat(w.numpy(), 3))[:, None]
+        self._rest_edges_np = np.stack([rex.numpy().ravel(), rey.numpy().ravel()], 1) * sw3  # (3T, 2) sqrt(w) e
 
     @property
     def n_vertices(self) -> int:
@@ -379,12 +434,14 @@ class ARAPDeformer:
         shift = (q - self.rest_handles.to(q.dtype)).mean(1, keepdim=True)
         return self.rest_vertices.to(q.dtype)[None] + shift
 
-    def solve(self, handle_positions, return_intermediate: bool = False):
+    def solve(self, handle_positions, return_intermediate: bool = False, iterations: Optional[int] = None):
         """Deform the mesh so that the handles reach ``handle_positions``.
 
         Args:
             handle_positions: ``(K, 2)`` or ``(B, K, 2)`` (B frames solved at once).
             return_intermediate: also return step one's scale-free mesh.
+            iterations: local/global refinement iterations after the two-step solution (default: the
+                deformer's ``iterations``; 0 is Igarashi et al.'s closed form).
 
         Returns:
             ``(V, 2)`` or ``(B, V, 2)`` deformed vertices (and the intermediate mesh, same shape, when
@@ -392,52 +449,148 @@ class ARAPDeformer:
 
         Convention: pixel coordinates, x right, y down.
         """
+        sol = self.solve_report(handle_positions, iterations=iterations)
+        if not return_intermediate:
+            return sol.vertices
         q, unbatched = self._check_positions(handle_positions)
-        qd = q.to(self.dtype)
-        if self._translation_only:
-            out = inter = self._translate(qd)
-        else:
-            qs = torch.cat([qd[..., 0].T, qd[..., 1].T], 0)  # (2K, B): [x; y] per frame as columns
-            V = self.n_vertices
-            out = self._step_two(qs).reshape(V, 2, -1).permute(2, 0, 1)
-            inter = self._step_one(qd) if return_intermediate else out
-        out, inter = out.to(q.dtype), inter.to(q.dtype)
-        if unbatched:
-            out, inter = out[0], inter[0]
-        return (out, inter) if return_intermediate else out
+        inter = self._step_one(q.to(self.dtype)).to(q.dtype)
+        return sol.vertices, (inter[0] if unbatched else inter)
 
-    def _step_two(self, qs: torch.Tensor) -> torch.Tensor:
-        """Step two from stacked handle columns ``qs = [qx; qy] (2K, B)``; returns ``(V, 2B)`` ``[x | y]``.
+    def solve_report(self, handle_positions, iterations: Optional[int] = None,
+                     flip_rounds: Optional[int] = None) -> "ARAPSolution":
+        """:meth:`solve` with what the refinement did: energy per iteration and the flip guard's work.
 
-        The triangle fit needs only ``(c, s) = Mcs z1 = (Mcs Q1) qs`` (precomputed ``2T x 2K``), and the
-        right-hand side ``D^T W f`` is linear in the fitted rotations' ``(cos, sin)``, so neither the
-        intermediate mesh nor the fitted edges are formed.
+        The two-step closed form is refined by Sorkine and Alexa's local/global iterations on step two's
+        factored system: the local step fits every triangle's rotation to the current mesh (closed-form
+        2 x 2 polar decomposition, all frames at once), the global step solves
+        ``min_v sum_t w_t sum_edges |(v_j - v_i) - R_t (p_j - p_i)|^2`` with the handles fixed (one
+        back-substitution for all frames). Each iteration lowers that energy. Frames that still hold
+        inverted triangles are then iterated alone, up to ``flip_rounds`` more times.
+
+        Args:
+            handle_positions: ``(K, 2)`` or ``(B, K, 2)``.
+            iterations: refinement iterations (default: the deformer's ``iterations``), >= 0.
+            flip_rounds: extra iterations on frames with inverted triangles (default: the deformer's).
+
+        Returns:
+            :class:`ARAPSolution`.
         """
-        B, V, K, T = qs.shape[1], self.n_vertices, self.n_handles, self.faces.shape[0]
-        if 2 * B <= _SPARSE_COLUMNS:
-            # few frames: in numpy/scipy (sparse products and triangular solves), which beats torch's sparse
-            # kernels, streaming the dense V x V operator, and intra-op threading of tiny operations
-            qn = qs.to(torch.float64).numpy()
-            cs = self._Mq_np @ qn
-            c, s = cs[:T], cs[T:]
-            n = np.sqrt(c * c + s * s)
-            ok = n > 0
-            nn = np.where(ok, n, 1.0)
-            cos, sin = np.where(ok, c / nn, 1.0), np.where(ok, s / nn, 0.0)  # collapsed: keep the rest angle
-            r = self._R_csr @ np.concatenate([cos, sin], 0)  # (2V, B)
-            x = self._lu2.solve(np.ascontiguousarray(np.concatenate([r[:V], r[V:]], 1)))  # (V, 2B)
-            qk = np.concatenate([qn[:K], qn[K:]], 1)
-            return torch.from_numpy(x - self._Q2_np @ (self._C @ x - qk)).to(qs.dtype)
-        cs = self._Mq @ qs  # (2T, B)
+        q, unbatched = self._check_positions(handle_positions)
+        n_it = self.iterations if iterations is None else _count(iterations, "iterations")
+        n_flip = self.flip_rounds if flip_rounds is None else _count(flip_rounds, "flip_rounds")
+        qd = q.to(self.dtype)
+        B = q.shape[0]
+        if self._translation_only:
+            out = self._translate(qd).to(q.dtype)
+            z = torch.zeros(1, B, dtype=torch.float64)
+            return ARAPSolution(out[0] if unbatched else out, z, torch.zeros(B, dtype=torch.int64),
+                                torch.zeros(B, dtype=torch.int64), [], [])
+        V, K = self.n_vertices, self.n_handles
+        qn = torch.cat([qd[..., 0].T, qd[..., 1].T], 0).to(torch.float64).numpy()  # (2K, B) [x; y] columns
+        qk = np.concatenate([qn[:K], qn[K:]], 1)  # (K, 2B)
+        X = self._global(*self._rotations(self._Mq_np @ qn), qk)  # step two: (V, 2B) = [x | y]
+        energy = []
+        for _ in range(n_it):
+            cos, sin = self._rotations(self._Mcs_csr @ _stack_xy(X))
+            energy.append(self._fit_energy(X, cos, sin))
+            X = self._global(cos, sin, qk)
+        energy.append(self._fit_energy(X, *self._rotations(self._Mcs_csr @ _stack_xy(X))))
+        flips = self._flips(X)
+        flips_before = flips.copy()
+        guarded = [int(b) for b in np.nonzero(flips)[0]]
+        if n_flip > 0:
+            for b in guarded:
+                xb = self._guard_frame(np.stack([X[:, b], X[:, B + b]], 1), np.stack([qk[:, b], qk[:, B + b]], 1),
+                                       max(n_it, 1), n_flip)
+                X[:, b], X[:, B + b] = xb[:, 0], xb[:, 1]
+            flips = self._flips(X)
+        out = torch.from_numpy(np.stack([X[:, :B], X[:, B:]], -1).transpose(1, 0, 2).copy()).to(q.dtype)
+        sol = ARAPSolution(out[0] if unbatched else out, torch.from_numpy(np.stack(energy)),
+                           torch.from_numpy(flips), torch.from_numpy(flips_before), guarded,
+                           [int(b) for b in np.nonzero(flips)[0]])
+        return sol
+
+    def _guard_frame(self, x: np.ndarray, q: np.ndarray, iterations: int, rounds: int) -> np.ndarray:
+        """One frame's flip guard: ``x (V, 2)`` with inverted triangles -> the mesh with the fewest found.
+
+        Each round multiplies the rigidity of the inverted triangles and of the triangles sharing a vertex
+        with them by ``FLIP_STIFFENING`` (an inverted triangle costs more than a squashed one, so the
+        stiffened region shrinks instead of folding), refactors step two's sparse system with those
+        weights (this frame only) and runs ``iterations`` local/global iterations from the current mesh.
+        """
+        import scipy.sparse.linalg as spla
+        w = self.weights.numpy().copy()
+        best, best_n = x, int(self._flips(x).sum())
+        V, f = self.n_vertices, self._faces_np
+        Ct = self._C.T.toarray()
+        for _ in range(rounds):
+            bad = self._flips(x, per_triangle=True)[:, 0]
+            if not bad.any():
+                break
+            w[(self._adjacency @ bad.astype(np.float64)) > 0] *= FLIP_STIFFENING
+            D = edge_operator(self.faces, w, V)
+            lu = spla.splu(((D.T @ D) + self._C.T @ self._C).tocsc())
+            Y = lu.solve(Ct)  # (V, K)
+            S = self._C @ Y
+            Rw = _rotation_rhs_operator(self.rest_vertices, self.faces, w, V)
+            for _ in range(iterations):
+                cos, sin = self._rotations(self._Mcs_csr @ x.T.reshape(-1, 1))
+                r = Rw @ np.concatenate([cos, sin], 0)
+                xs = lu.solve(np.ascontiguousarray(np.concatenate([r[:V], r[V:]], 1)))
+                x = xs - Y @ np.linalg.solve(S, self._C @ xs - q)
+            n = int(self._flips(x).sum())
+            if n < best_n:
+                best, best_n = x, n
+        return best
+
+    def _rotations(self, cs: np.ndarray) -> tuple:
+        """``(cos, sin) (T, B)`` of each triangle's best rotation from its ``(c, s)`` rows ``(2T, B)``.
+
+        The nearest rotation of a 2 x 2 covariance ``[[a, b], [c, d]]`` has angle ``atan2(c - b, a + d)``:
+        normalising ``(a + d, c - b)`` is the whole polar decomposition.
+        """
+        T = self.faces.shape[0]
         c, s = cs[:T], cs[T:]
-        n = torch.sqrt(c * c + s * s)
+        n = np.sqrt(c * c + s * s)
         ok = n > 0
-        cos = torch.where(ok, c / n.clamp_min(1e-300), torch.ones_like(c))  # collapsed: keep the rest angle
-        sin = torch.where(ok, s / n.clamp_min(1e-300), torch.zeros_like(s))
-        qk = torch.cat([qs[:K], qs[K:]], 1)  # (K, 2B)
-        rhs = torch.sparse.mm(self._R, torch.cat([cos, sin], 0))  # (2V, B) = [D^T W fx; D^T W fy]
-        rhs = torch.cat([rhs[:V], rhs[V:]], 1)  # (V, 2B)
-        return torch.addmm(self._Q2 @ qk, self._P, rhs)
+        nn = np.where(ok, n, 1.0)
+        return np.where(ok, c / nn, 1.0), np.where(ok, s / nn, 0.0)  # collapsed: keep the rest angle
+
+    def _global(self, cos: np.ndarray, sin: np.ndarray, qk: np.ndarray) -> np.ndarray:
+        """The constrained least-squares fit of the mesh to the rotated rest edges: ``(V, 2B)`` ``[x | y]``.
+
+        ``D^T W f`` is linear in the rotations' ``(cos, sin)`` (``R``, precomputed), so the fitted edges are
+        never formed. Few frames: the sparse LU factor (beats streaming the dense ``V x V`` operator and
+        torch's threading of tiny operations); more: one dense product for all frames.
+        """
+        V, B = self.n_vertices, cos.shape[1]
+        r = self._R_csr @ np.concatenate([cos, sin], 0)  # (2V, B) = [D^T W fx; D^T W fy]
+        rhs = np.ascontiguousarray(np.concatenate([r[:V], r[V:]], 1))  # (V, 2B)
+        if 2 * B <= _SPARSE_COLUMNS:
+            x = self._lu2.solve(rhs)
+            return x - self._Q2_np @ (self._C @ x - qk)
+        out = torch.addmm(self._Q2 @ torch.from_numpy(qk).to(self.dtype), self._P, torch.from_numpy(rhs).to(self.dtype))
+        return out.to(torch.float64).numpy()
+
+    def _fit_energy(self, X: np.ndarray, cos: np.ndarray, sin: np.ndarray) -> np.ndarray:
+        """``(B,)`` ``sum_t w_t sum_edges |(v_j - v_i) - R_t (p_j - p_i)|^2``: the refinement's energy."""
+        B = cos.shape[1]
+        de = self._Dcsr @ X  # (3T, 2B), rows scaled by sqrt(w)
+        c3, s3 = np.repeat(cos, 3, 0), np.repeat(sin, 3, 0)
+        ex, ey = self._rest_edges_np[:, :1], self._rest_edges_np[:, 1:]  # (3T, 1), scaled by sqrt(w)
+        rx = de[:, :B] - (c3 * ex - s3 * ey)
+        ry = de[:, B:] - (s3 * ex + c3 * ey)
+        return (rx * rx + ry * ry).sum(0)
+
+    def _flips(self, X: np.ndarray, per_triangle: bool = False) -> np.ndarray:
+        """``(B,)`` int64 inverted (or collapsed) triangles per frame, relative to the rest orientation
+        (``(T, B)`` bool with ``per_triangle``)."""
+        B = X.shape[1] // 2
+        f = self._faces_np
+        ax, ay = X[f[:, 0], :B], X[f[:, 0], B:]
+        det = (X[f[:, 1], :B] - ax) * (X[f[:, 2], B:] - ay) - (X[f[:, 2], :B] - ax) * (X[f[:, 1], B:] - ay)
+        bad = (det * self._rest_sign[:, None]) <= 0
+        return bad if per_triangle else bad.sum(0).astype(np.int64)
 
     def energies(self, vertices, intermediate) -> tuple:
         """``(E1 of intermediate, E2 of vertices)`` per frame, with this deformer's weights.
