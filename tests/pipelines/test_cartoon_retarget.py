@@ -59,16 +59,47 @@ def test_synthetic_outputs(synthetic_run):
     assert metrics["arap"]["arap_energy_mean"] < metrics["baseline"]["arap_energy_mean"]
 
 
-def test_motion_is_scaled_source_motion(synthetic_run):
+def test_default_motion_keeps_bones_and_turns_them_like_the_source(synthetic_run):
+    from torchretarget.pipelines.cartoon_retarget import SYNTHETIC_PARENTS
     out, metrics, cap = synthetic_run
     npz = np.load(out / "retarget.npz")
     src = cap.keypoints.numpy()
-    disp = npz["handle_positions"] - npz["handle_positions"][:1]
-    assert np.allclose(disp, metrics["motion_scale"] * (src - src[:1]), atol=1e-6)
+    names = list(npz["keypoint_names"])
+    hp = npz["handle_positions"]
+    assert metrics["motion"]["mapping"] == "skeleton"
+    # the root follows the scaled displacement of the source root
+    r = names.index("pelvis")
+    assert np.allclose(hp[:, r] - hp[:1, r], metrics["motion_scale"] * (src[:, r] - src[:1, r]), atol=1e-6)
+    for child, parent in SYNTHETIC_PARENTS.items():
+        if parent is None:
+            continue
+        i, p = names.index(child), names.index(parent)
+        tb, sb = hp[:, i] - hp[:, p], src[:, i] - src[:, p]
+        # bone lengths kept exactly, and each bone turned by its source bone's angle since frame 0
+        assert np.allclose(np.linalg.norm(tb, axis=1), np.linalg.norm(tb[0]), rtol=1e-9)
+        turn = lambda b: np.angle((b[:, 0] + 1j * b[:, 1]) / (b[0, 0] + 1j * b[0, 1]))
+        assert np.allclose(turn(tb), turn(sb), atol=1e-9)
+    assert metrics["motion"]["bone_length_ratio_min"] == pytest.approx(1.0, abs=1e-9)
+    assert metrics["motion"]["bone_length_ratio_max"] == pytest.approx(1.0, abs=1e-9)
+    assert metrics["motion"]["bone_angle_error_deg_max"] < 1e-6
     # the scale is the ratio of the key-point sets' bounding-box diagonals
-    tgt = npz["handle_positions"][0]
+    tgt = hp[0]
     ratio = np.linalg.norm(np.ptp(tgt, 0)) / np.linalg.norm(np.ptp(src[0], 0))
     assert metrics["motion_scale"] == pytest.approx(ratio, rel=1e-9)
+    # the refinement's energy never rises, and the sprite sheet's table matches its image
+    e = metrics["refinement"]["energy_per_iteration"]
+    assert len(e) == metrics["refinement"]["iterations"] + 1 and all(b <= a * (1 + 1e-12) for a, b in zip(e, e[1:]))
+    import json
+    import imageio.v3 as iio
+    table = json.loads((out / "spritesheet.json").read_text())
+    sheet = iio.imread(out / "spritesheet.png")
+    assert len(table["frames"]) == 8 and sheet.shape[2] == 4
+    assert sheet.shape[:2] == (table["meta"]["size"]["h"], table["meta"]["size"]["w"])
+    frame3 = iio.imread(out / "frames" / "frame_0003.png")
+    f3 = table["frames"][3]["frame"]
+    cell = sheet[f3["y"]:f3["y"] + f3["h"], f3["x"]:f3["x"] + f3["w"]].astype(float)
+    a = cell[..., 3:] / 255.0  # the sheet is transparent; over white it is the rendered frame
+    assert np.abs(cell[..., :3] * a + 255.0 * (1 - a) - frame3[..., :3]).max() <= 2.0
 
 
 def test_first_frame_pose_and_rigidity(tmp_path):
@@ -82,7 +113,7 @@ def test_first_frame_pose_and_rigidity(tmp_path):
     hand = kp[names.index("l_hand")]
     pose = {"l_hand": [float(hand[0]) + 6.0, float(hand[1]) - 8.0]}
     target = _target(keypoints={n: list(ch.joints[n]) for n in names}, pose=pose,
-                     arap={"rigidity": {"pelvis": 20.0}}, baseline=False,
+                     arap={"rigidity": {"pelvis": 20.0}}, baseline=False, motion={"mapping": "displacement"},
                      render={"mp4": False, "supersample": 1, "side_by_side": False, "debug_overlay": False,
                              "png_frames": False})
     m = retarget_capture(target, _capture(motion, names), torch.rand(F, 4, 32, 32), tmp_path, progress=False)
@@ -90,6 +121,12 @@ def test_first_frame_pose_and_rigidity(tmp_path):
     k = names.index("l_hand")
     assert np.allclose(npz["handle_positions"][0, k], pose["l_hand"])
     assert np.allclose(npz["handle_positions"][:, k, 0] - pose["l_hand"][0], m["motion_scale"] * np.arange(F) * 2.0)
+    # displacement mapping: every handle is its pose plus the scaled source displacement
+    start = kp.numpy().copy()
+    start[k] = pose["l_hand"]
+    src = motion.numpy()
+    assert np.allclose(npz["handle_positions"], start[None] + m["motion_scale"] * (src - src[:1]), atol=1e-9)
+    assert m["motion"]["mapping"] == "displacement" and m["motion"]["bone_length_ratio_max"] > 1.0
     assert np.abs(npz["vertices"][:, npz["handle_vertices"]] - npz["handle_positions"]).max() < 1e-6
     assert npz["triangle_weights"].max() == 20.0 and npz["triangle_weights"].min() == 1.0
     assert "baseline" not in m and not (tmp_path / "baseline.gif").exists()

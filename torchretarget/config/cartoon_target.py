@@ -48,6 +48,28 @@ class TargetARAPSection:
                                             "other get this rigidity (e.g. {torso: 10} for a stiff torso); 1 = "
                                             "default", min=0, exclusive_min=True)
     regions: List[RigidRegion] = option([], "polygons with their own rigidity (applied after 'rigidity')")
+    iterations: int = option(10, "local/global refinement iterations (Sorkine and Alexa) after Igarashi's two-step "
+                                 "closed form, on its factored system; 0 keeps the closed form", min=0)
+    flip_rounds: int = option(6, "flip guard: on a frame with inverted triangles, rounds of stiffening them and "
+                                 "their neighbours (x4 rigidity) and re-solving that frame; 0 only reports them",
+                              min=0)
+
+
+@dataclass
+class TargetMotionSection:
+    """How the source key-points' motion becomes the target's handle paths."""
+
+    mapping: Literal["auto", "skeleton", "displacement"] = option(
+        "auto", "skeleton: every target bone turns as its source bone and keeps its own length, the roots follow "
+                "the scaled displacement; displacement: every handle follows its source key-point's scaled "
+                "displacement; auto: skeleton when the target has one (target.skeleton or a character folder)")
+    stretch: Optional[Tuple[float, float]] = option(
+        None, "squash and stretch for the skeleton mapping: [lo, hi], a bone's length follows its source bone's "
+              "length ratio to frame 0 clamped to this range (null: lengths kept)", min=0)
+
+    def validate(self, where: str) -> None:
+        if self.stretch is not None and not (0 < self.stretch[0] <= 1 <= self.stretch[1]):
+            raise ConfigError(f"{where}.stretch: expected [lo, hi] with 0 < lo <= 1 <= hi, got {list(self.stretch)}")
 
 
 @dataclass
@@ -64,6 +86,9 @@ class TargetRenderSection:
     mp4: bool = option(True, "write animation.mp4 (H.264)")
     side_by_side: bool = option(True, "write side_by_side.gif: source | target")
     debug_overlay: bool = option(True, "write debug_overlay.gif: the mesh and the handles over the frames")
+    spritesheet: bool = option(True, "write spritesheet.png (the frames in a grid) and spritesheet.json (frame table)")
+    spritesheet_columns: Optional[int] = option(None, "frames per row of the sprite sheet (null: about square)",
+                                                min=1)
 
 
 @dataclass
@@ -92,6 +117,10 @@ class TargetSection:
     motion_scale: Optional[float] = option(None, "source-to-target scale of the motion; null: the ratio of the "
                                                  "key-point sets' bounding-box diagonals (target / source frame 0)",
                                            min=0, exclusive_min=True)
+    skeleton: Dict[str, Optional[str]] = option({}, "key-point name: parent name (null for the root), the target's "
+                                                     "bones for motion.mapping skeleton; empty: the character "
+                                                     "folder's char_cfg.yaml parents, if any")
+    motion: TargetMotionSection = option(TargetMotionSection(), "motion mapping")
     builtin: Literal["synthetic", "skimage_horse"] = option(
         "synthetic", "the built-in target used when image is null: the generated synthetic character, or "
                      "scikit-image's horse silhouette (skimage.data.horse(), painted; give its keypoints)")

@@ -1,7 +1,7 @@
 """Motion mapping: the source key-points' motion, scaled to the target, drives the target's handles."""
 from __future__ import annotations
 
-from typing import Optional
+from typing import List, Mapping, Optional, Sequence, Tuple
 
 import torch
 
@@ -64,3 +64,131 @@ def map_motion(source_keypoints, target_keypoints, *, scale: Optional[float] = N
     elif not (scale > 0):
         raise InputError(f"scale: expected a positive number, got {scale!r}")
     return start[None] + scale * (src - src[:1])
+
+
+def skeleton_parents(names: Sequence[str], parents: Mapping[str, Optional[str]]) -> List[int]:
+    """Parent index of each key-point in ``names``: its nearest ancestor in ``parents`` that is a key-point.
+
+    A skeleton usually has more joints than the key-points a clip marks (elbows, shoulders...): a hand's
+    bone then runs to the nearest marked ancestor (the hip, say). Key-points without a marked ancestor are
+    roots (``-1``).
+
+    Raises:
+        InputError: a key-point missing from ``parents``, or a cycle.
+    """
+    index = {n: i for i, n in enumerate(names)}
+    out = []
+    for n in names:
+        if n not in parents:
+            raise InputError(f"skeleton: key-point {n!r} has no entry (joints: {', '.join(parents)})")
+        p, seen = parents[n], {n}
+        while p is not None and p not in index:
+            if p in seen or p not in parents:
+                raise InputError(f"skeleton: the parents of {n!r} form a cycle or name an unknown joint {p!r}")
+            seen.add(p)
+            p = parents[p]
+        out.append(-1 if p is None else index[p])
+    return out
+
+
+def _angle(v: torch.Tensor) -> torch.Tensor:
+    return torch.atan2(v[..., 1], v[..., 0])
+
+
+def map_skeleton_motion(source_keypoints, target_keypoints, parents: Sequence[int], *,
+                        scale: Optional[float] = None, pose=None,
+                        stretch: Optional[Tuple[float, float]] = None) -> torch.Tensor:
+    """Target handle paths that take the source bones' rotations and keep the target's bone lengths.
+
+    As AnimatedDrawings retargets BVH: each target bone (key-point and its parent) turns by the angle its
+    source bone turned since frame 0, keeping its own rest length, and the roots follow the source roots'
+    displacement scaled to the target (:func:`map_motion`). With ``stretch = (lo, hi)`` a bone's length
+    also follows the source bone's length ratio to frame 0, clamped to ``[lo, hi]`` (squash and stretch).
+    A bone that has no direction in the source (coincident key-points) turns with its parent.
+
+    Args:
+        source_keypoints: ``(F, K, 2)`` tracked source key-points.
+        target_keypoints: ``(K, 2)`` the same key-points on the target at rest.
+        parents: ``(K,)`` parent index of each key-point, ``-1`` for a root (:func:`skeleton_parents`).
+        scale: source-to-target scale of the roots' motion; default :func:`motion_scale`.
+        pose: optional ``(K, 2)`` target pose at frame 0 (the bones' lengths and directions are the pose's).
+        stretch: optional ``(lo, hi)`` with ``0 < lo <= 1 <= hi``.
+
+    Returns:
+        ``(F, K, 2)``; frame 0 equals ``pose`` (or the rest key-points).
+
+    Convention: pixel coordinates, x right, y down (source and target each in their own image).
+    """
+    src = as_tensor(source_keypoints, "source_keypoints")
+    if not src.is_floating_point():
+        src = src.to(torch.float64)
+    F, K = check_shape(src, "source_keypoints", ("F", "K", 2)).values()
+    check_finite(src, "source_keypoints")
+    par = [int(p) for p in parents]
+    if len(par) != K or any(p < -1 or p >= K or p == i for i, p in enumerate(par)):
+        raise InputError(f"parents: expected {K} indices in [-1, {K}) (no joint its own parent), got {par}")
+    if stretch is not None:
+        lo, hi = (float(s) for s in stretch)
+        if not (0 < lo <= 1 <= hi):
+            raise InputError(f"stretch: expected (lo, hi) with 0 < lo <= 1 <= hi, got {tuple(stretch)}")
+    displaced = map_motion(src, target_keypoints, scale=scale, pose=pose)  # validates the rest; roots use it
+    start = displaced[0]
+    order, placed = [], set()
+    while len(order) < K:  # parents before children
+        ready = [i for i in range(K) if i not in placed and (par[i] < 0 or par[i] in placed)]
+        if not ready:
+            raise InputError(f"parents: the skeleton has a cycle among key-points "
+                             f"{[i for i in range(K) if i not in placed]}")
+        order += ready
+        placed.update(ready)
+    out = displaced.clone()
+    turn = torch.zeros(F, K, dtype=src.dtype)  # each bone's rotation since frame 0
+    eps = 1e-9 * max(1.0, float(src[0].abs().max()))
+    for i in order:
+        p = par[i]
+        if p < 0:
+            continue
+        bone = src[:, i] - src[:, p]  # (F, 2)
+        length = bone.norm(dim=-1)
+        ok = (length > eps) & (length[0] > eps)
+        th = torch.where(ok, _angle(bone) - _angle(bone[:1]), turn[:, p])
+        turn[:, i] = th
+        rest_bone = start[i] - start[p]
+        c, s = torch.cos(th), torch.sin(th)
+        b = torch.stack([c * rest_bone[0] - s * rest_bone[1], s * rest_bone[0] + c * rest_bone[1]], -1)
+        if stretch is not None:
+            ratio = torch.where(ok, length / length[0].clamp_min(eps), torch.ones_like(length))
+            b = b * ratio.clamp(lo, hi)[:, None]
+        out[:, i] = out[:, p] + b
+    return out
+
+
+def bone_report(paths, parents: Sequence[int], source_keypoints=None) -> dict:
+    """Bone-length ratios to frame 0 (min, max) and, with the source, the bones' angle error (degrees).
+
+    Args:
+        paths: ``(F, K, 2)`` target handle paths.
+        parents: ``(K,)`` parent indices (``-1`` roots).
+        source_keypoints: optional ``(F, K, 2)``: each target bone's rotation since frame 0 is compared
+            with its source bone's (bones without a source direction are skipped).
+    """
+    bones = [(i, p) for i, p in enumerate(parents) if p >= 0]
+    if not bones:
+        return {}
+    P = torch.as_tensor(paths, dtype=torch.float64)
+    tb = torch.stack([P[:, i] - P[:, p] for i, p in bones], 1)  # (F, nb, 2)
+    tl = tb.norm(dim=-1)
+    live = tl[0] > 0
+    ratio = tl[:, live] / tl[0, live]
+    out = {"bone_length_ratio_min": float(ratio.min()) if live.any() else 1.0,
+           "bone_length_ratio_max": float(ratio.max()) if live.any() else 1.0}
+    if source_keypoints is not None:
+        S = torch.as_tensor(source_keypoints, dtype=torch.float64)
+        sb = torch.stack([S[:, i] - S[:, p] for i, p in bones], 1)
+        ok = (sb.norm(dim=-1) > 0).all(0) & live
+        if ok.any():
+            d = (_angle(tb[:, ok]) - _angle(tb[:1, ok])) - (_angle(sb[:, ok]) - _angle(sb[:1, ok]))
+            d = torch.rad2deg(torch.atan2(torch.sin(d), torch.cos(d))).abs()
+            out["bone_angle_error_deg_mean"] = float(d.mean())
+            out["bone_angle_error_deg_max"] = float(d.max())
+    return out

@@ -29,11 +29,21 @@ from ..io.animation import write_gif, write_mp4, write_png_frames
 from ..io.files import write_npz
 
 
-class Target:
-    """A loaded target: ``image (4, H, W)`` float RGBA, ``mask (H, W)`` bool, ``keypoints`` name -> (x, y)."""
+# the synthetic character's bones (torchretarget.synthetic.cartoon builds its joints along these)
+SYNTHETIC_PARENTS: Dict[str, Optional[str]] = {
+    "pelvis": None, "neck": "pelvis", "head": "neck", "l_shoulder": "neck", "l_elbow": "l_shoulder",
+    "l_hand": "l_elbow", "r_shoulder": "neck", "r_elbow": "r_shoulder", "r_hand": "r_elbow", "l_hip": "pelvis",
+    "l_knee": "l_hip", "l_foot": "l_knee", "r_hip": "pelvis", "r_knee": "r_hip", "r_foot": "r_knee"}
 
-    def __init__(self, image: torch.Tensor, mask: torch.Tensor, keypoints: Dict[str, Tuple[float, float]]):
+
+class Target:
+    """A loaded target: ``image (4, H, W)`` float RGBA, ``mask (H, W)`` bool, ``keypoints`` name -> (x, y),
+    ``parents`` name -> parent name (the skeleton, empty when unknown)."""
+
+    def __init__(self, image: torch.Tensor, mask: torch.Tensor, keypoints: Dict[str, Tuple[float, float]],
+                 parents: Optional[Dict[str, Optional[str]]] = None):
         self.image, self.mask, self.keypoints = image, mask, keypoints
+        self.parents = dict(parents or {})
 
 
 def _read_image(path: pathlib.Path, key: str) -> np.ndarray:
@@ -75,19 +85,23 @@ def load_target(target: TargetSection) -> Target:
         InputError: unreadable files, mismatched mask size, no silhouette found.
     """
     image_path, mask_path, keypoints = target.image, target.mask, dict(target.keypoints)
+    parents: Dict[str, Optional[str]] = {}
     if target.character is not None:
         from ..io.characters import read_animated_drawing
 
         ch = read_animated_drawing(target.character)
         image_path, mask_path = image_path or ch.image, mask_path or ch.mask
         keypoints = {**ch.joints, **keypoints}
+        parents = dict(ch.parents)
+    if target.skeleton:
+        parents = dict(target.skeleton)
     if image_path is None and target.builtin == "skimage_horse":
         image, mask = _skimage_horse()
-        return Target(image, mask, keypoints)
+        return Target(image, mask, keypoints, parents)
     if image_path is None:
         image, mask, joints = _synthetic_target(target.synthetic_seed)
         kps = dict(target.keypoints) if target.keypoints else dict(joints)
-        return Target(image.clone(), mask.clone(), kps)
+        return Target(image.clone(), mask.clone(), kps, parents or dict(SYNTHETIC_PARENTS))
     arr = _read_image(image_path, "target.image")
     if arr.ndim == 2:
         arr = np.stack([arr] * 3, -1)
@@ -129,7 +143,7 @@ def load_target(target: TargetSection) -> Target:
     if method != "alpha":
         img = img.clone()
         img[3] = mask.to(torch.float32)  # the texture's coverage is the silhouette
-    return Target(img, mask, keypoints)
+    return Target(img, mask, keypoints, parents)
 
 
 def match_names(source_names: List[str], target_names: List[str]) -> List[str]:
@@ -214,7 +228,7 @@ def retarget_capture(target: TargetSection, capture, source_images, out_dir, log
         InputError: no silhouette, key-point names that differ, a key-point outside the target shape,
             a degenerate mesh. OutputError: an unwritable ``out_dir``.
     """
-    from ..mesh2d.motion import map_motion, motion_scale
+    from ..mesh2d.motion import bone_report, map_motion, map_skeleton_motion, motion_scale, skeleton_parents
     from ..mesh2d.triangulate import triangulate_silhouette
     from ..render.mesh_overlay import draw_mesh_overlay
     from ..render.texture import render_textured
@@ -275,17 +289,43 @@ def retarget_capture(target: TargetSection, capture, source_images, out_dir, log
                 raise InputError(f"target.pose.{n}: not a key-point name ({names})")
             pose[names.index(n)] = torch.tensor(xy, dtype=torch.float64)
     scale = target.motion_scale if target.motion_scale is not None else motion_scale(src_kp[0], kp)
-    paths = map_motion(src_kp, kp, scale=scale, pose=pose)  # (F, K, 2) target image pixels
+    mapping = target.motion.mapping
+    if mapping == "auto":
+        mapping = "skeleton" if tg.parents else "displacement"
+    if mapping == "skeleton":
+        if not tg.parents:
+            raise InputError("target.motion.mapping: 'skeleton' needs the target's bones (target.skeleton, or a "
+                             "target.character folder), got none")
+        bone_parents = skeleton_parents(names, tg.parents)
+        paths = map_skeleton_motion(src_kp, kp, bone_parents, scale=scale, pose=pose,
+                                    stretch=target.motion.stretch)  # (F, K, 2) target image pixels
+    else:
+        bone_parents = skeleton_parents(names, tg.parents) if tg.parents else None
+        paths = map_motion(src_kp, kp, scale=scale, pose=pose)  # (F, K, 2) target image pixels
     # one target per unique handle: the mean over coincident key-points
     uq_paths = torch.zeros(F_, len(uniq), 2, dtype=torch.float64).index_add_(1, group, paths)
     uq_paths /= torch.bincount(group, minlength=len(uniq)).to(torch.float64)[None, :, None]
 
-    arap = ARAPDeformer(rest, faces, torch.arange(len(uniq)), weights=weights)
-    verts = arap.solve(uq_paths)  # (F, V, 2)
-    log.info("ARAP: %d frames solved", F_)
+    arap = ARAPDeformer(rest, faces, torch.arange(len(uniq)), weights=weights, iterations=target.arap.iterations,
+                        flip_rounds=target.arap.flip_rounds)
+    sol = arap.solve_report(uq_paths)
+    verts = sol.vertices  # (F, V, 2)
+    log.info("ARAP: %d frames solved (%d refinement iterations)", F_, target.arap.iterations)
     metrics = {"n_vertices": rest.shape[0], "n_triangles": faces.shape[0], "n_handles": len(uniq),
                "motion_scale": float(scale),
-               "arap": distortion_report(verts, rest, faces, torch.arange(len(uniq)), uq_paths)}
+               "motion": {"mapping": mapping, **(bone_report(paths, bone_parents, src_kp) if bone_parents else {})},
+               "arap": distortion_report(verts, rest, faces, torch.arange(len(uniq)), uq_paths),
+               "refinement": {"iterations": target.arap.iterations,
+                              "energy_per_iteration": sol.energy.sum(1).tolist(),
+                              "flipped_before_guard": sol.flipped_before_guard.tolist(),
+                              "flip_guard_frames": sol.guarded_frames,
+                              "flip_guard_unresolved_frames": sol.unresolved_frames}}
+    if sol.unresolved_frames:
+        log.warning("ARAP: inverted triangles remain on frames %s (up to %d); the flip guard's %d rounds could not "
+                    "remove them (raise target.arap.flip_rounds, or ease the pose)", sol.unresolved_frames,
+                    int(sol.flipped.max()), target.arap.flip_rounds)
+    elif sol.guarded_frames:
+        log.info("ARAP: the flip guard removed inverted triangles on frames %s", sol.guarded_frames)
     base = None
     if target.baseline:
         if len(uniq) >= 3:
@@ -308,15 +348,22 @@ def retarget_capture(target: TargetSection, capture, source_images, out_dir, log
         bg = Fn.interpolate(t[None], size=canvas, mode="bilinear", align_corners=False, antialias=True)[0]
 
     def render(v: torch.Tensor) -> torch.Tensor:
+        """``(F, 4, H, W)`` RGBA frames (transparent background)."""
         out = []
         from tqdm import tqdm
         chunks = range(0, F_, 16)
         for s in tqdm(chunks, desc="render", disable=not progress, leave=False):
-            out.append(render_textured(tg.image, rest, faces, v[s:s + 16] + shift, size=canvas, background=bg,
+            out.append(render_textured(tg.image, rest, faces, v[s:s + 16] + shift, size=canvas, background=None,
                                        supersample=target.render.supersample))
         return torch.cat(out)
 
-    frames = render(verts)
+    def over_background(rgba: torch.Tensor) -> torch.Tensor:
+        a = rgba[:, 3:]
+        back = bg.view(1, 3, 1, 1) if bg.dim() == 1 else bg[None]
+        return (rgba[:, :3] * a + (1 - a) * back).clamp(0, 1)
+
+    rgba = render(verts)
+    frames = over_background(rgba)
     write_npz(out_dir / "retarget.npz", rest_vertices=rest, faces=faces, vertices=verts + shift,
               handle_vertices=handle_vertices, handle_positions=paths + shift, keypoint_names=np.array(names),
               triangle_weights=weights, **({"baseline_vertices": base + shift} if base is not None else {}))
@@ -331,8 +378,11 @@ def retarget_capture(target: TargetSection, capture, source_images, out_dir, log
         overlay = draw_mesh_overlay(frames, verts + shift, faces, (verts + shift)[:, handle_vertices],
                                     targets=paths + shift)
         write_gif(out_dir / "debug_overlay.gif", overlay, fps=fps)
+    if target.render.spritesheet:
+        from ..render.spritesheet import write_spritesheet
+        write_spritesheet(out_dir / "spritesheet.png", rgba, fps=fps, columns=target.render.spritesheet_columns)
     if base is not None:
-        write_gif(out_dir / "baseline.gif", render(base), fps=fps)
+        write_gif(out_dir / "baseline.gif", over_background(render(base)), fps=fps)
     log.info("retarget: ARAP energy %.4g (baseline %s), flipped triangles max %d",
              metrics["arap"]["arap_energy_mean"],
              f"{metrics['baseline']['arap_energy_mean']:.4g}" if "baseline" in metrics else "off",
