@@ -1,6 +1,8 @@
 """Igarashi two-step ARAP: closed-form cases, the LBFGS minimum of the same energies, real meshes."""
 import math
 
+import numpy as np
+
 import pytest
 import torch
 
@@ -237,3 +239,108 @@ def test_animated_drawings_character_deforms(shared_data):
     size = float((mesh.vertices.max(0).values - mesh.vertices.min(0).values).norm())
     target = _rigid(mesh.vertices, 0.3, (20.0, 5.0))
     assert (arap.solve(target[h]) - target).abs().max() < 1e-5 * size
+
+
+def _naive_local_global(v, f, h, q, start, iterations, w=None):
+    """Sorkine-Alexa iterations written out: SVD rotations per triangle, dense least squares per iteration."""
+    v, f, start = v.numpy(), f.numpy(), start.numpy().copy()
+    T, V = f.shape[0], v.shape[0]
+    w = np.ones(T) if w is None else w.numpy()
+    free = np.setdiff1d(np.arange(V), h.numpy())
+    x = start
+    for _ in range(iterations):
+        rows, rhs = [], []
+        for t in range(T):
+            M = np.zeros((2, 2))
+            for a, b in ((0, 1), (1, 2), (2, 0)):
+                M += np.outer(x[f[t, b]] - x[f[t, a]], v[f[t, b]] - v[f[t, a]])
+            U, _, Vt = np.linalg.svd(M)
+            R = U @ np.diag([1.0, np.linalg.det(U @ Vt)]) @ Vt  # the nearest proper rotation
+            for a, b in ((0, 1), (1, 2), (2, 0)):
+                row = np.zeros(V)
+                row[f[t, b]], row[f[t, a]] = 1.0, -1.0
+                rows.append(np.sqrt(w[t]) * row)
+                rhs.append(np.sqrt(w[t]) * (R @ (v[f[t, b]] - v[f[t, a]])))
+        A, B = np.array(rows), np.array(rhs)
+        B = B - A[:, h.numpy()] @ q.numpy()
+        x = x.copy()
+        x[free] = np.linalg.lstsq(A[:, free], B, rcond=None)[0]
+        x[h.numpy()] = q.numpy()
+    return torch.from_numpy(x)
+
+
+@pytest.mark.parametrize("weighted", [False, True])
+def test_refinement_matches_naive_local_global_and_lowers_energy(grid, weighted):
+    v, f, h = grid
+    w = torch.rand(f.shape[0], dtype=torch.float64) * 4 + 0.5 if weighted else None
+    arap = ARAPDeformer(v, f, h, weights=w, flip_rounds=0)
+    q = v[h] + torch.randn(len(h), 2, dtype=torch.float64) * 8
+    two_step = arap.solve(q, iterations=0)
+    for it in (1, 4):
+        ref = _naive_local_global(v, f, h, q, two_step, it, w)
+        assert torch.allclose(arap.solve(q, iterations=it), ref, atol=1e-8)
+    sol = arap.solve_report(torch.stack([q, v[h] + torch.randn(len(h), 2, dtype=torch.float64) * 8]), iterations=30)
+    e = sol.energy  # (31, 2): non-increasing in every frame
+    assert e.shape == (31, 2)
+    assert bool((e[1:] <= e[:-1] * (1 + 1e-12) + 1e-12).all())
+    assert bool((e[-1] < e[0]).all())
+    if not weighted:  # the measured distortion (area x |J - R|^2) falls too, here
+        from torchretarget.warp.distortion import arap_energy
+        closed = arap.solve(sol.vertices[:, h], iterations=0)
+        assert float(arap_energy(sol.vertices, v, f).sum()) < float(arap_energy(closed, v, f).sum())
+    # long clips (the dense operator) and short ones (the sparse factor) give the same refinement
+    many = v[h][None] + torch.randn(24, len(h), 2, dtype=torch.float64) * 5
+    dense = arap.solve(many, iterations=3)
+    sparse = torch.cat([arap.solve(many[i:i + 4], iterations=3) for i in range(0, 24, 4)])
+    assert torch.allclose(dense, sparse, atol=1e-8)
+
+
+def test_refinement_keeps_rigid_identity_and_single_triangle_exact(grid):
+    v, f, h = grid
+    arap = ARAPDeformer(v, f, h, iterations=25)
+    assert torch.allclose(arap.solve(v[h]), v, atol=1e-9)
+    target = _rigid(v, 1.3, (7.0, -20.0))
+    assert torch.allclose(arap.solve(target[h]), target, atol=1e-8)
+    tri = torch.tensor([[0.0, 0.0], [10.0, 0.0], [3.0, -7.0]], dtype=torch.float64)
+    one = ARAPDeformer(tri, torch.tensor([[0, 2, 1]]), torch.tensor([0, 1]), iterations=25)
+    R = _rot(-2.2)
+    assert torch.allclose(one.solve(tri[:2] @ R.T), tri @ R.T, atol=1e-9)
+    # handles stay hard constraints after the refinement
+    q = tri[:2] + torch.tensor([[1.0, 2.0], [-3.0, 0.5]], dtype=torch.float64)
+    assert torch.allclose(one.solve(q)[:2], q, atol=1e-10)
+
+
+def test_iteration_arguments_are_checked(grid):
+    v, f, h = grid
+    with pytest.raises(InputError, match="iterations"):
+        ARAPDeformer(v, f, h, iterations=-1)
+    with pytest.raises(InputError, match="flip_rounds"):
+        ARAPDeformer(v, f, h, flip_rounds=1.5)
+    with pytest.raises(InputError, match="iterations"):
+        ARAPDeformer(v, f, h).solve(v[h], iterations=True)
+
+
+def test_fold_of_the_closed_form_is_removed(shared_data):
+    """char1 on the harness's moderate motion: the two-step closed form inverts triangles on many frames
+    (up to 3, 21 frames); the refinement with the flip guard leaves none."""
+    import imageio.v3 as iio
+    from torchretarget.io.characters import read_animated_drawing
+    from torchretarget.synthetic.joint_motion import swing_skeleton
+    folder = shared_file("characters", "animated-drawings", "char1")
+    ch = read_animated_drawing(folder)
+    mask = iio.imread(folder / "mask.png") > 127
+    kp = torch.tensor(list(ch.joints.values()), dtype=torch.float64)
+    uniq, group = torch.unique(kp, dim=0, return_inverse=True)
+    mesh = triangulate_silhouette(mask, points=uniq)
+    paths = swing_skeleton(ch.joints, ch.parents, n_frames=48, motion="moderate", seed=0)
+    q = torch.zeros(48, len(uniq), 2, dtype=torch.float64).index_add_(1, group, paths)
+    q /= torch.bincount(group).to(torch.float64)[None, :, None]
+    arap = ARAPDeformer(mesh.vertices, mesh.faces, torch.arange(len(uniq)))
+    before = arap.solve_report(q[8:36], iterations=0, flip_rounds=0)
+    assert int(before.flipped.max()) > 0 and int((before.flipped > 0).sum()) >= 10
+    after = arap.solve_report(q[8:36])
+    assert int(after.flipped.max()) == 0 and after.unresolved_frames == []
+    assert after.guarded_frames  # the guard did work
+    assert torch.allclose(after.vertices[:, :len(uniq)], q[8:36], atol=1e-8)
+    from torchretarget.warp.distortion import flipped_triangles
+    assert int(flipped_triangles(after.vertices, mesh.vertices, mesh.faces).max()) == 0

@@ -9,6 +9,9 @@ from ..core.checks import as_tensor, check_finite, check_shape
 from ..core.errors import InputError
 
 
+COMPOSITE_MIN_RATIO = 0.7  # a bone spanning an unmarked bend shortens at most to 70 % (a knee bent about 90 degrees)
+
+
 def _diagonal(p: torch.Tensor) -> float:
     return float((p.max(0).values - p.min(0).values).norm())
 
@@ -66,28 +69,67 @@ def map_motion(source_keypoints, target_keypoints, *, scale: Optional[float] = N
     return start[None] + scale * (src - src[:1])
 
 
-def skeleton_parents(names: Sequence[str], parents: Mapping[str, Optional[str]]) -> List[int]:
+def skeleton_parents(names: Sequence[str], parents: Mapping[str, Optional[str]],
+                     positions: Optional[Mapping[str, Sequence[float]]] = None) -> List[int]:
     """Parent index of each key-point in ``names``: its nearest ancestor in ``parents`` that is a key-point.
 
-    A skeleton usually has more joints than the key-points a clip marks (elbows, shoulders...): a hand's
-    bone then runs to the nearest marked ancestor (the hip, say). Key-points without a marked ancestor are
-    roots (``-1``).
+    A skeleton usually has more joints than the key-points a clip marks (elbows, knees...): a hand's bone
+    then runs to the nearest marked ancestor. An ancestor that is not marked but lies where a marked
+    key-point lies (AnimatedDrawings' ``root`` on the ``hip``) counts as that key-point. Key-points
+    without a marked ancestor are roots (``-1``).
+
+    Args:
+        names: the key-points, in order.
+        parents: joint name -> parent name (None for the root), every key-point included.
+        positions: optional joint name -> (x, y) rest positions (to recognise coincident joints).
 
     Raises:
         InputError: a key-point missing from ``parents``, or a cycle.
     """
+    return [p for p, _ in _chains(names, parents, positions)]
+
+
+def _chains(names, parents, positions) -> List[Tuple[int, List[str]]]:
+    """Per key-point: (parent key-point index or -1, the unmarked joints between them, parent side first)."""
     index = {n: i for i, n in enumerate(names)}
+    at = {}
+    if positions is not None:
+        for n in names:
+            if n in positions:
+                at.setdefault(tuple(float(v) for v in positions[n]), n)
     out = []
     for n in names:
         if n not in parents:
             raise InputError(f"skeleton: key-point {n!r} has no entry (joints: {', '.join(parents)})")
-        p, seen = parents[n], {n}
+        p, seen, between = parents[n], {n}, []
         while p is not None and p not in index:
             if p in seen or p not in parents:
                 raise InputError(f"skeleton: the parents of {n!r} form a cycle or name an unknown joint {p!r}")
+            twin = at.get(tuple(float(v) for v in positions[p])) if positions is not None and p in positions else None
+            if twin is not None and twin != n:
+                p = twin
+                break
             seen.add(p)
+            between.append(p)
             p = parents[p]
-        out.append(-1 if p is None else index[p])
+        out.append((-1 if p is None else index[p], between[::-1] if p is not None else []))
+    return out
+
+
+def chain_reach(names: Sequence[str], parents: Mapping[str, Optional[str]],
+                positions: Mapping[str, Sequence[float]]) -> List[Optional[float]]:
+    """Per key-point: for a bone that spans unmarked joints, the chain's straight length over its rest
+    length (how far it can extend, >= 1); None for a plain bone or a root."""
+    out: List[Optional[float]] = []
+    for i, (p, between) in enumerate(_chains(names, parents, positions)):
+        if p < 0 or not between or any(b not in positions for b in between):
+            out.append(None)
+            continue
+        pts = [torch.tensor([float(v) for v in positions[n]], dtype=torch.float64)
+               for n in [names[p]] + between + [names[i]]]
+        straight = sum(float((b - a).norm()) for a, b in zip(pts, pts[1:]))
+        d = float((pts[-1] - pts[0]).norm())
+        out.append(max(1.0, straight / d) if d > 0 else None)
     return out
 
 
@@ -97,14 +139,17 @@ def _angle(v: torch.Tensor) -> torch.Tensor:
 
 def map_skeleton_motion(source_keypoints, target_keypoints, parents: Sequence[int], *,
                         scale: Optional[float] = None, pose=None,
-                        stretch: Optional[Tuple[float, float]] = None) -> torch.Tensor:
+                        stretch: Optional[Tuple[float, float]] = None,
+                        reach: Optional[Sequence[Optional[float]]] = None) -> torch.Tensor:
     """Target handle paths that take the source bones' rotations and keep the target's bone lengths.
 
     As AnimatedDrawings retargets BVH: each target bone (key-point and its parent) turns by the angle its
     source bone turned since frame 0, keeping its own rest length, and the roots follow the source roots'
     displacement scaled to the target (:func:`map_motion`). With ``stretch = (lo, hi)`` a bone's length
     also follows the source bone's length ratio to frame 0, clamped to ``[lo, hi]`` (squash and stretch).
-    A bone that has no direction in the source (coincident key-points) turns with its parent.
+    A bone that has no direction in the source (coincident key-points) turns with its parent. A bone
+    that spans unmarked joints (hip to foot past the knee: ``reach`` given, from :func:`chain_reach`) can
+    bend there, so its length follows the source bone's ratio, clamped to ``[COMPOSITE_MIN_RATIO, reach]``.
 
     Args:
         source_keypoints: ``(F, K, 2)`` tracked source key-points.
@@ -113,6 +158,7 @@ def map_skeleton_motion(source_keypoints, target_keypoints, parents: Sequence[in
         scale: source-to-target scale of the roots' motion; default :func:`motion_scale`.
         pose: optional ``(K, 2)`` target pose at frame 0 (the bones' lengths and directions are the pose's).
         stretch: optional ``(lo, hi)`` with ``0 < lo <= 1 <= hi``.
+        reach: optional ``(K,)``: None for a plain bone, the straight-chain ratio for a spanning one.
 
     Returns:
         ``(F, K, 2)``; frame 0 equals ``pose`` (or the rest key-points).
@@ -156,15 +202,21 @@ def map_skeleton_motion(source_keypoints, target_keypoints, parents: Sequence[in
         rest_bone = start[i] - start[p]
         c, s = torch.cos(th), torch.sin(th)
         b = torch.stack([c * rest_bone[0] - s * rest_bone[1], s * rest_bone[0] + c * rest_bone[1]], -1)
-        if stretch is not None:
-            ratio = torch.where(ok, length / length[0].clamp_min(eps), torch.ones_like(length))
+        ratio = torch.where(ok, length / length[0].clamp_min(eps), torch.ones_like(length))
+        if reach is not None and reach[i] is not None:
+            b = b * ratio.clamp(COMPOSITE_MIN_RATIO, float(reach[i]))[:, None]
+        elif stretch is not None:
             b = b * ratio.clamp(lo, hi)[:, None]
         out[:, i] = out[:, p] + b
     return out
 
 
-def bone_report(paths, parents: Sequence[int], source_keypoints=None) -> dict:
+def bone_report(paths, parents: Sequence[int], source_keypoints=None,
+                spanning: Optional[Sequence[bool]] = None) -> dict:
     """Bone-length ratios to frame 0 (min, max) and, with the source, the bones' angle error (degrees).
+
+    Bones flagged in ``spanning`` (those that pass unmarked joints, which may bend) are reported apart,
+    as ``chain_length_ratio_min`` / ``_max``.
 
     Args:
         paths: ``(F, K, 2)`` target handle paths.
@@ -180,8 +232,12 @@ def bone_report(paths, parents: Sequence[int], source_keypoints=None) -> dict:
     tl = tb.norm(dim=-1)
     live = tl[0] > 0
     ratio = tl[:, live] / tl[0, live]
-    out = {"bone_length_ratio_min": float(ratio.min()) if live.any() else 1.0,
-           "bone_length_ratio_max": float(ratio.max()) if live.any() else 1.0}
+    span = torch.tensor([bool(spanning[i]) if spanning is not None else False for i, _ in bones])[live]
+    out = {}
+    for key, sel in (("bone", ~span), ("chain", span)):
+        if bool(sel.any()):
+            out[f"{key}_length_ratio_min"] = float(ratio[:, sel].min())
+            out[f"{key}_length_ratio_max"] = float(ratio[:, sel].max())
     if source_keypoints is not None:
         S = torch.as_tensor(source_keypoints, dtype=torch.float64)
         sb = torch.stack([S[:, i] - S[:, p] for i, p in bones], 1)

@@ -41,9 +41,11 @@ class Target:
     ``parents`` name -> parent name (the skeleton, empty when unknown)."""
 
     def __init__(self, image: torch.Tensor, mask: torch.Tensor, keypoints: Dict[str, Tuple[float, float]],
-                 parents: Optional[Dict[str, Optional[str]]] = None):
+                 parents: Optional[Dict[str, Optional[str]]] = None,
+                 joints: Optional[Dict[str, Tuple[float, float]]] = None):
         self.image, self.mask, self.keypoints = image, mask, keypoints
         self.parents = dict(parents or {})
+        self.joints = dict(joints if joints is not None else keypoints)  # every joint of the skeleton, at rest
 
 
 def _read_image(path: pathlib.Path, key: str) -> np.ndarray:
@@ -86,18 +88,19 @@ def load_target(target: TargetSection) -> Target:
     """
     image_path, mask_path, keypoints = target.image, target.mask, dict(target.keypoints)
     parents: Dict[str, Optional[str]] = {}
+    joints = None
     if target.character is not None:
         from ..io.characters import read_animated_drawing
 
         ch = read_animated_drawing(target.character)
         image_path, mask_path = image_path or ch.image, mask_path or ch.mask
         keypoints = {**ch.joints, **keypoints}
-        parents = dict(ch.parents)
+        parents, joints = dict(ch.parents), dict(ch.joints)
     if target.skeleton:
         parents = dict(target.skeleton)
     if image_path is None and target.builtin == "skimage_horse":
         image, mask = _skimage_horse()
-        return Target(image, mask, keypoints, parents)
+        return Target(image, mask, keypoints, parents, joints)
     if image_path is None:
         image, mask, joints = _synthetic_target(target.synthetic_seed)
         kps = dict(target.keypoints) if target.keypoints else dict(joints)
@@ -143,7 +146,7 @@ def load_target(target: TargetSection) -> Target:
     if method != "alpha":
         img = img.clone()
         img[3] = mask.to(torch.float32)  # the texture's coverage is the silhouette
-    return Target(img, mask, keypoints, parents)
+    return Target(img, mask, keypoints, parents, joints)
 
 
 def match_names(source_names: List[str], target_names: List[str]) -> List[str]:
@@ -228,7 +231,8 @@ def retarget_capture(target: TargetSection, capture, source_images, out_dir, log
         InputError: no silhouette, key-point names that differ, a key-point outside the target shape,
             a degenerate mesh. OutputError: an unwritable ``out_dir``.
     """
-    from ..mesh2d.motion import bone_report, map_motion, map_skeleton_motion, motion_scale, skeleton_parents
+    from ..mesh2d.motion import (bone_report, chain_reach, map_motion, map_skeleton_motion, motion_scale,
+                                 skeleton_parents)
     from ..mesh2d.triangulate import triangulate_silhouette
     from ..render.mesh_overlay import draw_mesh_overlay
     from ..render.texture import render_textured
@@ -263,6 +267,30 @@ def retarget_capture(target: TargetSection, capture, source_images, out_dir, log
         if not (0 <= xi < W and 0 <= yi < H) or not bool(tg.mask[yi, xi]):
             raise InputError(f"target.keypoints.{n}: expected inside the target shape, got [{x:g}, {y:g}] "
                              f"({'outside the image' if not (0 <= xi < W and 0 <= yi < H) else 'a background pixel'})")
+    pose = None
+    if target.pose:
+        pose = kp.clone()
+        for n, xy in target.pose.items():
+            if n not in names:
+                raise InputError(f"target.pose.{n}: not a key-point name ({names})")
+            pose[names.index(n)] = torch.tensor(xy, dtype=torch.float64)
+    scale = target.motion_scale if target.motion_scale is not None else motion_scale(src_kp[0], kp)
+    positions = {**tg.joints, **{n: tuple(p) for n, p in zip(names, kp.tolist())}}
+    mapping = target.motion.mapping
+    if mapping == "auto":
+        mapping = "skeleton" if tg.parents else "displacement"
+    if mapping == "skeleton":
+        if not tg.parents:
+            raise InputError("target.motion.mapping: 'skeleton' needs the target's bones (target.skeleton, or a "
+                             "target.character folder), got none")
+        bone_parents = skeleton_parents(names, tg.parents, positions)
+        reach = chain_reach(names, tg.parents, positions)
+        paths = map_skeleton_motion(src_kp, kp, bone_parents, scale=scale, pose=pose, stretch=target.motion.stretch,
+                                    reach=reach)  # (F, K, 2) image pixels
+    else:
+        bone_parents = skeleton_parents(names, tg.parents, positions) if tg.parents else None
+        reach = chain_reach(names, tg.parents, positions) if tg.parents else None
+        paths = map_motion(src_kp, kp, scale=scale, pose=pose)  # (F, K, 2) target image pixels
     # coincident key-points (e.g. root and hip) share one vertex
     uniq, group = torch.unique(kp, dim=0, return_inverse=True)
     try:
@@ -281,27 +309,6 @@ def retarget_capture(target: TargetSection, capture, source_images, out_dir, log
     log.info("target mesh: %d vertices, %d triangles, %d handles", rest.shape[0], faces.shape[0], len(uniq))
 
     weights = triangle_weights(target, rest, faces, names, kp)
-    pose = None
-    if target.pose:
-        pose = kp.clone()
-        for n, xy in target.pose.items():
-            if n not in names:
-                raise InputError(f"target.pose.{n}: not a key-point name ({names})")
-            pose[names.index(n)] = torch.tensor(xy, dtype=torch.float64)
-    scale = target.motion_scale if target.motion_scale is not None else motion_scale(src_kp[0], kp)
-    mapping = target.motion.mapping
-    if mapping == "auto":
-        mapping = "skeleton" if tg.parents else "displacement"
-    if mapping == "skeleton":
-        if not tg.parents:
-            raise InputError("target.motion.mapping: 'skeleton' needs the target's bones (target.skeleton, or a "
-                             "target.character folder), got none")
-        bone_parents = skeleton_parents(names, tg.parents)
-        paths = map_skeleton_motion(src_kp, kp, bone_parents, scale=scale, pose=pose,
-                                    stretch=target.motion.stretch)  # (F, K, 2) target image pixels
-    else:
-        bone_parents = skeleton_parents(names, tg.parents) if tg.parents else None
-        paths = map_motion(src_kp, kp, scale=scale, pose=pose)  # (F, K, 2) target image pixels
     # one target per unique handle: the mean over coincident key-points
     uq_paths = torch.zeros(F_, len(uniq), 2, dtype=torch.float64).index_add_(1, group, paths)
     uq_paths /= torch.bincount(group, minlength=len(uniq)).to(torch.float64)[None, :, None]
@@ -313,7 +320,9 @@ def retarget_capture(target: TargetSection, capture, source_images, out_dir, log
     log.info("ARAP: %d frames solved (%d refinement iterations)", F_, target.arap.iterations)
     metrics = {"n_vertices": rest.shape[0], "n_triangles": faces.shape[0], "n_handles": len(uniq),
                "motion_scale": float(scale),
-               "motion": {"mapping": mapping, **(bone_report(paths, bone_parents, src_kp) if bone_parents else {})},
+               "motion": {"mapping": mapping,
+                          **(bone_report(paths, bone_parents, src_kp, [r is not None for r in reach])
+                             if bone_parents is not None else {})},
                "arap": distortion_report(verts, rest, faces, torch.arange(len(uniq)), uq_paths),
                "refinement": {"iterations": target.arap.iterations,
                               "energy_per_iteration": sol.energy.sum(1).tolist(),
