@@ -139,3 +139,33 @@ def test_overlay_draws_edges_and_handles():
     assert torch.allclose(out[0, :, y, x], torch.tensor([0.9, 0.1, 0.1]))
     changed = (out != frame).any(1)[0]
     assert int(changed.sum()) > 200 and not bool(changed[0:4, 0:4].any())  # edges drawn, far corner clean
+
+
+@pytest.mark.parametrize("antialias", ["edges", "full"])
+def test_overlapping_parts_follow_the_depth_order(antialias):
+    """Two squares of one texture (left half red, right half blue) moved onto each other: where they overlap,
+    the square with the higher priority is drawn, whatever the triangle order; without priority the lower
+    index wins, and no pixel is counted twice."""
+    tex = torch.zeros(4, 20, 40)
+    tex[0, :, :20] = 1.0
+    tex[2, :, 20:] = 1.0
+    tex[3] = 1.0
+    sq = lambda x0: torch.tensor([[x0, 2.0], [x0 + 15, 2.0], [x0 + 15, 17.0], [x0, 17.0]], dtype=torch.float64)
+    rest = torch.cat([sq(2.0), sq(22.0)])
+    faces = torch.tensor([[0, 1, 2], [0, 2, 3], [4, 5, 6], [4, 6, 7]])
+    moved = torch.cat([sq(2.0), sq(8.0)])  # the blue square now covers x in [8, 17] of the red one
+    blue_on_top = render_textured(tex, rest, faces, moved, size=(20, 40), background=None, supersample=2,
+                                  antialias=antialias, priority=torch.tensor([0.0, 0.0, 1.0, 1.0]))
+    red_on_top = render_textured(tex, rest, faces, moved, size=(20, 40), background=None, supersample=2,
+                                 antialias=antialias, priority=torch.tensor([1.0, 1.0, 0.0, 0.0]))
+    by_index = render_textured(tex, rest, faces, moved, size=(20, 40), background=None, supersample=2,
+                               antialias=antialias)
+    y, x = 10, 12  # inside both squares
+    assert blue_on_top[2, y, x] == pytest.approx(1.0) and blue_on_top[0, y, x] == pytest.approx(0.0)
+    assert red_on_top[0, y, x] == pytest.approx(1.0) and red_on_top[2, y, x] == pytest.approx(0.0)
+    assert torch.equal(by_index, red_on_top)  # the red square has the lower triangle indices
+    for img in (blue_on_top, red_on_top, by_index):
+        assert float(img[3].max()) <= 1.0 + 1e-6  # coverage never summed over the two layers
+        assert img[3, y, x] == pytest.approx(1.0)
+    with pytest.raises(InputError, match="priority"):
+        render_textured(tex, rest, faces, moved, priority=torch.zeros(3))

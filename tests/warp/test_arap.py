@@ -273,17 +273,24 @@ def _naive_local_global(v, f, h, q, start, iterations, w=None):
 def test_refinement_matches_naive_local_global_and_lowers_energy(grid, weighted):
     v, f, h = grid
     w = torch.rand(f.shape[0], dtype=torch.float64) * 4 + 0.5 if weighted else None
-    arap = ARAPDeformer(v, f, h, weights=w, flip_rounds=0)
+    arap = ARAPDeformer(v, f, h, weights=w, flip_rounds=0, acceleration="none")
     q = v[h] + torch.randn(len(h), 2, dtype=torch.float64) * 8
     two_step = arap.solve(q, iterations=0)
     for it in (1, 4):
         ref = _naive_local_global(v, f, h, q, two_step, it, w)
         assert torch.allclose(arap.solve(q, iterations=it), ref, atol=1e-8)
-    sol = arap.solve_report(torch.stack([q, v[h] + torch.randn(len(h), 2, dtype=torch.float64) * 8]), iterations=30)
+    qq = torch.stack([q, v[h] + torch.randn(len(h), 2, dtype=torch.float64) * 8])
+    sol = arap.solve_report(qq, iterations=30)
     e = sol.energy  # (31, 2): non-increasing in every frame
     assert e.shape == (31, 2)
     assert bool((e[1:] <= e[:-1] * (1 + 1e-12) + 1e-12).all())
     assert bool((e[-1] < e[0]).all())
+    # Anderson acceleration (the default): still monotone, handles exact, and lower after as many iterations
+    acc = arap.solve_report(qq, iterations=30, acceleration="anderson")
+    ea = acc.energy
+    assert bool((ea[1:] <= ea[:-1] * (1 + 1e-12) + 1e-12).all())
+    assert bool((ea[-1] <= e[-1] * (1 + 1e-9)).all())
+    assert torch.allclose(acc.vertices[:, h], qq, atol=1e-8)
     if not weighted:  # the measured distortion (area x |J - R|^2) falls too, here
         from torchretarget.warp.distortion import arap_energy
         closed = arap.solve(sol.vertices[:, h], iterations=0)
@@ -318,6 +325,8 @@ def test_iteration_arguments_are_checked(grid):
         ARAPDeformer(v, f, h, flip_rounds=1.5)
     with pytest.raises(InputError, match="iterations"):
         ARAPDeformer(v, f, h).solve(v[h], iterations=True)
+    with pytest.raises(InputError, match="acceleration"):
+        ARAPDeformer(v, f, h, acceleration="fast")
 
 
 def test_fold_of_the_closed_form_is_removed(shared_data):

@@ -50,6 +50,9 @@ class TargetARAPSection:
     regions: List[RigidRegion] = option([], "polygons with their own rigidity (applied after 'rigidity')")
     iterations: int = option(10, "local/global refinement iterations (Sorkine and Alexa) after Igarashi's two-step "
                                  "closed form, on its factored system; 0 keeps the closed form", min=0)
+    acceleration: Literal["anderson", "none"] = option(
+        "anderson", "speed-up of the refinement: safeguarded Anderson acceleration (the energy still never rises) "
+                    "or none (plain local/global steps)")
     flip_rounds: int = option(6, "flip guard: on a frame with inverted triangles, rounds of stiffening them and "
                                  "their neighbours (x4 rigidity) and re-solving that frame; 0 only reports them",
                               min=0)
@@ -86,6 +89,12 @@ class TargetRenderSection:
     mp4: bool = option(True, "write animation.mp4 (H.264)")
     side_by_side: bool = option(True, "write side_by_side.gif: source | target")
     debug_overlay: bool = option(True, "write debug_overlay.gif: the mesh and the handles over the frames")
+    layers: Literal["skeleton", "index"] = option(
+        "skeleton", "drawing order where parts overlap (a limb across the body): skeleton: each triangle takes the "
+                    "depth of its nearest bone, its number of bones from the root (extremities in front), when "
+                    "the target has a skeleton; index: the triangles' order")
+    depth: Dict[str, float] = option({}, "key-point name: depth of the triangles of the bone ending there (larger is "
+                                         "in front), overriding the skeleton's order")
     spritesheet: bool = option(True, "write spritesheet.png (the frames in a grid) and spritesheet.json (frame table)")
     spritesheet_columns: Optional[int] = option(None, "frames per row of the sprite sheet (null: about square)",
                                                 min=1)

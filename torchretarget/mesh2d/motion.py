@@ -248,3 +248,34 @@ def bone_report(paths, parents: Sequence[int], source_keypoints=None,
             out["bone_angle_error_deg_mean"] = float(d.mean())
             out["bone_angle_error_deg_max"] = float(d.max())
     return out
+
+
+def skeleton_layers(rest_vertices, faces, keypoints, parents: Sequence[int],
+                    depth: Optional[Mapping[int, float]] = None) -> torch.Tensor:
+    """``(T,)`` per-triangle drawing order from the key-point chains: a triangle belongs to its nearest bone
+    (segment from a key-point's parent to it), and a bone's depth is its key-point's number of bones from
+    the root, so hands and feet are drawn over forearms and shins, and limbs over the trunk.
+
+    Args:
+        rest_vertices: ``(V, 2)``; faces ``(T, 3)``; keypoints ``(K, 2)`` at rest; parents ``(K,)`` (``-1`` roots).
+        depth: optional key-point index -> depth for the triangles of the bone ending there (overrides).
+    """
+    rest = torch.as_tensor(rest_vertices, dtype=torch.float64)
+    kp = torch.as_tensor(keypoints, dtype=torch.float64)
+    cen = rest[torch.as_tensor(faces, dtype=torch.int64)].mean(1)  # (T, 2)
+    K = kp.shape[0]
+    level = []
+    for i in range(K):
+        n, p = 0, parents[i]
+        while p >= 0 and n <= K:
+            n, p = n + 1, parents[p]
+        level.append(float(n))
+    a = torch.stack([kp[parents[i]] if parents[i] >= 0 else kp[i] for i in range(K)])  # (K, 2) bone starts
+    d = kp - a
+    t = (((cen[:, None] - a[None]) * d[None]).sum(-1) / (d * d).sum(-1).clamp_min(1e-12)[None]).clamp(0, 1)
+    dist = (cen[:, None] - a[None] - t[..., None] * d[None]).norm(dim=-1)  # (T, K)
+    nearest = dist.argmin(1)
+    lv = torch.tensor(level, dtype=torch.float64)
+    for i, v in (depth or {}).items():
+        lv[i] = float(v)
+    return lv[nearest]

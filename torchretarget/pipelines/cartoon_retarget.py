@@ -232,7 +232,7 @@ def retarget_capture(target: TargetSection, capture, source_images, out_dir, log
             a degenerate mesh. OutputError: an unwritable ``out_dir``.
     """
     from ..mesh2d.motion import (bone_report, chain_reach, map_motion, map_skeleton_motion, motion_scale,
-                                 skeleton_parents)
+                                 skeleton_layers, skeleton_parents)
     from ..mesh2d.triangulate import triangulate_silhouette
     from ..render.mesh_overlay import draw_mesh_overlay
     from ..render.texture import render_textured
@@ -314,7 +314,7 @@ def retarget_capture(target: TargetSection, capture, source_images, out_dir, log
     uq_paths /= torch.bincount(group, minlength=len(uniq)).to(torch.float64)[None, :, None]
 
     arap = ARAPDeformer(rest, faces, torch.arange(len(uniq)), weights=weights, iterations=target.arap.iterations,
-                        flip_rounds=target.arap.flip_rounds)
+                        flip_rounds=target.arap.flip_rounds, acceleration=target.arap.acceleration)
     sol = arap.solve_report(uq_paths)
     verts = sol.vertices  # (F, V, 2)
     log.info("ARAP: %d frames solved (%d refinement iterations)", F_, target.arap.iterations)
@@ -363,7 +363,7 @@ def retarget_capture(target: TargetSection, capture, source_images, out_dir, log
         chunks = range(0, F_, 16)
         for s in tqdm(chunks, desc="render", disable=not progress, leave=False):
             out.append(render_textured(tg.image, rest, faces, v[s:s + 16] + shift, size=canvas, background=None,
-                                       supersample=target.render.supersample))
+                                       supersample=target.render.supersample, priority=priority))
         return torch.cat(out)
 
     def over_background(rgba: torch.Tensor) -> torch.Tensor:
@@ -371,11 +371,19 @@ def retarget_capture(target: TargetSection, capture, source_images, out_dir, log
         back = bg.view(1, 3, 1, 1) if bg.dim() == 1 else bg[None]
         return (rgba[:, :3] * a + (1 - a) * back).clamp(0, 1)
 
+    priority = None
+    for n in target.render.depth:
+        if n not in names:
+            raise InputError(f"target.render.depth.{n}: not a key-point name ({names})")
+    if target.render.layers == "skeleton" and (bone_parents is not None or target.render.depth):
+        priority = skeleton_layers(rest, faces, kp, bone_parents if bone_parents is not None else [-1] * K,
+                                   {names.index(n): v for n, v in target.render.depth.items()})
     rgba = render(verts)
     frames = over_background(rgba)
     write_npz(out_dir / "retarget.npz", rest_vertices=rest, faces=faces, vertices=verts + shift,
               handle_vertices=handle_vertices, handle_positions=paths + shift, keypoint_names=np.array(names),
-              triangle_weights=weights, **({"baseline_vertices": base + shift} if base is not None else {}))
+              triangle_weights=weights, **({"baseline_vertices": base + shift} if base is not None else {}),
+              **({"triangle_layers": priority} if priority is not None else {}))
     if target.render.png_frames:
         write_png_frames(out_dir / "frames", frames)
     write_gif(out_dir / "animation.gif", frames, fps=fps)

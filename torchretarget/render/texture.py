@@ -47,7 +47,7 @@ _SIZES = (2, 3, 4, 6, 8, 12, 16, 24, 32, 48, 64, 96, 128, 192, 256, 384, 512, 76
 
 
 def rasterize(vertices: torch.Tensor, faces: torch.Tensor, size: Tuple[int, int],
-              select: Optional[torch.Tensor] = None) -> tuple:
+              select: Optional[torch.Tensor] = None, priority: Optional[torch.Tensor] = None) -> tuple:
     """Which triangle covers each pixel centre, with barycentric weights.
 
     Triangles are grouped by bounding-box size; each group tests an ``S x S`` stencil of pixel
@@ -58,6 +58,8 @@ def rasterize(vertices: torch.Tensor, faces: torch.Tensor, size: Tuple[int, int]
         faces: ``(T, 3)`` int64.
         size: ``(H, W)`` of the pixel grid.
         select: optional ``(B * T,)`` bool: rasterise only these (frame, triangle) pairs.
+        priority: optional ``(T,)`` depth order: where triangles overlap (a limb across the body), the
+            highest wins; ties (and no priority) go to the lowest triangle index.
 
     Returns:
         ``(index, triangle, weights)``: 1-D int64 flat index ``(b * H + y) * W + x`` of every covered
@@ -125,15 +127,21 @@ def rasterize(vertices: torch.Tensor, faces: torch.Tensor, size: Tuple[int, int]
         return z, z, torch.zeros(0, 3)
     idx, t = torch.cat(idx_all), torch.cat(tri_all)
     l1, l2 = torch.cat(l1_all), torch.cat(l2_all)
-    # one triangle per pixel: only samples within eps of an edge can be claimed twice (shared edges, folds)
-    near = (l1 <= eps) | (l2 <= eps) | (l1 + l2 >= 1 - eps)
-    cand = torch.nonzero(near)[:, 0]
+    # one triangle per pixel: shared edges, folds and overlapping parts claim pixels more than once
+    counts = torch.bincount(idx, minlength=B * H * W)
+    cand = torch.nonzero(counts[idx] > 1)[:, 0]
     if cand.numel():
-        key = idx[cand]
-        order = torch.argsort(key, stable=True)
-        sk = key[order]
+        tt = t[cand] % T
+        if priority is None:
+            rank, R = torch.zeros_like(tt), 1
+        else:
+            levels, inv = torch.unique(torch.as_tensor(priority).to(torch.float64), return_inverse=True)
+            rank, R = inv[tt], len(levels)
+        key = idx[cand] * (R * T) + (R - 1 - rank) * T + tt  # pixel, then higher priority, then lower index
+        order = torch.argsort(key)
+        sk = idx[cand][order]
         dup = torch.zeros_like(sk, dtype=torch.bool)
-        dup[1:] = sk[1:] == sk[:-1]  # keep the first claim of each pixel
+        dup[1:] = sk[1:] == sk[:-1]  # keep the best claim of each pixel
         drop = cand[order[dup]]
         if drop.numel():
             keep = torch.ones(idx.numel(), dtype=torch.bool)
@@ -161,10 +169,10 @@ def _to_pixel(idx: torch.Tensor, Ws: int, W: int, s: int) -> torch.Tensor:
     return torch.div(row, s, rounding_mode="floor") * W + torch.div(col, s, rounding_mode="floor")
 
 
-def _render_supersampled(premul, tab, f, vp, H, W, s, Wt, Ht) -> torch.Tensor:
+def _render_supersampled(premul, tab, f, vp, H, W, s, Wt, Ht, priority=None) -> torch.Tensor:
     """``(nb * H * W, 4)``: every pixel the mean of its ``s x s`` sub-pixels."""
     nb = vp.shape[0]
-    idx, tri, w = rasterize((vp + 0.5) * s - 0.5, f, (H * s, W * s))  # output pixels -> sub-pixel index space
+    idx, tri, w = rasterize((vp + 0.5) * s - 0.5, f, (H * s, W * s), priority=priority)  # output pixels -> sub-pixel index space
     col = _sample(premul, tab, tri, w, Wt, Ht)
     acc = torch.zeros(nb * H * W, 4)
     acc.index_add_(0, _to_pixel(idx, W * s, W, s), col.T * (1.0 / (s * s)))
@@ -209,10 +217,10 @@ def _edge_pixels(vp: torch.Tensor, edges: torch.Tensor, H: int, W: int, rho: flo
     return mark
 
 
-def _render_edges(premul, tab, f, boundary, vp, H, W, s, Wt, Ht) -> torch.Tensor:
+def _render_edges(premul, tab, f, boundary, vp, H, W, s, Wt, Ht, priority=None) -> torch.Tensor:
     """``(nb * H * W, 4)``: colour at pixel centres; supersampled coverage where the outline passes."""
     nb, T = vp.shape[0], f.shape[0]
-    idx, tri, w = rasterize(vp, f, (H, W))
+    idx, tri, w = rasterize(vp, f, (H, W), priority=priority)
     acc = torch.zeros(nb * H * W, 4)
     acc[idx] = _sample(premul, tab, tri, w, Wt, Ht).T
     # a pixel farther than rho from the outline has all its sub-pixels on one side of it
@@ -234,7 +242,7 @@ def _render_edges(premul, tab, f, boundary, vp, H, W, s, Wt, Ht) -> torch.Tensor
     count = (integral[bi, hi[..., 1] + 1, hi[..., 0] + 1] - integral[bi, lo[..., 1], hi[..., 0] + 1]
              - integral[bi, hi[..., 1] + 1, lo[..., 0]] + integral[bi, lo[..., 1], lo[..., 0]])
     select = (ok & (count > 0)).reshape(-1)
-    sidx, stri, sw = rasterize((vp + 0.5) * s - 0.5, f, (H * s, W * s), select=select)
+    sidx, stri, sw = rasterize((vp + 0.5) * s - 0.5, f, (H * s, W * s), select=select, priority=priority)
     pix = _to_pixel(sidx, W * s, W, s)
     keep = edge[pix]
     pix, stri, sw = pix[keep], stri[keep], sw[keep]
@@ -246,7 +254,7 @@ def _render_edges(premul, tab, f, boundary, vp, H, W, s, Wt, Ht) -> torch.Tensor
 
 def render_textured(texture, rest_vertices, faces, vertices, size: Optional[Tuple[int, int]] = None,
                     background: Union[None, Sequence[float], torch.Tensor] = (1.0, 1.0, 1.0),
-                    supersample: int = 2, antialias: str = "edges") -> torch.Tensor:
+                    supersample: int = 2, antialias: str = "edges", priority=None) -> torch.Tensor:
     """Warp ``texture`` by the mesh: rest positions in the texture, deformed positions per frame.
 
     Args:
@@ -262,6 +270,9 @@ def render_textured(texture, rest_vertices, faces, vertices, size: Optional[Tupl
             within a pixel, colour elsewhere is the bilinear texture at the pixel centre (like MSAA);
             ``"full"``: every pixel averages its ``supersample^2`` sub-pixels (slower, also box-filters
             the texture).
+        priority: optional ``(T,)`` per-triangle depth order: where parts of the deformed mesh overlap,
+            the triangle with the highest value is drawn (e.g. an arm in front of the body); default: the
+            lowest triangle index.
 
     Returns:
         ``(B, 3, H, W)`` (or ``(B, 4, H, W)`` with ``background=None``; unbatched input drops B).
@@ -285,6 +296,10 @@ def render_textured(texture, rest_vertices, faces, vertices, size: Optional[Tupl
     check_finite(v, "vertices")
     if not isinstance(supersample, int) or supersample < 1:
         raise InputError(f"supersample: expected an integer >= 1, got {supersample!r}")
+    if priority is not None:
+        priority = as_tensor(priority, "priority", dtype=torch.float64)
+        check_shape(priority, "priority", (f.shape[0],))
+        check_finite(priority, "priority")
     H, W = (Ht, Wt) if size is None else (int(size[0]), int(size[1]))
     if H < 1 or W < 1:
         raise InputError(f"size: expected positive (H, W), got {size!r}")
@@ -304,9 +319,9 @@ def render_textured(texture, rest_vertices, faces, vertices, size: Optional[Tupl
         vp = v[b0:b0 + per]
         nb = vp.shape[0]
         if boundary is None:
-            acc = _render_supersampled(premul, tab, f, vp, H, W, s, Wt, Ht)
+            acc = _render_supersampled(premul, tab, f, vp, H, W, s, Wt, Ht, priority)
         else:
-            acc = _render_edges(premul, tab, f, boundary, vp, H, W, s, Wt, Ht)
+            acc = _render_edges(premul, tab, f, boundary, vp, H, W, s, Wt, Ht, priority)
         out[b0:b0 + nb] = acc.view(nb, H, W, 4).permute(0, 3, 1, 2)
     bg = _background(background, B, 3, H, W, torch.float32)
     if bg is None:

@@ -29,6 +29,7 @@ from ..mesh2d.handles import Handles, as_barycentric, constraint_matrix
 DEFAULT_ITERATIONS = 10  # local/global refinement iterations after the two-step solution (see docs/retarget2d.md)
 DEFAULT_FLIP_ROUNDS = 6  # flip guard: stiffening rounds on a frame that still holds inverted triangles
 FLIP_STIFFENING = 4.0  # factor applied per round to the rigidity of inverted triangles and their neighbours
+_AA_MEMORY = 5  # iterates remembered by the Anderson acceleration of the refinement
 _SPARSE_COLUMNS = 32  # up to this many right-hand sides (2 per frame), step two uses the sparse LU factor
 _EDGES = ((0, 1, 2), (1, 2, 0), (2, 0, 1))  # (i, j, k): corner k expressed in the frame of edge i -> j
 
@@ -283,7 +284,9 @@ class ARAPDeformer:
             the sparse solves of short clips run in float64).
         iterations: local/global refinement iterations after the two-step closed form (Sorkine and Alexa
             2007 on step two's factored system); 0 gives Igarashi et al.'s closed form alone.
-        flip_rounds: extra iterations, on the frames that still hold inverted triangles only.
+        flip_rounds: flip-guard rounds (stiffen the inverted triangles and their neighbours, re-solve) on the
+            frames that still hold inverted triangles.
+        acceleration: "anderson" (default: safeguarded Anderson acceleration of the iterations) or "none".
 
     Convention: pixel coordinates, x right, y down.
 
@@ -293,7 +296,8 @@ class ARAPDeformer:
     """
 
     def __init__(self, rest_vertices, faces, handles: Handles, weights=None, dtype: torch.dtype = torch.float64,
-                 iterations: int = DEFAULT_ITERATIONS, flip_rounds: int = DEFAULT_FLIP_ROUNDS):
+                 iterations: int = DEFAULT_ITERATIONS, flip_rounds: int = DEFAULT_FLIP_ROUNDS,
+                 acceleration: str = "anderson"):
         import scipy.sparse as sp
         import scipy.sparse.linalg as spla
 
@@ -330,6 +334,9 @@ class ARAPDeformer:
         self.rest_vertices, self.faces, self.weights = rest, f, w
         self.iterations = _count(iterations, "iterations")
         self.flip_rounds = _count(flip_rounds, "flip_rounds")
+        if acceleration not in ("anderson", "none"):
+            raise InputError(f"acceleration: expected 'anderson' or 'none', got {acceleration!r}")
+        self.acceleration = acceleration
         self._faces_np = f.numpy()
         self._rest_sign = np.sign(((b - a)[:, 0] * (c - a)[:, 1] - (c - a)[:, 0] * (b - a)[:, 1]).numpy())
         self.handles = handles
@@ -457,7 +464,7 @@ class ARAPDeformer:
         return sol.vertices, (inter[0] if unbatched else inter)
 
     def solve_report(self, handle_positions, iterations: Optional[int] = None,
-                     flip_rounds: Optional[int] = None) -> "ARAPSolution":
+                     flip_rounds: Optional[int] = None, acceleration: Optional[str] = None) -> "ARAPSolution":
         """:meth:`solve` with what the refinement did: energy per iteration and the flip guard's work.
 
         The two-step closed form is refined by Sorkine and Alexa's local/global iterations on step two's
@@ -470,7 +477,8 @@ class ARAPDeformer:
         Args:
             handle_positions: ``(K, 2)`` or ``(B, K, 2)``.
             iterations: refinement iterations (default: the deformer's ``iterations``), >= 0.
-            flip_rounds: extra iterations on frames with inverted triangles (default: the deformer's).
+            flip_rounds: flip-guard rounds on frames with inverted triangles (default: the deformer's).
+            acceleration: ``"anderson"`` or ``"none"`` (default: the deformer's).
 
         Returns:
             :class:`ARAPSolution`.
@@ -489,12 +497,10 @@ class ARAPDeformer:
         qn = torch.cat([qd[..., 0].T, qd[..., 1].T], 0).to(torch.float64).numpy()  # (2K, B) [x; y] columns
         qk = np.concatenate([qn[:K], qn[K:]], 1)  # (K, 2B)
         X = self._global(*self._rotations(self._Mq_np @ qn), qk)  # step two: (V, 2B) = [x | y]
-        energy = []
-        for _ in range(n_it):
-            cos, sin = self._rotations(self._Mcs_csr @ _stack_xy(X))
-            energy.append(self._fit_energy(X, cos, sin))
-            X = self._global(cos, sin, qk)
-        energy.append(self._fit_energy(X, *self._rotations(self._Mcs_csr @ _stack_xy(X))))
+        acc = self.acceleration if acceleration is None else acceleration
+        if acc not in ("anderson", "none"):
+            raise InputError(f"acceleration: expected 'anderson' or 'none', got {acc!r}")
+        X, energy = self._refine(X, qk, n_it, acc)
         flips = self._flips(X)
         flips_before = flips.copy()
         guarded = [int(b) for b in np.nonzero(flips)[0]]
@@ -509,6 +515,66 @@ class ARAPDeformer:
                            torch.from_numpy(flips), torch.from_numpy(flips_before), guarded,
                            [int(b) for b in np.nonzero(flips)[0]])
         return sol
+
+    def _local(self, X: np.ndarray) -> tuple:
+        """Local step: ``(energy (B,), cos, sin)`` of the best rotations for ``X (V, 2B)``."""
+        cos, sin = self._rotations(self._Mcs_csr @ _stack_xy(X))
+        return self._fit_energy(X, cos, sin), cos, sin
+
+    def _refine(self, X: np.ndarray, qk: np.ndarray, iterations: int, acceleration: str) -> tuple:
+        """Local/global iterations from ``X (V, 2B)``; returns ``(X, energies (iterations + 1) x (B,))``.
+
+        ``acceleration="anderson"``: Anderson acceleration of the fixed-point map (memory ``_AA_MEMORY``,
+        per frame), safeguarded as Peng et al. 2018 do: the extrapolated mesh is kept only where its
+        energy is below the previous iterate's, else the plain local/global step is taken, so the energy
+        still never rises. The handles stay exact (every extrapolation combines constrained solutions).
+        """
+        e, cos, sin = self._local(X)
+        energy = [e]
+        if iterations == 0:
+            return X, energy
+        V, B = X.shape[0], X.shape[1] // 2
+        flat = lambda A: A.reshape(V, 2, B).reshape(2 * V, B)  # per-frame column vectors
+        unflat = lambda A: A.reshape(V, 2, B).reshape(V, 2 * B)
+        G = self._global(cos, sin, qk)
+        if acceleration != "anderson":
+            for _ in range(iterations):
+                X = G
+                e, cos, sin = self._local(X)
+                energy.append(e)
+                if len(energy) <= iterations:
+                    G = self._global(cos, sin, qk)
+            return X, energy
+        x, g = flat(X), flat(G)
+        f = g - x
+        dG, dF = [], []
+        for _ in range(iterations):
+            if dF:
+                Fm = np.stack(dF)  # (m, 2V, B)
+                gram = np.einsum("ivb,jvb->bij", Fm, Fm)
+                rhs = np.einsum("ivb,vb->bi", Fm, f)
+                reg = 1e-10 * np.trace(gram, axis1=1, axis2=2)[:, None, None] + 1e-300
+                gamma = np.linalg.solve(gram + reg * np.eye(len(dF))[None], rhs[..., None])[..., 0]  # (B, m)
+                x_new = g - np.einsum("ivb,bi->vb", np.stack(dG), gamma)
+                e_new, c_new, s_new = self._local(unflat(x_new))
+                bad = ~(e_new <= e)  # the safeguard: fall back to the plain step there
+                if bad.any():
+                    e_g, c_g, s_g = self._local(unflat(g))
+                    x_new[:, bad] = g[:, bad]
+                    e_new, c_new[:, bad], s_new[:, bad] = np.where(bad, e_g, e_new), c_g[:, bad], s_g[:, bad]
+            else:
+                x_new = g
+                e_new, c_new, s_new = self._local(unflat(g))
+            g_new = flat(self._global(c_new, s_new, qk))
+            f_new = g_new - x_new
+            dG.append(g_new - g)
+            dF.append(f_new - f)
+            if len(dF) > _AA_MEMORY:
+                dG.pop(0)
+                dF.pop(0)
+            x, g, f, e = x_new, g_new, f_new, e_new
+            energy.append(e)
+        return unflat(x), energy
 
     def _guard_frame(self, x: np.ndarray, q: np.ndarray, iterations: int, rounds: int) -> np.ndarray:
         """One frame's flip guard: ``x (V, 2)`` with inverted triangles -> the mesh with the fewest found.
