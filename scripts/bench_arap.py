@@ -1,8 +1,11 @@
 """Benchmark: ARAPDeformer's per-frame solve vs libigl's arap_solve and a per-frame scipy spsolve.
 
 Same mesh (an AnimatedDrawings character's silhouette, ~1,800 vertices, its joints as handles) and the
-same handle paths for all three. Prints per-frame times and ratios measured in this run; the machine
-may be shared, so numbers are noisy. Also times 1,000 frames of a ~2,000-vertex mesh solved at once.
+same handle paths for all three. Ours is timed twice: the two-step closed form (``iterations=0``) and
+the default refinement (``DEFAULT_ITERATIONS`` local/global iterations, Anderson-accelerated; the flip
+guard off, as its work depends on the motion). Prints per-frame times and ratios measured in this run;
+the machine may be shared, so numbers are noisy. Also times 1,000 frames of a ~2,000-vertex mesh
+solved at once, both ways.
 
     python scripts/bench_arap.py [--frames 1000] [--char char1]
 
@@ -82,11 +85,12 @@ def main() -> int:
     ap.add_argument("--frames", type=int, default=1000)
     ap.add_argument("--spsolve-frames", type=int, default=20, help="frames timed for the spsolve reference")
     ap.add_argument("--igl-frames", type=int, default=20, help="frames timed for libigl")
+    ap.add_argument("--refined-frames", type=int, default=48, help="frames timed for the refinement (one clip)")
     ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     args = ap.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
-    from torchretarget.warp.arap import ARAPDeformer
+    from torchretarget.warp.arap import DEFAULT_ITERATIONS, ARAPDeformer
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads")
     mesh, pts, names = character(args.char)
     rest, faces = mesh.vertices, mesh.faces
@@ -95,20 +99,26 @@ def main() -> int:
     q = handle_paths(pts, args.frames)
 
     t0 = time.perf_counter()
-    arap = ARAPDeformer(rest, faces, torch.arange(K))
+    arap = ARAPDeformer(rest, faces, torch.arange(K), iterations=0, flip_rounds=0)
     t_setup = time.perf_counter() - t0
     arap.solve(q[:8])  # warm-up
     t0 = time.perf_counter()
     ours = arap.solve(q)
     t_all = time.perf_counter() - t0
     per_ours = t_all / args.frames
-    print(f"ours: setup {t_setup * 1e3:.1f} ms; {args.frames} frames at once {t_all * 1e3:.1f} ms "
+    print(f"ours, two-step: setup {t_setup * 1e3:.1f} ms; {args.frames} frames at once {t_all * 1e3:.1f} ms "
           f"= {per_ours * 1e6:.1f} us/frame")
     t0 = time.perf_counter()
     for f in range(min(args.frames, 50)):
         arap.solve(q[f])
     per_single = (time.perf_counter() - t0) / min(args.frames, 50)
-    print(f"ours, one frame per call: {per_single * 1e3:.2f} ms/frame")
+    print(f"ours, two-step, one frame per call: {per_single * 1e3:.2f} ms/frame")
+    nref = min(args.frames, args.refined_frames)
+    t0 = time.perf_counter()
+    arap.solve(q[:nref], iterations=DEFAULT_ITERATIONS)
+    per_ref = (time.perf_counter() - t0) / nref
+    print(f"ours, refined ({DEFAULT_ITERATIONS} iterations): {nref} frames at once "
+          f"{per_ref * nref * 1e3:.1f} ms = {per_ref * 1e3:.2f} ms/frame")
 
     n = min(args.spsolve_frames, args.frames)
     t0 = time.perf_counter()
@@ -142,8 +152,9 @@ def main() -> int:
             per_igl = (time.perf_counter() - t0) / n
             print(f"libigl arap_solve, 10 iterations: precomputation "
                   f"{precomp * 1e3:.1f} ms, {per_igl * 1e3:.2f} ms/frame")
-            print(f"  ratio libigl / ours (clip at once): {per_igl / per_ours:.0f}x; "
-                  f"libigl / ours (one frame per call): {per_igl / per_single:.1f}x")
+            print(f"  ratio libigl / ours two-step (clip at once): {per_igl / per_ours:.0f}x; "
+                  f"libigl / ours two-step (one frame per call): {per_igl / per_single:.1f}x; "
+                  f"libigl / ours refined (clip at once): {per_igl / per_ref:.1f}x")
         except Exception as exc:  # the binding's API changes between releases
             print(f"libigl present but its ARAP API could not be driven ({type(exc).__name__}: {exc}); skipped")
 
@@ -155,13 +166,14 @@ def main() -> int:
             break
     q2 = handle_paths(pts2, 1000)
     for dtype in (torch.float64, torch.float32):
-        arap2 = ARAPDeformer(mesh2.vertices, mesh2.faces, torch.arange(pts2.shape[0]), dtype=dtype)
-        arap2.solve(q2[:40])
-        t0 = time.perf_counter()
-        arap2.solve(q2)
-        t = time.perf_counter() - t0
-        print(f"1000 frames of a {mesh2.vertices.shape[0]}-vertex mesh, operators in {dtype}: {t:.3f} s "
-              f"(target < 1 s)")
+        arap2 = ARAPDeformer(mesh2.vertices, mesh2.faces, torch.arange(pts2.shape[0]), dtype=dtype, flip_rounds=0)
+        arap2.solve(q2[:40], iterations=0)
+        for it in (0, DEFAULT_ITERATIONS):
+            t0 = time.perf_counter()
+            arap2.solve(q2, iterations=it)
+            t = time.perf_counter() - t0
+            print(f"1000 frames of a {mesh2.vertices.shape[0]}-vertex mesh, operators in {dtype}, {it} iterations: "
+                  f"{t:.3f} s (target < 1 s)")
     return 0
 
 

@@ -12,8 +12,14 @@ to the rest size (a rotated copy), and ``E2 = sum_t w_t sum_edges |(v_j'' - v_i'
 Both energies are quadratic; the handles are hard linear constraints ``C v = q``. Everything that
 does not depend on the frame is precomputed once: with ``Gr = G + C^T C`` (same constrained minimiser,
 but positive definite), the step-one solution is ``v' = Q1 q`` (``Q1`` is ``2V x 2K``), and the step-two
-solution is ``v'' = P b + Q2 q`` with ``b = D^T W f`` (``P`` dense ``V x V``, ``Q2`` ``V x K``). A frame then
-costs two matrix products, and a clip of F frames is solved at once as ``(V, V) @ (V, 2F)``.
+solution is ``x - Q2 (C x - q)`` with ``x = Hr^-1 D^T W f`` (``Hr = D^T W D + C^T C``, ``Q2`` ``V x K``): a sparse
+LU solve for a few frames, a banded block Cholesky solve (reverse Cuthill-McKee ordering) for all frames of a
+clip at once.
+
+Refinement (Sorkine and Alexa 2007): after the two-step result, local/global iterations on step two's
+factored system, the local step a closed-form 2 x 2 polar decomposition per triangle and frame, the global
+step one back-substitution for all frames; optionally Anderson-accelerated (safeguarded, so the energy never
+rises). A flip guard re-solves frames that keep inverted triangles with those triangles stiffened.
 """
 from __future__ import annotations
 
@@ -217,6 +223,52 @@ def _rotation_rhs_operator(rest: torch.Tensor, faces: torch.Tensor, weights: np.
     return sp.coo_matrix((r_vals, (r_rows, r_cols)), shape=(2 * V, 2 * T)).tocsr()
 
 
+class _BandedCholesky:
+    """``A^-1 R`` for many right-hand sides: the Cholesky factor of ``A`` after a reverse Cuthill-McKee
+    ordering is banded (bandwidth b, about the mesh's width in vertices), so it splits into b x b blocks
+    with only the diagonal and the first sub-diagonal non-zero; each triangular solve is then 2 matrix
+    products per block row for all columns at once (O(V b) per column instead of the dense inverse's
+    O(V^2), and BLAS-3 unlike a sparse triangular solve).
+    """
+
+    def __init__(self, A, dtype: torch.dtype = torch.float64):
+        import scipy.sparse as sp
+        from scipy.sparse.csgraph import reverse_cuthill_mckee
+        A = sp.csr_matrix(A)
+        V = A.shape[0]
+        perm = reverse_cuthill_mckee(A, symmetric_mode=True)
+        Ap = A[perm][:, perm].tocoo()
+        nb = max(int(np.abs(Ap.row - Ap.col).max()) if Ap.nnz else 0, 16)
+        n = -(-V // nb)
+        dense = np.eye(n * nb)  # padded with the identity to whole blocks
+        dense[:V, :V] = Ap.toarray()
+        L = torch.linalg.cholesky(torch.from_numpy(dense)).reshape(n, nb, n, nb)
+        i = torch.arange(n)
+        eye = torch.eye(nb, dtype=torch.float64).expand(n, nb, nb)
+        self._dinv = torch.linalg.solve_triangular(L[i, :, i, :], eye, upper=False).to(dtype)  # (n, nb, nb)
+        self._dinv_t = self._dinv.transpose(1, 2).contiguous()
+        self._sub = L[i[1:], :, i[:-1], :].to(dtype).contiguous()  # L[k, k-1]
+        self._sub_t = self._sub.transpose(1, 2).contiguous()
+        self._perm = torch.from_numpy(perm.astype(np.int64))
+        self._iperm = torch.from_numpy(np.argsort(perm).astype(np.int64))
+        self._V, self._nb, self._n, self._dtype = V, nb, n, dtype
+
+    def solve(self, R: np.ndarray) -> np.ndarray:
+        V, nb, n = self._V, self._nb, self._n
+        r = torch.zeros(n * nb, R.shape[1], dtype=self._dtype)
+        r[:V] = torch.from_numpy(R)[self._perm].to(self._dtype)
+        r = r.view(n, nb, -1)
+        y = torch.empty_like(r)
+        y[0] = self._dinv[0] @ r[0]
+        for k in range(1, n):  # L y = r
+            y[k] = self._dinv[k] @ torch.addmm(r[k], self._sub[k - 1], y[k - 1], alpha=-1)
+        x = torch.empty_like(r)
+        x[n - 1] = self._dinv_t[n - 1] @ y[n - 1]
+        for k in range(n - 2, -1, -1):  # L^T x = y
+            x[k] = self._dinv_t[k] @ torch.addmm(y[k], self._sub_t[k], x[k + 1], alpha=-1)
+        return x.reshape(n * nb, -1)[:V][self._iperm].to(torch.float64).numpy()
+
+
 class ARAPSolution(NamedTuple):
     """What :meth:`ARAPDeformer.solve_report` returns.
 
@@ -280,8 +332,8 @@ class ARAPDeformer:
         faces: ``(T, 3)`` int64 triangles (either orientation).
         handles: ``(K,)`` int64 vertex indices or :class:`~torchretarget.mesh2d.handles.BarycentricHandles`.
         weights: optional ``(T,)`` positive per-triangle rigidity (larger = stiffer), default 1.
-        dtype: precision of the dense operator used for long clips (float64 by default; the local steps and
-            the sparse solves of short clips run in float64).
+        dtype: precision of step one's dense operator and of the banded factor used for long clips (float64
+            by default; the local steps and the sparse solves of short clips run in float64).
         iterations: local/global refinement iterations after the two-step closed form (Sorkine and Alexa
             2007 on step two's factored system); 0 gives Igarashi et al.'s closed form alone.
         flip_rounds: flip-guard rounds (stiffen the inverted triangles and their neighbours, re-solve) on the
@@ -366,26 +418,19 @@ class ARAPDeformer:
             Y1 = lu1.solve(C2.T.toarray())  # (2V, 2K)
             S1 = C2 @ Y1
             Q1 = np.linalg.solve(S1.T, Y1.T).T  # Y1 S1^-1 (S1 symmetric)
-            Hd = torch.from_numpy(Hr.toarray())
-            L = torch.linalg.cholesky(Hd)
+            self._lu2 = spla.splu(Hr)  # x = Hr^-1 b for a few frames
+            self._band = _BandedCholesky(Hr, dtype)  # the same solve for many frames (blocked, BLAS-3)
+            Y2 = self._lu2.solve(C.T.toarray())  # (V, K)
+            Q2 = np.linalg.solve(C @ Y2, Y2.T).T  # Y2 S2^-1 (S2 = C Y2 symmetric)
         except (RuntimeError, np.linalg.LinAlgError, torch.linalg.LinAlgError) as exc:
             raise ConvergenceError(f"ARAPDeformer: the constrained system is singular ({exc}); is the mesh "
                                    "connected, with a handle on every connected part?") from None
-        self._lu2 = spla.splu(Hr)  # x = Hr^-1 b for small batches; same constrained solution as P, Q2
         self._C = C
-        Hinv = torch.cholesky_solve(torch.eye(V, dtype=L.dtype), L)  # (cholesky_inverse is far slower on CPU)
-        Ct = torch.from_numpy(C.T.toarray())
-        Y2 = Hinv @ Ct  # (V, K)
-        S2 = Ct.T @ Y2
-        Q2 = torch.linalg.solve(S2, Y2.T).T  # (V, K)
-        P = Hinv - Q2 @ Y2.T
-        if not (np.isfinite(Q1).all() and bool(torch.isfinite(P).all())):
+        if not (np.isfinite(Q1).all() and np.isfinite(Q2).all()):
             raise ConvergenceError("ARAPDeformer: the constrained system is singular (non-finite solution); is the "
                                    "mesh connected, with a handle on every connected part?")
         self._Q1 = torch.from_numpy(Q1).to(dtype)
-        self._P = P.to(dtype)
-        self._Q2 = Q2.to(dtype)
-        self._Q2_np = Q2.numpy()
+        self._Q2_np = Q2
         # (c, s) of each triangle's similarity fit, linear in step one's z = [x; y]: Mcs (2T x 2V)
         pcx, pcy, ex, ey = (t.numpy() for t in _rest_frames(rest, f))
         tt = np.repeat(np.arange(T), 3)
@@ -402,7 +447,8 @@ class ARAPDeformer:
         self._adjacency = (A @ A.T).tocsr()  # triangles sharing a vertex (the flip guard's neighbourhoods)
         _, _, rex, rey = _rest_frames(rest, f)
         sw3 = np.sqrt(np.repeat(w.numpy(), 3))[:, None]
-        self._rest_edges_np = np.stack([rex.numpy().ravel(), rey.numpy().ravel()], 1) * sw3  # (3T, 2) sqrt(w) e
+        self._rest_edge_energy = float((np.stack([rex.numpy().ravel(), rey.numpy().ravel()], 1) * sw3).__pow__(2).sum())
+        self._w_np = w.numpy()
 
     @property
     def n_vertices(self) -> int:
@@ -517,9 +563,20 @@ class ARAPDeformer:
         return sol
 
     def _local(self, X: np.ndarray) -> tuple:
-        """Local step: ``(energy (B,), cos, sin)`` of the best rotations for ``X (V, 2B)``."""
-        cos, sin = self._rotations(self._Mcs_csr @ _stack_xy(X))
-        return self._fit_energy(X, cos, sin), cos, sin
+        """Local step: ``(energy (B,), cos, sin)`` of the best rotations for ``X (V, 2B)``.
+
+        With the best rotation, ``sum_edges |d - R e|^2 = sum |d|^2 + sum |e|^2 - 6 |(c, s)|`` per triangle
+        (the edges' covariance is 3 times the centred corners'), so the energy needs no fitted edges.
+        """
+        B = X.shape[1] // 2
+        cs = self._Mcs_csr @ _stack_xy(X)
+        cos, sin = self._rotations(cs)
+        T = self.faces.shape[0]
+        n = np.sqrt(cs[:T] ** 2 + cs[T:] ** 2)
+        de = self._Dcsr @ X  # (3T, 2B), rows scaled by sqrt(w)
+        d2 = np.einsum("ij,ij->j", de, de)
+        e = d2[:B] + d2[B:] + self._rest_edge_energy - 6.0 * (self._w_np @ n)
+        return np.maximum(e, 0.0), cos, sin
 
     def _refine(self, X: np.ndarray, qk: np.ndarray, iterations: int, acceleration: str) -> tuple:
         """Local/global iterations from ``X (V, 2B)``; returns ``(X, energies (iterations + 1) x (B,))``.
@@ -635,18 +692,8 @@ class ARAPDeformer:
         if 2 * B <= _SPARSE_COLUMNS:
             x = self._lu2.solve(rhs)
             return x - self._Q2_np @ (self._C @ x - qk)
-        out = torch.addmm(self._Q2 @ torch.from_numpy(qk).to(self.dtype), self._P, torch.from_numpy(rhs).to(self.dtype))
-        return out.to(torch.float64).numpy()
-
-    def _fit_energy(self, X: np.ndarray, cos: np.ndarray, sin: np.ndarray) -> np.ndarray:
-        """``(B,)`` ``sum_t w_t sum_edges |(v_j - v_i) - R_t (p_j - p_i)|^2``: the refinement's energy."""
-        B = cos.shape[1]
-        de = self._Dcsr @ X  # (3T, 2B), rows scaled by sqrt(w)
-        c3, s3 = np.repeat(cos, 3, 0), np.repeat(sin, 3, 0)
-        ex, ey = self._rest_edges_np[:, :1], self._rest_edges_np[:, 1:]  # (3T, 1), scaled by sqrt(w)
-        rx = de[:, :B] - (c3 * ex - s3 * ey)
-        ry = de[:, B:] - (s3 * ex + c3 * ey)
-        return (rx * rx + ry * ry).sum(0)
+        x = self._band.solve(rhs)
+        return x - self._Q2_np @ (self._C @ x - qk)
 
     def _flips(self, X: np.ndarray, per_triangle: bool = False) -> np.ndarray:
         """``(B,)`` int64 inverted (or collapsed) triangles per frame, relative to the rest orientation
