@@ -502,7 +502,7 @@ class ARAPDeformer:
 
         Convention: pixel coordinates, x right, y down.
         """
-        sol = self.solve_report(handle_positions, iterations=iterations)
+        sol = self.solve_report(handle_positions, iterations=iterations, _report=False)
         if not return_intermediate:
             return sol.vertices
         q, unbatched = self._check_positions(handle_positions)
@@ -510,7 +510,8 @@ class ARAPDeformer:
         return sol.vertices, (inter[0] if unbatched else inter)
 
     def solve_report(self, handle_positions, iterations: Optional[int] = None,
-                     flip_rounds: Optional[int] = None, acceleration: Optional[str] = None) -> "ARAPSolution":
+                     flip_rounds: Optional[int] = None, acceleration: Optional[str] = None,
+                     _report: bool = True) -> "ARAPSolution":
         """:meth:`solve` with what the refinement did: energy per iteration and the flip guard's work.
 
         The two-step closed form is refined by Sorkine and Alexa's local/global iterations on step two's
@@ -546,8 +547,8 @@ class ARAPDeformer:
         acc = self.acceleration if acceleration is None else acceleration
         if acc not in ("anderson", "none"):
             raise InputError(f"acceleration: expected 'anderson' or 'none', got {acc!r}")
-        X, energy = self._refine(X, qk, n_it, acc)
-        flips = self._flips(X)
+        X, energy = self._refine(X, qk, n_it, acc, _report)
+        flips = self._flips(X) if (_report or n_flip > 0) else np.zeros(B, dtype=np.int64)
         flips_before = flips.copy()
         guarded = [int(b) for b in np.nonzero(flips)[0]]
         if n_flip > 0:
@@ -578,7 +579,8 @@ class ARAPDeformer:
         e = d2[:B] + d2[B:] + self._rest_edge_energy - 6.0 * (self._w_np @ n)
         return np.maximum(e, 0.0), cos, sin
 
-    def _refine(self, X: np.ndarray, qk: np.ndarray, iterations: int, acceleration: str) -> tuple:
+    def _refine(self, X: np.ndarray, qk: np.ndarray, iterations: int, acceleration: str,
+                report: bool = True) -> tuple:
         """Local/global iterations from ``X (V, 2B)``; returns ``(X, energies (iterations + 1) x (B,))``.
 
         ``acceleration="anderson"``: Anderson acceleration of the fixed-point map (memory ``_AA_MEMORY``,
@@ -586,10 +588,10 @@ class ARAPDeformer:
         energy is below the previous iterate's, else the plain local/global step is taken, so the energy
         still never rises. The handles stay exact (every extrapolation combines constrained solutions).
         """
+        if iterations == 0:
+            return X, [self._local(X)[0] if report else np.zeros(X.shape[1] // 2)]
         e, cos, sin = self._local(X)
         energy = [e]
-        if iterations == 0:
-            return X, energy
         V, B = X.shape[0], X.shape[1] // 2
         flat = lambda A: A.reshape(V, 2, B).reshape(2 * V, B)  # per-frame column vectors
         unflat = lambda A: A.reshape(V, 2, B).reshape(V, 2 * B)
@@ -674,10 +676,12 @@ class ARAPDeformer:
         """
         T = self.faces.shape[0]
         c, s = cs[:T], cs[T:]
-        n = np.sqrt(c * c + s * s)
+        n = np.hypot(c, s)
         ok = n > 0
-        nn = np.where(ok, n, 1.0)
-        return np.where(ok, c / nn, 1.0), np.where(ok, s / nn, 0.0)  # collapsed: keep the rest angle
+        inv = np.divide(1.0, n, out=np.zeros_like(n), where=ok)
+        cos, sin = c * inv, s * inv
+        cos[~ok] = 1.0  # collapsed: keep the rest angle
+        return cos, sin
 
     def _global(self, cos: np.ndarray, sin: np.ndarray, qk: np.ndarray) -> np.ndarray:
         """The constrained least-squares fit of the mesh to the rotated rest edges: ``(V, 2B)`` ``[x | y]``.
