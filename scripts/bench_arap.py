@@ -158,6 +158,24 @@ def main() -> int:
         except Exception as exc:  # the binding's API changes between releases
             print(f"libigl present but its ARAP API could not be driven ({type(exc).__name__}: {exc}); skipped")
 
+    # one back-substitution for all frames: the banded factor vs the dense inverse it replaced
+    import scipy.sparse as sp
+    from torchretarget.warp.arap import edge_operator
+    D = edge_operator(faces, None, rest.shape[0])
+    Hr = (D.T @ D + arap._C.T @ arap._C).toarray()
+    rhs = np.random.default_rng(0).standard_normal((rest.shape[0], 2 * args.frames))
+    Hinv = torch.linalg.inv(torch.from_numpy(Hr))
+    r = torch.from_numpy(rhs)
+    Hinv @ r[:, :64]
+    t0 = time.perf_counter()
+    dense = (Hinv @ r).numpy()
+    t_dense = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    band = arap._band.solve(rhs)
+    t_band = time.perf_counter() - t0
+    print(f"one back-substitution, {args.frames} frames: banded Cholesky {t_band * 1e3:.1f} ms, dense inverse "
+          f"{t_dense * 1e3:.1f} ms ({t_dense / t_band:.1f}x; max difference {np.abs(band - dense).max():.1e})")
+
     # 1,000 frames of a ~2,000-vertex mesh
     mesh2, pts2, _ = character(args.char, max_edge=None)
     for max_edge in (10.6, 10.4, 10.2, 10.0, 9.8, 9.6, 9.4, 9.2, 9.0):
