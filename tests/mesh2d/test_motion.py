@@ -113,3 +113,33 @@ def test_bad_parents():
         map_skeleton_motion(src, tgt, [1, 2, 0])  # a cycle, no root
     with pytest.raises(InputError, match="parents"):
         map_skeleton_motion(src, tgt, [-1, 1, 1])  # its own parent
+
+
+def test_harness_clip_with_tracking_noise_keeps_target_bones(shared_data):
+    """A tracked clip of a known motion (the harness's joint paths plus seeded tracking noise of 2 % of
+    the character's height) mapped onto another character: the displacement mapping stretches bones far
+    beyond 5 %, the skeleton mapping keeps them, and its bone angles follow the true motion."""
+    from conftest import shared_file
+    from torchretarget.io.characters import read_animated_drawing
+    from torchretarget.synthetic.joint_motion import swing_skeleton
+    src_ch = read_animated_drawing(shared_file("characters", "animated-drawings", "char1"))
+    tgt_ch = read_animated_drawing(shared_file("characters", "animated-drawings", "char3"))
+    names = [n for n in src_ch.joints if n in tgt_ch.joints]
+    truth = swing_skeleton(src_ch.joints, src_ch.parents, n_frames=48, motion="large", seed=3)
+    truth = truth[:, [list(src_ch.joints).index(n) for n in names]]
+    height = float(truth[0, :, 1].max() - truth[0, :, 1].min())
+    g = torch.Generator().manual_seed(0)
+    tracked = truth + 0.02 * height * torch.randn(truth.shape, generator=g, dtype=torch.float64)
+    tracked[0] = truth[0]  # key-points are marked by hand on frame 0
+    tgt = torch.tensor([tgt_ch.joints[n] for n in names], dtype=torch.float64)
+    parents = skeleton_parents(names, tgt_ch.parents, tgt_ch.joints)
+    disp = bone_report(map_motion(tracked, tgt), parents)
+    assert disp["bone_length_ratio_max"] > 1.05 or disp["bone_length_ratio_min"] < 0.95
+    mapped = map_skeleton_motion(tracked, tgt, parents)
+    rep = bone_report(mapped, parents, truth)
+    assert 0.95 <= rep["bone_length_ratio_min"] and rep["bone_length_ratio_max"] <= 1.05
+    # the bones' angles follow the true motion up to the tracking noise (~2 % of height over bones of
+    # ~15 % of it: a few degrees)
+    assert rep["bone_angle_error_deg_mean"] < 10.0
+    exact = bone_report(map_skeleton_motion(truth, tgt, parents), parents, truth)
+    assert exact["bone_angle_error_deg_max"] < 1e-9
