@@ -83,7 +83,7 @@ def test_translation_invariance(grid):
 def test_single_triangle():
     v = torch.tensor([[0.0, 0.0], [10.0, 0.0], [3.0, -7.0]], dtype=torch.float64)
     f = torch.tensor([[0, 2, 1]])
-    arap = ARAPDeformer(v, f, torch.tensor([0, 1]))
+    arap = ARAPDeformer(v, f, torch.tensor([0, 1]), iterations=0)  # the two-step closed form
     # moving the two handles apart: step one scales uniformly, step two restores the rest edge lengths
     q = torch.tensor([[0.0, 0.0], [20.0, 0.0]], dtype=torch.float64)
     out, inter = arap.solve(q, return_intermediate=True)
@@ -241,43 +241,56 @@ def test_animated_drawings_character_deforms(shared_data):
     assert (arap.solve(target[h]) - target).abs().max() < 1e-5 * size
 
 
-def _naive_local_global(v, f, h, q, start, iterations, w=None):
-    """Sorkine-Alexa iterations written out: SVD rotations per triangle, dense least squares per iteration."""
+def _naive_local_global(v, f, h, q, start, iterations, w=None, energy="edges"):
+    """Sorkine-Alexa iterations written out: per edge weights (the rigidity, times half the cotangent of
+    the opposite angle for "area"), SVD rotations per triangle, dense normal equations per iteration."""
     v, f, start = v.numpy(), f.numpy(), start.numpy().copy()
     T, V = f.shape[0], v.shape[0]
     w = np.ones(T) if w is None else w.numpy()
     free = np.setdiff1d(np.arange(V), h.numpy())
+    edges = ((0, 1, 2), (1, 2, 0), (2, 0, 1))  # edge a -> b, opposite corner c
+
+    def weight(t, a, b, c):
+        if energy == "edges":
+            return w[t]
+        p, r = v[f[t, a]] - v[f[t, c]], v[f[t, b]] - v[f[t, c]]
+        return w[t] * 0.5 * np.dot(p, r) / abs(p[0] * r[1] - p[1] * r[0])
+
     x = start
     for _ in range(iterations):
-        rows, rhs = [], []
+        rows, rhs, ws = [], [], []
         for t in range(T):
             M = np.zeros((2, 2))
-            for a, b in ((0, 1), (1, 2), (2, 0)):
-                M += np.outer(x[f[t, b]] - x[f[t, a]], v[f[t, b]] - v[f[t, a]])
+            for a, b, c in edges:
+                M += weight(t, a, b, c) * np.outer(x[f[t, b]] - x[f[t, a]], v[f[t, b]] - v[f[t, a]])
             U, _, Vt = np.linalg.svd(M)
             R = U @ np.diag([1.0, np.linalg.det(U @ Vt)]) @ Vt  # the nearest proper rotation
-            for a, b in ((0, 1), (1, 2), (2, 0)):
+            for a, b, c in edges:
                 row = np.zeros(V)
                 row[f[t, b]], row[f[t, a]] = 1.0, -1.0
-                rows.append(np.sqrt(w[t]) * row)
-                rhs.append(np.sqrt(w[t]) * (R @ (v[f[t, b]] - v[f[t, a]])))
-        A, B = np.array(rows), np.array(rhs)
+                rows.append(row)
+                rhs.append(R @ (v[f[t, b]] - v[f[t, a]]))
+                ws.append(weight(t, a, b, c))
+        A, B, W = np.array(rows), np.array(rhs), np.diag(ws)
         B = B - A[:, h.numpy()] @ q.numpy()
+        Af = A[:, free]
         x = x.copy()
-        x[free] = np.linalg.lstsq(A[:, free], B, rcond=None)[0]
+        x[free] = np.linalg.solve(Af.T @ W @ Af, Af.T @ W @ B)
         x[h.numpy()] = q.numpy()
     return torch.from_numpy(x)
 
 
+@pytest.mark.parametrize("energy", ["edges", "area"])
 @pytest.mark.parametrize("weighted", [False, True])
-def test_refinement_matches_naive_local_global_and_lowers_energy(grid, weighted):
+def test_refinement_matches_naive_local_global_and_lowers_energy(grid, weighted, energy):
     v, f, h = grid
+    v = v + torch.randn(v.shape, dtype=torch.float64) * 1.5  # uneven triangles: the cotangents differ
     w = torch.rand(f.shape[0], dtype=torch.float64) * 4 + 0.5 if weighted else None
-    arap = ARAPDeformer(v, f, h, weights=w, flip_rounds=0, acceleration="none")
+    arap = ARAPDeformer(v, f, h, weights=w, flip_rounds=0, acceleration="none", energy=energy)
     q = v[h] + torch.randn(len(h), 2, dtype=torch.float64) * 8
     two_step = arap.solve(q, iterations=0)
     for it in (1, 4):
-        ref = _naive_local_global(v, f, h, q, two_step, it, w)
+        ref = _naive_local_global(v, f, h, q, two_step, it, w, energy)
         assert torch.allclose(arap.solve(q, iterations=it), ref, atol=1e-8)
     qq = torch.stack([q, v[h] + torch.randn(len(h), 2, dtype=torch.float64) * 8])
     sol = arap.solve_report(qq, iterations=30)
@@ -291,10 +304,13 @@ def test_refinement_matches_naive_local_global_and_lowers_energy(grid, weighted)
     assert bool((ea[1:] <= ea[:-1] * (1 + 1e-12) + 1e-12).all())
     assert bool((ea[-1] <= e[-1] * (1 + 1e-9)).all())
     assert torch.allclose(acc.vertices[:, h], qq, atol=1e-8)
+    from torchretarget.warp.distortion import arap_energy
     if not weighted:  # the measured distortion (area x |J - R|^2) falls too, here
-        from torchretarget.warp.distortion import arap_energy
         closed = arap.solve(sol.vertices[:, h], iterations=0)
         assert float(arap_energy(sol.vertices, v, f).sum()) < float(arap_energy(closed, v, f).sum())
+    if energy == "area":  # the refinement's energy is the measured distortion, rigidity-weighted
+        per = arap_energy(sol.vertices, v, f, per_triangle=True) * (torch.ones(f.shape[0], dtype=torch.float64) if w is None else w)[None]
+        assert torch.allclose(sol.energy[-1], per.sum(-1), rtol=1e-9)
     # long clips (the dense operator) and short ones (the sparse factor) give the same refinement
     many = v[h][None] + torch.randn(24, len(h), 2, dtype=torch.float64) * 5
     dense = arap.solve(many, iterations=3)

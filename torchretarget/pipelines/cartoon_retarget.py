@@ -314,7 +314,8 @@ def retarget_capture(target: TargetSection, capture, source_images, out_dir, log
     uq_paths /= torch.bincount(group, minlength=len(uniq)).to(torch.float64)[None, :, None]
 
     arap = ARAPDeformer(rest, faces, torch.arange(len(uniq)), weights=weights, iterations=target.arap.iterations,
-                        flip_rounds=target.arap.flip_rounds, acceleration=target.arap.acceleration)
+                        flip_rounds=target.arap.flip_rounds, acceleration=target.arap.acceleration,
+                        energy=target.arap.energy)
     sol = arap.solve_report(uq_paths)
     verts = sol.vertices  # (F, V, 2)
     log.info("ARAP: %d frames solved (%d refinement iterations)", F_, target.arap.iterations)

@@ -209,12 +209,14 @@ def scale_adjust_energy(vertices, fitted, faces, weights=None) -> torch.Tensor:
 
 def _rotation_rhs_operator(rest: torch.Tensor, faces: torch.Tensor, weights: np.ndarray, V: int):
     """Sparse ``(2V, 2T)``: ``D^T W f`` (step two's right-hand side) from the rotations' ``[cos; sin]``,
-    with ``f = (cos ex - sin ey, sin ex + cos ey)`` the rotated rest edges."""
+    with ``f = (cos ex - sin ey, sin ex + cos ey)`` the rotated rest edges; ``weights`` per triangle ``(T,)``
+    or per edge ``(3T,)``."""
     import scipy.sparse as sp
     fn = faces.numpy()
     T = fn.shape[0]
     _, _, ex, ey = (t.numpy() for t in _rest_frames(rest, faces))
-    wt = np.repeat(np.asarray(weights, dtype=np.float64), 3)
+    wt = np.asarray(weights, dtype=np.float64)
+    wt = wt if wt.shape[0] == 3 * T else np.repeat(wt, 3)  # per edge, or per triangle
     ex, ey, te = ex.ravel() * wt, ey.ravel() * wt, np.repeat(np.arange(T), 3)
     ei, ej = fn[:, [0, 1, 2]].ravel(), fn[:, [1, 2, 0]].ravel()  # the edges of edge_operator
     r_rows = np.concatenate([ej, ei, ej, ei, V + ej, V + ei, V + ej, V + ei])
@@ -339,6 +341,9 @@ class ARAPDeformer:
         flip_rounds: flip-guard rounds (stiffen the inverted triangles and their neighbours, re-solve) on the
             frames that still hold inverted triangles.
         acceleration: "anderson" (default: safeguarded Anderson acceleration of the iterations) or "none".
+        energy: what the refinement minimises: "area" (default), ``sum_t w_t area_t |J_t - R_t|^2`` (per-edge
+            cotangent weights: the measured distortion) on a second factorisation built here; "edges", step
+            two's uniform edge energy on step two's own factorisation (cheaper setup, higher distortion).
 
     Convention: pixel coordinates, x right, y down.
 
@@ -349,7 +354,7 @@ class ARAPDeformer:
 
     def __init__(self, rest_vertices, faces, handles: Handles, weights=None, dtype: torch.dtype = torch.float64,
                  iterations: int = DEFAULT_ITERATIONS, flip_rounds: int = DEFAULT_FLIP_ROUNDS,
-                 acceleration: str = "anderson"):
+                 acceleration: str = "anderson", energy: str = "area"):
         import scipy.sparse as sp
         import scipy.sparse.linalg as spla
 
@@ -389,6 +394,9 @@ class ARAPDeformer:
         if acceleration not in ("anderson", "none"):
             raise InputError(f"acceleration: expected 'anderson' or 'none', got {acceleration!r}")
         self.acceleration = acceleration
+        if energy not in ("edges", "area"):
+            raise InputError(f"energy: expected 'edges' or 'area', got {energy!r}")
+        self.energy = energy
         self._faces_np = f.numpy()
         self._rest_sign = np.sign(((b - a)[:, 0] * (c - a)[:, 1] - (c - a)[:, 0] * (b - a)[:, 1]).numpy())
         self.handles = handles
@@ -438,17 +446,42 @@ class ARAPDeformer:
         Mcs = sp.csr_matrix((np.concatenate([pcx.ravel(), pcy.ravel(), pcx.ravel(), -pcy.ravel()]),
                              (np.concatenate([tt, tt, T + tt, T + tt]), np.concatenate([fi, V + fi, V + fi, fi]))),
                             shape=(2 * T, 2 * V))
-        self._Mcs_csr = Mcs.tocsr()  # the refinement's local step: (c, s) of the current vertices
-        self._Dcsr = D.tocsr()  # (3T, V), rows scaled by sqrt(w): the refinement's energy
+        self._Mcs_csr = Mcs.tocsr()  # (c, s) of the current vertices with unit weights (the flip guard)
         self._Mq_np = Mcs @ Q1  # (2T, 2K)
         self._R_csr = _rotation_rhs_operator(rest, f, w.numpy(), V)
         tri_of = np.repeat(np.arange(T), 3)
         A = sp.csr_matrix((np.ones(3 * T), (tri_of, fn.ravel())), shape=(T, V))
         self._adjacency = (A @ A.T).tocsr()  # triangles sharing a vertex (the flip guard's neighbourhoods)
-        _, _, rex, rey = _rest_frames(rest, f)
-        sw3 = np.sqrt(np.repeat(w.numpy(), 3))[:, None]
-        self._rest_edge_energy = float((np.stack([rex.numpy().ravel(), rey.numpy().ravel()], 1) * sw3).__pow__(2).sum())
-        self._w_np = w.numpy()
+        self._two_step_system = (self._R_csr, self._lu2, self._band, self._Q2_np)
+        # the refinement's per-edge weights: the rigidity (edges), or the rigidity times half the cotangent of
+        # the opposite angle (area), whose edge energy is exactly sum_t w_t area_t |J_t - R_t|^2
+        _, _, rex, rey = (t.numpy() for t in _rest_frames(rest, f))
+        rex, rey = rex.ravel(), rey.ravel()
+        we = np.repeat(w.numpy(), 3)
+        if energy == "area":
+            tri = rest[f].numpy()  # (T, 3, 2); edge n = corner n -> corner n + 1, opposite corner n + 2
+            a = tri - tri[:, [2, 0, 1]]
+            b = tri[:, [1, 2, 0]] - tri[:, [2, 0, 1]]
+            cot = (a * b).sum(-1) / np.abs(a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0])
+            we = we * 0.5 * cot.ravel()
+        D0 = edge_operator(f, None, V).tocsr()
+        S3 = sp.csr_matrix((np.ones(3 * T), (tt, np.arange(3 * T))), shape=(T, 3 * T))
+        cx, cy = S3 @ sp.diags(we * rex) @ D0, S3 @ sp.diags(we * rey) @ D0
+        self._Mref = sp.bmat([[cx, cy], [-cy, cx]]).tocsr()  # (2T, 2V): sum_e w_e (d.e, e x d)
+        self._D0, self._we = D0, we
+        self._rest_edge_energy = float((we * (rex * rex + rey * rey)).sum())
+        if energy == "area":
+            Hc = (D0.T @ sp.diags(we) @ D0 + C.T @ C).tocsc()
+            try:
+                lu_c = spla.splu(Hc)
+                band_c = _BandedCholesky(Hc, dtype)
+                Yc = lu_c.solve(C.T.toarray())
+                Qc = np.linalg.solve(C @ Yc, Yc.T).T
+            except (RuntimeError, np.linalg.LinAlgError, torch.linalg.LinAlgError) as exc:
+                raise ConvergenceError(f"ARAPDeformer: the area-weighted system is singular ({exc})") from None
+            self._refine_system = (_rotation_rhs_operator(rest, f, we, V), lu_c, band_c, Qc)
+        else:
+            self._refine_system = self._two_step_system
 
     @property
     def n_vertices(self) -> int:
@@ -543,7 +576,7 @@ class ARAPDeformer:
         V, K = self.n_vertices, self.n_handles
         qn = torch.cat([qd[..., 0].T, qd[..., 1].T], 0).to(torch.float64).numpy()  # (2K, B) [x; y] columns
         qk = np.concatenate([qn[:K], qn[K:]], 1)  # (K, 2B)
-        X = self._global(*self._rotations(self._Mq_np @ qn), qk)  # step two: (V, 2B) = [x | y]
+        X = self._global(*self._rotations(self._Mq_np @ qn), qk, self._two_step_system)  # step two: (V, 2B)
         acc = self.acceleration if acceleration is None else acceleration
         if acc not in ("anderson", "none"):
             raise InputError(f"acceleration: expected 'anderson' or 'none', got {acc!r}")
@@ -566,17 +599,16 @@ class ARAPDeformer:
     def _local(self, X: np.ndarray) -> tuple:
         """Local step: ``(energy (B,), cos, sin)`` of the best rotations for ``X (V, 2B)``.
 
-        With the best rotation, ``sum_edges |d - R e|^2 = sum |d|^2 + sum |e|^2 - 6 |(c, s)|`` per triangle
-        (the edges' covariance is 3 times the centred corners'), so the energy needs no fitted edges.
+        With ``(c, s) = sum_e w_e (d.e, e x d)`` the best rotation's ``sum_e w_e |d - R e|^2`` is
+        ``sum w |d|^2 + sum w |e|^2 - 2 |(c, s)|`` per triangle, so the energy needs no fitted edges.
         """
         B = X.shape[1] // 2
-        cs = self._Mcs_csr @ _stack_xy(X)
+        cs = self._Mref @ _stack_xy(X)
         cos, sin = self._rotations(cs)
         T = self.faces.shape[0]
-        n = np.sqrt(cs[:T] ** 2 + cs[T:] ** 2)
-        de = self._Dcsr @ X  # (3T, 2B), rows scaled by sqrt(w)
-        d2 = np.einsum("ij,ij->j", de, de)
-        e = d2[:B] + d2[B:] + self._rest_edge_energy - 6.0 * (self._w_np @ n)
+        de = self._D0 @ X  # (3T, 2B)
+        d2 = self._we @ (de * de)
+        e = d2[:B] + d2[B:] + self._rest_edge_energy - 2.0 * np.hypot(cs[:T], cs[T:]).sum(0)
         return np.maximum(e, 0.0), cos, sin
 
     def _refine(self, X: np.ndarray, qk: np.ndarray, iterations: int, acceleration: str,
@@ -683,21 +715,19 @@ class ARAPDeformer:
         cos[~ok] = 1.0  # collapsed: keep the rest angle
         return cos, sin
 
-    def _global(self, cos: np.ndarray, sin: np.ndarray, qk: np.ndarray) -> np.ndarray:
+    def _global(self, cos: np.ndarray, sin: np.ndarray, qk: np.ndarray, system=None) -> np.ndarray:
         """The constrained least-squares fit of the mesh to the rotated rest edges: ``(V, 2B)`` ``[x | y]``.
 
         ``D^T W f`` is linear in the rotations' ``(cos, sin)`` (``R``, precomputed), so the fitted edges are
         never formed. Few frames: the sparse LU factor (beats streaming the dense ``V x V`` operator and
         torch's threading of tiny operations); more: one dense product for all frames.
         """
+        R, lu, band, Q2 = self._refine_system if system is None else system
         V, B = self.n_vertices, cos.shape[1]
-        r = self._R_csr @ np.concatenate([cos, sin], 0)  # (2V, B) = [D^T W fx; D^T W fy]
+        r = R @ np.concatenate([cos, sin], 0)  # (2V, B) = [D^T W fx; D^T W fy]
         rhs = np.ascontiguousarray(np.concatenate([r[:V], r[V:]], 1))  # (V, 2B)
-        if 2 * B <= _SPARSE_COLUMNS:
-            x = self._lu2.solve(rhs)
-            return x - self._Q2_np @ (self._C @ x - qk)
-        x = self._band.solve(rhs)
-        return x - self._Q2_np @ (self._C @ x - qk)
+        x = lu.solve(rhs) if 2 * B <= _SPARSE_COLUMNS else band.solve(rhs)
+        return x - Q2 @ (self._C @ x - qk)
 
     def _flips(self, X: np.ndarray, per_triangle: bool = False) -> np.ndarray:
         """``(B,)`` int64 inverted (or collapsed) triangles per frame, relative to the rest orientation
