@@ -470,18 +470,26 @@ class ARAPDeformer:
         self._Mref = sp.bmat([[cx, cy], [-cy, cx]]).tocsr()  # (2T, 2V): sum_e w_e (d.e, e x d)
         self._D0, self._we = D0, we
         self._rest_edge_energy = float((we * (rex * rex + rey * rey)).sum())
-        if energy == "area":
+        self._refine_cache = None if energy == "area" else self._two_step_system  # built on first use
+
+    @property
+    def _refine_system(self) -> tuple:
+        """``(R, lu, band, Q2)`` of the refinement's global step (the area system is factored on first use)."""
+        if self._refine_cache is None:
+            import scipy.sparse as sp
+            import scipy.sparse.linalg as spla
+            D0, we, C = self._D0, self._we, self._C
             Hc = (D0.T @ sp.diags(we) @ D0 + C.T @ C).tocsc()
             try:
                 lu_c = spla.splu(Hc)
-                band_c = _BandedCholesky(Hc, dtype)
+                band_c = _BandedCholesky(Hc, self.dtype)
                 Yc = lu_c.solve(C.T.toarray())
                 Qc = np.linalg.solve(C @ Yc, Yc.T).T
             except (RuntimeError, np.linalg.LinAlgError, torch.linalg.LinAlgError) as exc:
                 raise ConvergenceError(f"ARAPDeformer: the area-weighted system is singular ({exc})") from None
-            self._refine_system = (_rotation_rhs_operator(rest, f, we, V), lu_c, band_c, Qc)
-        else:
-            self._refine_system = self._two_step_system
+            R = _rotation_rhs_operator(self.rest_vertices, self.faces, we, self.n_vertices)
+            self._refine_cache = (R, lu_c, band_c, Qc)
+        return self._refine_cache
 
     @property
     def n_vertices(self) -> int:
