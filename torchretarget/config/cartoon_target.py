@@ -57,8 +57,9 @@ class TargetARAPSection:
         "area", "what the refinement minimises: area, the rest-area-weighted |J - R|^2 that metrics.json measures "
                 "(cotangent edge weights, a second factorisation); edges, step two's uniform edge energy on its "
                 "own factorisation")
-    flip_rounds: int = option(6, "flip guard: on a frame with inverted triangles, rounds of stiffening them and "
-                                 "their neighbours (x4 rigidity) and re-solving that frame; 0 only reports them",
+    flip_rounds: int = option(12, "flip guard: on a frame with inverted triangles, rounds of stiffening them and "
+                                  "their neighbours (x2 rigidity per round) and re-solving that frame; 0 only "
+                                  "reports them",
                               min=0)
 
 

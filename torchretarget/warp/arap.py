@@ -33,8 +33,8 @@ from ..core.errors import ConvergenceError, InputError
 from ..mesh2d.handles import Handles, as_barycentric, constraint_matrix
 
 DEFAULT_ITERATIONS = 10  # local/global refinement iterations after the two-step solution (see docs/retarget2d.md)
-DEFAULT_FLIP_ROUNDS = 6  # flip guard: stiffening rounds on a frame that still holds inverted triangles
-FLIP_STIFFENING = 4.0  # factor applied per round to the rigidity of inverted triangles and their neighbours
+DEFAULT_FLIP_ROUNDS = 12  # flip guard: stiffening rounds on a frame that still holds inverted triangles
+FLIP_STIFFENING = 2.0  # factor applied per round to the rigidity of inverted triangles and their neighbours
 _AA_MEMORY = 5  # iterates remembered by the Anderson acceleration of the refinement
 _SPARSE_COLUMNS = 32  # up to this many right-hand sides (2 per frame), step two uses the sparse LU factor
 _EDGES = ((0, 1, 2), (1, 2, 0), (2, 0, 1))  # (i, j, k): corner k expressed in the frame of edge i -> j
