@@ -115,6 +115,10 @@ def main() -> int:
     print(f"ours, two-step, one frame per call: {per_single * 1e3:.2f} ms/frame")
     nref = min(args.frames, args.refined_frames)
     t0 = time.perf_counter()
+    arap.solve(q[:2], iterations=DEFAULT_ITERATIONS)  # factors the refinement's system (first use)
+    print(f"ours, refinement setup (area-weighted system, first use): {(time.perf_counter() - t0) * 1e3:.1f} ms")
+    arap.solve(q[:nref], iterations=1)  # warm-up of the banded path
+    t0 = time.perf_counter()
     arap.solve(q[:nref], iterations=DEFAULT_ITERATIONS)
     per_ref = (time.perf_counter() - t0) / nref
     print(f"ours, refined ({DEFAULT_ITERATIONS} iterations): {nref} frames at once "
