@@ -252,3 +252,35 @@ def test_bad_character_folder_is_named(tmp_path, joints, fragment):
         read_animated_drawing(tmp_path / "char")
     with pytest.raises(InputError, match="no such character folder"):
         read_animated_drawing(tmp_path / "elsewhere")
+
+
+def test_inverted_triangles_are_counted_and_named(tmp_path, caplog):
+    """A hand dragged through the body folds the mesh: with the guard off, metrics.json counts the inverted
+    triangles per frame and the warning names the frames; with the guard on they are gone."""
+    import logging
+    from torchretarget.synthetic.cartoon import synthetic_character
+    ch = synthetic_character()
+    names = list(ch.joints)
+    kp = torch.tensor([ch.joints[n] for n in names], dtype=torch.float64)
+    F = 4
+    motion = kp[None].repeat(F, 1, 1)
+    k, other = names.index("l_hand"), names.index("r_hand")
+    motion[:, k] += (kp[other] - kp[k])[None] * torch.linspace(0, 0.9, F, dtype=torch.float64)[:, None]
+    render = {"mp4": False, "supersample": 1, "side_by_side": False, "debug_overlay": False, "png_frames": False,
+              "spritesheet": False}
+    metrics = {}
+    for rounds in (0, 12):
+        target = _target(keypoints={n: list(ch.joints[n]) for n in names}, baseline=False,
+                         motion={"mapping": "displacement"}, arap={"flip_rounds": rounds}, render=render)
+        with caplog.at_level(logging.WARNING):
+            caplog.clear()
+            metrics[rounds] = retarget_capture(target, _capture(motion, names), torch.rand(F, 4, 32, 32),
+                                               tmp_path / str(rounds), progress=False,
+                                               log=logging.getLogger("test.retarget"))
+        warned = [r.getMessage() for r in caplog.records if "inverted triangles remain" in r.getMessage()]
+        ref = metrics[rounds]["refinement"]
+        if rounds == 0:
+            bad = [f for f, n in enumerate(metrics[0]["arap"]["flipped_triangles"]) if n > 0]
+            assert bad and ref["flip_guard_unresolved_frames"] == bad and str(bad) in warned[0]
+    assert metrics[12]["arap"]["flipped_triangles_max"] == 0  # (0, 1, 5, 9 per frame without the guard)
+    assert metrics[12]["refinement"]["flip_guard_frames"] == metrics[0]["refinement"]["flip_guard_frames"]
