@@ -48,6 +48,36 @@ class TargetARAPSection:
                                             "other get this rigidity (e.g. {torso: 10} for a stiff torso); 1 = "
                                             "default", min=0, exclusive_min=True)
     regions: List[RigidRegion] = option([], "polygons with their own rigidity (applied after 'rigidity')")
+    iterations: int = option(10, "local/global refinement iterations (Sorkine and Alexa) after Igarashi's two-step "
+                                 "closed form, on its factored system; 0 keeps the closed form", min=0)
+    acceleration: Literal["anderson", "none"] = option(
+        "anderson", "speed-up of the refinement: safeguarded Anderson acceleration (the energy still never rises) "
+                    "or none (plain local/global steps)")
+    energy: Literal["area", "edges"] = option(
+        "area", "what the refinement minimises: area, the rest-area-weighted |J - R|^2 that metrics.json measures "
+                "(cotangent edge weights, a second factorisation); edges, step two's uniform edge energy on its "
+                "own factorisation")
+    flip_rounds: int = option(12, "flip guard: on a frame with inverted triangles, rounds of stiffening them and "
+                                  "their neighbours (x2 rigidity per round) and re-solving that frame; 0 only "
+                                  "reports them",
+                              min=0)
+
+
+@dataclass
+class TargetMotionSection:
+    """How the source key-points' motion becomes the target's handle paths."""
+
+    mapping: Literal["auto", "skeleton", "displacement"] = option(
+        "auto", "skeleton: every target bone turns as its source bone and keeps its own length, the roots follow "
+                "the scaled displacement; displacement: every handle follows its source key-point's scaled "
+                "displacement; auto: skeleton when the target has one (target.skeleton or a character folder)")
+    stretch: Optional[Tuple[float, float]] = option(
+        None, "squash and stretch for the skeleton mapping: [lo, hi], a bone's length follows its source bone's "
+              "length ratio to frame 0 clamped to this range (null: lengths kept)", min=0)
+
+    def validate(self, where: str) -> None:
+        if self.stretch is not None and not (0 < self.stretch[0] <= 1 <= self.stretch[1]):
+            raise ConfigError(f"{where}.stretch: expected [lo, hi] with 0 < lo <= 1 <= hi, got {list(self.stretch)}")
 
 
 @dataclass
@@ -64,6 +94,15 @@ class TargetRenderSection:
     mp4: bool = option(True, "write animation.mp4 (H.264)")
     side_by_side: bool = option(True, "write side_by_side.gif: source | target")
     debug_overlay: bool = option(True, "write debug_overlay.gif: the mesh and the handles over the frames")
+    layers: Literal["skeleton", "index"] = option(
+        "skeleton", "drawing order where parts overlap (a limb across the body): skeleton: each triangle takes the "
+                    "depth of its nearest bone, its number of bones from the root (extremities in front), when "
+                    "the target has a skeleton; index: the triangles' order")
+    depth: Dict[str, float] = option({}, "key-point name: depth of the triangles of the bone ending there (larger is "
+                                         "in front), overriding the skeleton's order")
+    spritesheet: bool = option(True, "write spritesheet.png (the frames in a grid) and spritesheet.json (frame table)")
+    spritesheet_columns: Optional[int] = option(None, "frames per row of the sprite sheet (null: about square)",
+                                                min=1)
 
 
 @dataclass
@@ -92,6 +131,10 @@ class TargetSection:
     motion_scale: Optional[float] = option(None, "source-to-target scale of the motion; null: the ratio of the "
                                                  "key-point sets' bounding-box diagonals (target / source frame 0)",
                                            min=0, exclusive_min=True)
+    skeleton: Dict[str, Optional[str]] = option({}, "key-point name: parent name (null for the root), the target's "
+                                                     "bones for motion.mapping skeleton; empty: the character "
+                                                     "folder's char_cfg.yaml parents, if any")
+    motion: TargetMotionSection = option(TargetMotionSection(), "motion mapping")
     builtin: Literal["synthetic", "skimage_horse"] = option(
         "synthetic", "the built-in target used when image is null: the generated synthetic character, or "
                      "scikit-image's horse silhouette (skimage.data.horse(), painted; give its keypoints)")

@@ -29,11 +29,23 @@ from ..io.animation import write_gif, write_mp4, write_png_frames
 from ..io.files import write_npz
 
 
-class Target:
-    """A loaded target: ``image (4, H, W)`` float RGBA, ``mask (H, W)`` bool, ``keypoints`` name -> (x, y)."""
+# the synthetic character's bones (torchretarget.synthetic.cartoon builds its joints along these)
+SYNTHETIC_PARENTS: Dict[str, Optional[str]] = {
+    "pelvis": None, "neck": "pelvis", "head": "neck", "l_shoulder": "neck", "l_elbow": "l_shoulder",
+    "l_hand": "l_elbow", "r_shoulder": "neck", "r_elbow": "r_shoulder", "r_hand": "r_elbow", "l_hip": "pelvis",
+    "l_knee": "l_hip", "l_foot": "l_knee", "r_hip": "pelvis", "r_knee": "r_hip", "r_foot": "r_knee"}
 
-    def __init__(self, image: torch.Tensor, mask: torch.Tensor, keypoints: Dict[str, Tuple[float, float]]):
+
+class Target:
+    """A loaded target: ``image (4, H, W)`` float RGBA, ``mask (H, W)`` bool, ``keypoints`` name -> (x, y),
+    ``parents`` name -> parent name (the skeleton, empty when unknown)."""
+
+    def __init__(self, image: torch.Tensor, mask: torch.Tensor, keypoints: Dict[str, Tuple[float, float]],
+                 parents: Optional[Dict[str, Optional[str]]] = None,
+                 joints: Optional[Dict[str, Tuple[float, float]]] = None):
         self.image, self.mask, self.keypoints = image, mask, keypoints
+        self.parents = dict(parents or {})
+        self.joints = dict(joints if joints is not None else keypoints)  # every joint of the skeleton, at rest
 
 
 def _read_image(path: pathlib.Path, key: str) -> np.ndarray:
@@ -75,19 +87,24 @@ def load_target(target: TargetSection) -> Target:
         InputError: unreadable files, mismatched mask size, no silhouette found.
     """
     image_path, mask_path, keypoints = target.image, target.mask, dict(target.keypoints)
+    parents: Dict[str, Optional[str]] = {}
+    joints = None
     if target.character is not None:
         from ..io.characters import read_animated_drawing
 
         ch = read_animated_drawing(target.character)
         image_path, mask_path = image_path or ch.image, mask_path or ch.mask
         keypoints = {**ch.joints, **keypoints}
+        parents, joints = dict(ch.parents), dict(ch.joints)
+    if target.skeleton:
+        parents = dict(target.skeleton)
     if image_path is None and target.builtin == "skimage_horse":
         image, mask = _skimage_horse()
-        return Target(image, mask, keypoints)
+        return Target(image, mask, keypoints, parents, joints)
     if image_path is None:
         image, mask, joints = _synthetic_target(target.synthetic_seed)
         kps = dict(target.keypoints) if target.keypoints else dict(joints)
-        return Target(image.clone(), mask.clone(), kps)
+        return Target(image.clone(), mask.clone(), kps, parents or dict(SYNTHETIC_PARENTS))
     arr = _read_image(image_path, "target.image")
     if arr.ndim == 2:
         arr = np.stack([arr] * 3, -1)
@@ -129,7 +146,7 @@ def load_target(target: TargetSection) -> Target:
     if method != "alpha":
         img = img.clone()
         img[3] = mask.to(torch.float32)  # the texture's coverage is the silhouette
-    return Target(img, mask, keypoints)
+    return Target(img, mask, keypoints, parents, joints)
 
 
 def match_names(source_names: List[str], target_names: List[str]) -> List[str]:
@@ -214,7 +231,8 @@ def retarget_capture(target: TargetSection, capture, source_images, out_dir, log
         InputError: no silhouette, key-point names that differ, a key-point outside the target shape,
             a degenerate mesh. OutputError: an unwritable ``out_dir``.
     """
-    from ..mesh2d.motion import map_motion, motion_scale
+    from ..mesh2d.motion import (bone_report, chain_reach, map_motion, map_skeleton_motion, motion_scale,
+                                 skeleton_layers, skeleton_parents)
     from ..mesh2d.triangulate import triangulate_silhouette
     from ..render.mesh_overlay import draw_mesh_overlay
     from ..render.texture import render_textured
@@ -249,6 +267,30 @@ def retarget_capture(target: TargetSection, capture, source_images, out_dir, log
         if not (0 <= xi < W and 0 <= yi < H) or not bool(tg.mask[yi, xi]):
             raise InputError(f"target.keypoints.{n}: expected inside the target shape, got [{x:g}, {y:g}] "
                              f"({'outside the image' if not (0 <= xi < W and 0 <= yi < H) else 'a background pixel'})")
+    pose = None
+    if target.pose:
+        pose = kp.clone()
+        for n, xy in target.pose.items():
+            if n not in names:
+                raise InputError(f"target.pose.{n}: not a key-point name ({names})")
+            pose[names.index(n)] = torch.tensor(xy, dtype=torch.float64)
+    scale = target.motion_scale if target.motion_scale is not None else motion_scale(src_kp[0], kp)
+    positions = {**tg.joints, **{n: tuple(p) for n, p in zip(names, kp.tolist())}}
+    mapping = target.motion.mapping
+    if mapping == "auto":
+        mapping = "skeleton" if tg.parents else "displacement"
+    if mapping == "skeleton":
+        if not tg.parents:
+            raise InputError("target.motion.mapping: 'skeleton' needs the target's bones (target.skeleton, or a "
+                             "target.character folder), got none")
+        bone_parents = skeleton_parents(names, tg.parents, positions)
+        reach = chain_reach(names, tg.parents, positions)
+        paths = map_skeleton_motion(src_kp, kp, bone_parents, scale=scale, pose=pose, stretch=target.motion.stretch,
+                                    reach=reach)  # (F, K, 2) image pixels
+    else:
+        bone_parents = skeleton_parents(names, tg.parents, positions) if tg.parents else None
+        reach = chain_reach(names, tg.parents, positions) if tg.parents else None
+        paths = map_motion(src_kp, kp, scale=scale, pose=pose)  # (F, K, 2) target image pixels
     # coincident key-points (e.g. root and hip) share one vertex
     uniq, group = torch.unique(kp, dim=0, return_inverse=True)
     try:
@@ -267,25 +309,33 @@ def retarget_capture(target: TargetSection, capture, source_images, out_dir, log
     log.info("target mesh: %d vertices, %d triangles, %d handles", rest.shape[0], faces.shape[0], len(uniq))
 
     weights = triangle_weights(target, rest, faces, names, kp)
-    pose = None
-    if target.pose:
-        pose = kp.clone()
-        for n, xy in target.pose.items():
-            if n not in names:
-                raise InputError(f"target.pose.{n}: not a key-point name ({names})")
-            pose[names.index(n)] = torch.tensor(xy, dtype=torch.float64)
-    scale = target.motion_scale if target.motion_scale is not None else motion_scale(src_kp[0], kp)
-    paths = map_motion(src_kp, kp, scale=scale, pose=pose)  # (F, K, 2) target image pixels
     # one target per unique handle: the mean over coincident key-points
     uq_paths = torch.zeros(F_, len(uniq), 2, dtype=torch.float64).index_add_(1, group, paths)
     uq_paths /= torch.bincount(group, minlength=len(uniq)).to(torch.float64)[None, :, None]
 
-    arap = ARAPDeformer(rest, faces, torch.arange(len(uniq)), weights=weights)
-    verts = arap.solve(uq_paths)  # (F, V, 2)
-    log.info("ARAP: %d frames solved", F_)
+    arap = ARAPDeformer(rest, faces, torch.arange(len(uniq)), weights=weights, iterations=target.arap.iterations,
+                        flip_rounds=target.arap.flip_rounds, acceleration=target.arap.acceleration,
+                        energy=target.arap.energy)
+    sol = arap.solve_report(uq_paths)
+    verts = sol.vertices  # (F, V, 2)
+    log.info("ARAP: %d frames solved (%d refinement iterations)", F_, target.arap.iterations)
     metrics = {"n_vertices": rest.shape[0], "n_triangles": faces.shape[0], "n_handles": len(uniq),
                "motion_scale": float(scale),
-               "arap": distortion_report(verts, rest, faces, torch.arange(len(uniq)), uq_paths)}
+               "motion": {"mapping": mapping,
+                          **(bone_report(paths, bone_parents, src_kp, [r is not None for r in reach])
+                             if bone_parents is not None else {})},
+               "arap": distortion_report(verts, rest, faces, torch.arange(len(uniq)), uq_paths),
+               "refinement": {"iterations": target.arap.iterations,
+                              "energy_per_iteration": sol.energy.sum(1).tolist(),
+                              "flipped_before_guard": sol.flipped_before_guard.tolist(),
+                              "flip_guard_frames": sol.guarded_frames,
+                              "flip_guard_unresolved_frames": sol.unresolved_frames}}
+    if sol.unresolved_frames:
+        log.warning("ARAP: inverted triangles remain on frames %s (up to %d); the flip guard's %d rounds could not "
+                    "remove them (raise target.arap.flip_rounds, or ease the pose)", sol.unresolved_frames,
+                    int(sol.flipped.max()), target.arap.flip_rounds)
+    elif sol.guarded_frames:
+        log.info("ARAP: the flip guard removed inverted triangles on frames %s", sol.guarded_frames)
     base = None
     if target.baseline:
         if len(uniq) >= 3:
@@ -308,18 +358,33 @@ def retarget_capture(target: TargetSection, capture, source_images, out_dir, log
         bg = Fn.interpolate(t[None], size=canvas, mode="bilinear", align_corners=False, antialias=True)[0]
 
     def render(v: torch.Tensor) -> torch.Tensor:
+        """``(F, 4, H, W)`` RGBA frames (transparent background)."""
         out = []
         from tqdm import tqdm
         chunks = range(0, F_, 16)
         for s in tqdm(chunks, desc="render", disable=not progress, leave=False):
-            out.append(render_textured(tg.image, rest, faces, v[s:s + 16] + shift, size=canvas, background=bg,
-                                       supersample=target.render.supersample))
+            out.append(render_textured(tg.image, rest, faces, v[s:s + 16] + shift, size=canvas, background=None,
+                                       supersample=target.render.supersample, priority=priority))
         return torch.cat(out)
 
-    frames = render(verts)
+    def over_background(rgba: torch.Tensor) -> torch.Tensor:
+        a = rgba[:, 3:]
+        back = bg.view(1, 3, 1, 1) if bg.dim() == 1 else bg[None]
+        return (rgba[:, :3] * a + (1 - a) * back).clamp(0, 1)
+
+    priority = None
+    for n in target.render.depth:
+        if n not in names:
+            raise InputError(f"target.render.depth.{n}: not a key-point name ({names})")
+    if target.render.layers == "skeleton" and (bone_parents is not None or target.render.depth):
+        priority = skeleton_layers(rest, faces, kp, bone_parents if bone_parents is not None else [-1] * K,
+                                   {names.index(n): v for n, v in target.render.depth.items()})
+    rgba = render(verts)
+    frames = over_background(rgba)
     write_npz(out_dir / "retarget.npz", rest_vertices=rest, faces=faces, vertices=verts + shift,
               handle_vertices=handle_vertices, handle_positions=paths + shift, keypoint_names=np.array(names),
-              triangle_weights=weights, **({"baseline_vertices": base + shift} if base is not None else {}))
+              triangle_weights=weights, **({"baseline_vertices": base + shift} if base is not None else {}),
+              **({"triangle_layers": priority} if priority is not None else {}))
     if target.render.png_frames:
         write_png_frames(out_dir / "frames", frames)
     write_gif(out_dir / "animation.gif", frames, fps=fps)
@@ -331,8 +396,11 @@ def retarget_capture(target: TargetSection, capture, source_images, out_dir, log
         overlay = draw_mesh_overlay(frames, verts + shift, faces, (verts + shift)[:, handle_vertices],
                                     targets=paths + shift)
         write_gif(out_dir / "debug_overlay.gif", overlay, fps=fps)
+    if target.render.spritesheet:
+        from ..render.spritesheet import write_spritesheet
+        write_spritesheet(out_dir / "spritesheet.png", rgba, fps=fps, columns=target.render.spritesheet_columns)
     if base is not None:
-        write_gif(out_dir / "baseline.gif", render(base), fps=fps)
+        write_gif(out_dir / "baseline.gif", over_background(render(base)), fps=fps)
     log.info("retarget: ARAP energy %.4g (baseline %s), flipped triangles max %d",
              metrics["arap"]["arap_energy_mean"],
              f"{metrics['baseline']['arap_energy_mean']:.4g}" if "baseline" in metrics else "off",

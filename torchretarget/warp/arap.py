@@ -12,11 +12,18 @@ to the rest size (a rotated copy), and ``E2 = sum_t w_t sum_edges |(v_j'' - v_i'
 Both energies are quadratic; the handles are hard linear constraints ``C v = q``. Everything that
 does not depend on the frame is precomputed once: with ``Gr = G + C^T C`` (same constrained minimiser,
 but positive definite), the step-one solution is ``v' = Q1 q`` (``Q1`` is ``2V x 2K``), and the step-two
-solution is ``v'' = P b + Q2 q`` with ``b = D^T W f`` (``P`` dense ``V x V``, ``Q2`` ``V x K``). A frame then
-costs two matrix products, and a clip of F frames is solved at once as ``(V, V) @ (V, 2F)``.
+solution is ``x - Q2 (C x - q)`` with ``x = Hr^-1 D^T W f`` (``Hr = D^T W D + C^T C``, ``Q2`` ``V x K``): a sparse
+LU solve for a few frames, a banded block Cholesky solve (reverse Cuthill-McKee ordering) for all frames of a
+clip at once.
+
+Refinement (Sorkine and Alexa 2007): after the two-step result, local/global iterations on step two's
+factored system, the local step a closed-form 2 x 2 polar decomposition per triangle and frame, the global
+step one back-substitution for all frames; optionally Anderson-accelerated (safeguarded, so the energy never
+rises). A flip guard re-solves frames that keep inverted triangles with those triangles stiffened.
 """
 from __future__ import annotations
 
+from typing import List, NamedTuple, Optional
 
 import numpy as np
 import torch
@@ -25,6 +32,10 @@ from ..core.checks import as_tensor, batchify, check_finite, check_shape
 from ..core.errors import ConvergenceError, InputError
 from ..mesh2d.handles import Handles, as_barycentric, constraint_matrix
 
+DEFAULT_ITERATIONS = 10  # local/global refinement iterations after the two-step solution (see docs/retarget2d.md)
+DEFAULT_FLIP_ROUNDS = 12  # flip guard: stiffening rounds on a frame that still holds inverted triangles
+FLIP_STIFFENING = 2.0  # factor applied per round to the rigidity of inverted triangles and their neighbours
+_AA_MEMORY = 5  # iterates remembered by the Anderson acceleration of the refinement
 _SPARSE_COLUMNS = 32  # up to this many right-hand sides (2 per frame), step two uses the sparse LU factor
 _EDGES = ((0, 1, 2), (1, 2, 0), (2, 0, 1))  # (i, j, k): corner k expressed in the frame of edge i -> j
 
@@ -196,6 +207,100 @@ def scale_adjust_energy(vertices, fitted, faces, weights=None) -> torch.Tensor:
     return out[0] if unbatched else out
 
 
+def _rotation_rhs_operator(rest: torch.Tensor, faces: torch.Tensor, weights: np.ndarray, V: int):
+    """Sparse ``(2V, 2T)``: ``D^T W f`` (step two's right-hand side) from the rotations' ``[cos; sin]``,
+    with ``f = (cos ex - sin ey, sin ex + cos ey)`` the rotated rest edges; ``weights`` per triangle ``(T,)``
+    or per edge ``(3T,)``."""
+    import scipy.sparse as sp
+    fn = faces.numpy()
+    T = fn.shape[0]
+    _, _, ex, ey = (t.numpy() for t in _rest_frames(rest, faces))
+    wt = np.asarray(weights, dtype=np.float64)
+    wt = wt if wt.shape[0] == 3 * T else np.repeat(wt, 3)  # per edge, or per triangle
+    ex, ey, te = ex.ravel() * wt, ey.ravel() * wt, np.repeat(np.arange(T), 3)
+    ei, ej = fn[:, [0, 1, 2]].ravel(), fn[:, [1, 2, 0]].ravel()  # the edges of edge_operator
+    r_rows = np.concatenate([ej, ei, ej, ei, V + ej, V + ei, V + ej, V + ei])
+    r_cols = np.concatenate([te, te, T + te, T + te, te, te, T + te, T + te])
+    r_vals = np.concatenate([ex, -ex, -ey, ey, ey, -ey, ex, -ex])
+    return sp.coo_matrix((r_vals, (r_rows, r_cols)), shape=(2 * V, 2 * T)).tocsr()
+
+
+class _BandedCholesky:
+    """``A^-1 R`` for many right-hand sides: the Cholesky factor of ``A`` after a reverse Cuthill-McKee
+    ordering is banded (bandwidth b, about the mesh's width in vertices), so it splits into b x b blocks
+    with only the diagonal and the first sub-diagonal non-zero; each triangular solve is then 2 matrix
+    products per block row for all columns at once (O(V b) per column instead of the dense inverse's
+    O(V^2), and BLAS-3 unlike a sparse triangular solve).
+    """
+
+    def __init__(self, A, dtype: torch.dtype = torch.float64):
+        import scipy.sparse as sp
+        from scipy.sparse.csgraph import reverse_cuthill_mckee
+        A = sp.csr_matrix(A)
+        V = A.shape[0]
+        perm = reverse_cuthill_mckee(A, symmetric_mode=True)
+        Ap = A[perm][:, perm].tocoo()
+        nb = max(int(np.abs(Ap.row - Ap.col).max()) if Ap.nnz else 0, 16)
+        n = -(-V // nb)
+        dense = np.eye(n * nb)  # padded with the identity to whole blocks
+        dense[:V, :V] = Ap.toarray()
+        L = torch.linalg.cholesky(torch.from_numpy(dense)).reshape(n, nb, n, nb)
+        i = torch.arange(n)
+        eye = torch.eye(nb, dtype=torch.float64).expand(n, nb, nb)
+        self._dinv = torch.linalg.solve_triangular(L[i, :, i, :], eye, upper=False).to(dtype)  # (n, nb, nb)
+        self._dinv_t = self._dinv.transpose(1, 2).contiguous()
+        self._sub = L[i[1:], :, i[:-1], :].to(dtype).contiguous()  # L[k, k-1]
+        self._sub_t = self._sub.transpose(1, 2).contiguous()
+        self._perm = torch.from_numpy(perm.astype(np.int64))
+        self._iperm = torch.from_numpy(np.argsort(perm).astype(np.int64))
+        self._V, self._nb, self._n, self._dtype = V, nb, n, dtype
+
+    def solve(self, R: np.ndarray) -> np.ndarray:
+        V, nb, n = self._V, self._nb, self._n
+        r = torch.zeros(n * nb, R.shape[1], dtype=self._dtype)
+        r[:V] = torch.from_numpy(R)[self._perm].to(self._dtype)
+        r = r.view(n, nb, -1)
+        y = torch.empty_like(r)
+        y[0] = self._dinv[0] @ r[0]
+        for k in range(1, n):  # L y = r
+            y[k] = self._dinv[k] @ torch.addmm(r[k], self._sub[k - 1], y[k - 1], alpha=-1)
+        x = torch.empty_like(r)
+        x[n - 1] = self._dinv_t[n - 1] @ y[n - 1]
+        for k in range(n - 2, -1, -1):  # L^T x = y
+            x[k] = self._dinv_t[k] @ torch.addmm(y[k], self._sub_t[k], x[k + 1], alpha=-1)
+        return x.reshape(n * nb, -1)[:V][self._iperm].to(torch.float64).numpy()
+
+
+class ARAPSolution(NamedTuple):
+    """What :meth:`ARAPDeformer.solve_report` returns.
+
+    ``vertices`` ``(B, V, 2)`` (or ``(V, 2)``); ``energy`` ``(iterations + 1, B)`` float64: the refinement's
+    energy ``sum_t w_t sum_edges |(v_j - v_i) - R_t (p_j - p_i)|^2`` (pixels squared) of the two-step result
+    (row 0) and after each iteration (non-increasing); ``flipped`` ``(B,)`` inverted triangles per frame at
+    the end, ``flipped_before_guard`` before the flip guard's extra iterations; ``guarded_frames`` the frames
+    the guard iterated on, ``unresolved_frames`` those still inverted after it.
+    """
+
+    vertices: torch.Tensor
+    energy: torch.Tensor
+    flipped: torch.Tensor
+    flipped_before_guard: torch.Tensor
+    guarded_frames: List[int]
+    unresolved_frames: List[int]
+
+
+def _count(value, name: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
+        raise InputError(f"{name}: expected an integer >= 0, got {value!r}")
+    return int(value)
+
+
+def _stack_xy(X: np.ndarray) -> np.ndarray:
+    """``[x | y] (V, 2B)`` -> ``[x; y] (2V, B)``."""
+    B = X.shape[1] // 2
+    return np.concatenate([X[:, :B], X[:, B:]], 0)
+
+
 def _check_components(faces: np.ndarray, V: int, hidx: np.ndarray, hw: np.ndarray, hpos: np.ndarray,
                       eps: float) -> None:
     """Every connected part of the mesh needs two distinct handle points, else the system is singular."""
@@ -229,7 +334,16 @@ class ARAPDeformer:
         faces: ``(T, 3)`` int64 triangles (either orientation).
         handles: ``(K,)`` int64 vertex indices or :class:`~torchretarget.mesh2d.handles.BarycentricHandles`.
         weights: optional ``(T,)`` positive per-triangle rigidity (larger = stiffer), default 1.
-        dtype: precision of the precomputed operators and of the solves (float64 by default).
+        dtype: precision of step one's dense operator and of the banded factor used for long clips (float64
+            by default; the local steps and the sparse solves of short clips run in float64).
+        iterations: local/global refinement iterations after the two-step closed form (Sorkine and Alexa
+            2007 on step two's factored system); 0 gives Igarashi et al.'s closed form alone.
+        flip_rounds: flip-guard rounds (stiffen the inverted triangles and their neighbours, re-solve) on the
+            frames that still hold inverted triangles.
+        acceleration: "anderson" (default: safeguarded Anderson acceleration of the iterations) or "none".
+        energy: what the refinement minimises: "area" (default), ``sum_t w_t area_t |J_t - R_t|^2`` (per-edge
+            cotangent weights: the measured distortion) on a second factorisation built here; "edges", step
+            two's uniform edge energy on step two's own factorisation (cheaper setup, higher distortion).
 
     Convention: pixel coordinates, x right, y down.
 
@@ -238,7 +352,9 @@ class ARAPDeformer:
         >>> verts = arap.solve(handle_paths)  # (F, K, 2) -> (F, V, 2)  # doctest: +SKIP
     """
 
-    def __init__(self, rest_vertices, faces, handles: Handles, weights=None, dtype: torch.dtype = torch.float64):
+    def __init__(self, rest_vertices, faces, handles: Handles, weights=None, dtype: torch.dtype = torch.float64,
+                 iterations: int = DEFAULT_ITERATIONS, flip_rounds: int = DEFAULT_FLIP_ROUNDS,
+                 acceleration: str = "anderson", energy: str = "area"):
         import scipy.sparse as sp
         import scipy.sparse.linalg as spla
 
@@ -273,6 +389,16 @@ class ARAPDeformer:
         if K == 0:
             raise InputError("handles: expected at least one handle, got none")
         self.rest_vertices, self.faces, self.weights = rest, f, w
+        self.iterations = _count(iterations, "iterations")
+        self.flip_rounds = _count(flip_rounds, "flip_rounds")
+        if acceleration not in ("anderson", "none"):
+            raise InputError(f"acceleration: expected 'anderson' or 'none', got {acceleration!r}")
+        self.acceleration = acceleration
+        if energy not in ("edges", "area"):
+            raise InputError(f"energy: expected 'edges' or 'area', got {energy!r}")
+        self.energy = energy
+        self._faces_np = f.numpy()
+        self._rest_sign = np.sign(((b - a)[:, 0] * (c - a)[:, 1] - (c - a)[:, 0] * (b - a)[:, 1]).numpy())
         self.handles = handles
         self.n_handles, self.dtype = K, dtype
         self._hidx, self._hw = hidx, hw
@@ -300,26 +426,19 @@ class ARAPDeformer:
             Y1 = lu1.solve(C2.T.toarray())  # (2V, 2K)
             S1 = C2 @ Y1
             Q1 = np.linalg.solve(S1.T, Y1.T).T  # Y1 S1^-1 (S1 symmetric)
-            Hd = torch.from_numpy(Hr.toarray())
-            L = torch.linalg.cholesky(Hd)
+            self._lu2 = spla.splu(Hr)  # x = Hr^-1 b for a few frames
+            self._band = _BandedCholesky(Hr, dtype)  # the same solve for many frames (blocked, BLAS-3)
+            Y2 = self._lu2.solve(C.T.toarray())  # (V, K)
+            Q2 = np.linalg.solve(C @ Y2, Y2.T).T  # Y2 S2^-1 (S2 = C Y2 symmetric)
         except (RuntimeError, np.linalg.LinAlgError, torch.linalg.LinAlgError) as exc:
             raise ConvergenceError(f"ARAPDeformer: the constrained system is singular ({exc}); is the mesh "
                                    "connected, with a handle on every connected part?") from None
-        self._lu2 = spla.splu(Hr)  # x = Hr^-1 b for small batches; same constrained solution as P, Q2
         self._C = C
-        Hinv = torch.cholesky_solve(torch.eye(V, dtype=L.dtype), L)  # (cholesky_inverse is far slower on CPU)
-        Ct = torch.from_numpy(C.T.toarray())
-        Y2 = Hinv @ Ct  # (V, K)
-        S2 = Ct.T @ Y2
-        Q2 = torch.linalg.solve(S2, Y2.T).T  # (V, K)
-        P = Hinv - Q2 @ Y2.T
-        if not (np.isfinite(Q1).all() and bool(torch.isfinite(P).all())):
+        if not (np.isfinite(Q1).all() and np.isfinite(Q2).all()):
             raise ConvergenceError("ARAPDeformer: the constrained system is singular (non-finite solution); is the "
                                    "mesh connected, with a handle on every connected part?")
         self._Q1 = torch.from_numpy(Q1).to(dtype)
-        self._P = P.to(dtype)
-        self._Q2 = Q2.to(dtype)
-        self._Q2_np = Q2.numpy()
+        self._Q2_np = Q2
         # (c, s) of each triangle's similarity fit, linear in step one's z = [x; y]: Mcs (2T x 2V)
         pcx, pcy, ex, ey = (t.numpy() for t in _rest_frames(rest, f))
         tt = np.repeat(np.arange(T), 3)
@@ -327,20 +446,50 @@ class ARAPDeformer:
         Mcs = sp.csr_matrix((np.concatenate([pcx.ravel(), pcy.ravel(), pcx.ravel(), -pcy.ravel()]),
                              (np.concatenate([tt, tt, T + tt, T + tt]), np.concatenate([fi, V + fi, V + fi, fi]))),
                             shape=(2 * T, 2 * V))
+        self._Mcs_csr = Mcs.tocsr()  # (c, s) of the current vertices with unit weights (the flip guard)
         self._Mq_np = Mcs @ Q1  # (2T, 2K)
-        self._Mq = torch.from_numpy(self._Mq_np).to(dtype)
-        # D^T W f with f = (cos ex - sin ey, sin ex + cos ey): R (2V x 2T) acting on [cos; sin]
-        wt = np.repeat(w.numpy(), 3)
-        ex, ey, te = ex.ravel() * wt, ey.ravel() * wt, tt
-        ei, ej = fn[:, [0, 1, 2]].ravel(), fn[:, [1, 2, 0]].ravel()  # the edges of edge_operator
-        r_rows = np.concatenate([ej, ei, ej, ei, V + ej, V + ei, V + ej, V + ei])
-        r_cols = np.concatenate([te, te, T + te, T + te, te, te, T + te, T + te])
-        r_vals = np.concatenate([ex, -ex, -ey, ey, ey, -ey, ex, -ex])
-        self._R_csr = sp.coo_matrix((r_vals, (r_rows, r_cols)), shape=(2 * V, 2 * T)).tocsr()
-        R = self._R_csr.tocoo()
-        self._R = torch.sparse_coo_tensor(torch.from_numpy(np.stack([R.row, R.col]).astype(np.int64)),
-                                          torch.from_numpy(R.data), size=R.shape,
-                                          check_invariants=True).to(dtype).coalesce()
+        self._R_csr = _rotation_rhs_operator(rest, f, w.numpy(), V)
+        tri_of = np.repeat(np.arange(T), 3)
+        A = sp.csr_matrix((np.ones(3 * T), (tri_of, fn.ravel())), shape=(T, V))
+        self._adjacency = (A @ A.T).tocsr()  # triangles sharing a vertex (the flip guard's neighbourhoods)
+        self._two_step_system = (self._R_csr, self._lu2, self._band, self._Q2_np)
+        # the refinement's per-edge weights: the rigidity (edges), or the rigidity times half the cotangent of
+        # the opposite angle (area), whose edge energy is exactly sum_t w_t area_t |J_t - R_t|^2
+        _, _, rex, rey = (t.numpy() for t in _rest_frames(rest, f))
+        rex, rey = rex.ravel(), rey.ravel()
+        we = np.repeat(w.numpy(), 3)
+        if energy == "area":
+            tri = rest[f].numpy()  # (T, 3, 2); edge n = corner n -> corner n + 1, opposite corner n + 2
+            a = tri - tri[:, [2, 0, 1]]
+            b = tri[:, [1, 2, 0]] - tri[:, [2, 0, 1]]
+            cot = (a * b).sum(-1) / np.abs(a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0])
+            we = we * 0.5 * cot.ravel()
+        D0 = edge_operator(f, None, V).tocsr()
+        S3 = sp.csr_matrix((np.ones(3 * T), (tt, np.arange(3 * T))), shape=(T, 3 * T))
+        cx, cy = S3 @ sp.diags(we * rex) @ D0, S3 @ sp.diags(we * rey) @ D0
+        self._Mref = sp.bmat([[cx, cy], [-cy, cx]]).tocsr()  # (2T, 2V): sum_e w_e (d.e, e x d)
+        self._D0, self._we = D0, we
+        self._rest_edge_energy = float((we * (rex * rex + rey * rey)).sum())
+        self._refine_cache = None if energy == "area" else self._two_step_system  # built on first use
+
+    @property
+    def _refine_system(self) -> tuple:
+        """``(R, lu, band, Q2)`` of the refinement's global step (the area system is factored on first use)."""
+        if self._refine_cache is None:
+            import scipy.sparse as sp
+            import scipy.sparse.linalg as spla
+            D0, we, C = self._D0, self._we, self._C
+            Hc = (D0.T @ sp.diags(we) @ D0 + C.T @ C).tocsc()
+            try:
+                lu_c = spla.splu(Hc)
+                band_c = _BandedCholesky(Hc, self.dtype)
+                Yc = lu_c.solve(C.T.toarray())
+                Qc = np.linalg.solve(C @ Yc, Yc.T).T
+            except (RuntimeError, np.linalg.LinAlgError, torch.linalg.LinAlgError) as exc:
+                raise ConvergenceError(f"ARAPDeformer: the area-weighted system is singular ({exc})") from None
+            R = _rotation_rhs_operator(self.rest_vertices, self.faces, we, self.n_vertices)
+            self._refine_cache = (R, lu_c, band_c, Qc)
+        return self._refine_cache
 
     @property
     def n_vertices(self) -> int:
@@ -379,12 +528,14 @@ class ARAPDeformer:
         shift = (q - self.rest_handles.to(q.dtype)).mean(1, keepdim=True)
         return self.rest_vertices.to(q.dtype)[None] + shift
 
-    def solve(self, handle_positions, return_intermediate: bool = False):
+    def solve(self, handle_positions, return_intermediate: bool = False, iterations: Optional[int] = None):
         """Deform the mesh so that the handles reach ``handle_positions``.
 
         Args:
             handle_positions: ``(K, 2)`` or ``(B, K, 2)`` (B frames solved at once).
             return_intermediate: also return step one's scale-free mesh.
+            iterations: local/global refinement iterations after the two-step solution (default: the
+                deformer's ``iterations``; 0 is Igarashi et al.'s closed form).
 
         Returns:
             ``(V, 2)`` or ``(B, V, 2)`` deformed vertices (and the intermediate mesh, same shape, when
@@ -392,52 +543,209 @@ class ARAPDeformer:
 
         Convention: pixel coordinates, x right, y down.
         """
+        sol = self.solve_report(handle_positions, iterations=iterations, _report=False)
+        if not return_intermediate:
+            return sol.vertices
         q, unbatched = self._check_positions(handle_positions)
-        qd = q.to(self.dtype)
-        if self._translation_only:
-            out = inter = self._translate(qd)
-        else:
-            qs = torch.cat([qd[..., 0].T, qd[..., 1].T], 0)  # (2K, B): [x; y] per frame as columns
-            V = self.n_vertices
-            out = self._step_two(qs).reshape(V, 2, -1).permute(2, 0, 1)
-            inter = self._step_one(qd) if return_intermediate else out
-        out, inter = out.to(q.dtype), inter.to(q.dtype)
-        if unbatched:
-            out, inter = out[0], inter[0]
-        return (out, inter) if return_intermediate else out
+        inter = self._step_one(q.to(self.dtype)).to(q.dtype)
+        return sol.vertices, (inter[0] if unbatched else inter)
 
-    def _step_two(self, qs: torch.Tensor) -> torch.Tensor:
-        """Step two from stacked handle columns ``qs = [qx; qy] (2K, B)``; returns ``(V, 2B)`` ``[x | y]``.
+    def solve_report(self, handle_positions, iterations: Optional[int] = None,
+                     flip_rounds: Optional[int] = None, acceleration: Optional[str] = None,
+                     _report: bool = True) -> "ARAPSolution":
+        """:meth:`solve` with what the refinement did: energy per iteration and the flip guard's work.
 
-        The triangle fit needs only ``(c, s) = Mcs z1 = (Mcs Q1) qs`` (precomputed ``2T x 2K``), and the
-        right-hand side ``D^T W f`` is linear in the fitted rotations' ``(cos, sin)``, so neither the
-        intermediate mesh nor the fitted edges are formed.
+        The two-step closed form is refined by Sorkine and Alexa's local/global iterations on step two's
+        factored system: the local step fits every triangle's rotation to the current mesh (closed-form
+        2 x 2 polar decomposition, all frames at once), the global step solves
+        ``min_v sum_t w_t sum_edges |(v_j - v_i) - R_t (p_j - p_i)|^2`` with the handles fixed (one
+        back-substitution for all frames). Each iteration lowers that energy. Frames that still hold
+        inverted triangles are then iterated alone, up to ``flip_rounds`` more times.
+
+        Args:
+            handle_positions: ``(K, 2)`` or ``(B, K, 2)``.
+            iterations: refinement iterations (default: the deformer's ``iterations``), >= 0.
+            flip_rounds: flip-guard rounds on frames with inverted triangles (default: the deformer's).
+            acceleration: ``"anderson"`` or ``"none"`` (default: the deformer's).
+
+        Returns:
+            :class:`ARAPSolution`.
         """
-        B, V, K, T = qs.shape[1], self.n_vertices, self.n_handles, self.faces.shape[0]
-        if 2 * B <= _SPARSE_COLUMNS:
-            # few frames: in numpy/scipy (sparse products and triangular solves), which beats torch's sparse
-            # kernels, streaming the dense V x V operator, and intra-op threading of tiny operations
-            qn = qs.to(torch.float64).numpy()
-            cs = self._Mq_np @ qn
-            c, s = cs[:T], cs[T:]
-            n = np.sqrt(c * c + s * s)
-            ok = n > 0
-            nn = np.where(ok, n, 1.0)
-            cos, sin = np.where(ok, c / nn, 1.0), np.where(ok, s / nn, 0.0)  # collapsed: keep the rest angle
-            r = self._R_csr @ np.concatenate([cos, sin], 0)  # (2V, B)
-            x = self._lu2.solve(np.ascontiguousarray(np.concatenate([r[:V], r[V:]], 1)))  # (V, 2B)
-            qk = np.concatenate([qn[:K], qn[K:]], 1)
-            return torch.from_numpy(x - self._Q2_np @ (self._C @ x - qk)).to(qs.dtype)
-        cs = self._Mq @ qs  # (2T, B)
+        q, unbatched = self._check_positions(handle_positions)
+        n_it = self.iterations if iterations is None else _count(iterations, "iterations")
+        n_flip = self.flip_rounds if flip_rounds is None else _count(flip_rounds, "flip_rounds")
+        qd = q.to(self.dtype)
+        B = q.shape[0]
+        if self._translation_only:
+            out = self._translate(qd).to(q.dtype)
+            z = torch.zeros(1, B, dtype=torch.float64)
+            return ARAPSolution(out[0] if unbatched else out, z, torch.zeros(B, dtype=torch.int64),
+                                torch.zeros(B, dtype=torch.int64), [], [])
+        V, K = self.n_vertices, self.n_handles
+        qn = torch.cat([qd[..., 0].T, qd[..., 1].T], 0).to(torch.float64).numpy()  # (2K, B) [x; y] columns
+        qk = np.concatenate([qn[:K], qn[K:]], 1)  # (K, 2B)
+        X = self._global(*self._rotations(self._Mq_np @ qn), qk, self._two_step_system)  # step two: (V, 2B)
+        acc = self.acceleration if acceleration is None else acceleration
+        if acc not in ("anderson", "none"):
+            raise InputError(f"acceleration: expected 'anderson' or 'none', got {acc!r}")
+        X, energy = self._refine(X, qk, n_it, acc, _report)
+        flips = self._flips(X) if (_report or n_flip > 0) else np.zeros(B, dtype=np.int64)
+        flips_before = flips.copy()
+        guarded = [int(b) for b in np.nonzero(flips)[0]]
+        if n_flip > 0:
+            for b in guarded:
+                xb = self._guard_frame(np.stack([X[:, b], X[:, B + b]], 1), np.stack([qk[:, b], qk[:, B + b]], 1),
+                                       max(n_it, 1), n_flip)
+                X[:, b], X[:, B + b] = xb[:, 0], xb[:, 1]
+            flips = self._flips(X)
+        out = torch.from_numpy(np.stack([X[:, :B], X[:, B:]], -1).transpose(1, 0, 2).copy()).to(q.dtype)
+        sol = ARAPSolution(out[0] if unbatched else out, torch.from_numpy(np.stack(energy)),
+                           torch.from_numpy(flips), torch.from_numpy(flips_before), guarded,
+                           [int(b) for b in np.nonzero(flips)[0]])
+        return sol
+
+    def _local(self, X: np.ndarray) -> tuple:
+        """Local step: ``(energy (B,), cos, sin)`` of the best rotations for ``X (V, 2B)``.
+
+        With ``(c, s) = sum_e w_e (d.e, e x d)`` the best rotation's ``sum_e w_e |d - R e|^2`` is
+        ``sum w |d|^2 + sum w |e|^2 - 2 |(c, s)|`` per triangle, so the energy needs no fitted edges.
+        """
+        B = X.shape[1] // 2
+        cs = self._Mref @ _stack_xy(X)
+        cos, sin = self._rotations(cs)
+        T = self.faces.shape[0]
+        de = self._D0 @ X  # (3T, 2B)
+        d2 = self._we @ (de * de)
+        e = d2[:B] + d2[B:] + self._rest_edge_energy - 2.0 * np.hypot(cs[:T], cs[T:]).sum(0)
+        return np.maximum(e, 0.0), cos, sin
+
+    def _refine(self, X: np.ndarray, qk: np.ndarray, iterations: int, acceleration: str,
+                report: bool = True) -> tuple:
+        """Local/global iterations from ``X (V, 2B)``; returns ``(X, energies (iterations + 1) x (B,))``.
+
+        ``acceleration="anderson"``: Anderson acceleration of the fixed-point map (memory ``_AA_MEMORY``,
+        per frame), safeguarded as Peng et al. 2018 do: the extrapolated mesh is kept only where its
+        energy is below the previous iterate's, else the plain local/global step is taken, so the energy
+        still never rises. The handles stay exact (every extrapolation combines constrained solutions).
+        """
+        if iterations == 0:
+            return X, [self._local(X)[0] if report else np.zeros(X.shape[1] // 2)]
+        e, cos, sin = self._local(X)
+        energy = [e]
+        V, B = X.shape[0], X.shape[1] // 2
+        flat = lambda A: A.reshape(V, 2, B).reshape(2 * V, B)  # per-frame column vectors
+        unflat = lambda A: A.reshape(V, 2, B).reshape(V, 2 * B)
+        G = self._global(cos, sin, qk)
+        if acceleration != "anderson":
+            for _ in range(iterations):
+                X = G
+                e, cos, sin = self._local(X)
+                energy.append(e)
+                if len(energy) <= iterations:
+                    G = self._global(cos, sin, qk)
+            return X, energy
+        x, g = flat(X), flat(G)
+        f = g - x
+        dG, dF = [], []
+        for _ in range(iterations):
+            if dF:
+                Fm = np.stack(dF)  # (m, 2V, B)
+                gram = np.einsum("ivb,jvb->bij", Fm, Fm)
+                rhs = np.einsum("ivb,vb->bi", Fm, f)
+                reg = 1e-10 * np.trace(gram, axis1=1, axis2=2)[:, None, None] + 1e-300
+                gamma = np.linalg.solve(gram + reg * np.eye(len(dF))[None], rhs[..., None])[..., 0]  # (B, m)
+                x_new = g - np.einsum("ivb,bi->vb", np.stack(dG), gamma)
+                e_new, c_new, s_new = self._local(unflat(x_new))
+                bad = ~(e_new <= e)  # the safeguard: fall back to the plain step there
+                if bad.any():
+                    e_g, c_g, s_g = self._local(unflat(g))
+                    x_new[:, bad] = g[:, bad]
+                    e_new, c_new[:, bad], s_new[:, bad] = np.where(bad, e_g, e_new), c_g[:, bad], s_g[:, bad]
+            else:
+                x_new = g
+                e_new, c_new, s_new = self._local(unflat(g))
+            g_new = flat(self._global(c_new, s_new, qk))
+            f_new = g_new - x_new
+            dG.append(g_new - g)
+            dF.append(f_new - f)
+            if len(dF) > _AA_MEMORY:
+                dG.pop(0)
+                dF.pop(0)
+            x, g, f, e = x_new, g_new, f_new, e_new
+            energy.append(e)
+        return unflat(x), energy
+
+    def _guard_frame(self, x: np.ndarray, q: np.ndarray, iterations: int, rounds: int) -> np.ndarray:
+        """One frame's flip guard: ``x (V, 2)`` with inverted triangles -> the mesh with the fewest found.
+
+        Each round multiplies the rigidity of the inverted triangles and of the triangles sharing a vertex
+        with them by ``FLIP_STIFFENING`` (an inverted triangle costs more than a squashed one, so the
+        stiffened region shrinks instead of folding), refactors step two's sparse system with those
+        weights (this frame only) and runs ``iterations`` local/global iterations from the current mesh.
+        """
+        import scipy.sparse.linalg as spla
+        w = self.weights.numpy().copy()
+        best, best_n = x, int(self._flips(x).sum())
+        V, f = self.n_vertices, self._faces_np
+        Ct = self._C.T.toarray()
+        for _ in range(rounds):
+            bad = self._flips(x, per_triangle=True)[:, 0]
+            if not bad.any():
+                break
+            w[(self._adjacency @ bad.astype(np.float64)) > 0] *= FLIP_STIFFENING
+            D = edge_operator(self.faces, w, V)
+            lu = spla.splu(((D.T @ D) + self._C.T @ self._C).tocsc())
+            Y = lu.solve(Ct)  # (V, K)
+            S = self._C @ Y
+            Rw = _rotation_rhs_operator(self.rest_vertices, self.faces, w, V)
+            for _ in range(iterations):
+                cos, sin = self._rotations(self._Mcs_csr @ x.T.reshape(-1, 1))
+                r = Rw @ np.concatenate([cos, sin], 0)
+                xs = lu.solve(np.ascontiguousarray(np.concatenate([r[:V], r[V:]], 1)))
+                x = xs - Y @ np.linalg.solve(S, self._C @ xs - q)
+            n = int(self._flips(x).sum())
+            if n < best_n:
+                best, best_n = x, n
+        return best
+
+    def _rotations(self, cs: np.ndarray) -> tuple:
+        """``(cos, sin) (T, B)`` of each triangle's best rotation from its ``(c, s)`` rows ``(2T, B)``.
+
+        The nearest rotation of a 2 x 2 covariance ``[[a, b], [c, d]]`` has angle ``atan2(c - b, a + d)``:
+        normalising ``(a + d, c - b)`` is the whole polar decomposition.
+        """
+        T = self.faces.shape[0]
         c, s = cs[:T], cs[T:]
-        n = torch.sqrt(c * c + s * s)
+        n = np.hypot(c, s)
         ok = n > 0
-        cos = torch.where(ok, c / n.clamp_min(1e-300), torch.ones_like(c))  # collapsed: keep the rest angle
-        sin = torch.where(ok, s / n.clamp_min(1e-300), torch.zeros_like(s))
-        qk = torch.cat([qs[:K], qs[K:]], 1)  # (K, 2B)
-        rhs = torch.sparse.mm(self._R, torch.cat([cos, sin], 0))  # (2V, B) = [D^T W fx; D^T W fy]
-        rhs = torch.cat([rhs[:V], rhs[V:]], 1)  # (V, 2B)
-        return torch.addmm(self._Q2 @ qk, self._P, rhs)
+        inv = np.divide(1.0, n, out=np.zeros_like(n), where=ok)
+        cos, sin = c * inv, s * inv
+        cos[~ok] = 1.0  # collapsed: keep the rest angle
+        return cos, sin
+
+    def _global(self, cos: np.ndarray, sin: np.ndarray, qk: np.ndarray, system=None) -> np.ndarray:
+        """The constrained least-squares fit of the mesh to the rotated rest edges: ``(V, 2B)`` ``[x | y]``.
+
+        ``D^T W f`` is linear in the rotations' ``(cos, sin)`` (``R``, precomputed), so the fitted edges are
+        never formed. Few frames: the sparse LU factor (beats streaming the dense ``V x V`` operator and
+        torch's threading of tiny operations); more: one dense product for all frames.
+        """
+        R, lu, band, Q2 = self._refine_system if system is None else system
+        V, B = self.n_vertices, cos.shape[1]
+        r = R @ np.concatenate([cos, sin], 0)  # (2V, B) = [D^T W fx; D^T W fy]
+        rhs = np.ascontiguousarray(np.concatenate([r[:V], r[V:]], 1))  # (V, 2B)
+        x = lu.solve(rhs) if 2 * B <= _SPARSE_COLUMNS else band.solve(rhs)
+        return x - Q2 @ (self._C @ x - qk)
+
+    def _flips(self, X: np.ndarray, per_triangle: bool = False) -> np.ndarray:
+        """``(B,)`` int64 inverted (or collapsed) triangles per frame, relative to the rest orientation
+        (``(T, B)`` bool with ``per_triangle``)."""
+        B = X.shape[1] // 2
+        f = self._faces_np
+        ax, ay = X[f[:, 0], :B], X[f[:, 0], B:]
+        det = (X[f[:, 1], :B] - ax) * (X[f[:, 2], B:] - ay) - (X[f[:, 2], :B] - ax) * (X[f[:, 1], B:] - ay)
+        bad = (det * self._rest_sign[:, None]) <= 0
+        return bad if per_triangle else bad.sum(0).astype(np.int64)
 
     def energies(self, vertices, intermediate) -> tuple:
         """``(E1 of intermediate, E2 of vertices)`` per frame, with this deformer's weights.
