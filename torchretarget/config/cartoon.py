@@ -47,8 +47,9 @@ class ForegroundSection:
                 "auto: alpha when transparent, else the border colour on a plain background, else the median")
     background: Optional[pathlib.Path] = option(None, "background image for method 'background'")
     color_key: Optional[Tuple[float, float, float]] = option(None, "RGB in [0, 1] of the backdrop for 'color_key'")
-    threshold: float = option(0.1, "colour distance (0..1) above which a pixel is foreground (not used by "
-                                   "'alpha')", min=0, max=1)
+    threshold: Optional[float] = option(None, "colour distance (0..1) above which a pixel is foreground (not used "
+                                              "by 'alpha'); null: Otsu's threshold of the clip's distances",
+                                        min=0, max=1)
     alpha_threshold: float = option(0.5, "alpha above which a pixel is foreground for 'alpha' (half coverage)",
                                     min=0, max=1)
     blur_sigma: float = option(1.0, "Gaussian blur (pixels) before thresholding; 0 disables", min=0)

@@ -2,9 +2,9 @@
 
 The character is separated from the background on the whole batched ``(F, C, H, W)`` clip at
 once: a raw mask from the alpha channel or from the colour distance to a background model
-(the clip's temporal median, a given image, a colour key, or the frame's border colour), then
-opening (removes specks), closing (bridges small gaps), the largest connected component, and
-holes filled. Each frame must end with one clear silhouette; frames that cannot are refused
+(the clip's temporal median, a given image, a colour key, or the frame's border colour) cut at
+Otsu's threshold, then opening (removes specks), closing (bridges small gaps), drawn outlines
+sealed and their inside filled, and the largest connected component. Each frame must end with one clear silhouette; frames that cannot are refused
 by name.
 """
 from __future__ import annotations
@@ -32,6 +32,17 @@ _PLAIN_BORDER_FRACTION = 0.8
 # the temporal median is taken over at most this many evenly spread frames: as good a background
 # for a moving character, and it keeps long clips fast
 _MEDIAN_MAX_FRAMES = 25
+# bounds of the automatic (Otsu) threshold: above paper grain and sensor noise, below any ink
+_AUTO_MIN, _AUTO_MAX = 0.04, 0.1
+# the plain-border test of 'auto' with an automatic threshold uses this tolerance
+_BORDER_TOLERANCE = 0.1
+# a blob is a candidate character (for the ambiguity refusal) when it holds at least this fraction
+# of the frame's foreground; a frame whose largest blob holds less has no character, only pieces
+_CANDIDATE_FRACTION = 0.25
+# gaps of a drawn outline up to 2 x this radius are sealed before its inside is filled
+_SEAL_RADIUS = 6
+_SPECK_PIXELS = 10
+_OUTLINE_GAIN = 0.5
 
 # 4-connectivity in the image plane only, for scipy's 3D calls over the (F, H, W) stack: frames
 # never connect to each other, so one call labels or fills every frame
@@ -195,18 +206,60 @@ def _largest_components(masks: torch.Tensor, blob_ambiguity: float, names) -> to
     a1[best == 0] = 0
     empty = np.flatnonzero(best == 0)
     if len(empty):
-        raise InputError(f"frame {_frame_name(names, int(empty[0]))}: no foreground left after clean-up "
-                         f"({len(empty)} frame(s) empty); check the foreground method and threshold")
-    bad = np.flatnonzero((second > 0) & (a2 >= blob_ambiguity * a1))
+        raise InputError(f"frame {_frame_name(names, int(empty[0]))}: no foreground left after clean-up, no "
+                         f"character found ({len(empty)} frame(s) empty); check the foreground method and threshold")
+    total = np.bincount(frame_of[1:], weights=counts[1:], minlength=f)
+    pieces = np.bincount(frame_of[1:], minlength=f)
+    scattered = np.flatnonzero(a1 < _CANDIDATE_FRACTION * total)
+    if len(scattered):
+        i = int(scattered[0])
+        raise InputError(f"frame {_frame_name(names, i)}: no character found: the foreground is {int(pieces[i])} "
+                         f"scattered pieces ({int(total[i])} pixels, the largest {int(a1[i])}); check the foreground "
+                         f"method and threshold")
+    bad = np.flatnonzero((second > 0) & (a2 >= blob_ambiguity * a1) & (a2 >= _CANDIDATE_FRACTION * total))
     if len(bad):
         i = int(bad[0])
-        raise InputError(f"frame {_frame_name(names, i)}: several equally large blobs ({int(a1[i])} and "
-                         f"{int(a2[i])} pixels, ratio {a2[i] / a1[i]:.2f} >= blob_ambiguity {blob_ambiguity}); "
-                         f"expected one character per frame")
+        (y1, x1), (y2, x2) = [ndimage.center_of_mass(labels[i] == lab) for lab in (best[i], second[i])]
+        raise InputError(f"frame {_frame_name(names, i)}: two equally large candidate characters ({int(a1[i])} "
+                         f"and {int(a2[i])} pixels, at ({x1:.0f}, {y1:.0f}) and ({x2:.0f}, {y2:.0f}), ratio "
+                         f"{a2[i] / a1[i]:.2f} >= blob_ambiguity {blob_ambiguity}); expected one character per frame")
     if n == f:  # one blob per frame already: nothing to drop
         return masks
     keep = np.zeros(n + 1, dtype=bool)
     keep[best] = True
+    return torch.from_numpy(keep[labels])
+
+
+def _seal_outlines(raw: torch.Tensor, closed: torch.Tensor) -> torch.Tensor:
+    """``closed`` plus what a drawn outline with small gaps encloses.
+
+    A pencil drawing on paper is an outline around a paper-coloured inside: only the strokes
+    differ from the backdrop, and a gap of a few pixels in them leaves the inside connected to the
+    outside, so filling holes finds nothing. A closing by ``_SEAL_RADIUS`` seals such gaps; the
+    holes of the sealed mask (not the sealing pixels themselves, which would also fill concave
+    notches of the outline) are added to ``closed``.
+    """
+    sealed = binary_closing(_without_specks(raw), _SEAL_RADIUS)
+    inside = _fill_holes(sealed) & ~sealed
+    # only where the frame is an outline drawing: what the seal encloses outweighs the filled mask
+    # (a solid silhouette gains only the gaps between limbs that nearly touch, which are background)
+    plain = _fill_holes(closed)
+    gain = (inside & ~plain).flatten(1).sum(1)
+    outline = gain > _OUTLINE_GAIN * plain.flatten(1).sum(1)
+    return torch.where(outline[:, None, None], closed | inside, closed)
+
+
+def _without_specks(masks: torch.Tensor) -> torch.Tensor:
+    """Drop pieces smaller than ``_SPECK_PIXELS``: a closing as wide as the seal's would chain noise
+    specks into rings around background (a pencil line breaks into larger pieces, all kept)."""
+    from scipy import ndimage
+    arr = masks.numpy()
+    labels, n = ndimage.label(arr, structure=_PLANE_CROSS)
+    if n == 0:
+        return masks
+    counts = np.bincount(labels.ravel(), minlength=n + 1)
+    keep = np.zeros(n + 1, dtype=bool)
+    keep[1:] = counts[1:] >= _SPECK_PIXELS
     return torch.from_numpy(keep[labels])
 
 
@@ -224,6 +277,25 @@ def _fill_holes(masks: torch.Tensor) -> torch.Tensor:
         touches[edge.ravel()] = True
     touches[0] = False  # label 0 is the foreground itself
     return torch.from_numpy(~touches[labels])
+
+
+def auto_threshold(dist: torch.Tensor) -> float:
+    """Half of Otsu's threshold of a clip's colour distances (scikit-image, on at most 2^18 evenly
+    strided pixels), kept within [_AUTO_MIN, _AUTO_MAX].
+
+    Otsu's cut lies midway between the backdrop's and the character's distances; the edge pixels and
+    faint strokes lie below it (measured: a red ellipse on a texture lost 8 % of its area at Otsu's
+    0.22), so half of it is used, but not below 2.5 times the median distance (the backdrop's noise: measured,
+    0.08 let a 5 % noise through), and at most 0.1 (the fixed default, right for clear contrasts): the
+    automatic threshold only goes lower, for faint pencil lines on paper."""
+    from skimage.filters import threshold_otsu
+
+    flat = dist.reshape(-1)
+    flat = flat[:: max(1, flat.numel() // (1 << 18))].numpy()
+    if float(flat.max() - flat.min()) < 1e-6:
+        return _AUTO_MAX
+    noise = 2.5 * float(np.median(flat))  # most pixels are backdrop: its noise level, with a margin
+    return float(min(max(0.5 * threshold_otsu(flat), noise, _AUTO_MIN), _AUTO_MAX))
 
 
 def _raw_masks(rgb, alpha, method, background, color_key, threshold, blur_sigma, alpha_threshold):
@@ -249,6 +321,8 @@ def _raw_masks(rgb, alpha, method, background, color_key, threshold, blur_sigma,
     else:  # median: needs the character to move, so that each pixel shows background in most frames
         bg = _temporal_median(rgb)
     dist = _distance(rgb, bg)  # (F, H, W)
+    if threshold is None:
+        threshold = auto_threshold(dist)
     detected = dist > threshold
     if blur_sigma > 0:
         # one channel to blur instead of C: the same noise rejection for a third of the cost
@@ -262,7 +336,7 @@ def _nearly_empty(masks: torch.Tensor) -> torch.Tensor:
     return masks.flatten(1).sum(1) < limit
 
 
-def foreground_masks(images, method: str = "auto", background=None, color_key=None, threshold: float = 0.1,
+def foreground_masks(images, method: str = "auto", background=None, color_key=None, threshold: Optional[float] = None,
                      blur_sigma: float = 1.0, open_radius: int = 1, close_radius: int = 2, fill_holes: bool = True,
                      blob_ambiguity: float = 0.9, names: Optional[Sequence[str]] = None,
                      alpha_threshold: float = 0.5) -> torch.Tensor:
@@ -289,8 +363,11 @@ def foreground_masks(images, method: str = "auto", background=None, color_key=No
     (black against white is 1). A pixel is foreground where it exceeds ``threshold`` both as it
     is, which keeps the silhouette's edge in place, and after a Gaussian blur of the distance
     map by ``blur_sigma`` pixels (kornia), which rejects isolated noise. Transparent pixels are composited over
-    white for the colour methods. Clean-up then applies a binary opening (``open_radius``),
-    a closing (``close_radius``), keeps the largest 4-connected component and fills its holes.
+    white for the colour methods. Without a ``threshold`` it is half of Otsu's threshold of the
+    clip's colour distances, kept in [0.04, 0.1]: lower than 0.1 only for faint ink on paper. Clean-up then applies a binary opening (``open_radius``) and a closing
+    (``close_radius``), seals gaps of up to 12 px in drawn outlines so that what they enclose
+    becomes foreground (a pencil drawing's paper-coloured inside), fills holes and keeps the
+    largest 4-connected component.
 
     Args:
         images: ``(F, C, H, W)`` float in [0, 1] (or uint8) with C = 1 (gray), 2 (gray + alpha),
@@ -300,7 +377,7 @@ def foreground_masks(images, method: str = "auto", background=None, color_key=No
         background: ``(C, H, W)`` image of the empty scene, for ``'background'`` (see
             :func:`~torchretarget.io.images.load_image`).
         color_key: RGB triple in [0, 1] of the backdrop, for ``'color_key'``.
-        threshold: colour distance above which a pixel is foreground, in [0, 1].
+        threshold: colour distance above which a pixel is foreground, in [0, 1]; None: automatic (Otsu).
         blur_sigma: Gaussian blur in pixels before thresholding; 0 disables.
         open_radius: opening radius in pixels (removes specks); 0 disables.
         close_radius: closing radius in pixels (bridges small gaps); 0 disables.
@@ -316,8 +393,9 @@ def foreground_masks(images, method: str = "auto", background=None, color_key=No
     Convention: ``mask[f, y, x]``, x right, y down, as the images.
 
     Raises:
-        InputError: bad arguments; a frame with no foreground; a frame with several equally
-            large blobs (the frame and both areas are named).
+        InputError: bad arguments; a frame with no character (no foreground, or only scattered
+            pieces: the frame, their count and sizes are named); a frame with two equally large
+            candidates (the frame, both areas and positions are named).
 
     Example:
         >>> clip = load_frames("walk/")  # doctest: +SKIP
@@ -347,7 +425,7 @@ def foreground_masks(images, method: str = "auto", background=None, color_key=No
         check_finite(x, "images")
     if method not in METHODS:
         raise InputError(f"method: expected one of {', '.join(METHODS)}, got {method!r}")
-    for arg, value in (("threshold", threshold), ("blob_ambiguity", blob_ambiguity),
+    for arg, value in ((("threshold", threshold),) if threshold is not None else ()) + (("blob_ambiguity", blob_ambiguity),
                        ("alpha_threshold", alpha_threshold)):
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 <= float(value) <= 1.0:
             raise InputError(f"{arg}: expected a number in [0, 1], got {value!r}")
@@ -389,14 +467,15 @@ def foreground_masks(images, method: str = "auto", background=None, color_key=No
     if method == "auto":
         if has_alpha:
             method = "alpha"
-        elif f == 1 or _plain_border(colour, float(threshold)):  # no real transparency: colour as is
+        elif f == 1 or _plain_border(colour, _BORDER_TOLERANCE if threshold is None else float(threshold)):  # no real transparency: colour as is
             method = "border"
         else:
             method = "median"
 
     # transparent pixels' colours are arbitrary: composite them over white (only when there are any)
     rgb = None if method == "alpha" else (_composite(colour, alpha) if has_alpha else colour)
-    raw, used = _raw_masks(rgb, alpha, method, background, color_key, float(threshold), float(blur_sigma),
+    threshold = None if threshold is None else float(threshold)
+    raw, used = _raw_masks(rgb, alpha, method, background, color_key, threshold, float(blur_sigma),
                            float(alpha_threshold))
     masks = binary_opening(raw, int(open_radius))
     if used == "median":
@@ -405,21 +484,22 @@ def foreground_masks(images, method: str = "auto", background=None, color_key=No
             warnings.warn(f"foreground 'median': the clip's median background leaves {int(empty.sum())} of {f} "
                           f"frames nearly empty (the character moves too little); using each frame's border "
                           f"colour as background instead", RetargetWarning, stacklevel=2)
-            raw, used = _raw_masks(rgb, alpha, "border", None, None, float(threshold), float(blur_sigma),
+            raw, used = _raw_masks(rgb, alpha, "border", None, None, threshold, float(blur_sigma),
                                    float(alpha_threshold))
             masks = binary_opening(raw, int(open_radius))
     # the rest only sees the union bounding box of the clip's foreground (a character walking in
     # place fills a fraction of the frame); a margin of 2 r + 2 keeps every step exact
-    box = _union_box(masks, 2 * int(close_radius) + 2)
+    box = _union_box(masks, 2 * max(int(close_radius), _SEAL_RADIUS) + 2)
     if box is not None:
         y0, y1, x0, x1 = box
-        crop = masks[:, y0:y1, x0:x1].contiguous()
+        crop, raw = masks[:, y0:y1, x0:x1].contiguous(), raw[:, y0:y1, x0:x1].contiguous()
     else:
         crop = masks
-    crop = binary_closing(crop, int(close_radius))
-    crop = _largest_components(crop, float(blob_ambiguity), names)
+    closed = binary_closing(crop, int(close_radius))
     if fill_holes:
-        crop = _fill_holes(crop)
+        # sealed from the raw mask: the opening breaks pencil lines one or two pixels thin
+        closed = _fill_holes(_seal_outlines(raw, closed))
+    crop = _largest_components(closed, float(blob_ambiguity), names)
     if box is not None:
         masks = torch.zeros((f, h, w), dtype=torch.bool)
         masks[:, y0:y1, x0:x1] = crop

@@ -1,0 +1,138 @@
+"""Evaluate the capture on closed-loop clips of real drawings with known key-point paths.
+
+Each AnimatedDrawings character is deformed as-rigidly-as-possible along generated joint swings
+(torchretarget.synthetic.drawn_clips) and rendered; ``torchretarget.track_keypoints`` with its
+default options gets the images and the frame-0 joints; the plain method of the paper
+(scripts/plain_capture.py, numpy/scipy only) gets the true masks of the same clip. Errors are in %
+of the bounding-box diagonal of frame 0's true silhouette: the mean over frames 1.. and key-points,
+the largest single error, and the mean on the last frame (the loop closes: drift shows there).
+
+    python scripts/eval_capture.py [--characters char1 char5] [--frames 48] [--variants moderate/paper large/flat]
+                                   [--max-size 320] [--sheets DIR]
+"""
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import os
+import pathlib
+import sys
+import time
+import warnings
+
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+DATA = ROOT.parent / "shared" / "data" / "characters" / "animated-drawings"
+VARIANTS = ("moderate/paper", "moderate/flat", "large/paper", "large/flat")
+
+
+def load_plain():
+    spec = importlib.util.spec_from_file_location("plain_capture", pathlib.Path(__file__).with_name("plain_capture.py"))
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def errors(pred: np.ndarray, truth: np.ndarray, mask0: np.ndarray):
+    """(mean, max, last-frame mean) in % of frame 0's silhouette bounding-box diagonal."""
+    ys, xs = np.nonzero(mask0)
+    diag = float(np.hypot(xs.max() - xs.min(), ys.max() - ys.min()))
+    e = np.linalg.norm(pred - truth, axis=-1) / diag * 100  # (F, K)
+    return float(e[1:].mean()), float(e.max()), float(e[-1].mean()), e
+
+
+def run_case(folder, motion: str, style: str, n_frames: int, max_size, seed: int = 0, plain=None):
+    """One clip: ours and (when ``plain`` is given) the plain method. Returns a dict of results."""
+    from torchretarget import track_keypoints
+    from torchretarget.core.errors import RetargetError
+    from torchretarget.synthetic.drawn_clips import drawn_clip
+
+    clip = drawn_clip(folder, n_frames=n_frames, motion=motion, style=style, seed=seed, max_size=max_size)
+    truth = clip.keypoints.numpy()
+    mask0 = clip.masks[0].numpy()
+    out = {"clip": clip}
+    t0 = time.perf_counter()
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            res = track_keypoints(clip.images, {n: tuple(map(float, truth[0, k])) for k, n in enumerate(clip.names)})
+        out["ours"] = errors(res.keypoints.double().numpy(), truth, mask0)
+        out["ours_kp"] = res.keypoints.double().numpy()
+        out["ours_masks"] = res.masks.numpy()
+        out["warnings"] = [str(w.message) for w in caught]
+    except RetargetError as exc:
+        out["ours_error"] = str(exc)
+    out["ours_s"] = time.perf_counter() - t0
+    if plain is not None:
+        t0 = time.perf_counter()
+        kp = plain.plain_track(clip.masks.numpy(), truth[0])
+        out["plain"] = errors(kp, truth, mask0)
+        out["plain_kp"] = kp
+        out["plain_s"] = time.perf_counter() - t0
+    return out
+
+
+def contact_sheet(path, clip, tracked, frames=(0, 8, 16, 24, 32, 40, 47)):
+    """A row of frames: the true joints (green) and the tracked ones (red), each pair joined by a line."""
+    from PIL import Image, ImageDraw
+
+    frames = [f for f in frames if f < len(clip.images)]
+    imgs = []
+    for f in frames:
+        im = Image.fromarray((clip.images[f].permute(1, 2, 0).numpy() * 255).astype(np.uint8))
+        d = ImageDraw.Draw(im)
+        for (tx, ty), (px, py) in zip(clip.keypoints[f].numpy(), tracked[f]):
+            d.line([(tx, ty), (px, py)], fill=(255, 0, 0), width=1)
+            d.ellipse([tx - 2, ty - 2, tx + 2, ty + 2], outline=(0, 160, 0))
+            d.ellipse([px - 2, py - 2, px + 2, py + 2], fill=(230, 0, 0))
+        d.text((4, 4), f"frame {f}", fill=(0, 0, 0))
+        imgs.append(im)
+    w, h = imgs[0].size
+    sheet = Image.new("RGB", (w * len(imgs), h), "white")
+    for i, im in enumerate(imgs):
+        sheet.paste(im, (i * w, 0))
+    sheet.save(path)
+
+
+def fmt(e) -> str:
+    return f"{e[0]:.2f} / {e[1]:.2f} / {e[2]:.2f}"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--data", type=pathlib.Path, default=DATA, help="folder of the AnimatedDrawings characters")
+    ap.add_argument("--characters", nargs="*", default=[f"char{i}" for i in range(1, 7)])
+    ap.add_argument("--variants", nargs="*", default=["moderate/paper"], choices=VARIANTS)
+    ap.add_argument("--frames", type=int, default=48)
+    ap.add_argument("--max-size", type=int, default=320, help="larger side of the drawing, pixels")
+    ap.add_argument("--sheets", type=pathlib.Path, default=None, help="write a contact sheet PNG per clip here")
+    args = ap.parse_args(argv)
+    if not args.data.is_dir():
+        print(f"error: {args.data}: no such folder (the AnimatedDrawings characters)", file=sys.stderr)
+        return 2
+    plain = load_plain()
+    torch.manual_seed(0)
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads; {args.frames} frames, "
+          f"drawings scaled to <= {args.max_size} px")
+    print("errors in % of the bbox diagonal: mean / max / last frame\n")
+    print("| character | clip | default capture | plain method | ours s | plain s |")
+    print("|---|---|---|---|---|---|")
+    if args.sheets:
+        args.sheets.mkdir(parents=True, exist_ok=True)
+    for name in args.characters:
+        for variant in args.variants:
+            motion, style = variant.split("/")
+            r = run_case(args.data / name, motion, style, args.frames, args.max_size, plain=plain)
+            ours = fmt(r["ours"]) if "ours" in r else f"fails: {r['ours_error'][:90]}"
+            print(f"| {name} | {variant} | {ours} | {fmt(r['plain'])} | {r['ours_s']:.1f} | {r['plain_s']:.1f} |",
+                  flush=True)
+            if args.sheets and "ours_kp" in r:
+                contact_sheet(args.sheets / f"{name}_{motion}_{style}.png", r["clip"], r["ours_kp"])
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
