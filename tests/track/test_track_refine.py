@@ -44,7 +44,8 @@ def test_two_corrections_the_nearer_one_weighs_more():
     dy = (res.keypoints - cap.keypoints)[:, 2, 1]
     assert dy[6] > 0 > dy[12] and dy[6] > dy[9] > dy[12]
     assert dy[9] == pytest.approx(8 * 0.5 - 8 * 0.5, abs=1e-5)
-    assert torch.allclose(dy[15:], torch.full((5,), -8.0))  # after the last keyframe the correction carries on
+    # after the last keyframe the correction fades out linearly: (F - f) / (F - 14) of it at frame f
+    assert torch.allclose(dy[15:], -8.0 * (20 - torch.arange(15, 20)) / 6.0)
     assert res.recomputed == [1, 2, 3] + list(range(5, 14)) + list(range(15, 20))
 
 

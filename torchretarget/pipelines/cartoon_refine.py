@@ -44,6 +44,25 @@ def parse_point_keys(keys: Union[Sequence[str], Mapping]) -> Dict[int, Dict[str,
     return out
 
 
+def _check_inside(corrections, masks, contours, names) -> None:
+    """Refuse corrected positions off their frame's silhouette by more than 2 % of its diagonal (as
+    ``run`` refuses such first-frame key-points): the capture cannot carry a point off the character."""
+    from ..contour.geometry import distance_to_silhouette
+    from ..track.keypoints import _EDGE_FRACTION
+
+    for f, points in sorted(corrections.items()):
+        if not 0 <= f < masks.shape[0]:
+            continue  # refine_keypoints already refused it
+        diag = float((contours[f].amax(0) - contours[f].amin(0)).norm())
+        xy = torch.tensor([list(v) for v in points.values()], dtype=torch.float32)
+        dist = distance_to_silhouette(masks[f:f + 1], xy[None])[0]
+        far = [f"{n} at ({x:g}, {y:g}) is {float(d):.1f} px off" for (n, (x, y)), d in zip(points.items(), dist)
+               if d > _EDGE_FRACTION * diag]
+        if far:
+            raise InputError(f"--key: corrections at frame {f} must lie on the character's silhouette (within "
+                             f"{_EDGE_FRACTION * diag:.1f} px): {', '.join(far)}")
+
+
 def refine_cartoon_run(run_dir, keys, out, progress: bool = True) -> Tuple[pathlib.Path, dict]:
     """Correct key-points of a cartoon run at some frames into a new run folder (the old one is kept).
 
@@ -94,6 +113,7 @@ def refine_cartoon_run(run_dir, keys, out, progress: bool = True) -> Tuple[pathl
     if len(frame_names) != kps.shape[0]:
         raise InputError(f"{run_dir}: capture.json has {kps.shape[0]} frames but its source now gives "
                          f"{len(frame_names)}; the source files changed since the run")
+    _check_inside(corrections, masks, contours, names)
     refined = CaptureResult(keypoints=res.keypoints.float(), confidence=res.confidence.float(), keypoint_names=names,
                             frames=list(cap["frames"]), contours=contours, masks=masks,
                             matches=torch.full((max(0, len(frame_names) - 1), contours.shape[1]), -1),

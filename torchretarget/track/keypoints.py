@@ -30,6 +30,25 @@ def _frame_name(names: Optional[Sequence[str]], i: int) -> str:
     return f"frame {i} ({names[i]})" if names is not None else f"frame {i}"
 
 
+def _local_residuals(src: torch.Tensor, warped: torch.Tensor, dst: torch.Tensor, points: torch.Tensor,
+                     scale: float) -> torch.Tensor:
+    """How badly a match explains the contour near each key-point: ``(K,)`` pixels.
+
+    The distance from each warped src contour point to the nearest dst contour point (0 where the
+    warp lays src exactly onto dst), averaged with Gaussian weights (sigma ``0.1 scale``) of the
+    src point's distance to the key-point: a match that is right around the arm but wrong around
+    the head only discredits the head's key-points.
+    """
+    gap = torch.cdist(warped, dst).amin(1)  # (N,)
+    w = torch.exp(-torch.cdist(points, src).square() / (2 * (0.1 * scale) ** 2))  # (K, N)
+    return (w @ gap) / w.sum(1).clamp_min(1e-12)
+
+
+def _bending(tps) -> torch.Tensor:
+    from ..warp.tps import bending_energy
+    return bending_energy(tps).clamp_min(0)
+
+
 def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch.Tensor, *,
                    keypoint_names: Optional[Sequence[str]] = None, frame_names: Optional[Sequence[str]] = None,
                    anchor: str = "first", anchor_weight: float = 0.5, keep_inside: bool = True,
@@ -37,18 +56,33 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
                    **match_options) -> CaptureResult:
     """Track key-points given per-frame contours and masks (the stage after contour extraction).
 
+    Each frame's key-points have two estimates: the chain (the previous frame's key-points carried
+    by the consecutive match) and, with an anchor, the anchor frame's key-points carried by a
+    direct match. They are fused per key-point by inverse variance: each estimate's variance is the
+    squared local residual of its match around that key-point (:func:`_local_residuals`: how well
+    the warp explains the contour there) plus the variance its starting points already carried
+    (the chain's grows frame after frame, so drift hands over to a good anchor match; the anchor's
+    is that of the anchor frame). An anchored estimate is rejected for a key-point where it
+    disagrees with the chain by more than three joint standard deviations, and for the whole frame
+    where its spline bends ``_BEND_RATIO`` times more than the chain's splines since the anchor did.
+
     Args:
         contours: ``(F, N, 2)`` outer contours, counter-clockwise as seen on screen.
         masks: ``(F, H, W)`` bool silhouettes (for keeping key-points inside and for confidence).
-        keypoints: ``(K, 2)`` key-points on frame 0.
+        keypoints: ``(K, 2)`` key-points on frame 0. Those outside the first silhouette by at most
+            2 % of its bounding-box diagonal are moved onto it with a warning that names them.
         keypoint_names: K names (default ``kp0``...).
         frame_names: F names used in warnings.
         anchor: ``"none"`` (chain only), ``"first"`` (also match every frame against frame 0) or
-            ``"keyframes"`` (against the latest frame that was tracked with quality >= ``keyframe_quality``).
-        anchor_weight: weight of the anchored estimate in the fusion when both matches are equally good.
+            ``"keyframes"`` (against the latest keyframe: a frame whose key-points all tracked with a
+            standard deviation under 1 % of the diagonal and whose consecutive match had quality
+            >= ``keyframe_quality``, and at least 4 frames before).
+        anchor_weight: prior weight of the anchored estimate (0 = chain only; 0.5 = by variance alone).
         keep_inside: project key-points that leave the silhouette back onto it.
-        min_confidence: frames whose lowest key-point confidence falls below this are warned about.
-        **match_options: passed to :func:`torchretarget.match.shape_match.match_shapes`.
+        min_confidence: frames where some key-point's confidence falls below this are warned about,
+            naming those key-points.
+        **match_options: passed to :func:`torchretarget.match.shape_match.match_shapes`;
+            ``regularization`` defaults to ``TRACK_REGULARIZATION`` (constant 2, not annealed).
 
     Returns:
         :class:`~torchretarget.track.result.CaptureResult`.
@@ -62,6 +96,7 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
     unknown = set(match_options) - set(_MATCH_KEYS)
     if unknown:
         raise TypeError(f"track_contours: unknown matching options {sorted(unknown)}")
+    match_options.setdefault("regularization", TRACK_REGULARIZATION)
     dims = check_shape(contours, "contours", ("F", "N", 2))
     check_shape(masks, "masks", (dims["F"], None, None))
     keypoints = as_tensor(keypoints, "keypoints", dtype=contours.dtype)
@@ -74,27 +109,28 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
     if len(names) != K:
         raise InputError(f"keypoint_names: expected {K} names, got {len(names)}")
 
-    inside0 = distance_to_silhouette(masks[:1], keypoints[None])[0]
-    outside = [f"{names[k]} at ({keypoints[k, 0]:.1f}, {keypoints[k, 1]:.1f})" for k in range(K) if inside0[k] > 1.0]
-    if outside:
-        raise InputError(f"keypoints: expected points inside the first frame's silhouette "
-                         f"({_frame_name(frame_names, 0)}); outside: {', '.join(outside)}")
-
     diag = _bbox_diagonal(contours)  # (F,)
+    keypoints = _keypoints_onto_silhouette(masks[0], keypoints, names, float(diag[0]),
+                                           _frame_name(frame_names, 0))
     _warn_abrupt_changes(masks, contours, frame_names)
     # All consecutive pairs in one batched match: frame f -> f+1.
     step = match_shapes(contours[:-1], contours[1:], **match_options)
     step_q = _match_quality(step.cost, step.inlier_fraction)
+    step_bend = _bending(step.tps)
 
     kps = torch.empty(F, K, 2, dtype=contours.dtype)
     conf = torch.ones(F, K, dtype=contours.dtype)
     kps[0] = keypoints
+    var = torch.zeros(F, K, dtype=contours.dtype)  # squared pixels; 0 at frame 0 (given)
     failed: List[int] = []
     anchor_match = None
     if anchor == "first" and F > 1:
         anchor_match = match_shapes(contours[:1].expand(F - 1, -1, -1), contours[1:], **match_options)
         anchor_q = _match_quality(anchor_match.cost, anchor_match.inlier_fraction)
-    key_index = 0  # latest keyframe, for anchor == "keyframes"
+        anchor_bend = _bending(anchor_match.tps)
+    key_index = 0  # the anchor frame
+    chain_bend = 0.0  # bending of the consecutive splines since the anchor frame
+    floor = 0.25  # pixels: the contour's own sampling noise, so that no estimate is taken as exact
     iterator = range(1, F)
     if progress:
         from tqdm.auto import tqdm
@@ -102,49 +138,98 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
     for f in iterator:
         tps_f = type(step.tps)(*(t[f - 1:f] for t in step.tps))
         chain = tps_transform(tps_f, kps[f - 1][None])[0]
+        scale = float(diag[f])
+        res_c = _local_residuals(contours[f - 1], step.warped[f - 1], contours[f], kps[f - 1], scale)
+        var_c = var[f - 1] + res_c.square() + floor ** 2
         q_chain = float(step_q[f - 1])
-        estimate, q_anchor, spread = chain, 0.0, torch.zeros(K, dtype=contours.dtype)
+        chain_bend += float(step_bend[f - 1])
+        estimate, var_f, q_anchor, spread = chain, var_c, 0.0, torch.zeros(K, dtype=contours.dtype)
+        m_a = None
         if anchor == "first":
-            tps_a = type(anchor_match.tps)(*(t[f - 1:f] for t in anchor_match.tps))
-            anchored = tps_transform(tps_a, kps[0][None])[0]
-            q_anchor = float(anchor_q[f - 1])
+            m_a = type(anchor_match)(*(t[f - 1:f] if isinstance(t, torch.Tensor) else type(t)(*(u[f - 1:f] for u in t))
+                                       for t in anchor_match))
+            q_anchor, bend_a = float(anchor_q[f - 1]), float(anchor_bend[f - 1])
         elif anchor == "keyframes" and key_index < f - 1:
-            m = match_shapes(contours[key_index:key_index + 1], contours[f:f + 1], **match_options)
-            anchored = tps_transform(m.tps, kps[key_index][None])[0]
-            q_anchor = float(_match_quality(m.cost, m.inlier_fraction)[0])
-        if q_anchor > 0:
-            wa = anchor_weight * q_anchor
-            wc = (1 - anchor_weight) * q_chain
-            w = wa / max(wa + wc, 1e-12)
-            estimate = (1 - w) * chain + w * anchored
+            m_a = match_shapes(contours[key_index:key_index + 1], contours[f:f + 1], **match_options)
+            q_anchor, bend_a = float(_match_quality(m_a.cost, m_a.inlier_fraction)[0]), float(_bending(m_a.tps)[0])
+        if m_a is not None and anchor_weight > 0 and q_anchor > 0.05 and bend_a <= _BEND_RATIO * chain_bend + 1e-9:
+            anchored = tps_transform(m_a.tps, kps[key_index][None])[0]
+            res_a = _local_residuals(contours[key_index], m_a.warped[0], contours[f], kps[key_index], scale)
+            var_a = var[key_index] + res_a.square() + floor ** 2
             spread = (chain - anchored).norm(dim=-1)
+            prior = anchor_weight / max(1.0 - anchor_weight, 1e-12)  # 1 at the default 0.5
+            w_a = prior / var_a
+            w_a = torch.where(spread.square() > 9.0 * (var_a + var_c), torch.zeros_like(w_a), w_a)
+            w_c = 1.0 / var_c
+            w = w_a / (w_a + w_c)
+            estimate = (1 - w)[:, None] * chain + w[:, None] * anchored
+            var_f = 1.0 / (w_a + w_c)
+        else:
+            q_anchor = 0.0
         quality = max(q_chain, q_anchor)
         if quality < 0.05:
             # Neither match is usable (e.g. the silhouette's topology changed): hold the key-points.
             warnings.warn(f"{_frame_name(frame_names, f)}: contour match failed (quality {quality:.2f}); "
                           "key-points held from the previous frame", RetargetWarning, stacklevel=2)
             estimate = kps[f - 1].clone()
+            var_f = var[f - 1] + (0.05 * scale) ** 2
             failed.append(f)
         if keep_inside:
             out_dist = distance_to_silhouette(masks[f:f + 1], estimate[None])[0]
             estimate = project_inside(masks[f:f + 1], estimate[None])[0]
         else:
             out_dist = torch.zeros(K, dtype=contours.dtype)
-        scale = float(diag[f])
-        c = quality * torch.exp(-(spread / (0.05 * scale)) ** 2) * torch.exp(-out_dist / (0.02 * scale))
+        c = quality * torch.exp(-var_f.sqrt() / (0.03 * scale)) * torch.exp(-out_dist / (0.02 * scale))
         conf[f] = c.clamp(0, 1)
         kps[f] = estimate
-        if anchor == "keyframes" and quality >= keyframe_quality:
-            key_index = f
+        var[f] = var_f
+        if (anchor == "keyframes" and f - key_index >= 4 and q_chain >= keyframe_quality
+                and float(var_f.max().sqrt()) < 0.01 * scale):
+            key_index, chain_bend = f, 0.0
     low = [f for f in range(1, F) if float(conf[f].min()) < min_confidence and f not in failed]
     if low:
-        shown = ", ".join(_frame_name(frame_names, f) for f in low[:5]) + (" ..." if len(low) > 5 else "")
-        warnings.warn(f"{len(low)} frame(s) tracked with low confidence (< {min_confidence}): {shown}",
+        def weak(f: int) -> str:
+            ks = [k for k in range(K) if float(conf[f, k]) < min_confidence]
+            shown = ", ".join(f"{names[k]} {float(conf[f, k]):.2f}" for k in ks[:4]) + (" ..." if len(ks) > 4 else "")
+            return f"{_frame_name(frame_names, f)} ({shown})"
+        shown = "; ".join(weak(f) for f in low[:5]) + (" ..." if len(low) > 5 else "")
+        warnings.warn(f"{len(low)} frame(s) with key-points tracked at low confidence (< {min_confidence}): {shown}",
                       RetargetWarning, stacklevel=2)
     return CaptureResult(keypoints=kps, confidence=conf, keypoint_names=names,
                          frames=list(frame_names) if frame_names is not None else [str(i) for i in range(F)],
                          contours=contours, masks=masks, matches=step.indices, match_cost=step.cost,
                          failed=sorted(set(failed) | set(low)))
+
+
+# The TPS regulariser of tracking, constant over the rounds (in units of the mean squared point
+# distance): annealing it to 0.01, as for matching two shapes, lets consecutive splines overfit the
+# contour and the chain drift (measured on the drawn clips, char1: max error 9.0 % annealed, 4.9 %
+# constant at 1; 2 was a little better than 1 on char1, char2 and char4 with the anchor).
+TRACK_REGULARIZATION = (2.0, 2.0, 2.0)
+_BEND_RATIO = 4.0  # an anchor spline bending this many times more than the chain's since the anchor is rejected
+_EDGE_FRACTION = 0.02  # key-points this close outside the first silhouette (of its diagonal) are moved onto it
+
+
+def _keypoints_onto_silhouette(mask: torch.Tensor, keypoints: torch.Tensor, names: List[str], diag: float,
+                               frame: str) -> torch.Tensor:
+    """Key-points marked just off the first silhouette moved onto it (with a warning naming each and its
+    distance); farther ones refused."""
+    from ..contour.geometry import distance_to_silhouette, project_inside
+
+    dist = distance_to_silhouette(mask[None], keypoints[None])[0]
+    limit = _EDGE_FRACTION * diag
+    far = [f"{names[k]} at ({keypoints[k, 0]:.1f}, {keypoints[k, 1]:.1f}), {float(dist[k]):.1f} px off"
+           for k in range(len(names)) if dist[k] > limit]
+    if far:
+        raise InputError(f"keypoints: expected points inside the first frame's silhouette ({frame}) or within "
+                         f"{limit:.1f} px of it (2 % of its diagonal); outside: {', '.join(far)}")
+    near = [k for k in range(len(names)) if dist[k] > 0]
+    if not near:
+        return keypoints
+    moved = project_inside(mask[None], keypoints[None])[0]
+    warnings.warn(f"keypoints: moved onto the first frame's silhouette ({frame}): "
+                  + ", ".join(f"{names[k]} ({float(dist[k]):.1f} px)" for k in near), RetargetWarning, stacklevel=3)
+    return moved
 
 
 def _warn_abrupt_changes(masks: torch.Tensor, contours: torch.Tensor, frame_names, limit: float = 0.25) -> None:
