@@ -48,7 +48,8 @@ class ForegroundSection:
     background: Optional[pathlib.Path] = option(None, "background image for method 'background'")
     color_key: Optional[Tuple[float, float, float]] = option(None, "RGB in [0, 1] of the backdrop for 'color_key'")
     threshold: Optional[float] = option(None, "colour distance (0..1) above which a pixel is foreground (not used "
-                                              "by 'alpha'); null: Otsu's threshold of the clip's distances",
+                                              "by 'alpha'); null: automatic, half of Otsu's threshold of the clip's "
+                                              "distances, between 0.04 and 0.1",
                                         min=0, max=1)
     alpha_threshold: float = option(0.5, "alpha above which a pixel is foreground for 'alpha' (half coverage)",
                                     min=0, max=1)

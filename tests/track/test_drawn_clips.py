@@ -1,0 +1,119 @@
+"""The capture harness on a real drawing (small), and the tracking behaviours of issue 10."""
+from __future__ import annotations
+
+import importlib.util
+import pathlib
+import warnings
+
+import numpy as np
+import pytest
+import torch
+
+from torchretarget.core.errors import InputError, RetargetWarning
+from torchretarget.track.keypoints import track_contours, track_keypoints
+
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+DRAWINGS = ROOT.parent / "shared" / "data" / "characters" / "animated-drawings"
+
+
+def _plain():
+    spec = importlib.util.spec_from_file_location("plain_capture", ROOT / "scripts" / "plain_capture.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.fixture(scope="module")
+def clip():
+    from torchretarget.synthetic.drawn_clips import drawn_clip
+    folder = DRAWINGS / "char1"
+    if not folder.is_dir():
+        pytest.skip(f"{folder} is absent")
+    torch.manual_seed(0)
+    return drawn_clip(folder, n_frames=16, motion="moderate", style="paper", max_size=200)
+
+
+def _err(pred, truth, mask0):
+    ys, xs = np.nonzero(mask0)
+    diag = np.hypot(np.ptp(xs), np.ptp(ys))
+    return np.linalg.norm(np.asarray(pred, dtype=np.float64) - truth, axis=-1) / diag * 100
+
+
+def test_plain_reference_carries_a_translation_exactly():
+    # closed form: a shape that only translates is matched onto itself shifted; the TPS is that shift
+    plain = _plain()
+    yy, xx = np.mgrid[:80, :80]
+    masks = np.stack([((xx - 30 - d) / 14.0) ** 2 + ((yy - 40) / 9.0) ** 2 <= 1 for d in (0, 3, 6)])
+    kp = plain.plain_track(masks, np.array([[30.0, 40.0], [38.0, 42.0]]))
+    assert np.allclose(kp[2] - kp[0], [[6.0, 0.0], [6.0, 0.0]], atol=0.3)
+
+
+def test_harness_clip_keeps_its_truth(clip):
+    # frame 0 is the drawing's rest pose, the truth lies on the rendered silhouette
+    assert clip.images.shape[0] == 16 and clip.keypoints.shape == (16, len(clip.names), 2)
+    from torchretarget.contour.geometry import distance_to_silhouette
+    d = distance_to_silhouette(clip.masks, clip.keypoints.float())
+    assert float(d.max()) <= 1.5
+
+
+def test_default_capture_beats_the_plain_method_on_a_drawing(clip):
+    truth = clip.keypoints.numpy()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RetargetWarning)
+        res = track_keypoints(clip.images, {n: tuple(truth[0, k]) for k, n in enumerate(clip.names)})
+    ours = _err(res.keypoints, truth, clip.masks[0].numpy())
+    plain = _err(_plain().plain_track(clip.masks.numpy(), truth[0]), truth, clip.masks[0].numpy())
+    assert ours[1:].mean() < plain[1:].mean()
+    assert ours.max() < plain.max() + 0.5
+    assert ours[-1].mean() < 1.5
+
+
+def test_foreground_finds_a_pale_paper_drawing():
+    from torchretarget.image.foreground import foreground_masks
+    from torchretarget.synthetic.drawn_clips import drawn_clip
+    folder = DRAWINGS / "char6"
+    if not folder.is_dir():
+        pytest.skip(f"{folder} is absent")
+    c = drawn_clip(folder, n_frames=3, style="paper", max_size=200)
+    m = foreground_masks(c.images)
+    iou = (m & c.masks).sum((1, 2)).float() / (m | c.masks).sum((1, 2)).float()
+    assert float(iou.min()) > 0.9, iou  # the fixed 0.1 threshold found only pieces of the outline
+
+
+def _disc_clip(n=12):
+    yy, xx = torch.meshgrid(torch.arange(96.0), torch.arange(96.0), indexing="ij")
+    masks = torch.stack([((xx - 40 - 1.5 * f) / 20) ** 2 + ((yy - 48) / (14 + 0.3 * f)) ** 2 <= 1 for f in range(n)])
+    return masks
+
+
+def test_keypoint_just_outside_is_moved_with_a_warning_naming_it():
+    masks = _disc_clip()
+    with pytest.warns(RetargetWarning, match=r"nose \([0-9.]+ px\)"):
+        res = track_keypoints(masks, {"nose": (60.8, 48.0), "centre": (40.0, 48.0)}, n_points=60)
+    assert float(res.keypoints[0, 0, 0]) <= 60.0
+
+
+def test_keypoint_far_outside_is_refused():
+    with pytest.raises(InputError, match=r"nose at \(80\.0, 48\.0\), 20\.0 px off"):
+        track_keypoints(_disc_clip(), {"nose": (80.0, 48.0), "centre": (40.0, 48.0)}, n_points=60)
+
+
+def test_keyframes_anchor_changes_the_result():
+    from torchretarget.contour.extract import outer_contours
+    masks = _disc_clip(16)
+    contours = outer_contours(masks, n_points=60)
+    kp = torch.tensor([[40.0, 48.0], [50.0, 40.0], [30.0, 55.0]])
+    none = track_contours(contours, masks, kp, anchor="none")
+    key = track_contours(contours, masks, kp, anchor="keyframes")
+    assert not torch.allclose(none.keypoints, key.keypoints)
+    # the ellipse translates by 1.5 px a frame: both follow the centre
+    assert float((key.keypoints[-1, 0] - torch.tensor([40 + 1.5 * 15, 48.0])).norm()) < 2.0
+
+
+def test_low_confidence_warning_names_the_keypoints():
+    from torchretarget.contour.extract import outer_contours
+    masks = _disc_clip(6)
+    contours = outer_contours(masks, n_points=60)
+    with pytest.warns(RetargetWarning, match=r"frame 1 \(a [0-9.]+, b [0-9.]+"):
+        track_contours(contours, masks, torch.tensor([[40.0, 48.0], [45.0, 50.0]]), keypoint_names=["a", "b"],
+                       min_confidence=1.0)
