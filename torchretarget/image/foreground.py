@@ -42,12 +42,14 @@ _CANDIDATE_FRACTION = 0.25
 # gaps of a drawn outline up to 2 x this radius are sealed before its inside is filled
 _SEAL_RADIUS = 6
 _SPECK_PIXELS = 10
-_OUTLINE_GAIN = 0.5
+_INK_FRACTION = 0.5
 
 # 4-connectivity in the image plane only, for scipy's 3D calls over the (F, H, W) stack: frames
 # never connect to each other, so one call labels or fills every frame
 _PLANE_CROSS = np.zeros((3, 3, 3), dtype=bool)
 _PLANE_CROSS[1] = [[0, 1, 0], [1, 1, 1], [0, 1, 0]]
+_PLANE_SQUARE = np.zeros((3, 3, 3), dtype=bool)
+_PLANE_SQUARE[1] = True
 
 
 def _frame_name(names: Optional[Sequence[str]], i: int) -> str:
@@ -231,22 +233,22 @@ def _largest_components(masks: torch.Tensor, blob_ambiguity: float, names) -> to
 
 
 def _seal_outlines(raw: torch.Tensor, closed: torch.Tensor) -> torch.Tensor:
-    """``closed`` plus what a drawn outline with small gaps encloses.
+    """``closed``, or for a clip of outline drawings its outlines sealed and filled.
 
-    A pencil drawing on paper is an outline around a paper-coloured inside: only the strokes
-    differ from the backdrop, and a gap of a few pixels in them leaves the inside connected to the
-    outside, so filling holes finds nothing. A closing by ``_SEAL_RADIUS`` seals such gaps; the
-    holes of the sealed mask (not the sealing pixels themselves, which would also fill concave
-    notches of the outline) are added to ``closed``.
+    A pencil drawing on paper is an outline around a paper-coloured inside: only the strokes differ
+    from the backdrop, and a gap of a few pixels in them leaves the inside connected to the outside,
+    so filling holes finds nothing. Where the clip's ink (the raw mask) covers less than
+    ``_INK_FRACTION`` of what its outlines enclose once gaps up to ``2 _SEAL_RADIUS`` pixels are
+    closed (median over the frames), the clip is taken to be outline drawings and that sealed mask
+    is used: it also fills notches narrower than the seal (between double-line arms, which is what
+    makes them solid). A solid silhouette (ink over most of its inside) keeps ``closed``: the seal
+    would fill the gaps between its limbs.
     """
-    sealed = binary_closing(_without_specks(raw), _SEAL_RADIUS)
-    inside = _fill_holes(sealed) & ~sealed
-    # only where the frame is an outline drawing: what the seal encloses outweighs the filled mask
-    # (a solid silhouette gains only the gaps between limbs that nearly touch, which are background)
-    plain = _fill_holes(closed)
-    gain = (inside & ~plain).flatten(1).sum(1)
-    outline = gain > _OUTLINE_GAIN * plain.flatten(1).sum(1)
-    return torch.where(outline[:, None, None], closed | inside, closed)
+    sealed = _fill_holes(binary_closing(_without_specks(raw), _SEAL_RADIUS))
+    ink = raw.flatten(1).sum(1).double() / sealed.flatten(1).sum(1).clamp_min(1).double()
+    if float(ink.median()) >= _INK_FRACTION:
+        return closed
+    return closed | sealed
 
 
 def _without_specks(masks: torch.Tensor) -> torch.Tensor:
@@ -254,7 +256,7 @@ def _without_specks(masks: torch.Tensor) -> torch.Tensor:
     specks into rings around background (a pencil line breaks into larger pieces, all kept)."""
     from scipy import ndimage
     arr = masks.numpy()
-    labels, n = ndimage.label(arr, structure=_PLANE_CROSS)
+    labels, n = ndimage.label(arr, structure=_PLANE_SQUARE)  # 8-connected: a thin diagonal line is one piece
     if n == 0:
         return masks
     counts = np.bincount(labels.ravel(), minlength=n + 1)
