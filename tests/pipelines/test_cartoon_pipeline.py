@@ -156,3 +156,42 @@ def test_example_configs_run_on_real_data(tmp_path, shared_data):
         assert main(["run", str(root / name), "--out", str(out), "--set", "run.progress=false"]) == 0
         cap = json.loads((out / "capture.json").read_text())
         assert np.isfinite(np.asarray(cap["keypoints"])).all()
+
+
+def _frames_folder(folder, kind):
+    """Three 64x64 frames, a dark disc on white; frame 1 spoiled as ``kind`` asks."""
+    from PIL import Image
+    folder.mkdir()
+    yy, xx = np.mgrid[:64, :64]
+    rng = np.random.default_rng(0)
+    for f in range(3):
+        img = np.ones((64, 64, 3))
+        disc = (xx - 24 - 2 * f) ** 2 + (yy - 32) ** 2 <= 100
+        if f == 1 and kind == "two":
+            disc = ((xx - 16) ** 2 + (yy - 32) ** 2 <= 64) | ((xx - 46) ** 2 + (yy - 32) ** 2 <= 64)
+        if f == 1 and kind == "scattered":
+            disc = np.zeros_like(disc)
+            disc[rng.integers(0, 64, 12), rng.integers(0, 64, 12)] = True
+            from scipy import ndimage
+            disc = ndimage.binary_dilation(disc, iterations=2)  # 12 specks of ~13 px: no character
+        img[disc] = 0.1
+        Image.fromarray((img * 255).astype(np.uint8)).save(folder / f"f{f}.png")
+
+
+@pytest.mark.parametrize("kind, keypoint, fragment", [
+    ("two", [24, 32], "frame f1.png: two equally large candidate characters"),
+    ("scattered", [24, 32], "frame f1.png: no character found: the foreground is"),
+    ("none", [50, 32], "px off"),
+])
+def test_bad_clips_exit_2_with_one_error_line(tmp_path, capsys, kind, keypoint, fragment):
+    import yaml
+    from torchretarget.cli import main
+    _frames_folder(tmp_path / "frames", kind)
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text(yaml.safe_dump({"task": "cartoon", "run": {"progress": False},
+                                   "source": {"frames": "frames", "keypoints": {"centre": keypoint}},
+                                   "capture": {"contour": {"n_points": 40}}}))
+    assert main(["run", str(cfg), "--out", str(tmp_path / "run")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error:") and fragment in err and len(err.splitlines()) == 1, err
+    assert not (tmp_path / "run").exists()

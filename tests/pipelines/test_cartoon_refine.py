@@ -53,7 +53,8 @@ def test_correction_holds_propagates_and_retargets(run, tmp_path):
 
 
 @pytest.mark.parametrize("key, fragment", [("4:nose=1,2", "nose"), ("40:l_hand=1,2", "out of range"),
-                                           ("4:l_hand=abc", "FRAME:KEYPOINT=X,Y")])
+                                           ("4:l_hand=abc", "FRAME:KEYPOINT=X,Y"),
+                                           ("6:l_hand=5,5", "silhouette")])
 def test_bad_corrections_exit_2_and_write_nothing(run, tmp_path, capsys, key, fragment):
     new = tmp_path / "refined"
     assert main(["refine", str(run), "--key", key, "--out", str(new), "--no-progress"]) == 2
@@ -74,3 +75,29 @@ def test_keys_file_moves_key_points_like_key_flags(run, tmp_path):
     a = json.loads((tmp_path / "a" / "capture.json").read_text())["keypoints"]
     b = json.loads((tmp_path / "b" / "capture.json").read_text())["keypoints"]
     assert np.allclose(a, b, atol=1e-6)
+
+
+def test_true_corrections_lower_the_mean_error(run, tmp_path):
+    # issue 10: corrections with the true positions must not make the clip worse (carrying the last
+    # correction forward whole did); here at the two worst (frame, key-point) pairs
+    from torchretarget.synthetic.cartoon import synthetic_cartoon
+    truth = synthetic_cartoon(n_frames=10, width=128, height=128).joints.numpy()
+    cap = json.loads((run / "capture.json").read_text())
+    kp, names = np.asarray(cap["keypoints"]), cap["keypoint_names"]
+    err = np.linalg.norm(kp - truth, axis=-1)
+    err[0] = 0
+    worst = np.argsort(err, axis=None)[::-1]
+    keys, frames = [], set()
+    for i in worst:
+        f, k = divmod(int(i), err.shape[1])
+        if f in frames:
+            continue
+        frames.add(f)
+        keys += ["--key", f"{f}:{names[k]}={truth[f, k, 0]:.3f},{truth[f, k, 1]:.3f}"]
+        if len(frames) == 2:
+            break
+    new = tmp_path / "refined"
+    assert main(["refine", str(run), *keys, "--out", str(new), "--no-progress"]) == 0
+    before = json.loads((run / "metrics.json").read_text())["capture"]["ground_truth"]["mean_error_px"]
+    after = json.loads((new / "metrics.json").read_text())["capture"]["ground_truth"]["mean_error_px"]
+    assert after < before
