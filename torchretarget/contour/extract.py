@@ -113,17 +113,23 @@ def _frame_name(names: Optional[Sequence[str]], i: int) -> str:
     return f"{names[i]!s}" if names is not None else f"{i}"
 
 
-def _outer_polygon(mask: np.ndarray, name: str, smooth_sigma: float) -> tuple:
-    """The outer boundary polygon ``(M, 2)`` (x, y) of a bool mask, CCW on screen, and its pixel count."""
+def _trace_single(crop: np.ndarray):
+    """The compiled tracer's outer boundary when ``crop`` holds one 4-connected component (else None:
+    ``find_contours`` then picks the contour enclosing the largest area, as before)."""
+    from . import trace
+    if not trace.available():
+        return None
+    if not trace.single_component(crop):
+        return None
+    return trace.trace_outer(crop)
+
+
+def _find_outer(crop: np.ndarray, name: str) -> tuple:
+    """``find_contours``' closed contour enclosing the largest area: ``(M, 2)`` (x, y) in ``crop``'s
+    pixels and its count of boundary pixels."""
     from skimage import measure
-    rows = np.flatnonzero(mask.any(1))
-    cols = np.flatnonzero(mask.any(0))
-    if len(rows) == 0:
-        raise InputError(f"frame {name}: mask is empty, no contour to extract")
-    y0, x0 = rows[0], cols[0]
-    # crop to the bounding box (find_contours' cost is the array's size) and pad so that
-    # silhouettes touching the image border still give closed contours
-    crop = np.pad(mask[y0:rows[-1] + 1, x0:cols[-1] + 1], 1).astype(np.float32)
+    # pad so that silhouettes touching the border still give closed contours
+    crop = np.pad(crop, 1).astype(np.float32)
     contours = measure.find_contours(crop, 0.5)
     best, best_area = None, -1.0
     for c in contours:
@@ -142,7 +148,24 @@ def _outer_polygon(mask: np.ndarray, name: str, smooth_sigma: float) -> tuple:
     lo_fg = crop[r_lo, c_lo] > 0.5
     pr, pc = np.where(lo_fg, r_lo, r_hi), np.where(lo_fg, c_lo, c_hi)
     n_boundary = len(np.unique(pr * crop.shape[1] + pc))
-    xy = np.stack([best[:, 1] - 1 + x0, best[:, 0] - 1 + y0], 1)
+    return np.stack([best[:, 1] - 1, best[:, 0] - 1], 1), n_boundary
+
+
+def _outer_polygon(mask: np.ndarray, name: str, smooth_sigma: float) -> tuple:
+    """The outer boundary polygon ``(M, 2)`` (x, y) of a bool mask, CCW on screen, and its pixel count."""
+    rows = np.flatnonzero(mask.any(1))
+    cols = np.flatnonzero(mask.any(0))
+    if len(rows) == 0:
+        raise InputError(f"frame {name}: mask is empty, no contour to extract")
+    y0, x0 = rows[0], cols[0]
+    crop = mask[y0:rows[-1] + 1, x0:cols[-1] + 1]
+    traced = _trace_single(crop)
+    if traced is not None:
+        xy, n_boundary = traced
+        xy = xy + np.array([x0, y0], dtype=np.float64)
+    else:
+        xy, n_boundary = _find_outer(crop, name)
+        xy = xy + np.array([x0, y0], dtype=np.float64)
     if smooth_sigma > 0 and len(xy) >= 8:
         # the marching-squares polygon is a staircase of 1 and 0.71 px steps; a light circular Gaussian
         # along it gives steadier tangents and spacing, and moves the boundary by well under a pixel
@@ -209,7 +232,8 @@ def outer_contours(masks, n_points: int = 150, names: Optional[Sequence[str]] = 
         names = list(names)
         if len(names) != m.shape[0]:
             raise InputError(f"names: expected {m.shape[0]} names (one per frame), got {len(names)}")
-    arr = (m.detach().cpu() != 0).numpy()
+    m = m.detach().cpu()
+    arr = m.numpy() if m.dtype == torch.bool else (m != 0).numpy()  # bool masks are read in place
     polys = []
     for i in range(arr.shape[0]):
         name = _frame_name(names, i)
