@@ -4,7 +4,12 @@ Target (issue 2): a 100-frame clip captured in under 2 s on 2 cores. The referen
 same run is the same tracking done pair by pair (unbatched), which is what a straightforward port of
 the paper's MATLAB loop does.
 
-    python scripts/bench_capture.py [--frames 100] [--size 256] [--repeats 3]
+Target (issue 10): the whole capture from masks (contours, matching, TPS, tracking with the frame-0
+anchor) costs per frame at most a fifth of OpenCV's ``ShapeContextDistanceExtractor.computeDistance``
+per pair (150 points, 5x12 bins, 3 iterations), on 524 x 332 masks, measured in the same run (OpenCV
+in a child process, as in bench_shape_context.py; skipped when OpenCV is absent).
+
+    python scripts/bench_capture.py [--frames 100] [--size 256] [--repeats 3] [--mask-frames 48]
 """
 from __future__ import annotations
 
@@ -22,7 +27,9 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=100)
     ap.add_argument("--size", type=int, default=256)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--mask-frames", type=int, default=48, help="frames of the 524x332 clip of the per-frame figure")
     args = ap.parse_args()
+    per_frame_vs_opencv(args.mask_frames, args.repeats)
 
     from torchretarget.config import config_from_data
     from torchretarget.pipelines.cartoon import capture, foreground_options, match_options
@@ -72,6 +79,53 @@ def main() -> None:
     print(f"capture, batched (ours):     {ours_s:.3f} s   target < 2 s: {'OK' if ours_s < 2 else 'MISSED'}")
     print(f"capture, pair by pair (ref): {ref_s:.3f} s")
     print(f"ratio ref/ours: {ref_s / ours_s:.1f}x   mean key-point error {err:.2f}% of the bbox diagonal")
+
+
+def per_frame_vs_opencv(n_frames: int, repeats: int) -> None:
+    """Issue 10's figure: capture from masks per frame against OpenCV's computeDistance per pair."""
+    import importlib.util
+    import pathlib
+    import sys
+    import warnings
+
+    import numpy as np
+
+    from torchretarget.contour.extract import outer_contours
+    from torchretarget.image.foreground import foreground_masks
+    from torchretarget.synthetic.cartoon import synthetic_cartoon
+    from torchretarget.track.keypoints import track_contours
+
+    clip = synthetic_cartoon(n_frames=n_frames, width=524, height=332)
+    masks = foreground_masks(clip.images)
+    kp = clip.joints[0]
+
+    def from_masks():
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            return track_contours(outer_contours(masks, n_points=150), masks, kp, anchor="first")
+
+    from_masks()  # warm-up (compiled kernels load)
+    t_contours, t_all = [], []
+    for _ in range(repeats):
+        t0 = time.perf_counter(); contours = outer_contours(masks, n_points=150); t_contours.append(time.perf_counter() - t0)
+        t0 = time.perf_counter(); from_masks(); t_all.append(time.perf_counter() - t0)
+    ours = statistics.median(t_all) / n_frames
+    print(f"capture from masks, {n_frames} frames of 524x332: {1e3 * ours:.2f} ms/frame "
+          f"(contours {1e3 * statistics.median(t_contours) / n_frames:.2f} ms/frame; runs "
+          + ", ".join(f"{1e3 * t / n_frames:.2f}" for t in t_all) + ")")
+    if importlib.util.find_spec("cv2") is None:
+        print('OpenCV is missing (pip install "opencv-contrib-python-headless<5"): no ratio measured')
+        return
+    spec = importlib.util.spec_from_file_location("bench_shape_context",
+                                                  pathlib.Path(__file__).with_name("bench_shape_context.py"))
+    bsc = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bsc)
+    a, b = contours[n_frames // 2 - 1].double().numpy(), contours[n_frames // 2].double().numpy()
+    cv_wall, _, _, version = bsc.time_opencv(a, b, max(5, repeats * 3))
+    ratio = cv_wall / ours
+    print(f"OpenCV {version} computeDistance, one consecutive pair of the same clip: {1e3 * cv_wall:.2f} ms/pair")
+    print(f"ratio OpenCV per pair / ours per frame: {ratio:.1f}x   target >= 5x: {'OK' if ratio >= 5 else 'MISSED'}")
+    sys.stdout.flush()
 
 
 if __name__ == "__main__":

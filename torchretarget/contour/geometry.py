@@ -33,7 +33,8 @@ def _prepare(masks, points) -> Tuple[torch.Tensor, torch.Tensor, bool]:
     if not shared and m.shape[0] != p.shape[0]:
         raise InputError(f"masks: expected {p.shape[0]} masks (one per frame of points {tuple(p.shape)}), "
                          f"got {m.shape[0]}")
-    return (m.detach().cpu() != 0), p, unbatched
+    m = m.detach().cpu()
+    return (m if m.dtype == torch.bool else m != 0), p, unbatched  # bool masks are not copied
 
 
 def _pixel_lookup(m: torch.Tensor, p: torch.Tensor) -> torch.Tensor:

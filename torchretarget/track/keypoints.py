@@ -11,6 +11,7 @@ from __future__ import annotations
 import warnings
 from typing import Dict, List, Optional, Sequence, Union
 
+import numpy as np
 import torch
 
 from ..core.checks import as_tensor, check_finite, check_shape
@@ -30,23 +31,36 @@ def _frame_name(names: Optional[Sequence[str]], i: int) -> str:
     return f"frame {i} ({names[i]})" if names is not None else f"frame {i}"
 
 
-def _local_residuals(src: torch.Tensor, warped: torch.Tensor, dst: torch.Tensor, points: torch.Tensor,
-                     scale: float) -> torch.Tensor:
-    """How badly a match explains the contour near each key-point: ``(K,)`` pixels.
+def _contour_gaps(warped: torch.Tensor, dst: torch.Tensor) -> torch.Tensor:
+    """``(B, N)``: distance from each warped src contour point to the nearest dst contour point."""
+    return torch.cdist(warped, dst).amin(2)
 
-    The distance from each warped src contour point to the nearest dst contour point (0 where the
-    warp lays src exactly onto dst), averaged with Gaussian weights (sigma ``0.1 scale``) of the
-    src point's distance to the key-point: a match that is right around the arm but wrong around
-    the head only discredits the head's key-points.
-    """
-    gap = torch.cdist(warped, dst).amin(1)  # (N,)
-    w = torch.exp(-torch.cdist(points, src).square() / (2 * (0.1 * scale) ** 2))  # (K, N)
-    return (w @ gap) / w.sum(1).clamp_min(1e-12)
+
+def _local_weights(points: torch.Tensor, src: torch.Tensor, scale: float) -> torch.Tensor:
+    """``(K, N)`` Gaussian weights (sigma ``0.1 scale``) of src contour points around each key-point, rows summing to 1."""
+    w = torch.exp(-torch.cdist(points, src).square() / (2 * (0.1 * scale) ** 2))
+    return w / w.sum(1, keepdim=True).clamp_min(1e-12)
 
 
 def _bending(tps) -> torch.Tensor:
-    from ..warp.tps import bending_energy
-    return bending_energy(tps).clamp_min(0)
+    """``(B,)`` Bookstein bending energies ``sum_d w_d^T K w_d``, in numpy float64 (a fifth of the torch
+    path's time here, where it runs once per clip on small matrices)."""
+    c = tps.control.detach().double().numpy()
+    w = tps.kernel.detach().double().numpy()
+    if c.shape[0] > 1 and bool((tps.control[0] == tps.control).all()):  # anchored on one frame: one kernel
+        c = c[:1]
+    sq = (c ** 2).sum(-1)
+    d2 = np.maximum(sq[:, :, None] + sq[:, None, :] - 2.0 * (c @ c.transpose(0, 2, 1)), 0.0)
+    K = d2 * np.log(np.maximum(d2, 1e-300))  # d2 log d2 -> 0 at 0 (the diagonal, up to round-off)
+    e = (w * (K @ w)).sum((1, 2))
+    return torch.from_numpy(np.maximum(e, 0.0))
+
+
+def _apply_tps(control: torch.Tensor, kernel: torch.Tensor, affine: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
+    """One spline at ``(K, 2)`` points (``tps_transform`` without its checks, for the per-frame loop)."""
+    d2 = torch.cdist(pts.to(kernel.dtype), control).square()
+    u = torch.where(d2 > 0, d2 * torch.log(d2.clamp_min(1e-300)), torch.zeros_like(d2))
+    return affine[0] + pts.to(kernel.dtype) @ affine[1:] + u @ kernel
 
 
 def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch.Tensor, *,
@@ -59,8 +73,9 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
     Each frame's key-points have two estimates: the chain (the previous frame's key-points carried
     by the consecutive match) and, with an anchor, the anchor frame's key-points carried by a
     direct match. They are fused per key-point by inverse variance: each estimate's variance is the
-    squared local residual of its match around that key-point (:func:`_local_residuals`: how well
-    the warp explains the contour there) plus the variance its starting points already carried
+    squared local residual of its match around that key-point (how well the warp explains the
+    contour there: the distance from each warped src contour point to the nearest dst contour point,
+    averaged with Gaussian weights, sigma 0.1 diagonal, of the src point's distance to the key-point) plus the variance its starting points already carried
     (the chain's grows frame after frame, so drift hands over to a good anchor match; the anchor's
     is that of the anchor frame). An anchored estimate is rejected for a key-point where it
     disagrees with the chain by more than three joint standard deviations, and for the whole frame
@@ -89,7 +104,7 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
 
     Convention: pixel coordinates, x right, y down.
     """
-    from ..contour.geometry import distance_to_silhouette, project_inside
+    from ..contour.geometry import distance_to_silhouette, inside, project_inside
     from ..match.shape_match import match_shapes
     from ..warp.tps import tps_transform
 
@@ -117,6 +132,7 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
     step = match_shapes(contours[:-1], contours[1:], **match_options)
     step_q = _match_quality(step.cost, step.inlier_fraction)
     step_bend = _bending(step.tps)
+    step_gap = _contour_gaps(step.warped, contours[1:])
 
     kps = torch.empty(F, K, 2, dtype=contours.dtype)
     conf = torch.ones(F, K, dtype=contours.dtype)
@@ -128,6 +144,10 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
         anchor_match = match_shapes(contours[:1].expand(F - 1, -1, -1), contours[1:], **match_options)
         anchor_q = _match_quality(anchor_match.cost, anchor_match.inlier_fraction)
         anchor_bend = _bending(anchor_match.tps)
+        # everything of the frame-0 anchor at once: its estimates and their local residuals
+        anchored_all = tps_transform(anchor_match.tps, kps[:1].expand(F - 1, -1, -1))
+        res_a_all = _contour_gaps(anchor_match.warped, contours[1:]) @ \
+            _local_weights(kps[0], contours[0], float(diag[0])).T  # (F-1, K)
     key_index = 0  # the anchor frame
     chain_bend = 0.0  # bending of the consecutive splines since the anchor frame
     floor = 0.25  # pixels: the contour's own sampling noise, so that no estimate is taken as exact
@@ -136,25 +156,24 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
         from tqdm.auto import tqdm
         iterator = tqdm(iterator, desc="tracking", unit="frame", leave=False)
     for f in iterator:
-        tps_f = type(step.tps)(*(t[f - 1:f] for t in step.tps))
-        chain = tps_transform(tps_f, kps[f - 1][None])[0]
+        chain = _apply_tps(contours[f - 1], step.tps.kernel[f - 1], step.tps.affine[f - 1], kps[f - 1])
         scale = float(diag[f])
-        res_c = _local_residuals(contours[f - 1], step.warped[f - 1], contours[f], kps[f - 1], scale)
+        res_c = _local_weights(kps[f - 1], contours[f - 1], scale) @ step_gap[f - 1]
         var_c = var[f - 1] + res_c.square() + floor ** 2
         q_chain = float(step_q[f - 1])
         chain_bend += float(step_bend[f - 1])
-        estimate, var_f, q_anchor, spread = chain, var_c, 0.0, torch.zeros(K, dtype=contours.dtype)
-        m_a = None
+        estimate, var_f, q_anchor = chain, var_c, 0.0
+        anchored = None
         if anchor == "first":
-            m_a = type(anchor_match)(*(t[f - 1:f] if isinstance(t, torch.Tensor) else type(t)(*(u[f - 1:f] for u in t))
-                                       for t in anchor_match))
             q_anchor, bend_a = float(anchor_q[f - 1]), float(anchor_bend[f - 1])
+            anchored, res_a = anchored_all[f - 1], res_a_all[f - 1]
         elif anchor == "keyframes" and key_index < f - 1:
             m_a = match_shapes(contours[key_index:key_index + 1], contours[f:f + 1], **match_options)
             q_anchor, bend_a = float(_match_quality(m_a.cost, m_a.inlier_fraction)[0]), float(_bending(m_a.tps)[0])
-        if m_a is not None and anchor_weight > 0 and q_anchor > 0.05 and bend_a <= _BEND_RATIO * chain_bend + 1e-9:
             anchored = tps_transform(m_a.tps, kps[key_index][None])[0]
-            res_a = _local_residuals(contours[key_index], m_a.warped[0], contours[f], kps[key_index], scale)
+            res_a = _local_weights(kps[key_index], contours[key_index], scale) @ \
+                _contour_gaps(m_a.warped, contours[f:f + 1])[0]
+        if anchored is not None and anchor_weight > 0 and q_anchor > 0.05 and bend_a <= _BEND_RATIO * chain_bend + 1e-9:
             var_a = var[key_index] + res_a.square() + floor ** 2
             spread = (chain - anchored).norm(dim=-1)
             prior = anchor_weight / max(1.0 - anchor_weight, 1e-12)  # 1 at the default 0.5
@@ -174,11 +193,10 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
             estimate = kps[f - 1].clone()
             var_f = var[f - 1] + (0.05 * scale) ** 2
             failed.append(f)
-        if keep_inside:
-            out_dist = distance_to_silhouette(masks[f:f + 1], estimate[None])[0]
+        out_dist = torch.zeros(K, dtype=contours.dtype)
+        if keep_inside and not bool(inside(masks[f:f + 1], estimate[None]).all()):
+            out_dist = distance_to_silhouette(masks[f:f + 1], estimate[None])[0].to(contours.dtype)
             estimate = project_inside(masks[f:f + 1], estimate[None])[0]
-        else:
-            out_dist = torch.zeros(K, dtype=contours.dtype)
         c = quality * torch.exp(-var_f.sqrt() / (0.03 * scale)) * torch.exp(-out_dist / (0.02 * scale))
         conf[f] = c.clamp(0, 1)
         kps[f] = estimate
@@ -235,7 +253,9 @@ def _keypoints_onto_silhouette(mask: torch.Tensor, keypoints: torch.Tensor, name
 def _warn_abrupt_changes(masks: torch.Tensor, contours: torch.Tensor, frame_names, limit: float = 0.25) -> None:
     """Warn where the silhouette's area or outline length jumps between frames: the usual sign of a
     topology change (limbs merging with the body, a gap closing), which contour matching cannot follow."""
-    area = masks.flatten(1).sum(1).double()
+    m = masks.detach().cpu()
+    area = torch.from_numpy(np.count_nonzero(m.reshape(m.shape[0], -1).numpy(), axis=1)).double() \
+        if m.dtype == torch.bool else m.flatten(1).sum(1).double()
     length = (contours - contours.roll(1, dims=1)).norm(dim=-1).sum(1).double()
     for f in range(1, masks.shape[0]):
         da = abs(float(area[f] / area[f - 1].clamp_min(1)) - 1)
