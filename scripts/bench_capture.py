@@ -105,26 +105,40 @@ def per_frame_vs_opencv(n_frames: int, repeats: int) -> None:
             return track_contours(outer_contours(masks, n_points=150), masks, kp, anchor="first")
 
     from_masks()  # warm-up (compiled kernels load)
-    t_contours, t_all = [], []
+    t0 = time.perf_counter(); contours = outer_contours(masks, n_points=150)
+    t_contours = time.perf_counter() - t0
+    have_cv = importlib.util.find_spec("cv2") is not None
+    if have_cv:
+        spec = importlib.util.spec_from_file_location("bench_shape_context",
+                                                      pathlib.Path(__file__).with_name("bench_shape_context.py"))
+        bsc = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(bsc)
+        a, b = contours[n_frames // 2 - 1].double().numpy(), contours[n_frames // 2].double().numpy()
+    # rounds alternate ours and OpenCV so that both see the same load (the machine is shared): the
+    # figure is the median of the per-round ratios
+    ours, cv, ratios, cpu_ratios = [], [], [], []
     for _ in range(repeats):
-        t0 = time.perf_counter(); contours = outer_contours(masks, n_points=150); t_contours.append(time.perf_counter() - t0)
-        t0 = time.perf_counter(); from_masks(); t_all.append(time.perf_counter() - t0)
-    ours = statistics.median(t_all) / n_frames
-    print(f"capture from masks, {n_frames} frames of 524x332: {1e3 * ours:.2f} ms/frame "
-          f"(contours {1e3 * statistics.median(t_contours) / n_frames:.2f} ms/frame; runs "
-          + ", ".join(f"{1e3 * t / n_frames:.2f}" for t in t_all) + ")")
-    if importlib.util.find_spec("cv2") is None:
+        c0, t0 = time.process_time(), time.perf_counter()
+        from_masks()
+        ours.append((time.perf_counter() - t0) / n_frames)
+        ours_cpu = (time.process_time() - c0) / n_frames
+        if have_cv:
+            wall, cpu, _, _ = bsc.time_opencv(a, b, 5)
+            cv.append(wall)
+            ratios.append(wall / ours[-1])
+            cpu_ratios.append(cpu / ours_cpu)
+    print(f"capture from masks, {n_frames} frames of 524x332: {1e3 * statistics.median(ours):.2f} ms/frame "
+          f"(contours {1e3 * t_contours / n_frames:.2f} ms/frame; rounds " + ", ".join(f"{1e3 * t:.2f}" for t in ours) + ")")
+    if not have_cv:
         print('OpenCV is missing (pip install "opencv-contrib-python-headless<5"): no ratio measured')
         return
-    spec = importlib.util.spec_from_file_location("bench_shape_context",
-                                                  pathlib.Path(__file__).with_name("bench_shape_context.py"))
-    bsc = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bsc)
-    a, b = contours[n_frames // 2 - 1].double().numpy(), contours[n_frames // 2].double().numpy()
-    cv_wall, _, _, version = bsc.time_opencv(a, b, max(5, repeats * 3))
-    ratio = cv_wall / ours
-    print(f"OpenCV {version} computeDistance, one consecutive pair of the same clip: {1e3 * cv_wall:.2f} ms/pair")
-    print(f"ratio OpenCV per pair / ours per frame: {ratio:.1f}x   target >= 5x: {'OK' if ratio >= 5 else 'MISSED'}")
+    ratio = statistics.median(ratios)
+    print(f"OpenCV computeDistance, one consecutive pair of the same clip: {1e3 * statistics.median(cv):.2f} ms/pair "
+          f"(rounds " + ", ".join(f"{1e3 * t:.1f}" for t in cv) + ")")
+    print(f"ratio OpenCV per pair / ours per frame: {ratio:.1f}x (rounds " + ", ".join(f"{r:.1f}" for r in ratios)
+          + f")   target >= 5x: {'OK' if ratio >= 5 else 'MISSED'}")
+    print(f"same in CPU time (all threads; less sensitive to other jobs): {statistics.median(cpu_ratios):.1f}x (rounds "
+          + ", ".join(f"{r:.1f}" for r in cpu_ratios) + ")")
     sys.stdout.flush()
 
 
