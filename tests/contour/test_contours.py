@@ -248,3 +248,42 @@ def test_muybridge_contours(shared_data):
     masks = foreground_masks(clip)
     c = _check_real(masks, clip.names)
     assert (c[:, :, 0].max(1).values - c[:, :, 0].min(1).values > 200).all()  # the horse spans the frame
+
+
+def test_compiled_tracer_gives_find_contours_outer_loop():
+    # naive reference: skimage's find_contours at level 0.5, the closed loop enclosing most area
+    from scipy import ndimage
+    from skimage import measure
+
+    from torchretarget.contour import trace
+    if not trace.available():
+        pytest.skip("numba is not available: the tracer falls back to find_contours")
+    rng = np.random.default_rng(0)
+    checked = 0
+    for _ in range(120):
+        m = ndimage.binary_opening(rng.random((24, 30)) > 0.45)
+        lab, n = ndimage.label(m)
+        if n == 0:
+            continue
+        m = lab == 1 + np.argmax(np.bincount(lab.ravel())[1:])  # one 4-connected blob, holes and saddles kept
+        rows, cols = np.flatnonzero(m.any(1)), np.flatnonzero(m.any(0))
+        crop = m[rows[0]:rows[-1] + 1, cols[0]:cols[-1] + 1]
+        assert trace.single_component(crop)
+        ours, _ = trace.trace_outer(crop)
+        loops = [c for c in measure.find_contours(np.pad(crop, 1).astype(float), 0.5) if np.array_equal(c[0], c[-1])]
+        area = [abs(0.5 * np.sum(c[:-1, 1] * np.roll(c[:-1, 0], -1) - np.roll(c[:-1, 1], -1) * c[:-1, 0])) for c in loops]
+        ref = loops[int(np.argmax(area))][:-1, ::-1] - 1.0
+        assert len(ours) == len(ref)
+        start = int(np.flatnonzero(np.abs(ref - ours[0]).sum(1) < 1e-9)[0])
+        ref = np.roll(ref, -start, 0)
+        assert np.allclose(ref, ours) or np.allclose(np.roll(ref[::-1], 1, 0), ours)
+        checked += 1
+    assert checked > 100
+
+
+def test_two_blobs_fall_back_to_the_largest_contour():
+    m = torch.zeros(1, 40, 60, dtype=torch.bool)
+    m[0, 5:10, 5:10] = True  # small blob, top-left: the tracer would start on it
+    m[0, 15:35, 20:55] = True
+    c = outer_contours(m, n_points=40)[0]
+    assert float(c[:, 0].min()) > 18 and float(c[:, 1].min()) > 13
