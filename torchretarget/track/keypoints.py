@@ -75,7 +75,9 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
     direct match. They are fused per key-point by inverse variance: each estimate's variance is the
     squared local residual of its match around that key-point (how well the warp explains the
     contour there: the distance from each warped src contour point to the nearest dst contour point,
-    averaged with Gaussian weights, sigma 0.1 diagonal, of the src point's distance to the key-point) plus the variance its starting points already carried
+    averaged with Gaussian weights, sigma 0.1 diagonal, of the src point's distance to the
+    key-point; the anchor's inflated by ``_ANCHOR_INFLATION``) plus the variance its starting points
+    already carried
     (the chain's grows frame after frame, so drift hands over to a good anchor match; the anchor's
     is that of the anchor frame). An anchored estimate is rejected for a key-point where it
     disagrees with the chain by more than three joint standard deviations, and for the whole frame
@@ -174,7 +176,7 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
             res_a = _local_weights(kps[key_index], contours[key_index], scale) @ \
                 _contour_gaps(m_a.warped, contours[f:f + 1])[0]
         if anchored is not None and anchor_weight > 0 and q_anchor > 0.05 and bend_a <= _BEND_RATIO * chain_bend + 1e-9:
-            var_a = var[key_index] + res_a.square() + floor ** 2
+            var_a = var[key_index] + _ANCHOR_INFLATION * (res_a.square() + floor ** 2)
             spread = (chain - anchored).norm(dim=-1)
             prior = anchor_weight / max(1.0 - anchor_weight, 1e-12)  # 1 at the default 0.5
             w_a = prior / var_a
@@ -224,6 +226,13 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
 # contour and the chain drift (measured on the drawn clips, char1: max error 9.0 % annealed, 4.9 %
 # constant at 1; 2 was a little better than 1 on char1, char2 and char4 with the anchor).
 TRACK_REGULARIZATION = (2.0, 2.0, 2.0)
+# An anchored estimate's variance is its local residual's times this: across the large deformation
+# between the anchor and a distant frame a spline can lay the contour right and still carry an
+# interior key-point wrong, which the residual does not see. Measured on the drawn clips (true
+# masks, max error % of the diagonal, factors 1 / 4 / 16 / 64): char1 6.40 / 5.14 / 4.30 / 4.02,
+# char3 4.87 / 4.38 / 3.84 / 4.23, char4 9.81 / 9.62 / 10.27 / 11.88, char5 16.9 / - / 8.47 / -,
+# char6 7.52 / 7.10 / 7.04 / 7.32; means within 0.1, last frames 0.13-0.27 up to 16.
+_ANCHOR_INFLATION = 16.0
 _BEND_RATIO = 4.0  # an anchor spline bending this many times more than the chain's since the anchor is rejected
 _EDGE_FRACTION = 0.02  # key-points this close outside the first silhouette (of its diagonal) are moved onto it
 
