@@ -128,7 +128,8 @@ def per_frame_vs_opencv(n_frames: int, repeats: int) -> None:
             ratios.append(wall / ours[-1])
             cpu_ratios.append(cpu / ours_cpu)
     print(f"capture from masks, {n_frames} frames of 524x332: {1e3 * statistics.median(ours):.2f} ms/frame "
-          f"(contours {1e3 * t_contours / n_frames:.2f} ms/frame; rounds " + ", ".join(f"{1e3 * t:.2f}" for t in ours) + ")")
+          f"(contours {1e3 * t_contours / n_frames:.2f} ms/frame; rounds "
+          + ", ".join(f"{1e3 * t:.2f}" for t in ours) + ")")
     if not have_cv:
         print('OpenCV is missing (pip install "opencv-contrib-python-headless<5"): no ratio measured')
         return

@@ -4,7 +4,8 @@ The character is separated from the background on the whole batched ``(F, C, H, 
 once: a raw mask from the alpha channel or from the colour distance to a background model
 (the clip's temporal median, a given image, a colour key, or the frame's border colour) cut at
 Otsu's threshold, then opening (removes specks), closing (bridges small gaps), drawn outlines
-sealed and their inside filled, and the largest connected component. Each frame must end with one clear silhouette; frames that cannot are refused
+sealed and their inside filled, and the largest connected component. Each frame must end with one
+clear silhouette; frames that cannot are refused
 by name.
 """
 from __future__ import annotations
@@ -366,10 +367,12 @@ def foreground_masks(images, method: str = "auto", background=None, color_key=No
     is, which keeps the silhouette's edge in place, and after a Gaussian blur of the distance
     map by ``blur_sigma`` pixels (kornia), which rejects isolated noise. Transparent pixels are composited over
     white for the colour methods. Without a ``threshold`` it is half of Otsu's threshold of the
-    clip's colour distances, kept in [0.04, 0.1]: lower than 0.1 only for faint ink on paper. Clean-up then applies a binary opening (``open_radius``) and a closing
-    (``close_radius``), seals gaps of up to 12 px in drawn outlines so that what they enclose
-    becomes foreground (a pencil drawing's paper-coloured inside), fills holes and keeps the
-    largest 4-connected component.
+    clip's colour distances, kept in [0.04, 0.1]: lower than 0.1 only for faint ink on paper.
+    Clean-up then applies a binary opening (``open_radius``) and a closing
+    (``close_radius``); in a clip of outline drawings (where the ink covers less than half of what
+    its outlines enclose once gaps up to 12 px are sealed, a pencil drawing's paper-coloured inside)
+    the sealed outlines are taken whole; then holes are filled and the largest 4-connected
+    component is kept.
 
     Args:
         images: ``(F, C, H, W)`` float in [0, 1] (or uint8) with C = 1 (gray), 2 (gray + alpha),
@@ -427,8 +430,10 @@ def foreground_masks(images, method: str = "auto", background=None, color_key=No
         check_finite(x, "images")
     if method not in METHODS:
         raise InputError(f"method: expected one of {', '.join(METHODS)}, got {method!r}")
-    for arg, value in ((("threshold", threshold),) if threshold is not None else ()) + (("blob_ambiguity", blob_ambiguity),
-                       ("alpha_threshold", alpha_threshold)):
+    checked = [("blob_ambiguity", blob_ambiguity), ("alpha_threshold", alpha_threshold)]
+    if threshold is not None:  # None: automatic
+        checked.insert(0, ("threshold", threshold))
+    for arg, value in checked:
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 <= float(value) <= 1.0:
             raise InputError(f"{arg}: expected a number in [0, 1], got {value!r}")
     if isinstance(blur_sigma, bool) or not isinstance(blur_sigma, (int, float)) or not blur_sigma >= 0:
@@ -469,7 +474,8 @@ def foreground_masks(images, method: str = "auto", background=None, color_key=No
     if method == "auto":
         if has_alpha:
             method = "alpha"
-        elif f == 1 or _plain_border(colour, _BORDER_TOLERANCE if threshold is None else float(threshold)):  # no real transparency: colour as is
+        elif f == 1 or _plain_border(colour, _BORDER_TOLERANCE if threshold is None else float(threshold)):
+            # no real transparency: colour as is
             method = "border"
         else:
             method = "median"

@@ -37,7 +37,8 @@ def _contour_gaps(warped: torch.Tensor, dst: torch.Tensor) -> torch.Tensor:
 
 
 def _local_weights(points: torch.Tensor, src: torch.Tensor, scale: float) -> torch.Tensor:
-    """``(K, N)`` Gaussian weights (sigma ``0.1 scale``) of src contour points around each key-point, rows summing to 1."""
+    """``(K, N)`` Gaussian weights (sigma ``0.1 scale``) of src contour points around each key-point;
+    rows sum to 1."""
     w = torch.exp(-torch.cdist(points, src).square() / (2 * (0.1 * scale) ** 2))
     return w / w.sum(1, keepdim=True).clamp_min(1e-12)
 
