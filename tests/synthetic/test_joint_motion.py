@@ -54,3 +54,28 @@ def test_bad_skeletons():
         skeleton_order({"a": "b", "b": "a"})
     with pytest.raises(InputError, match="motion"):
         swing_skeleton(JOINTS, PARENTS, motion="wild")
+
+
+def test_moderate_limbs_open_away_from_the_body():
+    # arms hanging down beside the trunk (x = 0): "moderate" turns each arm one way only, away from the
+    # trunk (left arm towards +x, right arm towards -x); relative to the shoulder bone the turn is the
+    # shoulder's own angle (positive turns +x towards +y, so a downward bone turns towards -x)
+    joints = {"root": (0.0, 0.0), "neck": (0.0, -50.0), "head": (0.0, -70.0),
+              "ls": (5.0, -45.0), "le": (5.0, -25.0), "lh": (5.0, -5.0),
+              "rs": (-5.0, -45.0), "re": (-5.0, -25.0), "rh": (-5.0, -5.0),
+              "lk": (5.0, 25.0), "lf": (5.0, 50.0), "rk": (-5.0, 25.0), "rf": (-5.0, 50.0)}
+    parents = {"root": None, "neck": "root", "head": "neck", "ls": "neck", "le": "ls", "lh": "le",
+               "rs": "neck", "re": "rs", "rh": "re", "lk": "root", "lf": "lk", "rk": "root", "rf": "rk"}
+    names = list(joints)
+    for seed in range(4):
+        p = swing_skeleton(joints, parents, n_frames=32, motion="moderate", seed=seed)
+
+        def rel(s, e):
+            a = p[:, names.index(s)] - p[:, names.index("neck")]
+            b = p[:, names.index(e)] - p[:, names.index(s)]
+            turn = torch.atan2(b[:, 1], b[:, 0]) - torch.atan2(a[:, 1], a[:, 0])
+            return torch.remainder(turn - turn[0] + math.pi, 2 * math.pi) - math.pi
+
+        left, right = rel("ls", "le"), rel("rs", "re")
+        assert float(left.max()) <= 1e-9 and float(left.min()) < -0.25
+        assert float(right.min()) >= -1e-9 and float(right.max()) > 0.25

@@ -19,8 +19,11 @@ from ..core.errors import InputError
 
 __all__ = ["MOTION_PRESETS", "skeleton_order", "swing_skeleton"]
 
-# amplitude (radians) of a limb joint's swing and the root's travel (fraction of the skeleton's height)
-MOTION_PRESETS: Dict[str, Tuple[float, float]] = {"moderate": (0.30, 0.03), "large": (0.70, 0.06)}
+# (peak angle in radians of a limb joint's swing, the root's travel as a fraction of the skeleton's height,
+# outward): "outward" swings turn each limb only away from the rest of the body, so limbs do not cross
+# the body or each other; otherwise limbs swing both ways and may cross (the hard case).
+MOTION_PRESETS: Dict[str, Tuple[float, float, bool]] = {"moderate": (0.45, 0.03, True),
+                                                        "large": (0.70, 0.06, False)}
 
 
 def skeleton_order(parents: Mapping[str, Optional[str]]) -> List[str]:
@@ -50,10 +53,14 @@ def swing_skeleton(joints: Mapping[str, Sequence[float]], parents: Mapping[str, 
                    amplitude: Optional[float] = None) -> torch.Tensor:
     """Closed-loop joint paths ``(F, K, 2)`` (float64, in the order of ``joints``) for a 2D skeleton.
 
-    Every joint with children rotates its subtree about itself by ``a * (sin(2 pi c t / F + phi) - sin phi)``
-    (c = 1 or 2 cycles over the clip, random phase phi, so frame 0 is the rest pose); trunk joints
-    (those whose subtree holds most of the skeleton) swing at a third of the limbs' amplitude. The root
-    travels along a small closed loop. Bone lengths are exactly preserved.
+    Every joint with children rotates its subtree about itself; trunk joints (those whose subtree holds
+    more than a third of the skeleton) by ``a/3 * (sin(2 pi c t / F + phi) - sin phi)`` (c = 1 or 2
+    cycles over the clip, random phase phi, so frame 0 is the rest pose). Limb joints: in the "outward"
+    presets by ``+-a * (1 - cos(2 pi c t / F)) / 2``, the sign that leaves the subtree's bones farther
+    from the other bones at the peak (a limb opens and closes back rather than folding into the body or a
+    neighbour); otherwise by ``a * (sin(2 pi c t / F + phi) - sin phi)``, either way, up to 2a from rest,
+    crossing the body where it lies that way. The root travels along a small closed loop. Bone lengths
+    are exactly preserved.
 
     Args:
         joints: name -> (x, y) rest positions, pixels.
@@ -69,7 +76,7 @@ def swing_skeleton(joints: Mapping[str, Sequence[float]], parents: Mapping[str, 
         raise InputError(f"n_frames: expected >= 2, got {n_frames}")
     if set(joints) != set(parents):
         raise InputError(f"joints and parents name different joints: {sorted(set(joints) ^ set(parents))}")
-    limb_amp, travel = MOTION_PRESETS[motion]
+    limb_amp, travel, outward = MOTION_PRESETS[motion]
     if amplitude is not None:
         limb_amp = float(amplitude)
     names = list(joints)
@@ -80,8 +87,35 @@ def swing_skeleton(joints: Mapping[str, Sequence[float]], parents: Mapping[str, 
         if parents[n] is not None:
             children[parents[n]].append(n)
 
-    def subtree_size(n: str) -> int:
-        return 1 + sum(subtree_size(c) for c in children[n])
+    def subtree(n: str) -> List[str]:
+        return [n] + [m for c in children[n] for m in subtree(c)]
+
+    def bone_samples(bones: List[Tuple[str, str]], pos: Mapping[str, np.ndarray]) -> np.ndarray:
+        """Points along the bones (parent, child), the ends near the parent left out."""
+        u = np.linspace(0.3, 1.0, 8)[:, None]
+        pts = [pos[a][None] + u * (pos[b] - pos[a])[None] for a, b in bones]
+        return np.concatenate(pts) if pts else np.zeros((0, 2))
+
+    def opening_sign(n: str, angle: float) -> float:
+        """+1 or -1: the turn of the subtree below ``n`` that leaves it farther from the other bones."""
+        below = subtree(n)[1:]
+        mine = [(parents[m], m) for m in below]
+        other = [(parents[m], m) for m in names if parents[m] is not None and m not in below and m != n]
+        if parents[n] is not None:
+            other.append((n, parents[n]))  # its own bone, the end at the pivot left out
+        theirs = bone_samples(other, rest)
+        if not len(theirs):
+            return 1.0
+        best, sign = -1.0, 1.0
+        for sg in (1.0, -1.0):
+            c, s_ = math.cos(sg * angle), math.sin(sg * angle)
+            turned = {m: rest[n] + np.array([[c, -s_], [s_, c]]) @ (rest[m] - rest[n]) for m in below}
+            turned[n] = rest[n]
+            pts = bone_samples(mine, turned)
+            clear = float(np.linalg.norm(pts[:, None] - theirs[None], axis=-1).min(1).mean())
+            if clear > best + 1e-9:
+                best, sign = clear, sg
+        return sign
 
     rng = np.random.default_rng(seed)
     t = np.arange(n_frames, dtype=np.float64) / n_frames
@@ -92,8 +126,12 @@ def swing_skeleton(joints: Mapping[str, Sequence[float]], parents: Mapping[str, 
         if not children[n]:
             angle[n] = np.zeros(n_frames)
             continue
-        amp = limb_amp / 3.0 if subtree_size(n) > len(names) / 3 else limb_amp
-        angle[n] = amp * (np.sin(2.0 * math.pi * cycles * t + phase) - math.sin(phase))
+        if len(subtree(n)) > len(names) / 3:  # trunk
+            angle[n] = limb_amp / 3.0 * (np.sin(2.0 * math.pi * cycles * t + phase) - math.sin(phase))
+        elif outward:
+            angle[n] = opening_sign(n, limb_amp) * limb_amp * 0.5 * (1.0 - np.cos(2.0 * math.pi * cycles * t))
+        else:
+            angle[n] = limb_amp * (np.sin(2.0 * math.pi * cycles * t + phase) - math.sin(phase))
 
     pts = np.stack([rest[n] for n in names])
     height = float(np.ptp(pts[:, 1])) or 1.0
