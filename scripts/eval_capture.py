@@ -8,7 +8,7 @@ of the bounding-box diagonal of frame 0's true silhouette: the mean over frames 
 the largest single error, and the mean on the last frame (the loop closes: drift shows there).
 
     python scripts/eval_capture.py [--characters char1 char5] [--frames 48] [--variants moderate/paper large/flat]
-                                   [--max-size 320] [--sheets DIR]
+                                   [--max-size 320] [--true-masks] [--sheets DIR]
 """
 from __future__ import annotations
 
@@ -44,7 +44,8 @@ def errors(pred: np.ndarray, truth: np.ndarray, mask0: np.ndarray):
     return float(e[1:].mean()), float(e.max()), float(e[-1].mean()), e
 
 
-def run_case(folder, motion: str, style: str, n_frames: int, max_size, seed: int = 0, plain=None):
+def run_case(folder, motion: str, style: str, n_frames: int, max_size, seed: int = 0, plain=None,
+             true_masks: bool = False):
     """One clip: ours and (when ``plain`` is given) the plain method. Returns a dict of results."""
     from torchretarget import track_keypoints
     from torchretarget.core.errors import RetargetError
@@ -66,6 +67,11 @@ def run_case(folder, motion: str, style: str, n_frames: int, max_size, seed: int
     except RetargetError as exc:
         out["ours_error"] = str(exc)
     out["ours_s"] = time.perf_counter() - t0
+    if true_masks:  # our tracking on the true masks: separates the tracking from the foreground
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            res = track_keypoints(clip.masks, {n: tuple(map(float, truth[0, k])) for k, n in enumerate(clip.names)})
+        out["true_masks"] = errors(res.keypoints.double().numpy(), truth, mask0)
     if plain is not None:
         t0 = time.perf_counter()
         kp = plain.plain_track(clip.masks.numpy(), truth[0])
@@ -108,6 +114,7 @@ def main(argv=None) -> int:
     ap.add_argument("--variants", nargs="*", default=["moderate/paper"], choices=VARIANTS)
     ap.add_argument("--frames", type=int, default=48)
     ap.add_argument("--max-size", type=int, default=320, help="larger side of the drawing, pixels")
+    ap.add_argument("--true-masks", action="store_true", help="also our tracking on the true masks")
     ap.add_argument("--sheets", type=pathlib.Path, default=None, help="write a contact sheet PNG per clip here")
     args = ap.parse_args(argv)
     if not args.data.is_dir():
@@ -118,16 +125,19 @@ def main(argv=None) -> int:
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads; {args.frames} frames, "
           f"drawings scaled to <= {args.max_size} px")
     print("errors in % of the bbox diagonal: mean / max / last frame\n")
-    print("| character | clip | default capture | plain method | ours s | plain s |")
-    print("|---|---|---|---|---|---|")
+    extra = " ours on true masks |" if args.true_masks else ""
+    print("| character | clip | default capture | plain method |" + extra + " ours s | plain s |")
+    print("|---|---|---|---|" + ("---|" if args.true_masks else "") + "---|---|")
     if args.sheets:
         args.sheets.mkdir(parents=True, exist_ok=True)
     for name in args.characters:
         for variant in args.variants:
             motion, style = variant.split("/")
-            r = run_case(args.data / name, motion, style, args.frames, args.max_size, plain=plain)
+            r = run_case(args.data / name, motion, style, args.frames, args.max_size, plain=plain,
+                         true_masks=args.true_masks)
             ours = fmt(r["ours"]) if "ours" in r else f"fails: {r['ours_error'][:90]}"
-            print(f"| {name} | {variant} | {ours} | {fmt(r['plain'])} | {r['ours_s']:.1f} | {r['plain_s']:.1f} |",
+            tm = f" {fmt(r['true_masks'])} |" if args.true_masks else ""
+            print(f"| {name} | {variant} | {ours} | {fmt(r['plain'])} |{tm} {r['ours_s']:.1f} | {r['plain_s']:.1f} |",
                   flush=True)
             if args.sheets and "ours_kp" in r:
                 contact_sheet(args.sheets / f"{name}_{motion}_{style}.png", r["clip"], r["ours_kp"])

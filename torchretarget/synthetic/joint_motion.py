@@ -22,8 +22,11 @@ __all__ = ["MOTION_PRESETS", "skeleton_order", "swing_skeleton"]
 # (peak angle in radians of a limb joint's swing, the root's travel as a fraction of the skeleton's height,
 # outward): "outward" swings turn each limb only away from the rest of the body, so limbs do not cross
 # the body or each other; otherwise limbs swing both ways and may cross (the hard case).
-MOTION_PRESETS: Dict[str, Tuple[float, float, bool]] = {"moderate": (0.45, 0.03, True),
-                                                        "large": (0.70, 0.06, False)}
+MOTION_PRESETS: Dict[str, Tuple[float, float, bool]] = {
+    "moderate": (0.30, 0.03, True),  # the capture harness's calibrated case (docs/matching.md)
+    "large": (0.70, 0.06, False),  # the hard case: limbs swing both ways and cross the body
+    "crossing": (0.30, 0.03, False),  # "moderate" before the calibration, the same paths
+}
 
 
 def skeleton_order(parents: Mapping[str, Optional[str]]) -> List[str]:
@@ -66,7 +69,7 @@ def swing_skeleton(joints: Mapping[str, Sequence[float]], parents: Mapping[str, 
         joints: name -> (x, y) rest positions, pixels.
         parents: name -> parent name (None for the root); the same names as ``joints``.
         n_frames: F >= 2.
-        motion: ``"moderate"`` or ``"large"`` (see ``MOTION_PRESETS``).
+        motion: ``"moderate"``, ``"large"`` or ``"crossing"`` (see ``MOTION_PRESETS``).
         seed: seed of the phases and cycle counts.
         amplitude: overrides the preset's limb amplitude, radians.
     """
