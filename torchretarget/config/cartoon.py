@@ -97,7 +97,7 @@ class MatchingSection:
 @dataclass
 class TPSSection:
     iterations: int = option(3, "match, warp, re-match rounds (Belongie et al.)", min=1)
-    regularization: Tuple[float, ...] = option([2.0, 2.0, 2.0], "TPS bending regulariser per round, in units of the "
+    regularization: Tuple[float, ...] = option([1.0, 1.0, 1.0], "TPS bending regulariser per round, in units of the "
                                                                 "mean squared point distance; constant: annealing "
                                                                 "it lets the frame-to-frame chain overfit and drift",
                                                min=0)

@@ -100,7 +100,7 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
         min_confidence: frames where some key-point's confidence falls below this are warned about,
             naming those key-points.
         **match_options: passed to :func:`torchretarget.match.shape_match.match_shapes`;
-            ``regularization`` defaults to ``TRACK_REGULARIZATION`` (constant 2, not annealed).
+            ``regularization`` defaults to ``TRACK_REGULARIZATION`` (constant 1, not annealed).
 
     Returns:
         :class:`~torchretarget.track.result.CaptureResult`.
@@ -225,8 +225,10 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
 # The TPS regulariser of tracking, constant over the rounds (in units of the mean squared point
 # distance): annealing it to 0.01, as for matching two shapes, lets consecutive splines overfit the
 # contour and the chain drift (measured on the drawn clips, char1: max error 9.0 % annealed, 4.9 %
-# constant at 1; 2 was a little better than 1 on char1, char2 and char4 with the anchor).
-TRACK_REGULARIZATION = (2.0, 2.0, 2.0)
+# constant at 1). 1 rather than 2 on the calibrated harness (moderate, paper, same clips): mean and max
+# lower on all six drawings (char2 0.69 / 3.35 -> 0.57 / 2.49 %, char4 0.71 / 2.60 -> 0.58 / 1.99);
+# 2 was a little better on the pre-calibration motion, where limbs crossed the body.
+TRACK_REGULARIZATION = (1.0, 1.0, 1.0)
 # An anchored estimate's variance is its local residual's times this: across the large deformation
 # between the anchor and a distant frame a spline can lay the contour right and still carry an
 # interior key-point wrong, which the residual does not see. Measured on the drawn clips (true
