@@ -67,15 +67,21 @@ def test_moderate_limbs_open_away_from_the_body():
     parents = {"root": None, "neck": "root", "head": "neck", "ls": "neck", "le": "ls", "lh": "le",
                "rs": "neck", "re": "rs", "rh": "re", "lk": "root", "lf": "lk", "rk": "root", "rf": "rk"}
     names = list(joints)
+    both_ways = 0
     for seed in range(4):
-        p = swing_skeleton(joints, parents, n_frames=32, motion="moderate", seed=seed)
+        for motion in ("moderate", "crossing"):
+            p = swing_skeleton(joints, parents, n_frames=32, motion=motion, seed=seed)
 
-        def rel(s, e):
-            a = p[:, names.index(s)] - p[:, names.index("neck")]
-            b = p[:, names.index(e)] - p[:, names.index(s)]
-            turn = torch.atan2(b[:, 1], b[:, 0]) - torch.atan2(a[:, 1], a[:, 0])
-            return torch.remainder(turn - turn[0] + math.pi, 2 * math.pi) - math.pi
+            def rel(s, e):
+                a = p[:, names.index(s)] - p[:, names.index("neck")]
+                b = p[:, names.index(e)] - p[:, names.index(s)]
+                turn = torch.atan2(b[:, 1], b[:, 0]) - torch.atan2(a[:, 1], a[:, 0])
+                return torch.remainder(turn - turn[0] + math.pi, 2 * math.pi) - math.pi
 
-        left, right = rel("ls", "le"), rel("rs", "re")
-        assert float(left.max()) <= 1e-9 and float(left.min()) < -0.25
-        assert float(right.min()) >= -1e-9 and float(right.max()) > 0.25
+            left, right = rel("ls", "le"), rel("rs", "re")
+            if motion == "crossing":  # the pre-calibration swings: both ways, into the body too
+                both_ways += int(float(left.max()) > 0.05 and float(left.min()) < -0.05)
+                continue
+            assert float(left.max()) <= 1e-9 and float(left.min()) < -0.25
+            assert float(right.min()) >= -1e-9 and float(right.max()) > 0.25
+    assert both_ways >= 1
