@@ -346,7 +346,7 @@ def test_iteration_arguments_are_checked(grid):
 
 
 def test_fold_of_the_closed_form_is_removed(shared_data):
-    """char1 on the harness's moderate motion: the two-step closed form inverts triangles on many frames
+    """char1 on the harness's crossing motion (the pre-calibration moderate): the two-step closed form inverts triangles on many frames
     (up to 3, 21 frames); the refinement with the flip guard leaves none."""
     import imageio.v3 as iio
     from torchretarget.io.characters import read_animated_drawing
@@ -357,7 +357,7 @@ def test_fold_of_the_closed_form_is_removed(shared_data):
     kp = torch.tensor(list(ch.joints.values()), dtype=torch.float64)
     uniq, group = torch.unique(kp, dim=0, return_inverse=True)
     mesh = triangulate_silhouette(mask, points=uniq)
-    paths = swing_skeleton(ch.joints, ch.parents, n_frames=48, motion="moderate", seed=0)
+    paths = swing_skeleton(ch.joints, ch.parents, n_frames=48, motion="crossing", seed=0)
     q = torch.zeros(48, len(uniq), 2, dtype=torch.float64).index_add_(1, group, paths)
     q /= torch.bincount(group).to(torch.float64)[None, :, None]
     arap = ARAPDeformer(mesh.vertices, mesh.faces, torch.arange(len(uniq)))
