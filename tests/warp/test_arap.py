@@ -62,11 +62,17 @@ def test_zero_motion_is_identity_and_batched_matches_single(grid):
         assert torch.allclose(batched[b], arap.solve(q[b]), atol=1e-9)
     # handles are hard constraints
     assert torch.allclose(batched[:, h], q, atol=1e-8)
-    # a long clip takes the dense path (precomputed inverse), a short one the sparse factor: same result
+    # a long clip takes the banded factor, a short one the sparse factor: the same result, to the float32
+    # rounding of the refinement's corrections (relative to the step, so far below a pixel)
     many = v[h][None] + torch.randn(40, len(h), 2, dtype=torch.float64) * 5
     dense = arap.solve(many)
     sparse = torch.cat([arap.solve(many[i:i + 4]) for i in range(0, 40, 4)])
-    assert torch.allclose(dense, sparse, atol=1e-8)
+    size = float((v.max(0).values - v.min(0).values).norm())
+    assert (dense - sparse).abs().max() < 1e-5 * size
+    assert torch.allclose(dense[:, h], many, atol=1e-8)  # handles exact on both paths
+    two_step = ARAPDeformer(v, f, h, iterations=0)  # the closed form: float64 on both paths
+    assert torch.allclose(two_step.solve(many), torch.cat([two_step.solve(many[i:i + 4]) for i in range(0, 40, 4)]),
+                          atol=1e-8)
 
 
 def test_translation_invariance(grid):
@@ -315,7 +321,8 @@ def test_refinement_matches_naive_local_global_and_lowers_energy(grid, weighted,
     many = v[h][None] + torch.randn(24, len(h), 2, dtype=torch.float64) * 5
     dense = arap.solve(many, iterations=3)
     sparse = torch.cat([arap.solve(many[i:i + 4], iterations=3) for i in range(0, 24, 4)])
-    assert torch.allclose(dense, sparse, atol=1e-8)
+    size = float((v.max(0).values - v.min(0).values).norm())
+    assert (dense - sparse).abs().max() < 1e-5 * size  # the banded path's corrections are float32
 
 
 def test_refinement_keeps_rigid_identity_and_single_triangle_exact(grid):

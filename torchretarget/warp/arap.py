@@ -247,27 +247,32 @@ class _BandedCholesky:
         L = torch.linalg.cholesky(torch.from_numpy(dense)).reshape(n, nb, n, nb)
         i = torch.arange(n)
         eye = torch.eye(nb, dtype=torch.float64).expand(n, nb, nb)
-        self._dinv = torch.linalg.solve_triangular(L[i, :, i, :], eye, upper=False).to(dtype)  # (n, nb, nb)
-        self._dinv_t = self._dinv.transpose(1, 2).contiguous()
-        self._sub = L[i[1:], :, i[:-1], :].to(dtype).contiguous()  # L[k, k-1]
-        self._sub_t = self._sub.transpose(1, 2).contiguous()
+        dinv = torch.linalg.solve_triangular(L[i, :, i, :], eye, upper=False)  # (n, nb, nb)
+        sub = L[i[1:], :, i[:-1], :]  # L[k, k-1]
+        # the blocks in the solve's precision, and in float32 for corrections (solve(..., low_precision=True))
+        self._blocks = {d: (dinv.to(d).contiguous(), dinv.transpose(1, 2).to(d).contiguous(), sub.to(d).contiguous(),
+                            sub.transpose(1, 2).to(d).contiguous()) for d in {dtype, torch.float32}}
         self._perm = torch.from_numpy(perm.astype(np.int64))
         self._iperm = torch.from_numpy(np.argsort(perm).astype(np.int64))
         self._V, self._nb, self._n, self._dtype = V, nb, n, dtype
 
-    def solve(self, R: np.ndarray) -> np.ndarray:
+    def solve(self, R: np.ndarray, low_precision: bool = False) -> np.ndarray:
+        """``A^-1 R`` for ``R (V, m)``, float64 out; ``low_precision``: in float32 (half the time; for
+        corrections, whose rounding error is then relative to the correction)."""
         V, nb, n = self._V, self._nb, self._n
-        r = torch.zeros(n * nb, R.shape[1], dtype=self._dtype)
-        r[:V] = torch.from_numpy(R)[self._perm].to(self._dtype)
+        dtype = torch.float32 if low_precision else self._dtype
+        dinv, dinv_t, sub, sub_t = self._blocks[dtype]
+        r = torch.zeros(n * nb, R.shape[1], dtype=dtype)
+        r[:V] = torch.from_numpy(R)[self._perm].to(dtype)
         r = r.view(n, nb, -1)
         y = torch.empty_like(r)
-        y[0] = self._dinv[0] @ r[0]
+        y[0] = dinv[0] @ r[0]
         for k in range(1, n):  # L y = r
-            y[k] = self._dinv[k] @ torch.addmm(r[k], self._sub[k - 1], y[k - 1], alpha=-1)
+            y[k] = dinv[k] @ torch.addmm(r[k], sub[k - 1], y[k - 1], alpha=-1)
         x = torch.empty_like(r)
-        x[n - 1] = self._dinv_t[n - 1] @ y[n - 1]
+        x[n - 1] = dinv_t[n - 1] @ y[n - 1]
         for k in range(n - 2, -1, -1):  # L^T x = y
-            x[k] = self._dinv_t[k] @ torch.addmm(y[k], self._sub_t[k], x[k + 1], alpha=-1)
+            x[k] = dinv_t[k] @ torch.addmm(y[k], sub_t[k], x[k + 1], alpha=-1)
         return x.reshape(n * nb, -1)[:V][self._iperm].to(torch.float64).numpy()
 
 
@@ -287,6 +292,12 @@ class ARAPSolution(NamedTuple):
     flipped_before_guard: torch.Tensor
     guarded_frames: List[int]
     unresolved_frames: List[int]
+
+
+def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a @ b`` through torch: numpy's OpenBLAS threads busy-wait on a shared machine (10-20x slower there
+    for these thin products), torch's honour ``OMP_WAIT_POLICY``."""
+    return (torch.from_numpy(a) @ torch.from_numpy(np.ascontiguousarray(b))).numpy()
 
 
 def _count(value, name: str) -> int:
@@ -438,6 +449,7 @@ class ARAPDeformer:
             raise ConvergenceError("ARAPDeformer: the constrained system is singular (non-finite solution); is the "
                                    "mesh connected, with a handle on every connected part?")
         self._Q1 = torch.from_numpy(Q1).to(dtype)
+        self._Q1_np = Q1
         self._Q2_np = Q2
         # (c, s) of each triangle's similarity fit, linear in step one's z = [x; y]: Mcs (2T x 2V)
         pcx, pcy, ex, ey = (t.numpy() for t in _rest_frames(rest, f))
@@ -452,7 +464,7 @@ class ARAPDeformer:
         tri_of = np.repeat(np.arange(T), 3)
         A = sp.csr_matrix((np.ones(3 * T), (tri_of, fn.ravel())), shape=(T, V))
         self._adjacency = (A @ A.T).tocsr()  # triangles sharing a vertex (the flip guard's neighbourhoods)
-        self._two_step_system = (self._R_csr, self._lu2, self._band, self._Q2_np)
+        self._two_step_system = (self._R_csr, self._lu2, self._band, self._Q2_np, Hr.tocsr())
         # the refinement's per-edge weights: the rigidity (edges), or the rigidity times half the cotangent of
         # the opposite angle (area), whose edge energy is exactly sum_t w_t area_t |J_t - R_t|^2
         _, _, rex, rey = (t.numpy() for t in _rest_frames(rest, f))
@@ -469,12 +481,13 @@ class ARAPDeformer:
         cx, cy = S3 @ sp.diags(we * rex) @ D0, S3 @ sp.diags(we * rey) @ D0
         self._Mref = sp.bmat([[cx, cy], [-cy, cx]]).tocsr()  # (2T, 2V): sum_e w_e (d.e, e x d)
         self._D0, self._we = D0, we
+        self._L = (D0.T @ sp.diags(we) @ D0).tocsr()  # the refinement's weighted Laplacian (its energy)
         self._rest_edge_energy = float((we * (rex * rex + rey * rey)).sum())
         self._refine_cache = None if energy == "area" else self._two_step_system  # built on first use
 
     @property
     def _refine_system(self) -> tuple:
-        """``(R, lu, band, Q2)`` of the refinement's global step (the area system is factored on first use)."""
+        """``(R, lu, band, Q2, H)`` of the refinement's global step (the area system is factored on first use)."""
         if self._refine_cache is None:
             import scipy.sparse as sp
             import scipy.sparse.linalg as spla
@@ -488,7 +501,7 @@ class ARAPDeformer:
             except (RuntimeError, np.linalg.LinAlgError, torch.linalg.LinAlgError) as exc:
                 raise ConvergenceError(f"ARAPDeformer: the area-weighted system is singular ({exc})") from None
             R = _rotation_rhs_operator(self.rest_vertices, self.faces, we, self.n_vertices)
-            self._refine_cache = (R, lu_c, band_c, Qc)
+            self._refine_cache = (R, lu_c, band_c, Qc, Hc.tocsr())
         return self._refine_cache
 
     @property
@@ -584,7 +597,13 @@ class ARAPDeformer:
         V, K = self.n_vertices, self.n_handles
         qn = torch.cat([qd[..., 0].T, qd[..., 1].T], 0).to(torch.float64).numpy()  # (2K, B) [x; y] columns
         qk = np.concatenate([qn[:K], qn[K:]], 1)  # (K, 2B)
-        X = self._global(*self._rotations(self._Mq_np @ qn), qk, self._two_step_system)  # step two: (V, 2B)
+        rot, two = self._rotations(_dot(self._Mq_np, qn)), self._two_step_system
+        if n_it > 0 and 2 * B > _SPARSE_COLUMNS:  # only the refinement's start: a float32 correction of step one
+            z = _dot(self._Q1_np, qn)  # (2V, B) [x; y]
+            X1 = np.concatenate([z[:V], z[V:]], 1)
+            X = self._global(*rot, qk, two, X=X1, HX=two[4] @ X1)
+        else:
+            X = self._global(*rot, qk, two)  # step two: (V, 2B)
         acc = self.acceleration if acceleration is None else acceleration
         if acc not in ("anderson", "none"):
             raise InputError(f"acceleration: expected 'anderson' or 'none', got {acc!r}")
@@ -604,20 +623,24 @@ class ARAPDeformer:
                            [int(b) for b in np.nonzero(flips)[0]])
         return sol
 
-    def _local(self, X: np.ndarray) -> tuple:
-        """Local step: ``(energy (B,), cos, sin)`` of the best rotations for ``X (V, 2B)``.
+    def _local(self, X: np.ndarray, energy: bool = True) -> tuple:
+        """Local step: ``(energy (B,) or None, cos, sin, H X)`` of the best rotations for ``X (V, 2B)``.
 
         With ``(c, s) = sum_e w_e (d.e, e x d)`` the best rotation's ``sum_e w_e |d - R e|^2`` is
-        ``sum w |d|^2 + sum w |e|^2 - 2 |(c, s)|`` per triangle, so the energy needs no fitted edges.
+        ``sum w |d|^2 + sum w |e|^2 - 2 |(c, s)|`` per triangle, and ``sum w |d|^2 = x^T L x`` (``L`` the
+        weighted Laplacian), so the energy needs no fitted edges; ``H X = L X + C^T C X`` is the global
+        step's residual term (it solves for corrections).
         """
         B = X.shape[1] // 2
         cs = self._Mref @ _stack_xy(X)
-        cos, sin = self._rotations(cs)
-        T = self.faces.shape[0]
-        de = self._D0 @ X  # (3T, 2B)
-        d2 = self._we @ (de * de)
-        e = d2[:B] + d2[B:] + self._rest_edge_energy - 2.0 * np.hypot(cs[:T], cs[T:]).sum(0)
-        return np.maximum(e, 0.0), cos, sin
+        cos, sin, norm = self._rotations(cs, with_norm=True)
+        LX = self._L @ X
+        HX = LX + self._C.T @ (self._C @ X)
+        if not energy:
+            return None, cos, sin, HX
+        d2 = np.einsum("vb,vb->b", X, LX)
+        e = d2[:B] + d2[B:] + self._rest_edge_energy - 2.0 * norm.sum(0)
+        return np.maximum(e, 0.0), cos, sin, HX
 
     def _refine(self, X: np.ndarray, qk: np.ndarray, iterations: int, acceleration: str,
                 report: bool = True) -> tuple:
@@ -627,50 +650,63 @@ class ARAPDeformer:
         per frame), safeguarded as Peng et al. 2018 do: the extrapolated mesh is kept only where its
         energy is below the previous iterate's, else the plain local/global step is taken, so the energy
         still never rises. The handles stay exact (every extrapolation combines constrained solutions).
+        Plain iterations compute the energy only when it is reported (it is not needed to iterate).
         """
-        if iterations == 0:
-            return X, [self._local(X)[0] if report else np.zeros(X.shape[1] // 2)]
-        e, cos, sin = self._local(X)
-        energy = [e]
         V, B = X.shape[0], X.shape[1] // 2
+        zeros = np.zeros(B)
+        if iterations == 0:
+            return X, [self._local(X)[0] if report else zeros]
+        anderson = acceleration == "anderson"
+        e, cos, sin, HX = self._local(X, energy=report or anderson)
+        energy = [e if e is not None else zeros]
         flat = lambda A: A.reshape(V, 2, B).reshape(2 * V, B)  # per-frame column vectors
         unflat = lambda A: A.reshape(V, 2, B).reshape(V, 2 * B)
-        G = self._global(cos, sin, qk)
-        if acceleration != "anderson":
-            for _ in range(iterations):
+        G = self._global(cos, sin, qk, X=X, HX=HX)
+        if not anderson:
+            for n in range(iterations):
                 X = G
-                e, cos, sin = self._local(X)
-                energy.append(e)
-                if len(energy) <= iterations:
-                    G = self._global(cos, sin, qk)
-            return X, energy
+                if n + 1 < iterations or report:
+                    e, cos, sin, HX = self._local(X, energy=report)
+                    energy.append(e if e is not None else zeros)
+                if n + 1 < iterations:
+                    G = self._global(cos, sin, qk, X=X, HX=HX)
+            return X, energy if report else [zeros] * (iterations + 1)
         x, g = flat(X), flat(G)
         f = g - x
-        dG, dF = [], []
-        for _ in range(iterations):
-            if dF:
-                Fm = np.stack(dF)  # (m, 2V, B)
-                gram = np.einsum("ivb,jvb->bij", Fm, Fm)
-                rhs = np.einsum("ivb,vb->bi", Fm, f)
-                reg = 1e-10 * np.trace(gram, axis1=1, axis2=2)[:, None, None] + 1e-300
-                gamma = np.linalg.solve(gram + reg * np.eye(len(dF))[None], rhs[..., None])[..., 0]  # (B, m)
-                x_new = g - np.einsum("ivb,bi->vb", np.stack(dG), gamma)
-                e_new, c_new, s_new = self._local(unflat(x_new))
+        m = _AA_MEMORY
+        dF, dG = np.empty((m, 2 * V, B)), np.empty((m, 2 * V, B))  # ring buffers of the differences
+        gram = np.zeros((B, m, m))  # per frame, kept up to date one row at a time
+        used = 0
+        for n in range(iterations):
+            if used:
+                rhs = np.einsum("ivb,vb->bi", dF[:used], f)
+                sub = gram[:, :used, :used]
+                reg = 1e-10 * np.trace(sub, axis1=1, axis2=2)[:, None, None] + 1e-300
+                gamma = np.linalg.solve(sub + reg * np.eye(used)[None], rhs[..., None])[..., 0]  # (B, used)
+                x_new = g - np.einsum("ivb,bi->vb", dG[:used], gamma)
+                e_new, c_new, s_new, h_new = self._local(unflat(x_new))
                 bad = ~(e_new <= e)  # the safeguard: fall back to the plain step there
                 if bad.any():
-                    e_g, c_g, s_g = self._local(unflat(g))
-                    x_new[:, bad] = g[:, bad]
-                    e_new, c_new[:, bad], s_new[:, bad] = np.where(bad, e_g, e_new), c_g[:, bad], s_g[:, bad]
+                    gb = g[:, bad]
+                    x_new[:, bad] = gb
+                    e_g, c_g, s_g, h_g = self._local(gb.reshape(V, 2 * int(bad.sum())))
+                    e_new[bad], c_new[:, bad], s_new[:, bad] = e_g, c_g, s_g
+                    h_new[:, np.concatenate([bad, bad])] = h_g
             else:
                 x_new = g
-                e_new, c_new, s_new = self._local(unflat(g))
-            g_new = flat(self._global(c_new, s_new, qk))
+                e_new, c_new, s_new, h_new = self._local(unflat(g))
+            if n + 1 == iterations:  # the last iterate is returned; its global step would only feed the next
+                x, e = x_new, e_new
+                energy.append(e)
+                break
+            g_new = flat(self._global(c_new, s_new, qk, X=unflat(x_new), HX=h_new))
             f_new = g_new - x_new
-            dG.append(g_new - g)
-            dF.append(f_new - f)
-            if len(dF) > _AA_MEMORY:
-                dG.pop(0)
-                dF.pop(0)
+            slot = n % m
+            np.subtract(g_new, g, out=dG[slot])
+            np.subtract(f_new, f, out=dF[slot])
+            used = min(used + 1, m)
+            row = np.einsum("ivb,vb->bi", dF[:used], dF[slot])
+            gram[:, slot, :used], gram[:, :used, slot] = row, row
             x, g, f, e = x_new, g_new, f_new, e_new
             energy.append(e)
         return unflat(x), energy
@@ -708,34 +744,44 @@ class ARAPDeformer:
                 best, best_n = x, n
         return best
 
-    def _rotations(self, cs: np.ndarray) -> tuple:
-        """``(cos, sin) (T, B)`` of each triangle's best rotation from its ``(c, s)`` rows ``(2T, B)``.
+    def _rotations(self, cs: np.ndarray, with_norm: bool = False) -> tuple:
+        """``(cos, sin) (T, B)`` of each triangle's best rotation from its ``(c, s)`` rows ``(2T, B)`` (and
+        ``|(c, s)|`` with ``with_norm``).
 
         The nearest rotation of a 2 x 2 covariance ``[[a, b], [c, d]]`` has angle ``atan2(c - b, a + d)``:
         normalising ``(a + d, c - b)`` is the whole polar decomposition.
         """
         T = self.faces.shape[0]
         c, s = cs[:T], cs[T:]
-        n = np.hypot(c, s)
+        n = np.sqrt(c * c + s * s)  # (np.hypot's overflow care costs 10x; pixel-scale sums need none)
         ok = n > 0
-        inv = np.divide(1.0, n, out=np.zeros_like(n), where=ok)
+        inv = 1.0 / np.where(ok, n, 1.0)
         cos, sin = c * inv, s * inv
-        cos[~ok] = 1.0  # collapsed: keep the rest angle
-        return cos, sin
+        if not ok.all():
+            cos[~ok] = 1.0  # collapsed: keep the rest angle
+        return (cos, sin, n) if with_norm else (cos, sin)
 
-    def _global(self, cos: np.ndarray, sin: np.ndarray, qk: np.ndarray, system=None) -> np.ndarray:
+    def _global(self, cos: np.ndarray, sin: np.ndarray, qk: np.ndarray, system=None, X=None, HX=None) -> np.ndarray:
         """The constrained least-squares fit of the mesh to the rotated rest edges: ``(V, 2B)`` ``[x | y]``.
 
         ``D^T W f`` is linear in the rotations' ``(cos, sin)`` (``R``, precomputed), so the fitted edges are
-        never formed. Few frames: the sparse LU factor (beats streaming the dense ``V x V`` operator and
-        torch's threading of tiny operations); more: one dense product for all frames.
+        never formed. Few frames: the sparse LU factor (beats streaming a dense operator and torch's
+        threading of tiny operations); more: the banded factor for all frames at once. Given the current
+        mesh ``X`` (handles in place) and ``H X``, the banded factor solves for the correction
+        ``H^-1 (b - H X)`` only: its rounding error is then relative to the step, not to the mesh, which
+        lets the refinement's factor run in float32 (half the time) with float64 results.
         """
-        R, lu, band, Q2 = self._refine_system if system is None else system
+        R, lu, band, Q2, _ = self._refine_system if system is None else system
         V, B = self.n_vertices, cos.shape[1]
         r = R @ np.concatenate([cos, sin], 0)  # (2V, B) = [D^T W fx; D^T W fy]
         rhs = np.ascontiguousarray(np.concatenate([r[:V], r[V:]], 1))  # (V, 2B)
-        x = lu.solve(rhs) if 2 * B <= _SPARSE_COLUMNS else band.solve(rhs)
-        return x - Q2 @ (self._C @ x - qk)
+        if 2 * B <= _SPARSE_COLUMNS:
+            x = lu.solve(rhs)
+        elif X is None:
+            x = band.solve(rhs)
+        else:
+            x = X + band.solve(rhs - HX, low_precision=True)
+        return x - _dot(Q2, self._C @ x - qk)
 
     def _flips(self, X: np.ndarray, per_triangle: bool = False) -> np.ndarray:
         """``(B,)`` int64 inverted (or collapsed) triangles per frame, relative to the rest orientation
