@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import pathlib
 import sys
 import time
@@ -91,7 +92,7 @@ def main() -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
     from torchretarget.warp.arap import DEFAULT_ITERATIONS, ARAPDeformer
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads")
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads; load average {os.getloadavg()[0]:.1f}")
     mesh, pts, names = character(args.char)
     rest, faces = mesh.vertices, mesh.faces
     K = pts.shape[0]
@@ -179,6 +180,15 @@ def main() -> int:
     t_band = time.perf_counter() - t0
     print(f"one back-substitution, {args.frames} frames: banded Cholesky {t_band * 1e3:.1f} ms, dense inverse "
           f"{t_dense * 1e3:.1f} ms ({t_dense / t_band:.1f}x; max difference {np.abs(band - dense).max():.1e})")
+    Hinv32, r32 = Hinv.to(torch.float32), r.to(torch.float32)
+    t0 = time.perf_counter()
+    Hinv32 @ r32
+    t_dense32 = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    arap._band.solve(rhs, low_precision=True)
+    t_band32 = time.perf_counter() - t0
+    print(f"  in float32 (the refinement's corrections): banded {t_band32 * 1e3:.1f} ms, dense inverse "
+          f"{t_dense32 * 1e3:.1f} ms")
 
     # 1,000 frames of a ~2,000-vertex mesh
     mesh2, pts2, _ = character(args.char, max_edge=None)
@@ -196,6 +206,7 @@ def main() -> int:
             t = time.perf_counter() - t0
             print(f"1000 frames of a {mesh2.vertices.shape[0]}-vertex mesh, operators in {dtype}, {it} iterations: "
                   f"{t:.3f} s (target < 1 s)")
+    print(f"load average at the end {os.getloadavg()[0]:.1f}")
     return 0
 
 
