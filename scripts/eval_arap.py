@@ -1,15 +1,15 @@
 """Measurement: ARAP retargeting of the six AnimatedDrawings characters on known joint motion.
 
 Each character's silhouette is meshed with its joints as handle vertices and driven through the
-harness motions (``torchretarget.synthetic.joint_motion.swing_skeleton``, 48 frames, "moderate" and
-"large"). Per character and motion it prints: inverted triangles (max over frames, and frames with any),
+harness motions (``torchretarget.synthetic.joint_motion.swing_skeleton``, 48 frames, "crossing" (the
+pre-calibration moderate, limbs crossing the body), "large" and, when asked, the calibrated "moderate"). Per character and motion it prints: inverted triangles (max over frames, and frames with any),
 the ARAP energy (sum over triangles of rest area x |J - R|_F^2, mean over frames) as a fraction of Wang and
 Li's TPS baseline on the same handles, for our two-step closed form (``iterations=0``), our refined
 solution (the default, or ``--iterations``) and libigl's ``arap_solve`` (10 iterations, same mesh and
 handles, each frame started from the previous frame's result), and the refinement's time per frame
 against libigl's measured in the same run (noisy: the machine is shared).
 
-    python scripts/eval_arap.py [--chars char1,char6] [--motions moderate,large] [--iterations 10]
+    python scripts/eval_arap.py [--chars char1,char6] [--motions crossing,large,moderate] [--iterations 10]
         [--markdown]
 
 libigl (``pip install libigl``, in the ``bench`` extra) is optional: without it its columns are empty.
@@ -98,7 +98,7 @@ def evaluate(folder: pathlib.Path, motion: str, iterations, use_igl: bool) -> di
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--chars", default="char1,char2,char3,char4,char5,char6")
-    ap.add_argument("--motions", default="moderate,large")
+    ap.add_argument("--motions", default="crossing,large")
     ap.add_argument("--iterations", type=int, default=None, help="refinement iterations (default: the deformer's)")
     ap.add_argument("--threads", type=int, default=0)
     ap.add_argument("--markdown", action="store_true", help="print the table as Markdown")
