@@ -92,6 +92,10 @@ class RRRecoverySection(RecoverySection):
                                             "parameters so that the recovered loop closes; null: when the source's "
                                             "last pose is its first (within 1 % of the diagonal)")
     periodic_weight: float = option(1.0, "weight of that pull (an Es-like term; ws is 0.01)", min=0)
+    unwrap: bool = option(True, "make the recovered rotation curves continuous: each joint's rotation vector takes "
+                                "the equivalent (the same rotation, whole turns apart) closest to the previous "
+                                "frame's, frame 0 the one closest to the source's frame 0 (the meshes do not "
+                                "change; spans and loop closure measure real motion)")
 
 
 @dataclass

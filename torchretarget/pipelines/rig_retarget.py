@@ -592,7 +592,8 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
                  mode: str = "per_frame", max_iter: int = 100, recovery_options: Optional[dict] = None,
                  parameters: str = "all", prior: float = 0.01, hold: Optional[float] = 1.0,
                  periodic: Optional[bool] = None,
-                 two_sided: bool = True, joint_pairs: bool = True, settle_first_frame: bool = True, threads: Optional[int] = 1, log: Optional[logging.Logger] = None,
+                 two_sided: bool = True, joint_pairs: bool = True, settle_first_frame: bool = True,
+                 unwrap: bool = True, threads: Optional[int] = 1, log: Optional[logging.Logger] = None,
                  progress: bool = True) -> RigRetargetResult:
     """Retarget a source animation onto a target rig: its rig parameters per frame (thesis fig. 3.2).
 
@@ -637,6 +638,8 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
         settle_first_frame: with ``solve_first_frame``, solve frame 0 once more after the clip,
             started from frame 1's parameters, and the clip again from it (no kink between frames
             0 and 1; the recovery runs twice).
+        unwrap: make the recovered rotation curves continuous (:func:`~torchretarget.recover.unwrap.
+            unwrap_rotations`: the same rotations without whole turns), frame 0 near the source's.
         joint_pairs: with two rigs, keep only correspondence pairs whose triangles the rigs skin to
             joints of one name (or parent/child): :func:`joint_consistent_pairs`.
         two_sided: E5 towards both neighbouring frames (no lag; see
@@ -688,6 +691,7 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
     if parameters not in ("auto", "all"):
         raise InputError(f"parameters: expected 'auto' or 'all', got {parameters!r}")
     from ..recover.chooser import choose_parameters
+    from ..recover.unwrap import unwrap_rotations
     choice, solve_first, prior_first = None, solve, prior
     if solve is None and parameters == "auto":
         src_params = None
@@ -746,6 +750,19 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
         first = r1.params[1].clone()
         res = recover_rig_params(tgt, desired, first, mode=mode, progress=progress, periodic=loop, **rec_kw)
         seconds["first_frame_settled"] = time.perf_counter() - t0
+    if unwrap:
+        # whole turns of a rotation vector are no motion: measure spans and loop closure on the same
+        # rotations made continuous, frame 0 near the source's frame 0 (joints of one name) or the first
+        # frame's values
+        ref = first.double().clone()
+        if src.rig is not None:
+            with torch.no_grad():
+                sp0 = src.rig.params_from_animation(src.animation, fps=src.fps, warn=False)[src.frames[:1]][0]
+            s_index = {n: i for i, n in enumerate(src.rig.param_names)}
+            for k, n in enumerate(tgt.param_names):
+                if n in s_index:
+                    ref[k] = float(sp0[s_index[n]])
+        res = res._replace(params=unwrap_rotations(tgt, res.params, ref.to(res.params.dtype)))
     with torch.no_grad():
         outs = [tgt.forward(res.params[i:i + 64]) for i in range(0, res.params.shape[0], 64)]
     recovered = torch.cat([o.vertices for o in outs])
@@ -832,6 +849,7 @@ def run(cfg, out_dir: pathlib.Path, log: logging.Logger) -> dict:
                               precondition=r.precondition, clip_max_iter=r.clip_max_iter,
                               periodic_weight=r.periodic_weight),
         parameters=r.parameters, prior=r.prior, hold=r.hold, periodic=r.periodic, two_sided=w.two_sided,
+        unwrap=r.unwrap,
         threads=cfg.run.threads or 1, log=log, progress=cfg.run.progress)
 
     fps = s.fps / s.step
