@@ -99,6 +99,17 @@ class RRRecoverySection(RecoverySection):
 
 
 @dataclass
+class RRDesiredSection:
+    """How the desired target meshes (what the recovery fits) are made from the source."""
+
+    skin_blend: bool = option(True, "two rigs (a glTF source): each target triangle gets the source's joint "
+                                    "rotations blended by the target's skin weights, so the meshes do not stretch "
+                                    "across joints (the per-triangle transfer hands neighbouring triangles two "
+                                    "segments' rotations there); each piece is placed where the transfer put it. "
+                                    "false: the deformation transfer's meshes as they are")
+
+
+@dataclass
 class RROutputSection:
     """What is written besides rig_params.json, transfer.npz and metrics.json."""
 
@@ -128,6 +139,7 @@ class RigRetargetConfig:
     weights: DTWeightsSection = option(DTWeightsSection(), "deformation transfer weights w1..w5 (eq. 3.3)")
     correspondence: DTCorrespondenceSection = option(DTCorrespondenceSection(), "correspondence settings")
     solve: DTSolveSection = option(DTSolveSection(), "mesh connectivity for the transfer's solves")
+    desired: RRDesiredSection = option(RRDesiredSection(), "how the desired meshes are made")
     recovery: RRRecoverySection = option(RRRecoverySection(), "rig parameter recovery (eq. 3.5): weights, solver, "
                                                                "parameter choice, prior, loops")
     output: RROutputSection = option(RROutputSection(), "optional outputs")

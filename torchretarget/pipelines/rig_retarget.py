@@ -593,7 +593,7 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
                  parameters: str = "all", prior: float = 0.01, hold: Optional[float] = 1.0,
                  periodic: Optional[bool] = None,
                  two_sided: bool = True, joint_pairs: bool = True, settle_first_frame: bool = True,
-                 unwrap: bool = True, threads: Optional[int] = 1, log: Optional[logging.Logger] = None,
+                 unwrap: bool = True, skin_blend: bool = True, threads: Optional[int] = 1, log: Optional[logging.Logger] = None,
                  progress: bool = True) -> RigRetargetResult:
     """Retarget a source animation onto a target rig: its rig parameters per frame (thesis fig. 3.2).
 
@@ -640,6 +640,9 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
             0 and 1; the recovery runs twice).
         unwrap: make the recovered rotation curves continuous (:func:`~torchretarget.recover.unwrap.
             unwrap_rotations`: the same rotations without whole turns), frame 0 near the source's.
+        skin_blend: with two rigs, the desired meshes from the source's joint rotations blended by the
+            target's skin weights (:mod:`torchretarget.transfer.skinned`; no stretch across joints),
+            each piece placed where the transfer put it.
         joint_pairs: with two rigs, keep only correspondence pairs whose triangles the rigs skin to
             joints of one name (or parent/child): :func:`joint_consistent_pairs`.
         two_sided: E5 towards both neighbouring frames (no lag; see
@@ -732,6 +735,14 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
         initial = tgt.forward(first).vertices[0].double()
     t0 = time.perf_counter()
     desired = mt.transfer.transfer(src.poses, initial=initial, progress=progress, two_sided=two_sided)
+    if skin_blend and src.rig is not None:
+        # across a joint the per-triangle transfer hands neighbouring triangles two segments' rotations
+        # and the mesh stretches between them: the target's skin weights blend the source's joints
+        from ..transfer.skinned import SkinnedTransfer, skin_gradients
+        with torch.no_grad():
+            sp = src.rig.params_from_animation(src.animation, fps=src.fps, warn=False)[src.frames]
+        grads = skin_gradients(src.rig, sp, tgt, mt.correspondence.rotation)
+        desired = SkinnedTransfer(target_ref, tgt.faces, weld_tolerance).solve(grads, desired.double()).float()
     seconds["transfer"] = time.perf_counter() - t0
     log.info("transfer: %d frames in %.2f s", desired.shape[0], seconds["transfer"])
     desired = desired.to(tgt.dtype)
@@ -794,7 +805,8 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
                      "edge_stretch": edge_stretch(target_ref, desired.double(), tgt.faces),
                      "source_edge_stretch": edge_stretch(src.reference, src.poses, src.faces),
                      "recovered_edge_stretch": edge_stretch(target_ref, recovered.double(), tgt.faces),
-                     "weights": dict(w1=w1, w2=w2, w3=w3, w4=w4, w5=w5), "two_sided": two_sided},
+                     "weights": dict(w1=w1, w2=w2, w3=w3, w4=w4, w5=w5), "two_sided": two_sided,
+                     "skin_blend": bool(skin_blend and src.rig is not None)},
         "recovery": {**metrics, "iterations_mean": float(res.iterations[1:].float().mean())
                      if res.params.shape[0] > 1 else 0.0, "evaluations": int(res.evaluations.sum()),
                      "weights": {"wu": wu, "ws": ws, "prior": rec_kw["prior"] if isinstance(rec_kw["prior"], float)
@@ -849,7 +861,7 @@ def run(cfg, out_dir: pathlib.Path, log: logging.Logger) -> dict:
                               precondition=r.precondition, clip_max_iter=r.clip_max_iter,
                               periodic_weight=r.periodic_weight),
         parameters=r.parameters, prior=r.prior, hold=r.hold, periodic=r.periodic, two_sided=w.two_sided,
-        unwrap=r.unwrap,
+        unwrap=r.unwrap, skin_blend=cfg.desired.skin_blend,
         threads=cfg.run.threads or 1, log=log, progress=cfg.run.progress)
 
     fps = s.fps / s.step
