@@ -70,7 +70,9 @@ def test_robot_to_female_recovered_rig_follows_transfer(rigs, shared_data):
 def test_identity_retarget_reproduces_own_animation(rigs, shared_data):
     rig = rigs["cesium"]
     truth = rig.params_from_animation(None, fps=30.0, warn=False)
-    res = retarget_rig(rig, rig, None, truth[0], stop=6, w5=0.0, progress=False)
+    # the per-triangle transfer alone (skin_blend=False): the skin blend replaces the gradients across
+    # joints by the weights' blend, not the rig's own LBS gradients (measured 2.7 % of the diagonal here)
+    res = retarget_rig(rig, rig, None, truth[0], stop=6, w5=0.0, progress=False, skin_blend=False)
     diag = rig.diagonal
     # markers from every joint onto the same mesh: the transfer is the identity
     assert torch.equal(res.markers[:, 0], res.markers[:, 1])
