@@ -2,7 +2,8 @@
 
 Per clip, runs ``task: rig_retarget`` with the example config (and any ``--set`` overrides) and prints:
 the worst excess of a recovered rotation parameter's span over its source counterpart's (joints both
-skeletons share; target <= 0.35 rad) and which one, the source's and the recovered first/last frame
+skeletons share, the source's rotations about the target joint's axes; in brackets about each rig's own
+axes; target <= 0.35 rad) and which one, the source's and the recovered first/last frame
 difference (target: recovered <= source + 0.05 rad when the source loops), the recovered-vs-desired
 worst vertex (% of the diagonal; target <= 2 %), the desired meshes' edge-stretch p95 against the
 source's (target <= 1.5x), and foot skate of source and target (% of leg length per planted frame;
@@ -51,6 +52,8 @@ def row(clip: str, m: dict) -> dict:
     return {"clip": clip, "frames": m["frames"],
             "worst_span_excess_rad": ranges.get("worst_rotation_excess"),
             "worst_span_parameter": ranges.get("worst_rotation_parameter"),
+            "worst_span_excess_raw_rad": ranges.get("worst_rotation_excess_raw"),
+            "worst_span_parameter_raw": ranges.get("worst_rotation_parameter_raw"),
             "source_first_last": loop.get("source_first_last"), "recovered_first_last": loop["recovered_first_last"],
             "source_loops": loop["source_loop"], "periodic": loop["periodic"],
             "worst_vertex_pct": 100 * rec["vertex_error"]["max_relative"],
@@ -71,7 +74,7 @@ def main() -> None:
     args = ap.parse_args()
     rows, full = [], {}
     fmt = lambda x, f: "-" if x is None else format(x, f)  # noqa: E731
-    print("clip      frames  span+ rad (param)          first/last src rec   worst %  mean %  stretch p95 des/src "
+    print("clip      frames  span+ rad (param) [own axes]                      first/last src rec   worst %  mean %  stretch p95 des/src "
           "(x)   skate src/tgt %   s")
     for clip in args.clips:
         try:
@@ -84,6 +87,7 @@ def main() -> None:
         rows.append(r)
         full[clip] = m
         print(f"{clip:9s} {r['frames']:5d}  {fmt(r['worst_span_excess_rad'], '5.2f')} ({str(r['worst_span_parameter']):14s})"
+              f" [{fmt(r['worst_span_excess_raw_rad'], '5.2f')} {str(r['worst_span_parameter_raw']):14s}]"
               f"   {fmt(r['source_first_last'], '5.2f')} {r['recovered_first_last']:5.2f}{' loop' if r['source_loops'] else '     '}"
               f"  {r['worst_vertex_pct']:6.2f}  {r['mean_vertex_pct']:6.2f}  {r['desired_stretch_p95']:6.3f}/"
               f"{r['source_stretch_p95']:6.3f} ({r['stretch_ratio']:4.1f})  {fmt(r['skate_source_pct'], '5.2f')}/"

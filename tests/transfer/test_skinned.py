@@ -23,7 +23,7 @@ def _clip(rig, n=3):
 
 def test_skin_gradients_closed_form(rig):
     p = _clip(rig)
-    g = skin_gradients(rig, p, rig)
+    g = skin_gradients(rig, p, rig, polar=False)
     assert g.shape == (3, rig.faces.shape[0], 3, 3)
     # frame 0 is the rest: every gradient the identity
     assert torch.allclose(g[0], torch.eye(3, dtype=torch.float64).expand_as(g[0]), atol=1e-9)
@@ -37,6 +37,13 @@ def test_skin_gradients_closed_form(rig):
     assert len(pure) > 0
     t = int(pure[-1])
     assert torch.allclose(g[-1, t], a[-1, int(w[t].argmax())], atol=1e-9)
+    # polar: each blend's rotation part (orthonormal, det 1, the closest rotation to the blend)
+    r = skin_gradients(rig, p, rig)
+    eye = torch.eye(3, dtype=torch.float64)
+    assert torch.allclose(r @ r.transpose(-1, -2), eye.expand_as(r), atol=1e-9)
+    assert torch.allclose(torch.det(r), torch.ones(r.shape[:2], dtype=torch.float64), atol=1e-9)
+    u, _, vt = torch.linalg.svd(g[-1])
+    assert torch.allclose(r[-1], u @ vt, atol=1e-9)
 
 
 def test_skinned_transfer_reproduces_a_rig_onto_itself(rig):
@@ -48,7 +55,12 @@ def test_skinned_transfer_reproduces_a_rig_onto_itself(rig):
     diag = float((rest.max(0).values - rest.min(0).values).norm())
     assert float((out[0] - posed[0]).norm(dim=-1).max()) < 1e-6 * diag  # the rest onto itself
     err = float((out[-1] - posed[-1]).norm(dim=-1).max()) / diag
-    assert err < 0.03, err  # LBS's own blend of the bend: the same up to the joint's smoothing
+    assert err < 0.05, err  # measured 3.3 %: LBS shrinks the bend's inside, the polar blend keeps lengths
+    f = rig.faces.long()
+    e = torch.cat([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    stretch = lambda x: ((x[e[:, 0]] - x[e[:, 1]]).norm(dim=-1) /  # noqa: E731
+                         (rest[e[:, 0]] - rest[e[:, 1]]).norm(dim=-1) - 1).abs()
+    assert float(stretch(out[-1]).max()) < float(stretch(posed[-1]).max())
     # the swing is there: the tip moved as much as the rig's own
     tip = posed[-1, :, 1].argmax()
     assert float((out[-1, tip] - rest[tip]).norm()) > 0.5 * float((posed[-1, tip] - rest[tip]).norm())

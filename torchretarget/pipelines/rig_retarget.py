@@ -552,21 +552,34 @@ def foot_skate(source_joints: torch.Tensor, target_joints: torch.Tensor, source_
 
 def parameter_ranges(source_params: torch.Tensor, source_rig: Rig, params: torch.Tensor, target_rig: Rig) -> dict:
     """Per parameter both rigs name alike: the source's and the recovered span over the clip (scale units:
-    radians for rotations), and the worst excess of a recovered rotation's span over its source's."""
+    radians for rotations), and the worst excess of a recovered rotation's span over its source's.
+
+    The source's spans are measured about the target joint's axes (the source's rotation vectors turned
+    by the two bind frames, as the chooser reads them): two rigs' joints of one name need not share local
+    axes (RobotExpressive's forearms and Casual Female's), so ``LowerArm.R.rx`` of one is not the other's.
+    ``worst_rotation_excess_raw`` compares the names' own axes instead."""
+    from ..recover.chooser import choose_parameters
     s_index = {n: i for i, n in enumerate(source_rig.param_names)}
-    per, worst, worst_name = {}, -math.inf, None
+    mapped = choose_parameters(target_rig, source_rig, source_params).source_span
+    per, worst, worst_name, raw, raw_name = {}, -math.inf, None, -math.inf, None
     units = list(getattr(target_rig, "param_units", []))
     for k, n in enumerate(target_rig.param_names):
         i = s_index.get(n)
         if i is None:
             continue
-        a = float((source_params[:, i].max() - source_params[:, i].min()) / source_rig.param_scale[i])
+        a_raw = float((source_params[:, i].max() - source_params[:, i].min()) / source_rig.param_scale[i])
+        a = mapped.get(n, a_raw)
         b = float((params[:, k].max() - params[:, k].min()) / target_rig.param_scale[k])
-        per[n] = [a, b]
-        if (not units or units[k] == "rad") and b - a > worst:
-            worst, worst_name = b - a, n
+        per[n] = [a, b, a_raw]
+        if not units or units[k] == "rad":
+            if b - a > worst:
+                worst, worst_name = b - a, n
+            if b - a_raw > raw:
+                raw, raw_name = b - a_raw, n
     return {"worst_rotation_excess": worst if worst_name else None, "worst_rotation_parameter": worst_name,
-            "spans": per, "unit": "parameter scale units: [source span, recovered span]"}
+            "worst_rotation_excess_raw": raw if raw_name else None, "worst_rotation_parameter_raw": raw_name,
+            "spans": per, "unit": "parameter scale units: [source span about the target's axes, recovered span, "
+                                  "source span about its own axes]"}
 
 
 def loop_closure(params: torch.Tensor, scale: torch.Tensor) -> float:
@@ -593,7 +606,7 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
                  parameters: str = "all", prior: float = 0.01, hold: Optional[float] = 1.0,
                  periodic: Optional[bool] = None,
                  two_sided: bool = True, joint_pairs: bool = True, settle_first_frame: bool = True,
-                 unwrap: bool = True, skin_blend: bool = True, threads: Optional[int] = 1, log: Optional[logging.Logger] = None,
+                 unwrap: bool = True, skin_blend: bool = True, skin_smooth: int = 0, threads: Optional[int] = 1, log: Optional[logging.Logger] = None,
                  progress: bool = True) -> RigRetargetResult:
     """Retarget a source animation onto a target rig: its rig parameters per frame (thesis fig. 3.2).
 
@@ -741,7 +754,7 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
         from ..transfer.skinned import SkinnedTransfer, skin_gradients
         with torch.no_grad():
             sp = src.rig.params_from_animation(src.animation, fps=src.fps, warn=False)[src.frames]
-        grads = skin_gradients(src.rig, sp, tgt, mt.correspondence.rotation)
+        grads = skin_gradients(src.rig, sp, tgt, mt.correspondence.rotation, smooth=skin_smooth)
         desired = SkinnedTransfer(target_ref, tgt.faces, weld_tolerance).solve(grads, desired.double()).float()
     seconds["transfer"] = time.perf_counter() - t0
     log.info("transfer: %d frames in %.2f s", desired.shape[0], seconds["transfer"])

@@ -35,8 +35,26 @@ def _ancestor(rig, name: str, names: set) -> Optional[str]:
     return None
 
 
-def skin_gradients(source_rig, source_params: torch.Tensor, target_rig, rotation: Optional[torch.Tensor] = None
-                   ) -> torch.Tensor:
+def _smoothed_weights(rig, iterations: int) -> torch.Tensor:
+    """The rig's skin weights ``(V, G)``, each vertex averaged with its mesh neighbours ``iterations``
+    times (half its own, half the neighbours' mean)."""
+    w = rig._weights.double()
+    if iterations <= 0:
+        return w
+    f = rig.faces.long()
+    i = torch.cat([f[:, 0], f[:, 1], f[:, 2], f[:, 1], f[:, 2], f[:, 0]])
+    j = torch.cat([f[:, 1], f[:, 2], f[:, 0], f[:, 0], f[:, 1], f[:, 2]])
+    n = w.shape[0]
+    adj = torch.sparse_coo_tensor(torch.stack([i, j]), torch.ones(len(i), dtype=torch.float64), (n, n)).coalesce()
+    adj = torch.sparse_coo_tensor(adj.indices(), torch.ones_like(adj.values()), (n, n))
+    deg = torch.sparse.sum(adj, 1).to_dense().clamp_min(1.0)[:, None]
+    for _ in range(iterations):
+        w = 0.5 * w + 0.5 * torch.sparse.mm(adj, w) / deg
+    return w
+
+
+def skin_gradients(source_rig, source_params: torch.Tensor, target_rig, rotation: Optional[torch.Tensor] = None,
+                   polar: bool = True, smooth: int = 0) -> torch.Tensor:
     """``(F, Tt, 3, 3)`` per target triangle: the source's skinning matrices blended by the target's
     skin weights (float64).
 
@@ -44,18 +62,23 @@ def skin_gradients(source_rig, source_params: torch.Tensor, target_rig, rotation
         source_rig: the source :class:`~torchretarget.rig.Rig`. source_params: ``(F, Ps)`` its clip.
         target_rig: the target rig (its skin weights and faces).
         rotation: ``(3, 3)`` source-to-target axes (the correspondence's similarity rotation).
+        polar: each triangle's blend replaced by its rotation part (no shrink where joints mix).
+        smooth: iterations of neighbour averaging of the target's skin weights first (a rig whose
+            weights switch joints within one ring of triangles bends there in one crease).
     """
+    def world(params):  # every skeleton node's world linear part (the joints that skin no vertex too)
+        rot, tr, _, _ = source_rig._pose(params)
+        return source_rig.skeleton.forward_kinematics(rot, tr)[0].double()
+
     with torch.no_grad():
-        tr = torch.cat([source_rig.skin_transforms(source_params[i:i + 64])[0]
-                        for i in range(0, source_params.shape[0], 64)]).double()
-        rest = source_rig.skin_transforms(source_rig.default_params()[None])[0].double()
+        lin = torch.cat([world(source_params[i:i + 64]) for i in range(0, source_params.shape[0], 64)])
+        rest = world(source_rig.default_params()[None])[0]
     # relative to the rest pose: the scale a file's nodes carry (RobotExpressive: 100) cancels
-    a = tr[..., :3] @ torch.linalg.inv(rest[..., :3])                   # (F, Gs, 3, 3)
+    a = lin @ torch.linalg.inv(rest)                                    # (F, N, 3, 3)
     if rotation is not None:
         r = rotation.double()
         a = r @ a @ r.T
-    s_names = [source_rig.skeleton.names[int(n)] for n in source_rig._infl_nodes.tolist()]
-    s_index = {n: i for i, n in enumerate(s_names)}
+    s_index = {n: i for i, n in enumerate(source_rig.skeleton.names)}
     t_names = [target_rig.skeleton.names[int(n)] for n in target_rig._infl_nodes.tolist()]
     cols = []
     for n in t_names:
@@ -64,8 +87,16 @@ def skin_gradients(source_rig, source_params: torch.Tensor, target_rig, rotation
     eye = torch.eye(3, dtype=torch.float64).expand(a.shape[0], 1, 3, 3)
     a = torch.cat([a, eye], 1)                                          # -1: no source joint, the identity
     a_t = a[:, torch.as_tensor(cols)]                                   # (F, Gt, 3, 3)
-    w = target_rig._weights.double()[target_rig.faces].mean(1)          # (Tt, Gt)
-    return torch.einsum("tg,fgij->ftij", w, a_t)
+    w = _smoothed_weights(target_rig, smooth)[target_rig.faces].mean(1)  # (Tt, Gt)
+    g = torch.einsum("tg,fgij->ftij", w, a_t)
+    if not polar:
+        return g
+    # a weighted mean of rotations shrinks (half of 0 and 90 degrees: cos 45 = 0.71, an edge 29 % short):
+    # its rotation part (polar decomposition) turns the triangle without the candy-wrapper loss
+    u, _, vt = torch.linalg.svd(g)
+    d = torch.det(u @ vt)
+    u = torch.cat([u[..., :2], u[..., 2:] * d[..., None, None]], -1)
+    return u @ vt
 
 
 class SkinnedTransfer:
