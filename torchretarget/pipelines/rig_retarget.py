@@ -656,6 +656,8 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
         skin_blend: with two rigs, the desired meshes from the source's joint rotations blended by the
             target's skin weights (:mod:`torchretarget.transfer.skinned`; no stretch across joints),
             each piece placed where the transfer put it.
+        skin_smooth: with ``skin_blend``, neighbour-averaging iterations of the target's skin weights
+            first (0: as the rig has them; 10 and 40 changed nothing on Walking).
         joint_pairs: with two rigs, keep only correspondence pairs whose triangles the rigs skin to
             joints of one name (or parent/child): :func:`joint_consistent_pairs`.
         two_sided: E5 towards both neighbouring frames (no lag; see
