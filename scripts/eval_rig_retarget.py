@@ -74,7 +74,8 @@ def main() -> None:
     args = ap.parse_args()
     rows, full = [], {}
     fmt = lambda x, f: "-" if x is None else format(x, f)  # noqa: E731
-    print("clip      frames  span+ rad (param) [own axes]                      first/last src rec   worst %  mean %  stretch p95 des/src "
+    print("clip      frames  span+ rad (param) [own axes]                      first/last src rec   worst %  mean %  "
+          "stretch p95 des/src "
           "(x)   skate src/tgt %   s")
     for clip in args.clips:
         try:

@@ -606,7 +606,8 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
                  parameters: str = "all", prior: float = 0.01, hold: Optional[float] = 1.0,
                  periodic: Optional[bool] = None,
                  two_sided: bool = True, joint_pairs: bool = True, settle_first_frame: bool = True,
-                 unwrap: bool = True, skin_blend: bool = True, skin_smooth: int = 0, threads: Optional[int] = 1, log: Optional[logging.Logger] = None,
+                 unwrap: bool = True, skin_blend: bool = True, skin_smooth: int = 0, threads: Optional[int] = 1,
+                 log: Optional[logging.Logger] = None,
                  progress: bool = True) -> RigRetargetResult:
     """Retarget a source animation onto a target rig: its rig parameters per frame (thesis fig. 3.2).
 
