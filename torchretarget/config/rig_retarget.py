@@ -92,6 +92,21 @@ class RRRecoverySection(RecoverySection):
                                             "parameters so that the recovered loop closes; null: when the source's "
                                             "last pose is its first (within 1 % of the diagonal)")
     periodic_weight: float = option(1.0, "weight of that pull (an Es-like term; ws is 0.01)", min=0)
+    unwrap: bool = option(True, "make the recovered rotation curves continuous: each joint's rotation vector takes "
+                                "the equivalent (the same rotation, whole turns apart) closest to the previous "
+                                "frame's, frame 0 the one closest to the source's frame 0 (the meshes do not "
+                                "change; spans and loop closure measure real motion)")
+
+
+@dataclass
+class RRDesiredSection:
+    """How the desired target meshes (what the recovery fits) are made from the source."""
+
+    skin_blend: bool = option(True, "two rigs (a glTF source): each target triangle gets the source's joint "
+                                    "rotations blended by the target's skin weights, so the meshes do not stretch "
+                                    "across joints (the per-triangle transfer hands neighbouring triangles two "
+                                    "segments' rotations there); each piece is placed where the transfer put it. "
+                                    "false: the deformation transfer's meshes as they are")
 
 
 @dataclass
@@ -124,6 +139,7 @@ class RigRetargetConfig:
     weights: DTWeightsSection = option(DTWeightsSection(), "deformation transfer weights w1..w5 (eq. 3.3)")
     correspondence: DTCorrespondenceSection = option(DTCorrespondenceSection(), "correspondence settings")
     solve: DTSolveSection = option(DTSolveSection(), "mesh connectivity for the transfer's solves")
+    desired: RRDesiredSection = option(RRDesiredSection(), "how the desired meshes are made")
     recovery: RRRecoverySection = option(RRRecoverySection(), "rig parameter recovery (eq. 3.5): weights, solver, "
                                                                "parameter choice, prior, loops")
     output: RROutputSection = option(RROutputSection(), "optional outputs")

@@ -552,21 +552,34 @@ def foot_skate(source_joints: torch.Tensor, target_joints: torch.Tensor, source_
 
 def parameter_ranges(source_params: torch.Tensor, source_rig: Rig, params: torch.Tensor, target_rig: Rig) -> dict:
     """Per parameter both rigs name alike: the source's and the recovered span over the clip (scale units:
-    radians for rotations), and the worst excess of a recovered rotation's span over its source's."""
+    radians for rotations), and the worst excess of a recovered rotation's span over its source's.
+
+    The source's spans are measured about the target joint's axes (the source's rotation vectors turned
+    by the two bind frames, as the chooser reads them): two rigs' joints of one name need not share local
+    axes (RobotExpressive's forearms and Casual Female's), so ``LowerArm.R.rx`` of one is not the other's.
+    ``worst_rotation_excess_raw`` compares the names' own axes instead."""
+    from ..recover.chooser import choose_parameters
     s_index = {n: i for i, n in enumerate(source_rig.param_names)}
-    per, worst, worst_name = {}, -math.inf, None
+    mapped = choose_parameters(target_rig, source_rig, source_params).source_span
+    per, worst, worst_name, raw, raw_name = {}, -math.inf, None, -math.inf, None
     units = list(getattr(target_rig, "param_units", []))
     for k, n in enumerate(target_rig.param_names):
         i = s_index.get(n)
         if i is None:
             continue
-        a = float((source_params[:, i].max() - source_params[:, i].min()) / source_rig.param_scale[i])
+        a_raw = float((source_params[:, i].max() - source_params[:, i].min()) / source_rig.param_scale[i])
+        a = mapped.get(n, a_raw)
         b = float((params[:, k].max() - params[:, k].min()) / target_rig.param_scale[k])
-        per[n] = [a, b]
-        if (not units or units[k] == "rad") and b - a > worst:
-            worst, worst_name = b - a, n
+        per[n] = [a, b, a_raw]
+        if not units or units[k] == "rad":
+            if b - a > worst:
+                worst, worst_name = b - a, n
+            if b - a_raw > raw:
+                raw, raw_name = b - a_raw, n
     return {"worst_rotation_excess": worst if worst_name else None, "worst_rotation_parameter": worst_name,
-            "spans": per, "unit": "parameter scale units: [source span, recovered span]"}
+            "worst_rotation_excess_raw": raw if raw_name else None, "worst_rotation_parameter_raw": raw_name,
+            "spans": per, "unit": "parameter scale units: [source span about the target's axes, recovered span, "
+                                  "source span about its own axes]"}
 
 
 def loop_closure(params: torch.Tensor, scale: torch.Tensor) -> float:
@@ -592,7 +605,9 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
                  mode: str = "per_frame", max_iter: int = 100, recovery_options: Optional[dict] = None,
                  parameters: str = "all", prior: float = 0.01, hold: Optional[float] = 1.0,
                  periodic: Optional[bool] = None,
-                 two_sided: bool = True, joint_pairs: bool = True, settle_first_frame: bool = True, threads: Optional[int] = 1, log: Optional[logging.Logger] = None,
+                 two_sided: bool = True, joint_pairs: bool = True, settle_first_frame: bool = True,
+                 unwrap: bool = True, skin_blend: bool = True, skin_smooth: int = 0, threads: Optional[int] = 1,
+                 log: Optional[logging.Logger] = None,
                  progress: bool = True) -> RigRetargetResult:
     """Retarget a source animation onto a target rig: its rig parameters per frame (thesis fig. 3.2).
 
@@ -637,6 +652,13 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
         settle_first_frame: with ``solve_first_frame``, solve frame 0 once more after the clip,
             started from frame 1's parameters, and the clip again from it (no kink between frames
             0 and 1; the recovery runs twice).
+        unwrap: make the recovered rotation curves continuous (:func:`~torchretarget.recover.unwrap.
+            unwrap_rotations`: the same rotations without whole turns), frame 0 near the source's.
+        skin_blend: with two rigs, the desired meshes from the source's joint rotations blended by the
+            target's skin weights (:mod:`torchretarget.transfer.skinned`; no stretch across joints),
+            each piece placed where the transfer put it.
+        skin_smooth: with ``skin_blend``, neighbour-averaging iterations of the target's skin weights
+            first (0: as the rig has them; 10 and 40 changed nothing on Walking).
         joint_pairs: with two rigs, keep only correspondence pairs whose triangles the rigs skin to
             joints of one name (or parent/child): :func:`joint_consistent_pairs`.
         two_sided: E5 towards both neighbouring frames (no lag; see
@@ -688,6 +710,7 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
     if parameters not in ("auto", "all"):
         raise InputError(f"parameters: expected 'auto' or 'all', got {parameters!r}")
     from ..recover.chooser import choose_parameters
+    from ..recover.unwrap import unwrap_rotations
     choice, solve_first, prior_first = None, solve, prior
     if solve is None and parameters == "auto":
         src_params = None
@@ -728,6 +751,14 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
         initial = tgt.forward(first).vertices[0].double()
     t0 = time.perf_counter()
     desired = mt.transfer.transfer(src.poses, initial=initial, progress=progress, two_sided=two_sided)
+    if skin_blend and src.rig is not None:
+        # across a joint the per-triangle transfer hands neighbouring triangles two segments' rotations
+        # and the mesh stretches between them: the target's skin weights blend the source's joints
+        from ..transfer.skinned import SkinnedTransfer, skin_gradients
+        with torch.no_grad():
+            sp = src.rig.params_from_animation(src.animation, fps=src.fps, warn=False)[src.frames]
+        grads = skin_gradients(src.rig, sp, tgt, mt.correspondence.rotation, smooth=skin_smooth)
+        desired = SkinnedTransfer(target_ref, tgt.faces, weld_tolerance).solve(grads, desired.double()).float()
     seconds["transfer"] = time.perf_counter() - t0
     log.info("transfer: %d frames in %.2f s", desired.shape[0], seconds["transfer"])
     desired = desired.to(tgt.dtype)
@@ -746,6 +777,19 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
         first = r1.params[1].clone()
         res = recover_rig_params(tgt, desired, first, mode=mode, progress=progress, periodic=loop, **rec_kw)
         seconds["first_frame_settled"] = time.perf_counter() - t0
+    if unwrap:
+        # whole turns of a rotation vector are no motion: measure spans and loop closure on the same
+        # rotations made continuous, frame 0 near the source's frame 0 (joints of one name) or the first
+        # frame's values
+        ref = first.double().clone()
+        if src.rig is not None:
+            with torch.no_grad():
+                sp0 = src.rig.params_from_animation(src.animation, fps=src.fps, warn=False)[src.frames[:1]][0]
+            s_index = {n: i for i, n in enumerate(src.rig.param_names)}
+            for k, n in enumerate(tgt.param_names):
+                if n in s_index:
+                    ref[k] = float(sp0[s_index[n]])
+        res = res._replace(params=unwrap_rotations(tgt, res.params, ref.to(res.params.dtype)))
     with torch.no_grad():
         outs = [tgt.forward(res.params[i:i + 64]) for i in range(0, res.params.shape[0], 64)]
     recovered = torch.cat([o.vertices for o in outs])
@@ -777,7 +821,8 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
                      "edge_stretch": edge_stretch(target_ref, desired.double(), tgt.faces),
                      "source_edge_stretch": edge_stretch(src.reference, src.poses, src.faces),
                      "recovered_edge_stretch": edge_stretch(target_ref, recovered.double(), tgt.faces),
-                     "weights": dict(w1=w1, w2=w2, w3=w3, w4=w4, w5=w5), "two_sided": two_sided},
+                     "weights": dict(w1=w1, w2=w2, w3=w3, w4=w4, w5=w5), "two_sided": two_sided,
+                     "skin_blend": bool(skin_blend and src.rig is not None)},
         "recovery": {**metrics, "iterations_mean": float(res.iterations[1:].float().mean())
                      if res.params.shape[0] > 1 else 0.0, "evaluations": int(res.evaluations.sum()),
                      "weights": {"wu": wu, "ws": ws, "prior": rec_kw["prior"] if isinstance(rec_kw["prior"], float)
@@ -832,6 +877,7 @@ def run(cfg, out_dir: pathlib.Path, log: logging.Logger) -> dict:
                               precondition=r.precondition, clip_max_iter=r.clip_max_iter,
                               periodic_weight=r.periodic_weight),
         parameters=r.parameters, prior=r.prior, hold=r.hold, periodic=r.periodic, two_sided=w.two_sided,
+        unwrap=r.unwrap, skin_blend=cfg.desired.skin_blend,
         threads=cfg.run.threads or 1, log=log, progress=cfg.run.progress)
 
     fps = s.fps / s.step
