@@ -50,7 +50,8 @@ def main() -> None:
     ap.add_argument("--clips", action="store_true", help="also recover every clip of every file in rigged/")
     ap.add_argument("--fps", type=float, default=30.0, help="sampling rate of the clips for --clips")
     ap.add_argument("--only-clips", action="store_true", help="skip the CesiumMan comparison, run --clips")
-    ap.add_argument("--ws", type=float, default=0.01, help="temporal weight for --clips (the thesis's 0.01)")
+    ap.add_argument("--ws", type=float, default=None, 
+                    help="temporal weight for --clips (default: recover_rig_params's)")
     ap.add_argument("--files", nargs="*", default=None, help="file names in rigged/ for --clips (default: all)")
     args = ap.parse_args()
     if args.only_clips:
@@ -114,7 +115,8 @@ def every_clip(args) -> None:
     from torchretarget import recover_rig_params
     from torchretarget.rig import load_rig, sample_animation
 
-    print(f"\nevery clip, default rig, {args.fps:g} fps, wu 5000, ws {args.ws:g}, frame 0 given; error = per-frame "
+    kw = {} if args.ws is None else {"ws": args.ws}
+    print(f"\nevery clip, default rig, {args.fps:g} fps, default settings {kw or ''}, frame 0 given; error = per-frame "
           "max vertex error / diagonal")
     print(f"{'file':28s} {'clip':16s} {'P':>4s} {'frames':>6s} {'worst %':>8s} {'mean %':>8s} {'frames/s':>8s}")
     worst_all, failed = 0.0, []
@@ -125,7 +127,7 @@ def every_clip(args) -> None:
         for anim in rig.model.animations:
             params, verts = sample_animation(path, anim.name, fps=args.fps, rig=rig)
             w = time.perf_counter()
-            res = recover_rig_params(rig, verts, params[0], ws=args.ws, progress=False, threads=args.threads)
+            res = recover_rig_params(rig, verts, params[0], progress=False, threads=args.threads, **kw)
             w = time.perf_counter() - w
             err = res.relative_error[1:] if len(params) > 1 else res.relative_error
             worst, mean = float(err.max()), float(err.mean())

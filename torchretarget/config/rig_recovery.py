@@ -55,7 +55,11 @@ class RecoverySection:
     """The energy Em + wu Eu + ws Es and its LBFGS solve."""
 
     wu: float = option(5000.0, "weight of the bone-length term Eu (thesis: 5000, a near-hard constraint)", min=0)
-    ws: float = option(0.01, "weight of the temporal term Es (thesis: 0.01)", min=0)
+    ws: float = option(5e-4, "weight of the temporal term Es in squared percent of the diagonal per squared "
+                              "radian (or per squared 10 % of the diagonal for translations); the thesis's 0.01 "
+                              "(Em summed over a Maya model's vertices in cm^2, angles in degrees) is 8.2 / V "
+                              "here for a V-vertex model 2 m across, 5e-4 for 16 000 vertices (docs/rigs.md)",
+                       min=0)
     solve: List[str] = option([], "parameters, controllers or glob patterns solved for (the thesis's relevant "
                                   "controllers, Table 4.1); empty: all; the others are held at the first frame")
     mode: Literal["per_frame", "clip"] = option("per_frame", "solve frames one after the other (warm started) or "

@@ -2,20 +2,36 @@
 
 ``E = Em + wu * Eu + ws * alpha * Es + wb * (1 - alpha) * Eb``
 
-Normalisation (so that the thesis's ``wu = 5000`` and ``ws = 0.01`` keep their meaning for any mesh
-size and resolution): every length is measured in **percent of the rig's bind-pose bounding-box
-diagonal** ``d`` (``L = d / 100``), and
+Normalisation: every length is measured in **percent of the rig's bind-pose bounding-box diagonal**
+``d`` (``L = d / 100``), so that the weights mean the same for any mesh size, unit and resolution:
 
 * ``Em = (1 / V) * sum_i ||(v_i - v~_i) / L||^2``: the mean squared vertex error, so a uniform 1 %
-  error gives ``Em = 1`` whatever the vertex count or the file's units. The thesis sums over the
-  vertices of a Maya model (centimetres, a few thousand vertices); a per-vertex mean keeps the
-  balance against the other terms independent of the resolution.
+  error gives ``Em = 1`` whatever the vertex count or the file's units.
 * ``Eu = sum_k ((l_k - l~_k) / L)^2`` over the rig's bones (parent-child joint pairs), with the
   reference lengths ``l~`` of the reference pose (the first frame by default).
 * ``Es = sum_p ((g_p - g'_p) / s_p)^2`` with ``g'`` the previous frame's parameters and ``s_p`` the
-  rig's ``param_scale``: 1 for radians and morph weights, ``L`` (in the parent's units) for
-  translations, so translations count in percent of the model's size too.
+  rig's ``param_scale``: 1 for radians, scale factors and morph weights, ``10 L`` (10 % of the
+  diagonal, in the parent's units) for translations.
 * ``Eb``: the same as ``Es`` against the next frame's parameters (used by keyframe refinement).
+
+**The weights in these units.** The thesis's ``wu = 5000`` and ``ws = 0.01`` weigh an energy in the
+units of its Maya models: ``Em`` summed over the ``V`` vertices in cm^2, bone lengths in cm, rotation
+parameters in degrees, translations in cm. Dividing that energy by ``V L^2`` (``L`` in cm) leaves
+its minimum where it is and turns its ``Em`` into ours, so the equivalent weights are
+
+* rotations: ``ws = 0.01 (180 / pi)^2 / (V L^2) = 32.8 / (V L^2)``;
+* translations (``s_p = 10 L``, i.e. ``10 L`` cm per unit): ``ws = 0.01 * 100 L^2 / (V L^2) = 1 / V``;
+* bone lengths: ``wu = 5000 L^2 / (V L^2) = 5000 / V``.
+
+For a production character 2 m across (``L = 2`` cm) with ``V = 10^4 .. 10^5`` vertices (the thesis
+does not give its counts) the rotation weight is ``8e-4 .. 8e-5``; the translation weight is
+``1e-4 .. 1e-5``, within a factor of 8 of it, so one ``ws`` serves both. The default ``ws = 5e-4``
+(``V`` about 16 000) is the largest round value in that range at which every clip of every file in
+``../shared/data/rigged`` is recovered within the issue-11 targets (at ``1e-3`` the minimum itself
+lags behind Casual Female's Run: 0.11 % mean; see docs/rigs.md); the largest, because the temporal
+term is also what settles the rigs' null spaces (a twist shared by two joints). ``wu`` stays 5000:
+its equivalent ``5000 / V`` is already a stiff constraint, and the thesis means it as a hard one
+(with the default glTF rigs ``Eu`` keeps only bones no parameter can stretch, so it is ~0 anyway).
 
 Convention: vertices and joints ``(B, V, 3)``, ``(B, J, 3)`` in file units; parameters ``(B, P)``.
 """

@@ -58,7 +58,7 @@ class RecoveryResult(NamedTuple):
     seconds: float
 
 
-def recover_rig_params(rig: RigBase, desired_vertices, first_params, *, wu: float = 5000.0, ws: float = 0.01,
+def recover_rig_params(rig: RigBase, desired_vertices, first_params, *, wu: float = 5000.0, ws: float = 5e-4,
                        solve: Optional[Sequence[str]] = None, mode: str = "per_frame", max_iter: int = 100,
                        tolerance: float = 1e-5, history_size: int = 20, reference_params=None,
                        warm_start: str = "extrapolate", precondition: str = "gauss_newton", clip_max_iter: int = 500,
@@ -72,7 +72,9 @@ def recover_rig_params(rig: RigBase, desired_vertices, first_params, *, wu: floa
         desired_vertices: ``(F, V, 3)`` desired meshes in the rig's vertex order.
         first_params: ``(P,)`` the first frame's parameters (given by the user; not solved).
         wu: weight of the bone-length term (the thesis: 5000, a near-hard constraint).
-        ws: weight of the temporal term (the thesis: 0.01).
+        ws: weight of the temporal term: 5e-4 is the thesis's 0.01 in these units (Em a per-vertex
+            mean in squared percent of the diagonal, angles in radians; see
+            :mod:`torchretarget.recover.energy`).
         solve: parameter names, controller names or glob patterns to solve for; the others are held
             at ``first_params``. None: all.
         mode: ``"per_frame"`` (warm-started sequential solves) or ``"clip"`` (all frames together).
@@ -170,7 +172,8 @@ def recover_rig_params(rig: RigBase, desired_vertices, first_params, *, wu: floa
         torch.set_num_threads(old_threads)
 
 
-_RESTARTS = 2  # per frame, when LBFGS stops at max_iter
+_RESTARTS = 3  # per frame: LBFGS attempts after the first, each whitened where the last stopped
+_TRUSTED = 10  # a frame's solve that took at most this many LBFGS iterations is not checked (easy frames: 3-5)
 
 
 def _stencil(z0: torch.Tensor, h: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
@@ -277,33 +280,66 @@ def _recover(rig, desired, first, ref, idx, wu, ws, mode, max_iter, tolerance, h
                leave=False)
     for f in range(1, n_frames):
         prev = params[f - 1].detach()
-        guess = prev if (warm_start == "previous" or f < 2) else 2 * prev - params[f - 2]
-        z0 = bounds.to_free(guess[idx])
         frames = slice(f, f + 1)
-        # a frame that uses up max_iter starts again from where it got, whitened there: the metric of
-        # the warm start misleads on fast frames (Casual Female's Jump: 1.06 % -> see docs/rigs.md)
-        for attempt in range(1 + _RESTARTS):
+
+        def solve_from(z0):
+            """``(z, energy, hard, metric)``: LBFGS from ``z0``, whitened again where it stops.
+
+            LBFGS's stopping test (the energy changing less than ``tolerance`` per iteration) also
+            fires while it crawls through a valley the warm start's metric misjudges (Casual Female's
+            Jump: frame 1 stopped at 0.37 % with the true parameters' energy 2.7x lower). So where an
+            attempt stops, the Gauss-Newton metric is formed there and the Newton decrement
+            ``|T^T g|^2 / 2`` (the decrease a Newton step predicts) decides: below ``tolerance`` the
+            frame is done, else LBFGS starts again from there in the new variables. ``hard``: still
+            not converged after the restarts, or an attempt used up max_iter.
+            """
+            hard = False
             metric = gauss_newton_metric(prev, z0, f) if fixed_metric is None else fixed_metric
-            u = torch.zeros(n_s, dtype=rig.dtype, requires_grad=True)
+            for attempt in range(1 + _RESTARTS):
+                u = torch.zeros(n_s, dtype=rig.dtype, requires_grad=True)
 
-            def closure():
-                opt.zero_grad()
-                e = frame_energy(full(prev, (z0 + metric @ u)[None]), frames, prev[None])
-                e.backward()
-                return e
+                def closure():
+                    opt.zero_grad()
+                    e = frame_energy(full(prev, (z0 + metric @ u)[None]), frames, prev[None])
+                    e.backward()
+                    return e
 
-            opt = torch.optim.LBFGS([u], lr=1.0, max_iter=max_iter, history_size=history_size,
-                                    tolerance_grad=1e-9, tolerance_change=tolerance, line_search_fn="strong_wolfe")
-            opt.step(closure)
-            state = opt.state[opt._params[0]]
-            iterations[f] += int(state.get("n_iter", 0))
-            evaluations[f] += int(state.get("func_evals", 0))
-            z0 = (z0 + metric @ u.detach()).detach()
-            if int(state.get("n_iter", 0)) < max_iter or fixed_metric is not None:
-                break
-        metrics[f] = metric
+                opt = torch.optim.LBFGS([u], lr=1.0, max_iter=max_iter, history_size=history_size,
+                                        tolerance_grad=1e-9, tolerance_change=tolerance,
+                                        line_search_fn="strong_wolfe")
+                opt.step(closure)
+                state = opt.state[opt._params[0]]
+                n_iter = int(state.get("n_iter", 0))
+                iterations[f] += n_iter
+                evaluations[f] += int(state.get("func_evals", 0))
+                hard = hard or n_iter >= max_iter
+                z0 = (z0 + metric @ u.detach()).detach()
+                if fixed_metric is not None or (n_iter <= _TRUSTED and not hard):
+                    return z0, None, hard, metric  # converged in a few Newton-like steps: trusted as is
+                z = z0.clone().requires_grad_(True)
+                evaluations[f] += 1
+                e = frame_energy(full(prev, z[None]), frames, prev[None])
+                grad, = torch.autograd.grad(e, z)
+                e = float(e.detach())
+                used = metric
+                metric = gauss_newton_metric(prev, z0, f)
+                if 0.5 * float((metric.T @ grad).pow(2).sum()) < tolerance:
+                    return z0, e, hard, used
+            return z0, e, True, metric
+
+        guess = prev if (warm_start == "previous" or f < 2) else 2 * prev - params[f - 2]
+        z, e, hard, metrics[f] = solve_from(bounds.to_free(guess[idx]))
+        if hard and warm_start == "extrapolate" and f >= 2:
+            # a fast frame: the extrapolated guess may sit in another basin (RobotExpressive's Punch:
+            # the fingers wind up by 4 pi); start again from the previous frame's solution, keep the lower energy
+            z2, e2, _, metric2 = solve_from(bounds.to_free(prev[idx]))
+            if e2 is None:
+                with torch.no_grad():
+                    e2 = float(frame_energy(full(prev, z2[None]), frames, prev[None]))
+            if e2 < e:
+                z, e, metrics[f] = z2, e2, metric2
         with torch.no_grad():
-            params[f] = full(prev, z0[None])[0]
+            params[f] = full(prev, z[None])[0]
         bar.update(1)
     bar.close()
 
