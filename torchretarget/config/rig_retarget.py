@@ -91,7 +91,7 @@ class RRRecoverySection(RecoverySection):
     periodic: Optional[bool] = option(None, "the clip loops: the last frame is pulled towards the first frame's "
                                             "parameters so that the recovered loop closes; null: when the source's "
                                             "last pose is its first (within 1 % of the diagonal)")
-    periodic_weight: float = option(1.0, "weight of that pull (an Es-like term; ws is 0.01)", min=0)
+    periodic_weight: float = option(1.0, "weight of that pull (an Es-like term, in the units of ws)", min=0)
     unwrap: bool = option(True, "make the recovered rotation curves continuous: each joint's rotation vector takes "
                                 "the equivalent (the same rotation, whole turns apart) closest to the previous "
                                 "frame's, frame 0 the one closest to the source's frame 0 (the meshes do not "

@@ -303,7 +303,7 @@ def refine_run(run_dir, keys, out=None, progress: bool = True, propagate: str = 
         desired = tr.desired.to(rig.dtype)
         transfer_info = {"recomputed": tr.recomputed, "sweeps": tr.sweeps}
     res = refine_rig_params(rig, desired, params, edits_by_name, previous_keyframes=previous,
-                            wu=float(rec.get("wu", 5000.0)), ws=float(rec.get("ws", 0.01)), solve=solve,
+                            wu=float(rec.get("wu", 5000.0)), ws=float(rec.get("ws", 5e-4)), solve=solve,
                             propagate=propagate == "rig", threads=run_cfg.get("threads") or 1, progress=progress)
 
     section, npz_name, verts_key, anim_default = _TASKS[task]

@@ -601,7 +601,7 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
                  stop: Optional[int] = None, step: int = 1, target_controllers=None, solve_first_frame: bool = False,
                  marker_directions: bool = True, w1: float = 1.0, w2: float = 1.0, w3: float = 2.0, w4: float = 1.0,
                  w5: float = 1.0, correspondence_options: Optional[dict] = None, weld_tolerance: float = 1e-6,
-                 proximity: float = 0.01, wu: float = 5000.0, ws: float = 0.01, solve: Optional[Sequence[str]] = None,
+                 proximity: float = 0.01, wu: float = 5000.0, ws: float = 5e-4, solve: Optional[Sequence[str]] = None,
                  mode: str = "per_frame", max_iter: int = 100, recovery_options: Optional[dict] = None,
                  parameters: str = "all", prior: float = 0.01, hold: Optional[float] = 1.0,
                  periodic: Optional[bool] = None,
@@ -633,7 +633,7 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
         w1, w2, w3, w4, w5: transfer weights (the thesis: 1, 1, 2, 1, 1).
         correspondence_options: options of :func:`torchretarget.transfer.correspond`.
         weld_tolerance, proximity: see :class:`~torchretarget.transfer.DeformationTransfer`.
-        wu, ws: recovery weights (the thesis: 5000, 0.01).
+        wu, ws: recovery weights (the thesis's 5000 and 0.01; ws = 5e-4 is that 0.01 in our units, docs/rigs.md).
         solve: parameter/controller names or globs solved for (None: all); the others hold frame 0's.
         mode: ``"per_frame"`` or ``"clip"`` (see :func:`~torchretarget.recover.recover_rig_params`).
         max_iter: LBFGS iterations per frame.

@@ -24,7 +24,7 @@ transfer with E5/E6 so that the desired meshes near an edit follow the edited ke
 space the same effect is obtained by blending the keyframes' parameter edits ``delta_k`` with the
 alpha weights, ``d_f = alpha_f delta_a + (1 - alpha_f) delta_b``, and moving each desired mesh by
 the rig's displacement ``Phi(g_f + d_f) - Phi(g_f)`` (the part of the desired mesh the rig could not
-fit is kept). Without it the tiny ``ws = 0.01`` cannot move frames against ``Em`` and an edit stays
+fit is kept). Without it the tiny ``ws`` (5e-4) cannot move frames against ``Em`` and an edit stays
 a step. :mod:`torchretarget.transfer.refine` propagates at the mesh level with E5/E6 instead.
 
 Values outside a parameter's bounds are **refused** (``InputError``), never clamped: a keyframe is
@@ -160,7 +160,7 @@ def touched_spans(n_frames: int, keys: Sequence[int], edited: Iterable[int]) -> 
 
 
 def refine_rig_params(rig: RigBase, desired_vertices, params, keyframes: Keyframes, *,
-                      previous_keyframes: Iterable[int] = (), wu: float = 5000.0, ws: float = 0.01,
+                      previous_keyframes: Iterable[int] = (), wu: float = 5000.0, ws: float = 5e-4,
                       wb: Optional[float] = None, solve: Optional[Sequence[str]] = None, propagate: bool = True,
                       reference_params=None, max_iter: int = 200, tolerance: float = 1e-5,
                       history_size: int = 20, threads: Optional[int] = 1, progress: bool = True
@@ -176,7 +176,8 @@ def refine_rig_params(rig: RigBase, desired_vertices, params, keyframes: Keyfram
         previous_keyframes: frames already held by earlier refinements (held at their current
             values); frame 0 always is.
         wu: weight of the bone-length term (thesis: 5000).
-        ws: weight of the forward temporal term ``Es`` (thesis: 0.01), times ``alpha_f``.
+        ws: weight of the forward temporal term ``Es`` (5e-4: the thesis's 0.01 in our units, see
+            :func:`~torchretarget.recover.recover_rig_params`), times ``alpha_f``.
         wb: weight of the backward term ``Eb``, times ``1 - alpha_f`` (None: ``ws``, as the thesis).
         solve: names / controllers / globs of the parameters solved for (None: all); the others
             follow the blended edit ``d_f`` exactly.
