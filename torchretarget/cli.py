@@ -13,6 +13,20 @@ from typing import Optional, Sequence
 from .core.errors import InputError, RetargetError, RetargetWarning
 
 
+def _override(text: str) -> str:
+    """``--set`` values are ``KEY=VALUE`` in one argument (``--set k v`` would leave ``v`` dangling)."""
+    key, eq, _ = text.partition("=")
+    if not eq or not key.strip():
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE in one argument (e.g. run.seed=3), got {text!r}")
+    return text
+
+
+def _add_set(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE", type=_override,
+                        help="override a config value, e.g. --set run.seed=3 (repeatable; the value is read as YAML; "
+                             "relative paths resolve against the config's folder)")
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="torchretarget", description="Motion retargeting with PyTorch.")
     p.add_argument("--version", action="store_true", help="print the version and exit")
@@ -21,16 +35,18 @@ def _parser() -> argparse.ArgumentParser:
     run = sub.add_parser("run", help="run the pipeline a config describes into a new run folder")
     run.add_argument("config", help="YAML config file")
     run.add_argument("--out", help="output folder (must not exist or be empty); default runs/NAME-TIMESTAMP")
-    run.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                     help="override a config value, e.g. --set capture.contour.n_points=200 (repeatable)")
+    _add_set(run)
+    run.add_argument("--no-progress", dest="progress", action="store_false",
+                     help="hide progress bars (the same as --set run.progress=false)")
 
     val = sub.add_parser("validate", help="check a config and print it resolved, with every default")
-    val.add_argument("config")
-    val.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    val.add_argument("config", help="YAML config file")
+    _add_set(val)
 
     demo = sub.add_parser("demo", help="capture and retarget the built-in synthetic cartoon (no data needed)")
     demo.add_argument("--out", help="output folder; default runs/demo-TIMESTAMP")
-    demo.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    _add_set(demo)
+    demo.add_argument("--no-progress", dest="progress", action="store_false", help="hide progress bars")
 
     ref = sub.add_parser("refine", help="apply keyframe edits to a finished run, into a new run folder (the old "
                                         "one is kept)")
@@ -86,12 +102,16 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             return 0
         if args.command == "demo":
             # capture the synthetic walk and retarget it onto the synthetic target character
-            cfg = config_from_data({"task": "cartoon", "name": "demo", "target": {}}, None, args.overrides,
+            overrides = list(args.overrides) + ([] if args.progress else ["run.progress=false"])
+            cfg = config_from_data({"task": "cartoon", "name": "demo", "target": {}}, None, overrides,
                                    source="demo")
             out, summary = execute(cfg, args.out)
             _print_summary(out, summary)
             return 0
-        cfg = load_config(args.config, args.overrides)
+        overrides = list(args.overrides)
+        if not getattr(args, "progress", True):
+            overrides.append("run.progress=false")
+        cfg = load_config(args.config, overrides)
         if args.command == "validate":
             sys.stdout.write(dump_config(cfg))
             print(f"# {args.config}: valid {cfg.task} config", file=sys.stderr)
