@@ -336,6 +336,11 @@ def feature_gltf(path) -> pathlib.Path:
     while len(blob) % 4:
         blob.append(0)
     doc["buffers"] = [{"byteLength": len(blob)}]
+    return write_glb(path, doc, blob)
+
+
+def write_glb(path, doc: dict, blob) -> pathlib.Path:
+    """A GLB file from its JSON ``doc`` and binary chunk ``blob`` (both padded to 4 bytes)."""
     js = json.dumps(doc).encode()
     js += b" " * ((4 - len(js) % 4) % 4)
     out = struct.pack("<4sII", b"glTF", 2, 12 + 8 + len(js) + 8 + len(blob))

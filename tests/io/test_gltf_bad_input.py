@@ -6,7 +6,7 @@ import struct
 import numpy as np
 import pytest
 
-from gltf_reference import feature_gltf
+from gltf_reference import feature_gltf, write_glb
 from torchretarget.cli import main
 from torchretarget.core.errors import InputError
 from torchretarget.io.gltf import load_gltf
@@ -20,15 +20,6 @@ def _split(path):
     doc = json.loads(data[20:20 + length])
     blob = bytearray(data[20 + length + 8:])
     return doc, blob
-
-
-def _join(path, doc, blob):
-    js = json.dumps(doc).encode()
-    js += b" " * ((4 - len(js) % 4) % 4)
-    out = struct.pack("<4sII", b"glTF", 2, 12 + 8 + len(js) + 8 + len(blob))
-    out += struct.pack("<I4s", len(js), b"JSON") + js + struct.pack("<I4s", len(blob), b"BIN\x00") + bytes(blob)
-    path.write_bytes(out)
-    return path
 
 
 def _offset(doc, accessor):
@@ -56,7 +47,7 @@ def _broken(tmp_path, how):
     elif how == "ibm_singular":
         off = _offset(doc, doc["skins"][0]["inverseBindMatrices"]) + 64  # the second joint's matrix
         blob[off:off + 48] = np.zeros(12, np.float32).tobytes()
-    return _join(tmp_path / f"{how}.glb", doc, blob)
+    return write_glb(tmp_path / f"{how}.glb", doc, blob)
 
 
 @pytest.mark.parametrize("how, words", [

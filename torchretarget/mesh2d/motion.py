@@ -12,6 +12,16 @@ from ..core.errors import InputError
 COMPOSITE_MIN_RATIO = 0.7  # a bone spanning an unmarked bend shortens at most to 70 % (a knee bent about 90 degrees)
 
 
+
+def _source_keypoints(source_keypoints):
+    """The source key-points as a floating ``(F, K, 2)`` tensor (checked), with F and K."""
+    src = as_tensor(source_keypoints, "source_keypoints")
+    if not src.is_floating_point():
+        src = src.to(torch.float64)
+    F, K = check_shape(src, "source_keypoints", ("F", "K", 2)).values()
+    check_finite(src, "source_keypoints")
+    return src, F, K
+
 def _diagonal(p: torch.Tensor) -> float:
     return float((p.max(0).values - p.min(0).values).norm())
 
@@ -49,11 +59,7 @@ def map_motion(source_keypoints, target_keypoints, *, scale: Optional[float] = N
 
     Convention: pixel coordinates, x right, y down (source and target each in their own image).
     """
-    src = as_tensor(source_keypoints, "source_keypoints")
-    if not src.is_floating_point():
-        src = src.to(torch.float64)
-    F, K = check_shape(src, "source_keypoints", ("F", "K", 2)).values()
-    check_finite(src, "source_keypoints")
+    src, F, K = _source_keypoints(source_keypoints)
     tgt = as_tensor(target_keypoints, "target_keypoints", dtype=src.dtype)
     check_shape(tgt, "target_keypoints", (K, 2))
     check_finite(tgt, "target_keypoints")
@@ -165,11 +171,7 @@ def map_skeleton_motion(source_keypoints, target_keypoints, parents: Sequence[in
 
     Convention: pixel coordinates, x right, y down (source and target each in their own image).
     """
-    src = as_tensor(source_keypoints, "source_keypoints")
-    if not src.is_floating_point():
-        src = src.to(torch.float64)
-    F, K = check_shape(src, "source_keypoints", ("F", "K", 2)).values()
-    check_finite(src, "source_keypoints")
+    src, F, K = _source_keypoints(source_keypoints)
     par = [int(p) for p in parents]
     if len(par) != K or any(p < -1 or p >= K or p == i for i, p in enumerate(par)):
         raise InputError(f"parents: expected {K} indices in [-1, {K}) (no joint its own parent), got {par}")

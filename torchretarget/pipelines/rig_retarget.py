@@ -318,27 +318,11 @@ def triangle_joints(rig: Rig) -> List[str]:
     return [names[int(g)] for g in tri.tolist()]
 
 
-def _as_list(x) -> list:
-    return x.tolist() if hasattr(x, "tolist") else list(x)
-
-
-def _ancestor_in(rig: Rig, name: str, names: set) -> str:
-    """``name`` or its nearest ancestor whose name is in ``names`` (``name`` itself when none is)."""
-    sk = rig.skeleton
-    parents = _as_list(sk.parents)
-    k = list(sk.names).index(name)
-    while k >= 0:
-        if sk.names[k] in names:
-            return sk.names[k]
-        k = parents[k]
-    return name
-
-
 def _neighbour_names(rig: Rig) -> Dict[str, set]:
     """Per joint name, itself, its parent and its children (by skeleton node)."""
     sk = rig.skeleton
     out = {n: {n} for n in sk.names}
-    for k, p in enumerate(_as_list(sk.parents)):
+    for k, p in enumerate(sk.parents.tolist()):
         if p >= 0:
             out[sk.names[k]].add(sk.names[p])
             out[sk.names[p]].add(sk.names[k])
@@ -362,7 +346,7 @@ def joint_consistent_pairs(correspondence, source_rig: Rig, target_rig: Rig):
     t_names = triangle_joints(target_rig)
     t_set = set(target_rig.skeleton.names)
     # a source joint the target lacks (a robot's finger) counts as its nearest ancestor the target has
-    lift = {n: _ancestor_in(source_rig, n, t_set) for n in set(source_rig.skeleton.names)}
+    lift = {n: source_rig.skeleton.nearest_in(n, t_set) or n for n in set(source_rig.skeleton.names)}
     s_names = [lift[n] for n in triangle_joints(source_rig)]
     near = _neighbour_names(target_rig)
     pairs = correspondence.pairs

@@ -9,7 +9,7 @@ in file units, right-handed, y up.
 """
 from __future__ import annotations
 
-from typing import List, Sequence, Tuple
+from typing import List, Optional, Sequence, Tuple
 
 import torch
 
@@ -71,6 +71,16 @@ class Skeleton:
 
     def __len__(self) -> int:
         return len(self.names)
+
+    def nearest_in(self, name: str, names) -> Optional[str]:
+        """``name`` or its nearest ancestor whose name is in ``names``; None when none is."""
+        parents = self.parents.tolist()
+        k = self.names.index(name)
+        while k >= 0:
+            if self.names[k] in names:
+                return self.names[k]
+            k = parents[k]
+        return None
 
     def to(self, dtype=None, device=None) -> "Skeleton":
         for k in ("rest_translation", "rest_rotation", "rest_scale"):

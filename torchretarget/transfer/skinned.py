@@ -24,17 +24,6 @@ from .correspondence import identity_correspondence
 from .deformation_transfer import DeformationTransfer, TransferWeights
 
 
-def _ancestor(rig, name: str, names: set) -> Optional[str]:
-    sk = rig.skeleton
-    parents = [int(p) for p in (sk.parents.tolist() if hasattr(sk.parents, "tolist") else sk.parents)]
-    k = list(sk.names).index(name)
-    while k >= 0:
-        if sk.names[k] in names:
-            return sk.names[k]
-        k = parents[k]
-    return None
-
-
 def _smoothed_weights(rig, iterations: int) -> torch.Tensor:
     """The rig's skin weights ``(V, G)``, each vertex averaged with its mesh neighbours ``iterations``
     times (half its own, half the neighbours' mean)."""
@@ -82,7 +71,7 @@ def skin_gradients(source_rig, source_params: torch.Tensor, target_rig, rotation
     t_names = [target_rig.skeleton.names[int(n)] for n in target_rig._infl_nodes.tolist()]
     cols = []
     for n in t_names:
-        m = _ancestor(target_rig, n, set(s_index))
+        m = target_rig.skeleton.nearest_in(n, set(s_index))
         cols.append(s_index[m] if m is not None else -1)
     eye = torch.eye(3, dtype=torch.float64).expand(a.shape[0], 1, 3, 3)
     a = torch.cat([a, eye], 1)                                          # -1: no source joint, the identity
