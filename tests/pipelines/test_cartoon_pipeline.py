@@ -1,5 +1,6 @@
 """`torchretarget run` on cartoon configs: outputs, bad input (status 2, nothing left), no overwrite."""
 import json
+import re
 
 import imageio.v3 as iio
 import numpy as np
@@ -194,4 +195,6 @@ def test_bad_clips_exit_2_with_one_error_line(tmp_path, capsys, kind, keypoint, 
     assert main(["run", str(cfg), "--out", str(tmp_path / "run")]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("error:") and fragment in err and len(err.splitlines()) == 1, err
+    if kind == "two":  # both candidates named by size and position (discs of radius 8 at x 16 and 46, y 32)
+        assert re.search(r"\(\d+ and \d+ pixels, at \(16, 32\) and \(46, 32\)", err), err
     assert not (tmp_path / "run").exists()

@@ -184,8 +184,10 @@ def binary_closing(masks: torch.Tensor, radius: int) -> torch.Tensor:
     return _erode(_dilate(masks, radius), radius) if radius > 0 else masks
 
 
-def _largest_components(masks: torch.Tensor, blob_ambiguity: float, names) -> torch.Tensor:
-    """Keep each frame's largest 4-connected blob; refuse empty and ambiguous frames by name."""
+def _largest_components(masks: torch.Tensor, blob_ambiguity: float, names, origin=(0, 0)) -> torch.Tensor:
+    """Keep each frame's largest 4-connected blob; refuse empty and ambiguous frames by name.
+
+    ``origin``: ``(x, y)`` of ``masks``' first pixel in the frame (a crop), for the positions named."""
     from scipy import ndimage
     arr = masks.numpy()
     labels, n = ndimage.label(arr, structure=_PLANE_CROSS)
@@ -222,7 +224,8 @@ def _largest_components(masks: torch.Tensor, blob_ambiguity: float, names) -> to
     bad = np.flatnonzero((second > 0) & (a2 >= blob_ambiguity * a1) & (a2 >= _CANDIDATE_FRACTION * total))
     if len(bad):
         i = int(bad[0])
-        (y1, x1), (y2, x2) = [ndimage.center_of_mass(labels[i] == lab) for lab in (best[i], second[i])]
+        (y1, x1), (y2, x2) = [np.add(ndimage.center_of_mass(labels[i] == lab), origin[::-1])
+                              for lab in (best[i], second[i])]
         raise InputError(f"frame {_frame_name(names, i)}: two equally large candidate characters ({int(a1[i])} "
                          f"and {int(a2[i])} pixels, at ({x1:.0f}, {y1:.0f}) and ({x2:.0f}, {y2:.0f}), ratio "
                          f"{a2[i] / a1[i]:.2f} >= blob_ambiguity {blob_ambiguity}); expected one character per frame")
@@ -507,7 +510,7 @@ def foreground_masks(images, method: str = "auto", background=None, color_key=No
     if fill_holes:
         # sealed from the raw mask: the opening breaks pencil lines one or two pixels thin
         closed = _fill_holes(_seal_outlines(raw, closed))
-    crop = _largest_components(closed, float(blob_ambiguity), names)
+    crop = _largest_components(closed, float(blob_ambiguity), names, (x0, y0) if box is not None else (0, 0))
     if box is not None:
         masks = torch.zeros((f, h, w), dtype=torch.bool)
         masks[:, y0:y1, x0:x1] = crop
