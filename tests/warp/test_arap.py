@@ -376,3 +376,69 @@ def test_fold_of_the_closed_form_is_removed(shared_data):
     assert torch.allclose(after.vertices[:, :len(uniq)], q[8:36], atol=1e-8)
     from torchretarget.warp.distortion import flipped_triangles
     assert int(flipped_triangles(after.vertices, mesh.vertices, mesh.faces).max()) == 0
+
+
+def test_first_root_matches_numpy_roots():
+    from torchretarget.warp.arap import _first_root
+    rng = np.random.default_rng(0)
+    a, b = rng.standard_normal(200), rng.standard_normal(200)
+    c = rng.random(200) + 0.1
+    a[:20] = 0.0  # linear cases
+    got = _first_root(a, b, c)
+    for i in range(200):
+        r = np.roots([a[i], b[i], c[i]] if a[i] != 0 else [b[i], c[i]])
+        pos = [float(x.real) for x in np.atleast_1d(r) if abs(x.imag) < 1e-12 and x.real > 0]
+        assert (got[i] == np.inf) if not pos else np.isclose(got[i], min(pos), rtol=1e-9)
+
+
+def test_injective_descent_is_local_global_when_nothing_folds(grid):
+    """On a mild motion no step is cut short: the guard's flip-free descent (region = the whole mesh) is the
+    plain local/global iteration of the area energy, checked against the naive one; its energy falls."""
+    from torchretarget.warp.distortion import arap_energy
+    v, f, h = grid
+    v = v + torch.from_numpy(np.random.default_rng(1).standard_normal(v.shape)) * 1.5
+    arap = ARAPDeformer(v, f, h, flip_rounds=0)
+    q = v[h] + torch.from_numpy(np.random.default_rng(2).standard_normal((len(h), 2))) * 6
+    start = arap.solve(q, iterations=0)
+    assert int((signed_areas(start, f) <= 0).sum()) == 0
+    region = np.ones(f.shape[0], dtype=bool)
+    x = start.numpy()
+    energies = [float(arap_energy(start, v, f))]
+    for it in range(1, 4):
+        x = arap._injective_descent(x, region, 1)
+        energies.append(float(arap_energy(torch.from_numpy(x), v, f)))
+    ref = _naive_local_global(v, f, h, q, start, 3, None, "area")
+    assert np.allclose(x, ref.numpy(), atol=1e-8)
+    assert all(b <= a * (1 + 1e-12) for a, b in zip(energies, energies[1:])) and energies[-1] < energies[0]
+
+
+def test_flip_guard_clears_the_large_motion_locally(shared_data):
+    """char1 on the harness's large motion: the refinement alone leaves inverted triangles on most frames
+    (the guard that refactored the whole mesh left 1 on one frame); the patch guard leaves none, moves only
+    the vertices near the folds (most of the mesh keeps the refined positions exactly) and, after its flip-free
+    descent, costs little distortion over the unguarded (folded) refinement."""
+    import imageio.v3 as iio
+    from torchretarget.io.characters import read_animated_drawing
+    from torchretarget.synthetic.joint_motion import swing_skeleton
+    from torchretarget.warp.distortion import arap_energy, flipped_triangles
+    folder = shared_file("characters", "animated-drawings", "char1")
+    ch = read_animated_drawing(folder)
+    mask = iio.imread(folder / "mask.png") > 127
+    kp = torch.tensor(list(ch.joints.values()), dtype=torch.float64)
+    uniq, group = torch.unique(kp, dim=0, return_inverse=True)
+    mesh = triangulate_silhouette(mask, points=uniq)
+    paths = swing_skeleton(ch.joints, ch.parents, n_frames=48, motion="large", seed=0)
+    q = torch.zeros(48, len(uniq), 2, dtype=torch.float64).index_add_(1, group, paths)
+    q /= torch.bincount(group).to(torch.float64)[None, :, None]
+    arap = ARAPDeformer(mesh.vertices, mesh.faces, torch.arange(len(uniq)))
+    plain = arap.solve_report(q, flip_rounds=0)
+    assert int((plain.flipped > 0).sum()) >= 20
+    after = arap.solve_report(q)
+    assert int(flipped_triangles(after.vertices, mesh.vertices, mesh.faces).max()) == 0
+    assert after.unresolved_frames == [] and after.guarded_frames == [int(b) for b in torch.nonzero(plain.flipped)]
+    assert torch.allclose(after.vertices[:, :len(uniq)], q, atol=1e-8)
+    same = (after.vertices == plain.vertices).all(-1).to(torch.float64).mean(-1)  # (F,) share of untouched vertices
+    assert float(same[after.guarded_frames].min()) > 0.5
+    e_plain = float(arap_energy(plain.vertices, mesh.vertices, mesh.faces).mean())
+    e_after = float(arap_energy(after.vertices, mesh.vertices, mesh.faces).mean())
+    assert e_plain <= e_after < 1.1 * e_plain
