@@ -80,6 +80,37 @@ def spsolve_per_frame(arap, rest, faces, q: torch.Tensor) -> np.ndarray:
     return out
 
 
+def guarded_timing(name: str) -> str:
+    """The defaults with the flip guard on, on a motion that folds: the harness's large joint swings (48
+    frames, seed 0) on the character's own skeleton; the guard's share of the time, same run."""
+    import imageio.v3 as iio
+    from torchretarget.io.characters import read_animated_drawing
+    from torchretarget.mesh2d.triangulate import triangulate_silhouette
+    from torchretarget.synthetic.joint_motion import swing_skeleton
+    from torchretarget.warp.arap import ARAPDeformer
+    ch = read_animated_drawing(DATA / name)
+    mask = iio.imread(DATA / name / "mask.png") > 127
+    kp = torch.tensor(list(ch.joints.values()), dtype=torch.float64)
+    uniq, group = torch.unique(kp, dim=0, return_inverse=True)  # coincident joints share a vertex
+    mesh = triangulate_silhouette(mask, points=uniq)
+    paths = swing_skeleton(ch.joints, ch.parents, n_frames=48, motion="large", seed=0)
+    q = torch.zeros(48, len(uniq), 2, dtype=torch.float64).index_add_(1, group, paths)
+    q /= torch.bincount(group).to(torch.float64)[None, :, None]
+    arap = ARAPDeformer(mesh.vertices, mesh.faces, torch.arange(len(uniq)))
+    arap.solve_report(q[:2])  # factors the refinement's system
+    times = {0: [], None: []}
+    for _ in range(2):  # alternate rounds
+        for rounds in (0, None):
+            t0 = time.perf_counter()
+            sol = arap.solve_report(q, flip_rounds=rounds)
+            times[rounds].append(time.perf_counter() - t0)
+    off, on = min(times[0]) / 48, min(times[None]) / 48
+    return (f"ours, defaults with the flip guard, {name} on the harness's large motion (48 frames, guard on "
+            f"{len(sol.guarded_frames)} frames, {len(sol.unresolved_frames)} left inverted): {on * 1e3:.2f} ms/frame, "
+            f"guard off {off * 1e3:.2f} ms/frame; the guard's share {(on - off) / on * 100:.0f} %, "
+            f"{(on - off) * 48 / max(len(sol.guarded_frames), 1) * 1e3:.1f} ms per guarded frame")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--char", default="char1")
@@ -124,6 +155,10 @@ def main() -> int:
     per_ref = (time.perf_counter() - t0) / nref
     print(f"ours, refined ({DEFAULT_ITERATIONS} iterations): {nref} frames at once "
           f"{per_ref * nref * 1e3:.1f} ms = {per_ref * 1e3:.2f} ms/frame")
+
+    guard_row = guarded_timing(args.char)
+    if guard_row:
+        print(guard_row)
 
     n = min(args.spsolve_frames, args.frames)
     t0 = time.perf_counter()
