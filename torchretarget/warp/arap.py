@@ -19,7 +19,8 @@ clip at once.
 Refinement (Sorkine and Alexa 2007): after the two-step result, local/global iterations on step two's
 factored system, the local step a closed-form 2 x 2 polar decomposition per triangle and frame, the global
 step one back-substitution for all frames; optionally Anderson-accelerated (safeguarded, so the energy never
-rises). A flip guard re-solves frames that keep inverted triangles with those triangles stiffened.
+rises). A flip guard re-solves a patch around the inverted triangles of the frames that keep some, with
+those triangles stiffened and the rest of the mesh fixed, then lowers the energy again without inverting any.
 """
 from __future__ import annotations
 
@@ -475,7 +476,6 @@ class ARAPDeformer:
         Mcs = sp.csr_matrix((np.concatenate([pcx.ravel(), pcy.ravel(), pcx.ravel(), -pcy.ravel()]),
                              (np.concatenate([tt, tt, T + tt, T + tt]), np.concatenate([fi, V + fi, V + fi, fi]))),
                             shape=(2 * T, 2 * V))
-        self._Mcs_csr = Mcs.tocsr()  # (c, s) of the current vertices with unit weights (the flip guard)
         self._Mq_np = Mcs @ Q1  # (2T, 2K)
         self._R_csr = _rotation_rhs_operator(rest, f, w.numpy(), V)
         tri_of = np.repeat(np.arange(T), 3)
@@ -632,8 +632,7 @@ class ARAPDeformer:
         guarded = [int(b) for b in np.nonzero(flips)[0]]
         if n_flip > 0:
             for b in guarded:
-                xb = self._guard_frame(np.stack([X[:, b], X[:, B + b]], 1), np.stack([qk[:, b], qk[:, B + b]], 1),
-                                       max(n_it, 1), n_flip)
+                xb = self._guard_frame(np.stack([X[:, b], X[:, B + b]], 1), max(n_it, 1), n_flip)
                 X[:, b], X[:, B + b] = xb[:, 0], xb[:, 1]
             flips = self._flips(X)
         out = torch.from_numpy(np.stack([X[:, :B], X[:, B:]], -1).transpose(1, 0, 2).copy()).to(q.dtype)
@@ -730,7 +729,7 @@ class ARAPDeformer:
             energy.append(e)
         return unflat(x), energy
 
-    def _guard_frame(self, x: np.ndarray, q: np.ndarray, iterations: int, rounds: int) -> np.ndarray:
+    def _guard_frame(self, x: np.ndarray, iterations: int, rounds: int) -> np.ndarray:
         """One frame's flip guard: ``x (V, 2)`` with inverted triangles -> the mesh with the fewest found.
 
         Each round multiplies the rigidity of the inverted triangles and of the triangles sharing a vertex
