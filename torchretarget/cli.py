@@ -63,6 +63,12 @@ def _parser() -> argparse.ArgumentParser:
                           "blended edits) or transfer (rig_retarget runs: motion transfer re-run with E5/E6)")
     ref.add_argument("--no-progress", dest="progress", action="store_false", help="hide progress bars")
 
+    rep = sub.add_parser("report", help="write report.html again in finished run folders; with several runs "
+                                        "(or --out) also an index page comparing them")
+    rep.add_argument("run_dirs", nargs="+", metavar="RUN_DIR", help="finished run folders")
+    rep.add_argument("--out", help="the index page (FILE.html, or a folder for index.html); default index.html "
+                                   "in the runs' common parent folder")
+
     sub.add_parser("tasks", help="list the tasks this installation can run")
     return p
 
@@ -71,6 +77,11 @@ def _print_summary(out, summary: dict) -> None:
     print(f"wrote {out}")
     for key, value in summary.items():
         print(f"  {key}: {value}")
+
+
+def _common_parent(paths: Sequence[str]) -> str:
+    import os
+    return os.path.commonpath([os.path.dirname(os.path.abspath(p.rstrip("/\\"))) for p in paths])
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
@@ -96,6 +107,13 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             out, summary = refine_run(args.run_dir, keys, args.out, progress=args.progress,
                                       propagate=args.propagate)
             _print_summary(out, summary)
+            return 0
+        if args.command == "report":
+            from .report import write_index, write_report
+            for run_dir in args.run_dirs:
+                print(f"wrote {write_report(run_dir)}")
+            if len(args.run_dirs) > 1 or args.out:
+                print(f"wrote {write_index(args.run_dirs, args.out or _common_parent(args.run_dirs))}")
             return 0
         if args.command == "tasks":
             print("\n".join(available_tasks()))

@@ -41,9 +41,13 @@ def run_log(folder: pathlib.Path, name: str = "run") -> Iterator[logging.Logger]
 
 
 def write_run_marker(folder: pathlib.Path, **record) -> None:
-    """``run.json``: written last, it is what makes a folder a finished run (see ``is_run_folder``)."""
+    """``run.json``: written last, it is what makes a folder a finished run (see ``is_run_folder``).
+
+    ``report.html`` is written just before it, for every task and refinement (torchretarget.report).
+    """
     import torchretarget
-    write_json(folder / COMPLETE_MARKER, {"version": torchretarget.__version__, **record})
+    from ..report import report_before_marker
+    write_json(folder / COMPLETE_MARKER, report_before_marker(folder, {"version": torchretarget.__version__, **record}))
 
 
 def seed_everything(seed: int) -> None:
