@@ -50,6 +50,7 @@ KEY_METRICS = {
 }
 MAX_THUMBNAILS = 12
 COLLAPSE_ROWS = 24
+COLLAPSE_GROUPS = 8
 VERSION_PACKAGES = ["torch", "numpy", "scipy", "kornia", "numba", "scikit-image", "trimesh", "pygltflib",
                     "imageio", "Pillow", "matplotlib", "PyYAML", "Jinja2"]
 
@@ -109,12 +110,13 @@ def finished_run(run_dir) -> pathlib.Path:
     return path
 
 
-def _flatten(data: Any, prefix: str = "") -> Iterable[tuple]:
+def _flatten(data: Any, path: tuple = ()) -> Iterable[tuple]:
+    """``(key path, value)`` of every leaf; paths stay tuples (metric keys may hold dots: ``Foot.L.rx``)."""
     if isinstance(data, Mapping):
         for key, value in data.items():
-            yield from _flatten(value, f"{prefix}{key}.")
+            yield from _flatten(value, path + (str(key),))
     else:
-        yield prefix[:-1], data
+        yield path, data
 
 
 def _number(v) -> bool:
@@ -152,30 +154,41 @@ def format_value(value: Any) -> str:
     return str(value)
 
 
-def _is_timing(key: str) -> bool:
-    parts = key.split(".")
+def _is_timing(parts: tuple) -> bool:
     return "timings" in parts or "seconds" in parts or parts[-1].endswith("_s")
 
 
 def metric_tables(metrics: Mapping, config: Mapping) -> tuple:
     """``(sections, timings)``: metrics as rows grouped by their parent key, and the timing rows apart.
 
-    A group of more than ``COLLAPSE_ROWS`` values (per-parameter spans...) is shown folded.
+    More than ``COLLAPSE_GROUPS`` sibling groups are merged under their parent; a section of more
+    than ``COLLAPSE_ROWS`` values (per-parameter spans...) is shown folded.
     """
-    groups: Dict[str, list] = {}
+    groups: Dict[tuple, list] = {}
     timings = []
-    for key, value in _flatten(metrics):
-        if _is_timing(key) and _number(value):
+    for path, value in _flatten(metrics):
+        key = ".".join(path)
+        if _is_timing(path) and _number(value):
             timings.append({"key": key, "value": f"{value:.3g} s"})
             continue
         target = target_for(key, value, config)
-        parent, _, leaf = key.rpartition(".")
-        groups.setdefault(parent or "run", []).append({
-            "key": leaf, "full_key": key, "value": format_value(value),
+        groups.setdefault(path[:-1], []).append({
+            "key": path[-1], "full_key": key, "value": format_value(value),
             "target": target[0] if target else "", "met": target[1] if target else None,
             "source": target[2] if target else ""})
+    # many sibling groups (per-parameter spans...) become one folded section under their parent
+    siblings: Dict[tuple, int] = {}
+    for group in groups:
+        if group:
+            siblings[group[:-1]] = siblings.get(group[:-1], 0) + 1
+    merged: Dict[str, list] = {}
+    for group, rows in groups.items():
+        if group and group[:-1] and siblings[group[:-1]] > COLLAPSE_GROUPS:
+            rows = [{**r, "key": f"{group[-1]}.{r['key']}"} for r in rows]
+            group = group[:-1]
+        merged.setdefault(".".join(group) or "run", []).extend(rows)
     sections = [{"name": name, "rows": rows, "collapsed": len(rows) > COLLAPSE_ROWS,
-                 "has_targets": any(r["target"] for r in rows)} for name, rows in groups.items()]
+                 "has_targets": any(r["target"] for r in rows)} for name, rows in merged.items()]
     return sections, timings
 
 
@@ -283,7 +296,7 @@ def write_report(run_dir, record: Optional[Mapping] = None) -> pathlib.Path:
 
 
 def _key_metrics(task: str, metrics: Mapping) -> List[tuple]:
-    flat = dict(_flatten(metrics))
+    flat = {".".join(path): value for path, value in _flatten(metrics)}
     return [(k, format_value(flat[k])) for k in KEY_METRICS.get(task, []) if k in flat]
 
 
