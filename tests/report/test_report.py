@@ -14,12 +14,31 @@ import pytest
 
 from torchretarget.cli import main
 from torchretarget.core.errors import InputError
-from torchretarget.report import write_index, write_report
+from torchretarget.report import write_index
 from torchretarget.report.page import confidence_section, format_value
 from torchretarget.report.targets import target_for
 from conftest import shared_file
 from report_browser import page_checks, screenshot
-from report_runs import CONFIGS, HOSTILE_NAME, cartoon_run, rig_run  # noqa: F401 (fixtures)
+
+CONFIGS = pathlib.Path(__file__).resolve().parents[2] / "configs"
+HOSTILE_NAME = "<script>window.__pwned=1</script>"  # a user's value: must show as text, never run
+
+
+@pytest.fixture(scope="module")
+def cartoon_run(tmp_path_factory) -> pathlib.Path:
+    out = tmp_path_factory.mktemp("report") / "cartoon"
+    assert main(["demo", "--out", str(out), "--no-progress", "--set", "source.synthetic.n_frames=8",
+                 "--set", "source.synthetic.width=128", "--set", "source.synthetic.height=128",
+                 "--set", "target.render.mp4=false", "--set", "target.render.supersample=1"]) == 0
+    return out
+
+
+@pytest.fixture(scope="module")
+def rig_run(tmp_path_factory) -> pathlib.Path:
+    out = tmp_path_factory.mktemp("report") / "rig"
+    assert main(["run", str(CONFIGS / "rig_recovery_synthetic.yaml"), "--out", str(out), "--no-progress",
+                 "--set", "desired.step=4", "--set", f"name={HOSTILE_NAME}"]) == 0
+    return out
 
 
 def _srcs(page: str) -> list:

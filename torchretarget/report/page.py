@@ -21,7 +21,7 @@ import yaml
 from ..core.errors import InputError
 from ..io.files import write_text
 from ..io.run_folder import COMPLETE_MARKER
-from .targets import target_for
+from .targets import lookup, target_for
 
 REPORT_NAME = "report.html"
 
@@ -192,14 +192,6 @@ def metric_tables(metrics: Mapping, config: Mapping) -> tuple:
     return sections, timings
 
 
-def _config_value(config: Mapping, dotted: str, default=None):
-    for part in dotted.split("."):
-        if not isinstance(config, Mapping) or part not in config:
-            return default
-        config = config[part]
-    return config
-
-
 def confidence_section(path: pathlib.Path, config: Mapping) -> Optional[dict]:
     """Cartoon runs: the confidence plot and the low-confidence frames as thumbnails (from overlay.gif)."""
     from .figures import confidence_plot, gif_thumbnails
@@ -211,7 +203,11 @@ def confidence_section(path: pathlib.Path, config: Mapping) -> Optional[dict]:
     conf = np.asarray(cap.get("confidence") or [], dtype=float)
     if conf.ndim != 2 or conf.size == 0:
         return None
-    threshold = float(_config_value(config, "capture.tracking.min_confidence", 0.3))
+    threshold = lookup(config, "capture.tracking.min_confidence")
+    if not _number(threshold):  # a config written before the key existed: the schema's default
+        from ..config.cartoon import TrackingSection
+        threshold = TrackingSection().min_confidence
+    threshold = float(threshold)
     names = list(cap.get("keypoint_names") or [])
     frames = list(cap.get("frames") or [])
     low_all = [int(f) for f in np.flatnonzero(conf.min(axis=1) < threshold)]

@@ -29,7 +29,8 @@ TARGETS = {
 _OPS = {"<": operator.lt, "<=": operator.le, ">": operator.gt, ">=": operator.ge}
 
 
-def _lookup(data: Mapping, dotted: str) -> Any:
+def lookup(data: Mapping, dotted: str) -> Any:
+    """``data``'s value at a dotted key (``capture.tracking.min_confidence``), None where absent."""
     for part in dotted.split("."):
         if not isinstance(data, Mapping) or part not in data:
             return None
@@ -44,7 +45,7 @@ def target_for(key: str, value: Any, config: Mapping) -> Optional[Tuple[str, Opt
         return None
     op, bound, source = entry
     if isinstance(bound, str) and bound.startswith("config:"):
-        bound = _lookup(config, bound[len("config:"):])
+        bound = lookup(config, bound[len("config:"):])
     if not isinstance(bound, (int, float)) or isinstance(bound, bool):
         return None
     met = bool(_OPS[op](value, bound)) if isinstance(value, (int, float)) and not isinstance(value, bool) else None
