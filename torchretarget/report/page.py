@@ -291,9 +291,15 @@ def write_report(run_dir, record: Optional[Mapping] = None) -> pathlib.Path:
     return write_text(pathlib.Path(run_dir) / REPORT_NAME, html)
 
 
-def _key_metrics(task: str, metrics: Mapping) -> List[tuple]:
+def _key_metrics(task: str, metrics: Mapping, config: Mapping) -> List[tuple]:
+    """``(key, value text, met or None)`` of the task's key metrics that the run has."""
     flat = {".".join(path): value for path, value in _flatten(metrics)}
-    return [(k, format_value(flat[k])) for k in KEY_METRICS.get(task, []) if k in flat]
+    rows = []
+    for key in KEY_METRICS.get(task, []):
+        if key in flat:
+            target = target_for(key, flat[key], config)
+            rows.append((key, format_value(flat[key]), target[1] if target else None))
+    return rows
 
 
 def write_index(run_dirs: Sequence, out) -> pathlib.Path:
@@ -314,6 +320,7 @@ def write_index(run_dirs: Sequence, out) -> pathlib.Path:
         path = finished_run(run_dir)
         record = _read(path / COMPLETE_MARKER, "json")
         metrics = _read(path / "metrics.json", "json") if (path / "metrics.json").is_file() else {}
+        config = _read(path / "config.yaml", "yaml")[1]
         gifs = [n for n in ANIMATIONS if (path / n).is_file()] + sorted(p.name for p in path.glob("*.gif"))
         pngs = [n for n in PLOTS if (path / n).is_file()]
         thumb = (gifs or pngs or [None])[0]
@@ -326,7 +333,8 @@ def write_index(run_dirs: Sequence, out) -> pathlib.Path:
                      "report": rel(REPORT_NAME), "thumb": rel(thumb) if thumb else None,
                      "task": str(record.get("task", "unknown")),
                      "seconds": f"{seconds:.3g} s" if _number(seconds) else "n/a",
-                     "metrics": _key_metrics(str(record.get("task")), metrics if isinstance(metrics, Mapping) else {}),
+                     "metrics": _key_metrics(str(record.get("task")), metrics if isinstance(metrics, Mapping) else {},
+                                             config if isinstance(config, Mapping) else {}),
                      "warnings": len(record.get("warnings") or [])})
     html = _environment().get_template("index.html.j2").render(rows=rows, generator=_generator())
     return write_text(out, html)
