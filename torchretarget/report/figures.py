@@ -46,7 +46,7 @@ def confidence_plot(confidence: np.ndarray, threshold: float, low: Sequence[int]
     ax.set_xlabel("frame")
     ax.set_ylabel("confidence")
     ax.legend(loc="lower left", fontsize=8, frameon=False, ncol=3)
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.08, right=0.985, bottom=0.19, top=0.96)  # fixed: tight_layout draws twice
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
     return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
