@@ -53,7 +53,7 @@ def _parser() -> argparse.ArgumentParser:
     ref.add_argument("run_dir", metavar="RUN_DIR", help="a finished rig_recovery, rig_retarget or cartoon run folder")
     ref.add_argument("--key", dest="keys", action="append", default=[], metavar="FRAME:PARAM=VALUE",
                      help="hold PARAM at VALUE in FRAME (0-based; repeatable), e.g. --key 6:LowerLeg.L.rx=0.4; "
-                          "for cartoon runs move a key-point: --key 6:l_hand=140,120 (pixels)")
+                          "for cartoon runs move a key-point: --key 6:l_hand=140,120 (pixels, the names of capture.json)")
     ref.add_argument("--keys", dest="keys_file", metavar="FILE.yaml",
                      help="edits from a YAML file, FRAME: {NAME: VALUE} (VALUE: a number, or [x, y] for a key-point); "
                           "combines with --key")
@@ -89,7 +89,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         from .config import available_tasks, config_from_data, dump_config, load_config
         from .pipelines import execute
         if args.command == "refine":
-            from .pipelines.refine import keys_from_file, refine_run
+            from .core.keyframes import keys_from_file
+            from .pipelines.refine import refine_run
             keys = list(args.keys) + (keys_from_file(args.keys_file) if args.keys_file else [])
             if not keys:
                 raise InputError("refine: expected edits, got none: give --key FRAME:PARAM=VALUE or --keys FILE.yaml")

@@ -54,7 +54,8 @@ def test_correction_holds_propagates_and_retargets(run, tmp_path):
 
 @pytest.mark.parametrize("key, fragment", [("4:nose=1,2", "nose"), ("40:l_hand=1,2", "out of range"),
                                            ("4:l_hand=abc", "FRAME:KEYPOINT=X,Y"),
-                                           ("6:l_hand=5,5", "silhouette")])
+                                           ("6:l_hand=5,5", "silhouette"),
+                                           ("2.5:l_hand=1,2", "frame '2.5' is not an integer frame index")])
 def test_bad_corrections_exit_2_and_write_nothing(run, tmp_path, capsys, key, fragment):
     new = tmp_path / "refined"
     assert main(["refine", str(run), "--key", key, "--out", str(new), "--no-progress"]) == 2
@@ -101,3 +102,12 @@ def test_true_corrections_lower_the_mean_error(run, tmp_path):
     before = json.loads((run / "metrics.json").read_text())["capture"]["ground_truth"]["mean_error_px"]
     after = json.loads((new / "metrics.json").read_text())["capture"]["ground_truth"]["mean_error_px"]
     assert after < before
+
+
+def test_keys_file_errors_name_the_file_and_line(run, tmp_path, capsys):
+    (tmp_path / "fix.yaml").write_text("4: {l_hand: [10, 20]}\n5: {nose: [1, 2]}\n")
+    assert main(["refine", str(run), "--keys", str(tmp_path / "fix.yaml"), "--out", str(tmp_path / "a"),
+                 "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {tmp_path / 'fix.yaml'}:2: key: the capture has no key-point named 'nose'")
+    assert not (tmp_path / "a").exists()

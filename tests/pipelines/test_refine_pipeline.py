@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from torchretarget.cli import main
-from torchretarget.pipelines.refine import default_refined_dir, parse_keys, refine_run
-from torchretarget.core.errors import InputError
+from torchretarget.pipelines.refine import default_refined_dir, refine_run
+from torchretarget.core.errors import RetargetError, RetargetWarning
 from torchretarget.rig import load_rig
 
 CONFIGS = pathlib.Path(__file__).resolve().parents[2] / "configs"
@@ -76,20 +76,12 @@ def test_refine_writes_a_new_run_and_keeps_the_old(run_dir):
     np.testing.assert_array_equal(again[:7], refined[:7])  # the span before the earlier keyframe is untouched
 
 
-def test_parse_keys():
-    assert parse_keys(["6:Middle.rz=0.4", "6:Tip.rx=-1e-1", "2: Base.tx = 3"]) == \
-        {6: {"Middle.rz": 0.4, "Tip.rx": -0.1}, 2: {"Base.tx": 3.0}}
-    with pytest.raises(InputError, match="expected FRAME:PARAM=VALUE"):
-        parse_keys(["6-Middle.rz=0.4"])
-    with pytest.raises(InputError, match="not a number"):
-        parse_keys(["6:Middle.rz=abc"])
-
-
 @pytest.mark.parametrize("key, message", [
     ("6:Midle.rz=0.1", "no parameter named 'Midle.rz'"),
     ("99:Middle.rz=0.1", "frame 99 is out of range: the clip has 20 frames"),
     ("6:Cylinder.morph.Bulge=3", "outside the parameter's bounds"),
     ("6:Middle.rz", "expected FRAME:PARAM=VALUE"),
+    ("2.5:Middle.rz=0.1", "frame '2.5' is not an integer frame index"),
 ])
 def test_bad_keys_give_status_2_and_no_folder(run_dir, key, message, capsys):
     before = _siblings(run_dir)
@@ -187,7 +179,9 @@ def test_keys_file_gives_the_same_refinement_as_key_flags(run_dir, tmp_path):
     ("six: {Middle.rz: 0.1}\n", "frame 'six': expected a 0-based frame number"),
     ("6: 0.1\n", "frame 6: expected a mapping {NAME: VALUE}"),
     ("6: {Middle.rz: fast}\n", "frame 6, Middle.rz: expected a number (rig parameter) or [x, y] (key-point)"),
-    ("6: {Midle.rz: 0.1}\n", "no parameter named 'Midle.rz'"),
+    ("6: {Midle.rz: 0.1}\n", "edits.yaml:1: key[6]: the rig has no parameter named 'Midle.rz'"),
+    ("6: {Middle.rz: 0.1}\n99: {Middle.rz: 0.1}\n", "edits.yaml:2: key: frame 99 is out of range"),
+    ("2.5: {Middle.rz: 0.1}\n", "edits.yaml:1: frame 2.5 is not an integer frame index"),
     ("6: [\n", "cannot read the keys file"),
 ])
 def test_bad_keys_file_gives_status_2_naming_it(run_dir, tmp_path, capsys, text, message):
@@ -198,10 +192,61 @@ def test_bad_keys_file_gives_status_2_naming_it(run_dir, tmp_path, capsys, text,
     assert main(["refine", str(run_dir), "--keys", str(path), "--no-progress", "--out", str(tmp_path / "bad")]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: ") and message in err
-    assert (str(path) in err or "Midle" in message) and not (tmp_path / "bad").exists()
+    assert str(path) in err and not (tmp_path / "bad").exists()
     assert _siblings(run_dir) == before
 
 
 def test_refine_without_edits_is_refused(run_dir, capsys):
     assert main(["refine", str(run_dir), "--no-progress"]) == 2
     assert "expected edits, got none" in capsys.readouterr().err
+
+
+def test_refine_solves_with_the_runs_typed_config(run_dir, tmp_path, monkeypatch):
+    """The run's recovery settings (not a second copy of the defaults) reach the span solves."""
+    import shutil
+
+    import yaml
+
+    import torchretarget.pipelines.refine as refine_mod
+
+    run = tmp_path / "edited"
+    shutil.copytree(run_dir, run)
+    cfg = yaml.safe_load((run / "config.yaml").read_text())
+    cfg["recovery"].update(wu=123.0, ws=0.25, max_iter=7, tolerance=0.5, history_size=3)
+    (run / "config.yaml").write_text(yaml.safe_dump(cfg))
+    seen = {}
+
+    class Stop(Exception):
+        pass
+
+    def spy(*args, **kwargs):
+        seen.update(kwargs)
+        raise Stop
+
+    monkeypatch.setattr(refine_mod, "refine_rig_params", spy)
+    with pytest.raises(Stop):
+        refine_run(run, ["3:Middle.rz=0.1"], out=tmp_path / "out")
+    assert {k: seen[k] for k in ("wu", "ws", "max_iter", "tolerance", "history_size")} == \
+        dict(wu=123.0, ws=0.25, max_iter=7, tolerance=0.5, history_size=3)
+    assert not (tmp_path / "out").exists()
+    cfg["recovery"]["wu"] = "heavy"  # the typed loader refuses what the schema refuses, naming the file
+    (run / "config.yaml").write_text(yaml.safe_dump(cfg))
+    with pytest.raises(RetargetError, match=r"config\.yaml: recovery\.wu: expected"):
+        refine_run(run, ["3:Middle.rz=0.1"], out=tmp_path / "out")
+
+
+def test_refinement_warnings_are_recorded_like_a_runs(run_dir, tmp_path):
+    """A warning raised while refining lands in run.json (as execute() records them), not ``warnings: []``."""
+    import shutil
+
+    import yaml
+
+    run = tmp_path / "diag"
+    shutil.copytree(run_dir, run)
+    cfg = yaml.safe_load((run / "config.yaml").read_text())
+    cfg["recovery"]["precondition"] = "diagonal"
+    (run / "config.yaml").write_text(yaml.safe_dump(cfg))
+    with pytest.warns(RetargetWarning, match="precondition='diagonal'"):
+        out, _ = refine_run(run, ["3:Middle.rz=0.1"], out=tmp_path / "out")
+    record = json.loads((out / "run.json").read_text())
+    assert any("precondition='diagonal'" in w for w in record["warnings"])

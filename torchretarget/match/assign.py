@@ -15,6 +15,7 @@ from scipy.optimize import linear_sum_assignment
 
 from ..core.checks import as_tensor, check_shape
 from ..core.errors import InputError
+from ..core.threads import MAX_WORKERS, shared_pool
 
 __all__ = ["hungarian_match", "sinkhorn_match", "SinkhornResult"]
 
@@ -70,28 +71,14 @@ def _hungarian(cost: torch.Tensor, outlier_cost: float) -> torch.Tensor:
             keep = clipped[b, rows, cols] < threshold
             result[b, rows[keep]] = cols[keep]
 
-    workers = min(B, torch.get_num_threads(), _MAX_WORKERS)
+    workers = min(B, torch.get_num_threads(), MAX_WORKERS)
     if workers > 1:
         # scipy's solver releases the GIL: split the batch over a few threads.
         bounds = np.linspace(0, B, workers + 1).astype(int)
-        list(_pool().map(lambda k: solve(bounds[k], bounds[k + 1]), range(workers)))
+        list(shared_pool().map(lambda k: solve(bounds[k], bounds[k + 1]), range(workers)))
     else:
         solve(0, B)
     return torch.from_numpy(result).to(cost.device)
-
-
-_MAX_WORKERS = 4
-_POOL = None
-
-
-def _pool():
-    """A small shared thread pool for per-matrix work that releases the GIL (created on first use)."""
-    global _POOL
-    if _POOL is None:
-        from concurrent.futures import ThreadPoolExecutor
-
-        _POOL = ThreadPoolExecutor(_MAX_WORKERS, thread_name_prefix="torchretarget")
-    return _POOL
 
 
 class SinkhornResult(NamedTuple):

@@ -264,9 +264,9 @@ def _chi2_counts(counts: torch.Tensor, inv_h2_t: torch.Tensor, top: torch.Tensor
     starts = range(0, B, step)
     workers = min(len(starts), torch.get_num_threads(), 4)
     if workers > 1:  # numpy and embedding_bag release the GIL on these sizes
-        from .assign import _pool
+        from ..core.threads import shared_pool
 
-        list(_pool().map(chunk, starts))
+        list(shared_pool().map(chunk, starts))
     else:
         for b0 in starts:
             chunk(b0)

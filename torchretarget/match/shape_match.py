@@ -10,7 +10,8 @@ import torch
 from ..core.checks import as_tensor, check_finite, check_shape
 from ..core.errors import ConvergenceError, InputError, RetargetWarning
 from ..warp.tps import TPS, _precompute, _solve_raw, _to_tps, _warp_raw, _wide
-from .assign import _hungarian, _pool, _sinkhorn
+from ..core.threads import shared_pool, torch_threads
+from .assign import _hungarian, _sinkhorn
 from .shape_context import (_check_bins, _chi2, _chi2_counts, _mean_pairwise_distance, _normalise, _sc_counts,
                             shape_context)
 
@@ -127,16 +128,9 @@ def match_shapes(src, dst, *, n_radial: int = 5, n_angular: int = 12, r_inner: f
     # (measured: one pair at 150 points, 2 cores: ~1.3x faster on one thread); large batches keep
     # torch's threads (and share per-pair solvers over a small thread pool). torch's thread count
     # is process-wide: it is restored on return.
-    threads = torch.get_num_threads()
-    single_thread = threads > 1 and B * N * M <= _SINGLE_THREAD_MAX
-    if single_thread:
-        torch.set_num_threads(1)
-    try:
+    with torch_threads(1 if B * N * M <= _SINGLE_THREAD_MAX else None):
         return _match(src, dst, B, N, M, sc_args, method, outlier_cost, locality, sinkhorn_epsilon,
                       sinkhorn_iterations, regs)
-    finally:
-        if single_thread:
-            torch.set_num_threads(threads)
 
 
 _SINGLE_THREAD_MAX = 4 * 150 * 150  # B * N * M up to which match_shapes runs on one thread
@@ -175,7 +169,7 @@ def _match_compiled(src, dst, sc_args, outlier_cost, locality, regs) -> ShapeMat
     try:
         if workers > 1:  # the kernel releases the GIL
             bounds = np.linspace(0, B, workers + 1).astype(int)
-            list(_pool().map(lambda k: run(bounds[k], bounds[k + 1]), range(workers)))
+            list(shared_pool().map(lambda k: run(bounds[k], bounds[k + 1]), range(workers)))
         else:
             run(0, B)
     except np.linalg.LinAlgError as exc:

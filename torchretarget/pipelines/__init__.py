@@ -20,6 +20,7 @@ import torch
 
 from ..config import dump_config
 from ..config.loader import pipeline_module
+from ..core.threads import torch_threads
 from ..io.files import write_json, write_text
 from ..io.run_folder import COMPLETE_MARKER, RunFolder, default_run_dir
 
@@ -52,25 +53,51 @@ def seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
 
 
+class RunContext:
+    """What a run's body sees: its folder (``path``, still under its temporary name), its ``log``, and
+    :meth:`finish`, which says what ``run.json`` records besides the warnings and the seconds."""
+
+    def __init__(self, path: pathlib.Path, log: logging.Logger):
+        self.path, self.log, self.record = path, log, None
+
+    def finish(self, **record) -> None:
+        self.record = record
+
+
+@contextlib.contextmanager
+def run_context(out: pathlib.Path, log_name: str = "run", threads: Optional[int] = None,
+                start: Optional[float] = None) -> Iterator[RunContext]:
+    """The one frame of every run and refinement: a new run folder, its ``run.log``, torch's threads for
+    the block (restored after it), the warnings raised in the block (kept in the log and ``run.json``
+    and still shown), and ``run.json`` (the completion marker) written last from what the body passed to
+    :meth:`RunContext.finish`. ``seconds`` counts from ``start`` (default: entering the block).
+    A failure (or Ctrl-C) inside the block leaves no folder (see :class:`RunFolder`)."""
+    start = time.perf_counter() if start is None else start
+    with RunFolder(out) as folder, run_log(folder.path, log_name) as log, torch_threads(threads):
+        ctx = RunContext(folder.path, log)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            yield ctx
+        seconds = time.perf_counter() - start
+        for w in caught:  # keep them in the log and in run.json, and still show them to the user
+            log.warning("%s", w.message)
+            warnings.showwarning(w.message, w.category, w.filename, w.lineno)
+        log.info("finished in %.2f s", seconds)
+        if ctx.record is None:
+            raise RuntimeError("run_context: the block did not call finish()")
+        write_run_marker(folder.path, **{"seconds": seconds, **ctx.record,
+                                         "warnings": [str(w.message) for w in caught]})
+
+
 def execute(cfg, out: Optional[pathlib.Path] = None, extra: Optional[dict] = None) -> tuple:
     """Run ``cfg``'s pipeline into a new run folder; returns ``(run_dir, summary)``."""
     out = pathlib.Path(out) if out is not None else default_run_dir(cfg.name)
     seed_everything(cfg.run.seed)
-    if cfg.run.threads:
-        torch.set_num_threads(cfg.run.threads)
     module = pipeline_module(cfg.task)
-    with RunFolder(out) as folder:
-        with run_log(folder.path) as log:
-            write_text(folder.path / "config.yaml", dump_config(cfg))
-            start = time.perf_counter()
-            with warnings.catch_warnings(record=True) as caught:
-                warnings.simplefilter("always")
-                summary = module.run(cfg, folder.path, log) or {}
-            seconds = time.perf_counter() - start
-            for w in caught:  # keep them in the log and in run.json, and still show them to the user
-                log.warning("%s", w.message)
-                warnings.showwarning(w.message, w.category, w.filename, w.lineno)
-            log.info("finished in %.2f s", seconds)
-            write_run_marker(folder.path, task=cfg.task, name=cfg.name, seconds=seconds, summary=summary,
-                             warnings=[str(w.message) for w in caught], **(extra or {}))
+    with run_context(out, threads=cfg.run.threads) as ctx:
+        write_text(ctx.path / "config.yaml", dump_config(cfg))
+        start = time.perf_counter()
+        summary = module.run(cfg, ctx.path, ctx.log) or {}
+        ctx.finish(task=cfg.task, name=cfg.name, seconds=time.perf_counter() - start, summary=summary,
+                   **(extra or {}))
     return out, summary

@@ -11,38 +11,14 @@ from __future__ import annotations
 
 import json
 import pathlib
-import re
 import time
-from typing import Dict, Mapping, Sequence, Tuple, Union
+from typing import Tuple
 
 import torch
-import yaml
 
 from ..core.errors import InputError
+from ..core.keyframes import as_mapping, check_edits, frame_index, key_texts, parse_keys
 from ..io.files import write_json, write_text
-from ..io.run_folder import RunFolder
-
-_KEY = re.compile(r"^\s*(-?\d+)\s*:\s*([^=\s]+)\s*=\s*([^,]+),([^,]+)\s*$")
-
-
-def parse_point_keys(keys: Union[Sequence[str], Mapping]) -> Dict[int, Dict[str, Tuple[float, float]]]:
-    """``["6:left_hand=30.5,90", ...]`` (or a parsed mapping) to ``{6: {"left_hand": (30.5, 90.0)}}``."""
-    if isinstance(keys, Mapping):
-        return {int(f): dict(v) for f, v in keys.items()}
-    out: Dict[int, Dict[str, Tuple[float, float]]] = {}
-    for key in [keys] if isinstance(keys, str) else keys:
-        m = _KEY.match(str(key))
-        if m is None:
-            raise InputError(f"--key {key!r}: expected FRAME:KEYPOINT=X,Y for a cartoon run, e.g. 6:left_hand=30,90")
-        try:
-            xy = (float(m.group(3)), float(m.group(4)))
-        except ValueError:
-            raise InputError(f"--key {key!r}: X,Y must be numbers (pixels), got {m.group(3)!r},{m.group(4)!r}") from None
-        out.setdefault(int(m.group(1)), {})[m.group(2)] = xy
-    if not out:
-        raise InputError("keys: expected at least one correction FRAME:KEYPOINT=X,Y, got none")
-    return out
-
 
 def _check_inside(corrections, masks, contours, names) -> None:
     """Refuse corrected positions off their frame's silhouette by more than 2 % of its diagonal (as
@@ -63,88 +39,95 @@ def _check_inside(corrections, masks, contours, names) -> None:
                              f"{_EDGE_FRACTION * diag:.1f} px): {', '.join(far)}")
 
 
-def refine_cartoon_run(run_dir, keys, out, progress: bool = True) -> Tuple[pathlib.Path, dict]:
+def refine_cartoon_run(run_dir, keys, out, progress: bool = False) -> Tuple[pathlib.Path, dict]:
     """Correct key-points of a cartoon run at some frames into a new run folder (the old one is kept).
 
     Args:
-        run_dir: a finished ``task: cartoon`` run folder.
-        keys: ``["FRAME:NAME=X,Y", ...]`` or ``{frame: {name: [x, y]}}``, 0-based frames, source pixels.
+        run_dir: a finished ``task: cartoon`` run folder (its ``config.yaml`` is read by the typed loader).
+        keys: ``["FRAME:NAME=X,Y", ...]``, ``{frame: {name: [x, y]}}`` or the
+            :class:`~torchretarget.core.keyframes.KeyEdit` of a keys file; 0-based frames, source pixels.
         out: the new run folder (must not exist or be empty).
+        progress: show progress bars (off by default; the CLI turns them on).
 
     Returns:
         ``(new_run_dir, summary)``.
     """
-    from ..config import config_from_data, dump_config
+    from ..config import dump_config
     from ..io.animation import write_gif
     from ..io.images import write_masks
     from ..render.overlay import capture_overlay
     from ..track.refine import refine_keypoints
     from ..track.result import CaptureResult
-    from . import run_log, write_run_marker
+    from . import run_context
     from .cartoon import capture_metrics, foreground_options, load_source
+    from .refine import run_config
 
     start = time.perf_counter()
     run_dir = pathlib.Path(run_dir)
-    corrections = parse_point_keys(keys)
+    key_edits = parse_keys(keys, "point")
+    corrections = as_mapping(key_edits)
+    info, cfg = run_config(run_dir)
     try:
         cap = json.loads((run_dir / "capture.json").read_text(encoding="utf-8"))
-        cfg_data = yaml.safe_load((run_dir / "config.yaml").read_text(encoding="utf-8"))
         metrics = json.loads((run_dir / "metrics.json").read_text(encoding="utf-8"))
-    except (OSError, ValueError, yaml.YAMLError) as exc:
-        raise InputError(f"{run_dir}: not a complete cartoon run (capture.json, config.yaml, metrics.json "
-                         f"readable): {exc}") from None
-    cfg = config_from_data(cfg_data, run_dir, source=str(run_dir / "config.yaml"))
+    except (OSError, ValueError) as exc:
+        raise InputError(f"{run_dir}: not a complete cartoon run (capture.json, metrics.json readable): "
+                         f"{exc}") from None
     names = list(cap["keypoint_names"])
     kps = torch.tensor(cap["keypoints"], dtype=torch.float32)
     conf = torch.tensor(cap["confidence"], dtype=torch.float32)
+
+    def check(e, where):  # each edit named by where it was written (a --key, a keys file's line)
+        frame_index(e.frame, where, kps.shape[0])
+        if e.name not in names:
+            raise InputError(f"{where}: the capture has no key-point named {e.name!r} (it has {', '.join(names)})")
+
+    check_edits(key_edits, check)
     old = metrics.get("refinement", {})
     previous = [int(k) for k in old.get("keyframes", [])]
     res = refine_keypoints(kps, corrections, keypoint_names=names, confidence=conf,
                            previous_keyframes=previous, image_size=cap.get("image_size"))
-    folder = RunFolder(out)  # refuses a non-empty output folder before any work
 
-    # The masks and contours of the capture, recomputed from the same source (cheap, deterministic).
-    from ..contour.extract import outer_contours
-    from ..image.foreground import foreground_masks
-    images, frame_names, fps, _, _, truth = load_source(cfg.source)
-    masks = foreground_masks(images, names=frame_names, **foreground_options(cfg.capture.foreground))
-    contours = outer_contours(masks, n_points=cfg.capture.contour.n_points, names=frame_names,
-                              smooth_sigma=cfg.capture.contour.smooth_sigma)
-    if len(frame_names) != kps.shape[0]:
-        raise InputError(f"{run_dir}: capture.json has {kps.shape[0]} frames but its source now gives "
-                         f"{len(frame_names)}; the source files changed since the run")
-    _check_inside(corrections, masks, contours, names)
-    refined = CaptureResult(keypoints=res.keypoints.float(), confidence=res.confidence.float(), keypoint_names=names,
-                            frames=list(cap["frames"]), contours=contours, masks=masks,
-                            matches=torch.full((max(0, len(frame_names) - 1), contours.shape[1]), -1),
-                            match_cost=torch.zeros(max(0, len(frame_names) - 1)), failed=[])
-    record = {"from": str(run_dir.resolve()), "keys": [f"{f}:{n}={x:g},{y:g}" for f, e in sorted(corrections.items())
-                                                       for n, (x, y) in e.items()],
-              "keyframes": res.keyframes, "recomputed": res.recomputed,
-              "max_change_px": float((res.keypoints.float() - kps).norm(dim=-1).max())}
-    out_fps = cfg.output.overlay_fps or fps
-    with folder:
-        path = folder.path
-        with run_log(path, "refine") as log:
-            log.info("refining %s: %s", run_dir, ", ".join(record["keys"]))
-            write_text(path / "config.yaml", dump_config(cfg))
-            write_json(path / "capture.json", {**cap, "keypoints": refined.keypoints, "confidence": refined.confidence})
-            if cfg.output.masks:
-                write_masks(path / "masks", masks, [f"{n.rsplit('.', 1)[0]}.png" for n in refined.frames])
-            if cfg.output.overlay:
-                write_gif(path / "overlay.gif", capture_overlay(images, contours, refined.keypoints,
-                                                                refined.confidence, None,
-                                                                cfg.capture.tracking.min_confidence, truth), out_fps)
-            new_metrics = {"capture": capture_metrics(refined, truth)}
-            if cfg.target is not None:
-                from .cartoon_retarget import retarget_capture
-                new_metrics["retarget"] = retarget_capture(cfg.target, refined, images, path, log, out_fps,
-                                                           progress=progress)
-            record["seconds"] = time.perf_counter() - start
-            new_metrics["refinement"] = record
-            write_json(path / "metrics.json", new_metrics)
-            summary = {"refined from": str(run_dir), "corrections": ", ".join(record["keys"]),
-                       "keyframes": res.keyframes, "recomputed frames": len(res.recomputed)}
-            write_run_marker(path, task="cartoon", name=cfg.name, refined_from=str(run_dir.resolve()),
-                             seconds=record["seconds"], summary=summary, warnings=[])
+    # the folder first: a non-empty --out is refused before any work
+    with run_context(pathlib.Path(out), "refine", threads=cfg.run.threads, start=start) as ctx:
+        path, log = ctx.path, ctx.log
+        # The masks and contours of the capture, recomputed from the same source (cheap, deterministic).
+        from ..contour.extract import outer_contours
+        from ..image.foreground import foreground_masks
+        images, frame_names, fps, _, _, truth = load_source(cfg.source)
+        masks = foreground_masks(images, names=frame_names, **foreground_options(cfg.capture.foreground))
+        contours = outer_contours(masks, n_points=cfg.capture.contour.n_points, names=frame_names,
+                                  smooth_sigma=cfg.capture.contour.smooth_sigma)
+        if len(frame_names) != kps.shape[0]:
+            raise InputError(f"{run_dir}: capture.json has {kps.shape[0]} frames but its source now gives "
+                             f"{len(frame_names)}; the source files changed since the run")
+        _check_inside(corrections, masks, contours, names)
+        refined = CaptureResult(keypoints=res.keypoints.float(), confidence=res.confidence.float(),
+                                keypoint_names=names, frames=list(cap["frames"]), contours=contours, masks=masks,
+                                matches=torch.full((max(0, len(frame_names) - 1), contours.shape[1]), -1),
+                                match_cost=torch.zeros(max(0, len(frame_names) - 1)), failed=[])
+        record = {"from": str(run_dir.resolve()), "keys": key_texts(corrections),
+                  "keyframes": res.keyframes, "recomputed": res.recomputed,
+                  "max_change_px": float((res.keypoints.float() - kps).norm(dim=-1).max())}
+        out_fps = cfg.output.overlay_fps or fps
+        log.info("refining %s: %s", run_dir, ", ".join(record["keys"]))
+        write_text(path / "config.yaml", dump_config(cfg))
+        write_json(path / "capture.json", {**cap, "keypoints": refined.keypoints, "confidence": refined.confidence})
+        if cfg.output.masks:
+            write_masks(path / "masks", masks, [f"{n.rsplit('.', 1)[0]}.png" for n in refined.frames])
+        if cfg.output.overlay:
+            write_gif(path / "overlay.gif", capture_overlay(images, contours, refined.keypoints,
+                                                            refined.confidence, None,
+                                                            cfg.capture.tracking.min_confidence, truth), out_fps)
+        new_metrics = {"capture": capture_metrics(refined, truth)}
+        if cfg.target is not None:
+            from .cartoon_retarget import retarget_capture
+            new_metrics["retarget"] = retarget_capture(cfg.target, refined, images, path, log, out_fps,
+                                                       progress=progress)
+        record["seconds"] = time.perf_counter() - start
+        new_metrics["refinement"] = record
+        write_json(path / "metrics.json", new_metrics)
+        summary = {"refined from": str(run_dir), "corrections": ", ".join(record["keys"]),
+                   "keyframes": res.keyframes, "recomputed frames": len(res.recomputed)}
+        ctx.finish(task="cartoon", name=cfg.name, refined_from=str(run_dir.resolve()), summary=summary)
     return pathlib.Path(out), summary

@@ -244,10 +244,10 @@ def _lapack_tps(pre: _Pre, dst, regularization: float, weights, active) -> torch
     workers = min(B // 2, torch.get_num_threads(), 4)
     try:
         if workers > 1:
-            from ..match.assign import _pool
+            from ..core.threads import shared_pool
 
             bounds = np.linspace(0, B, workers + 1).astype(int)
-            list(_pool().map(lambda k: solve(bounds[k], bounds[k + 1]), range(workers)))
+            list(shared_pool().map(lambda k: solve(bounds[k], bounds[k + 1]), range(workers)))
         else:
             solve(0, B)
     except RuntimeError as exc:  # torch.linalg.LinAlgError subclasses RuntimeError
@@ -322,10 +322,10 @@ def _batched_solve(A: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
         on = out.numpy()
         workers = min(B // 2, torch.get_num_threads(), 4)
         if workers > 1:  # LAPACK releases the GIL: a few threads, each solving a share of the batch
-            from ..match.assign import _pool
+            from ..core.threads import shared_pool
 
             bounds = np.linspace(0, B, workers + 1).astype(int)
-            list(_pool().map(lambda k: _dgesv_range(A, b, An, bn, on, out, n, bounds[k], bounds[k + 1]),
+            list(shared_pool().map(lambda k: _dgesv_range(A, b, An, bn, on, out, n, bounds[k], bounds[k + 1]),
                              range(workers)))
         else:
             _dgesv_range(A, b, An, bn, on, out, n, 0, B)
