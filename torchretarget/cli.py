@@ -6,6 +6,7 @@ an interruption removes the partial output and exits with 130.
 from __future__ import annotations
 
 import argparse
+import pathlib
 import sys
 import warnings
 from typing import Optional, Sequence
@@ -24,7 +25,7 @@ def _override(text: str) -> str:
 def _add_set(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE", type=_override,
                         help="override a config value, e.g. --set run.seed=3 (repeatable; the value is read as YAML; "
-                             "relative paths resolve against the config's folder)")
+                             "a relative path resolves against CONFIG's folder)")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -53,7 +54,8 @@ def _parser() -> argparse.ArgumentParser:
     ref.add_argument("run_dir", metavar="RUN_DIR", help="a finished rig_recovery, rig_retarget or cartoon run folder")
     ref.add_argument("--key", dest="keys", action="append", default=[], metavar="FRAME:PARAM=VALUE",
                      help="hold PARAM at VALUE in FRAME (0-based; repeatable), e.g. --key 6:LowerLeg.L.rx=0.4; "
-                          "for cartoon runs move a key-point: --key 6:l_hand=140,120 (pixels, the names of capture.json)")
+                          "for cartoon runs move a key-point: --key 6:l_hand=140,120 (pixels; the names of "
+                          "capture.json)")
     ref.add_argument("--keys", dest="keys_file", metavar="FILE.yaml",
                      help="edits from a YAML file, FRAME: {NAME: VALUE} (VALUE: a number, or [x, y] for a key-point); "
                           "combines with --key")
@@ -86,7 +88,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     warnings.formatwarning = lambda msg, cat, *a, **k: f"warning: {msg}\n" if issubclass(cat, RetargetWarning) \
         else f"{cat.__name__}: {msg}\n"
     try:
-        from .config import available_tasks, config_from_data, dump_config, load_config
+        from .config import available_tasks, check_inputs, config_from_data, dump_config, load_config
         from .pipelines import execute
         if args.command == "refine":
             from .core.keyframes import keys_from_file
@@ -113,6 +115,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         if not getattr(args, "progress", True):
             overrides.append("run.progress=false")
         cfg = load_config(args.config, overrides)
+        # every input path named by the config (or a --set) exists: checked before anything runs
+        check_inputs(cfg, pathlib.Path(args.config).resolve().parent, args.config)
         if args.command == "validate":
             sys.stdout.write(dump_config(cfg))
             print(f"# {args.config}: valid {cfg.task} config", file=sys.stderr)

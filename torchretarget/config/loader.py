@@ -102,6 +102,50 @@ def load_config(path, overrides: Iterable[str] = ()):
     return config_from_data(data, path.resolve().parent, list(overrides), source=str(path))
 
 
+def check_inputs(cfg, base_dir: Optional[pathlib.Path] = None, source: Optional[str] = None) -> None:
+    """Check that every input path of ``cfg`` (every field typed as a path: files, folders, glob patterns,
+    lists of them) names something that exists, before anything runs.
+
+    Args:
+        base_dir: the folder relative paths were resolved against (the config's); named in the error of
+            a path under it, so that a relative ``--set`` path's error says where it was looked for.
+        source: the config file's name, for that message.
+
+    Raises:
+        ConfigError: the first path that names nothing, with its dotted key.
+    """
+    import dataclasses
+    import glob
+
+    def missing(p: pathlib.Path) -> bool:
+        text = str(p)
+        return not glob.glob(text) if glob.has_magic(text) else not p.exists()
+
+    def where_found(p: pathlib.Path) -> str:
+        if base_dir is None:
+            return ""
+        try:
+            rel = p.relative_to(base_dir.resolve() if p.is_absolute() else base_dir)
+        except ValueError:
+            return ""
+        return f" ('{rel.as_posix()}' relative to {source or 'the config'}'s folder, {base_dir})"
+
+    def walk(obj, prefix: str) -> None:
+        for f in dataclasses.fields(obj):
+            value, where = getattr(obj, f.name), f"{prefix}{f.name}"
+            if dataclasses.is_dataclass(value):
+                walk(value, where + ".")
+                continue
+            paths = value if isinstance(value, list) else [value]
+            for i, p in enumerate(paths):
+                if isinstance(p, pathlib.Path) and missing(p):
+                    key = f"{where}[{i}]" if isinstance(value, list) else where
+                    what = "no file matches" if glob.has_magic(str(p)) else "no such file or folder"
+                    raise ConfigError(f"{source + ': ' if source else ''}{key}: {what} {p}{where_found(p)}")
+
+    walk(cfg, "")
+
+
 def dump_config(cfg) -> str:
     """The resolved config as YAML text (every default written out)."""
     return yaml.safe_dump(to_dict(cfg), sort_keys=False)

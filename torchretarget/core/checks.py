@@ -59,6 +59,21 @@ def check_finite(t: torch.Tensor, name: str) -> None:
         raise InputError(f"{name}: expected finite values, found {t[tuple(bad)].item()} at index {tuple(bad)}")
 
 
+def check_batched(t: torch.Tensor, name: str, shape: Sequence[Dim]) -> tuple[torch.Tensor, dict, bool]:
+    """``t`` of ``shape`` or of ``("B", *shape)``: returns ``(batched t, bound sizes, whether it was unbatched)``.
+
+    The error names both accepted shapes and the shape that was given (not the batched one).
+    """
+    unbatched = t.dim() == len(shape)
+    full = ("B", *shape)
+    try:
+        bound = check_shape(t.unsqueeze(0) if unbatched else t, name, full)
+    except InputError:
+        spec = "x".join(str(s) if s is not None else "*" for s in shape)
+        raise InputError(f"{name}: expected shape {spec} or Bx{spec}, got {tuple(t.shape)}") from None
+    return (t.unsqueeze(0) if unbatched else t), bound, unbatched
+
+
 def batchify(t: torch.Tensor, unbatched_dim: int) -> tuple[torch.Tensor, bool]:
     """Add a leading batch dimension when ``t`` has ``unbatched_dim`` dims; report whether it did."""
     if t.dim() == unbatched_dim:

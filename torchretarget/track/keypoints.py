@@ -330,7 +330,9 @@ def track_keypoints(frames: Union[str, "torch.Tensor", Sequence], keypoints, *, 
         check_shape(frames, "frames", ("F", "C", "H", "W"))
         frames = frames.float()
         if frames.shape[1] not in (1, 3, 4):
-            raise InputError(f"frames: expected 1, 3 or 4 channels, got {frames.shape[1]}")
+            raise InputError(f"frames: expected (F, C, H, W) with C = 1, 3 or 4 channels, got shape "
+                             f"{tuple(frames.shape)}" + (" (channels last? permute(0, 3, 1, 2))"
+                                                         if frames.shape[-1] in (1, 3, 4) else ""))
         if frames.shape[1] == 1:
             masks = frames[:, 0] > 0.5
         else:

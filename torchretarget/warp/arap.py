@@ -28,7 +28,7 @@ from typing import List, NamedTuple, Optional
 import numpy as np
 import torch
 
-from ..core.checks import as_tensor, batchify, check_finite, check_shape
+from ..core.checks import as_tensor, batchify, check_batched, check_finite, check_shape
 from ..core.errors import ConvergenceError, InputError
 from ..mesh2d.handles import Handles, as_barycentric, constraint_matrix
 
@@ -512,8 +512,7 @@ class ARAPDeformer:
         q = as_tensor(handle_positions, "handle_positions")
         if not q.is_floating_point():
             q = q.to(torch.float64)
-        q, unbatched = batchify(q, 2)
-        check_shape(q, "handle_positions", ("B", self.n_handles, 2))
+        q, _, unbatched = check_batched(q, "handle_positions", (self.n_handles, 2))
         check_finite(q, "handle_positions")
         return q, unbatched
 
