@@ -33,7 +33,6 @@ if "--omp-active" not in sys.argv:
 import torch  # noqa: E402
 
 from torchretarget.match import match_shapes  # noqa: E402
-from torchretarget.match import shape_match  # noqa: E402
 
 DATA = pathlib.Path(__file__).resolve().parents[1].parent / "shared" / "data" / "cartoon" / "kenney-toon"
 
@@ -169,11 +168,7 @@ def main() -> int:
 
     def call(s_, d_, kw):
         kw = dict(kw)
-        shape_match.use_compiled = not kw.pop("torch_ops", False)
-        try:
-            return match_shapes(s_, d_, **kw)
-        finally:
-            shape_match.use_compiled = True
+        return match_shapes(s_, d_, backend="torch" if kw.pop("torch_ops", False) else "auto", **kw)
 
     # OpenCV before and after ours (the machine's load drifts); the median of the two runs' medians.
     cv_before = time_opencv(a, b, args.repeats)

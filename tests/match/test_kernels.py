@@ -7,10 +7,9 @@ import torch
 from horse_shapes import bend, horse_contour
 from scipy.optimize import linear_sum_assignment
 
-from torchretarget.core.errors import ConvergenceError
+from torchretarget.core.errors import ConvergenceError, InputError
 from torchretarget.match import match_shapes, shape_context
 from torchretarget.match import kernels
-from torchretarget.match import shape_match as sm
 from torchretarget.warp import tps_transform
 
 pytestmark = pytest.mark.skipif(not kernels.available(), reason="numba is not importable")
@@ -84,16 +83,14 @@ def test_rotation_invariant_histograms_differ_only_on_the_tangent():
     assert (diff.sum(1) > 0).mean() < 0.2
 
 
-def torch_path(monkeypatch, *args, **kw):
-    with monkeypatch.context() as m:
-        m.setattr(sm, "use_compiled", False)
-        return match_shapes(*args, **kw)
+def torch_path(*args, **kw):
+    return match_shapes(*args, backend="torch", **kw)
 
 
 @pytest.mark.parametrize("options", [{}, dict(n_radial=8, n_angular=4), dict(locality=0.0),
                                      dict(rotation_invariant=True), dict(regularization=0.05),
                                      dict(outlier_cost=0.1)])
-def test_compiled_path_agrees_with_the_torch_path(monkeypatch, options):
+def test_compiled_path_agrees_with_the_torch_path(options):
     h = torch.tensor(horse(), dtype=torch.float64)[None]
     src = torch.cat([h, bend(h, 0.001), h + 3.0])
     # The third pair: shuffled points, or (tangents need the contour order) a copy turned 30 degrees.
@@ -102,7 +99,7 @@ def test_compiled_path_agrees_with_the_torch_path(monkeypatch, options):
              else h[:, torch.randperm(150)])
     dst = torch.cat([bend(h, 0.0015), bend(h, -0.001) + 0.3 * torch.randn(1, 150, 2, dtype=torch.float64), third])
     fast = match_shapes(src, dst, **options)
-    ref = torch_path(monkeypatch, src, dst, **options)
+    ref = torch_path(src, dst, **options)
     agree = (fast.indices == ref.indices).double().mean()
     assert agree >= 0.99
     if agree == 1:
@@ -116,11 +113,11 @@ def test_compiled_path_agrees_with_the_torch_path(monkeypatch, options):
     torch.testing.assert_close(fast.inlier_fraction, ref.inlier_fraction, atol=0.03, rtol=0)
 
 
-def test_compiled_path_handles_different_point_counts_and_float32(monkeypatch):
+def test_compiled_path_handles_different_point_counts_and_float32():
     h = torch.tensor(horse(150), dtype=torch.float32)[None]
     d = bend(torch.tensor(horse(130), dtype=torch.float32)[None], 0.001)
     fast = match_shapes(h, d)
-    ref = torch_path(monkeypatch, h, d)
+    ref = torch_path(h, d)
     assert fast.warped.dtype == torch.float32 and fast.tps.kernel.dtype == torch.float32
     assert fast.indices.shape == (1, 150) and int(fast.indices.max()) < 130
     assert (fast.indices == ref.indices).double().mean() >= 0.98
@@ -139,3 +136,25 @@ def test_will_compile_is_false_once_the_kernel_ran():
     h = torch.tensor(horse(40), dtype=torch.float64)[None]
     match_shapes(h, h + 1.0)
     assert kernels.match_pair.signatures and not kernels.will_compile()
+
+
+def test_backend_is_an_argument():
+    h = torch.tensor(horse(), dtype=torch.float64)[None]
+    d = bend(h, 0.001)
+    auto, numba_, torch_ = (match_shapes(h, d, backend=b) for b in ("auto", "numba", "torch"))
+    assert torch.equal(auto.indices, numba_.indices) and torch.equal(auto.indices, torch_.indices)
+    with pytest.raises(InputError, match="backend='numba': the compiled path runs method='hungarian'.*'sinkhorn'"):
+        match_shapes(h, d, method="sinkhorn", backend="numba")
+    with pytest.raises(InputError, match="backend: expected 'auto', 'torch' or 'numba', got 'cuda'"):
+        match_shapes(h, d, backend="cuda")
+
+
+def test_tracking_passes_the_backend_down():
+    from torchretarget.synthetic.cartoon import synthetic_cartoon
+    from torchretarget.track import track_keypoints
+
+    clip = synthetic_cartoon(n_frames=3, width=96, height=96)
+    a, b = (track_keypoints(clip.images, clip.joints[0], backend=be).keypoints for be in ("numba", "torch"))
+    assert torch.allclose(a, b, atol=1e-3)
+    with pytest.raises(InputError, match="backend='numba'"):
+        track_keypoints(clip.images, clip.joints[0], backend="numba", method="sinkhorn")

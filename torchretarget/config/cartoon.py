@@ -92,6 +92,9 @@ class MatchingSection:
     sinkhorn_iterations: int = option(100, "Sinkhorn iterations", min=1)
     locality: float = option(0.1, "weight of the normalised point distance added to the descriptor cost (keeps "
                                   "matches local between consecutive frames); 0 uses descriptors alone", min=0)
+    backend: Literal["auto", "torch", "numba"] = option(
+        "auto", "the matching's implementation: numba (compiled CPU kernels, Hungarian only), torch (torch ops), "
+                "or auto: numba where it applies and is installed, else torch (the same matches)")
 
 
 @dataclass

@@ -49,7 +49,7 @@ def match_shapes(src, dst, *, n_radial: int = 5, n_angular: int = 12, r_inner: f
                  r_outer: float = 2.0, rotation_invariant: bool = False, method: str = "hungarian",
                  outlier_cost: float = 0.25, locality: float = 0.1, sinkhorn_epsilon: float = 0.02,
                  sinkhorn_iterations: int = 100,
-                 regularization: Union[float, Sequence[float]] = (1.0, 0.1, 0.01)) -> ShapeMatch:
+                 regularization: Union[float, Sequence[float]] = (1.0, 0.1, 0.01), backend: str = "auto") -> ShapeMatch:
     """Match two batches of shapes point to point and fit the thin-plate spline between them.
 
     One round per entry of ``regularization`` (annealed, e.g. 1, 0.1, 0.01): shape contexts of the
@@ -76,6 +76,11 @@ def match_shapes(src, dst, *, n_radial: int = 5, n_angular: int = 12, r_inner: f
         sinkhorn_epsilon, sinkhorn_iterations: Sinkhorn settings (``method='sinkhorn'``).
         regularization: TPS regulariser of each round, in units of the mean squared pairwise
             distance of src; its length is the number of rounds.
+        backend: ``"numba"``: the compiled CPU path (:mod:`~torchretarget.match.kernels`, one pair per
+            call, the pairs over a thread pool), which needs ``method="hungarian"``, CPU tensors and no
+            gradients; ``"torch"``: torch ops (any device, differentiable up to the assignment);
+            ``"auto"``: numba where it applies and is importable, else torch. Both give the same
+            matches (tests/match/test_kernels.py).
 
     Returns:
         :class:`ShapeMatch`.
@@ -86,8 +91,15 @@ def match_shapes(src, dst, *, n_radial: int = 5, n_angular: int = 12, r_inner: f
     dst = as_tensor(dst, "dst", dtype=src.dtype)
     b = check_shape(src, "src", ("B", "N", 2))
     check_shape(dst, "dst", (b["B"], "M", 2))
-    compiled = (use_compiled and method == "hungarian" and src.device.type == "cpu" and dst.device.type == "cpu"
-                and not (src.requires_grad or dst.requires_grad))
+    if backend not in ("auto", "torch", "numba"):
+        raise InputError(f"backend: expected 'auto', 'torch' or 'numba', got {backend!r}")
+    applies = (method == "hungarian" and src.device.type == "cpu" and dst.device.type == "cpu"
+               and not (src.requires_grad or dst.requires_grad))
+    if backend == "numba" and not applies:
+        raise InputError(f"backend='numba': the compiled path runs method='hungarian' on CPU tensors without "
+                         f"gradients; got method={method!r}, device {src.device.type}, "
+                         f"requires_grad={src.requires_grad or dst.requires_grad}")
+    compiled = applies and backend != "torch"
     if not compiled:  # the compiled path checks its numpy copies (cheaper than torch's reductions)
         check_finite(src, "src")
         check_finite(dst, "dst")
@@ -122,6 +134,8 @@ def match_shapes(src, dst, *, n_radial: int = 5, n_angular: int = 12, r_inner: f
         if kernels.available():
             _check_bins(n_radial, n_angular, r_inner, r_outer)
             return _match_compiled(src, dst, sc_args, outlier_cost, locality, regs)
+        if backend == "numba":
+            raise InputError("backend='numba': numba is not importable here (pip install numba), use 'auto' or 'torch'")
         check_finite(src, "src")
         check_finite(dst, "dst")
     # A few pairs make many small ops (150 x 150) where intra-op threads cost more than they save
@@ -134,7 +148,6 @@ def match_shapes(src, dst, *, n_radial: int = 5, n_angular: int = 12, r_inner: f
 
 
 _SINGLE_THREAD_MAX = 4 * 150 * 150  # B * N * M up to which match_shapes runs on one thread
-use_compiled = True  # the compiled CPU path where it applies (tests switch it off to compare)
 
 
 def _match_compiled(src, dst, sc_args, outlier_cost, locality, regs) -> ShapeMatch:

@@ -16,7 +16,7 @@ from ..io.files import write_json
 
 _MATCH_FIELDS = {
     "shape_context": ("n_radial", "n_angular", "r_inner", "r_outer", "rotation_invariant"),
-    "matching": ("method", "outlier_cost", "locality", "sinkhorn_epsilon", "sinkhorn_iterations"),
+    "matching": ("method", "outlier_cost", "locality", "sinkhorn_epsilon", "sinkhorn_iterations", "backend"),
 }
 
 

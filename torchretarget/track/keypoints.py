@@ -19,7 +19,7 @@ from ..core.errors import InputError, RetargetWarning
 from .result import CaptureResult
 
 _MATCH_KEYS = ("n_radial", "n_angular", "r_inner", "r_outer", "rotation_invariant", "method", "outlier_cost",
-               "locality", "sinkhorn_epsilon", "sinkhorn_iterations", "regularization")
+               "locality", "sinkhorn_epsilon", "sinkhorn_iterations", "regularization", "backend")
 
 
 def _match_quality(cost: torch.Tensor, inliers: torch.Tensor) -> torch.Tensor:
