@@ -9,7 +9,7 @@ import torch
 
 from ..core.checks import as_tensor, check_finite, check_shape
 from ..core.errors import ConvergenceError, InputError, RetargetWarning
-from ..warp.tps import TPS, _precompute, _solve_raw, _to_tps, _warp_raw, _wide
+from ..warp.tps import TPS, tps_precompute, tps_solve
 from ..core.threads import shared_pool, torch_threads
 from .assign import _hungarian, _sinkhorn
 from .shape_context import (_check_bins, _chi2, _chi2_counts, _mean_pairwise_distance, _normalise, _sc_counts,
@@ -216,8 +216,8 @@ def _match(src, dst, B, N, M, sc_args, method, outlier_cost, locality, sinkhorn_
         top = 0.5 * (1.0 + h_dst.sum(-1))[:, None, :]
     dst_scale = _mean_pairwise_distance(torch.cdist(dst, dst)).clamp_min(1e-12)
     loc_scale = (locality / dst_scale)[:, None, None]
-    wide = _wide(src.dtype)  # TPS work in float64 (see fit_tps)
-    pre = _precompute(src.to(wide))  # the TPS system's src part, shared by all rounds
+    pre = tps_precompute(src)  # the TPS system's src part, shared by all rounds (float64 inside, see fit_tps)
+    wide = pre.L.dtype
     dst_w = dst.to(wide)
     warped = src
     ones = torch.ones(B, N, dtype=wide)
@@ -244,13 +244,12 @@ def _match(src, dst, B, N, M, sc_args, method, outlier_cost, locality, sinkhorn_
                           f"inlier matches; their previous warp is kept", RetargetWarning, stacklevel=3)
             targets = torch.where(few[:, None, None], warped.to(wide), targets)
             weights = torch.where(few[:, None], ones, weights)
-        sol = _solve_raw(pre, targets, r, weights)
-        warped = _warp_raw(pre, sol).to(src.dtype)
+        sol = tps_solve(pre, targets, r, weights)
+        warped = sol.warp_controls()
 
     n_in = inlier.sum(1)
     matched_chi = torch.gather(chi, 2, idx.clamp_min(0)[..., None]).squeeze(2)
     mean_cost = torch.where(n_in > 0, (matched_chi * inlier).sum(1) / n_in.clamp_min(1), torch.ones_like(n_in,
                             dtype=src.dtype))
-    tps = _to_tps(pre, sol)
-    tps = TPS(control=src, kernel=tps.kernel.to(src.dtype), affine=tps.affine.to(src.dtype))
-    return ShapeMatch(indices=idx, tps=tps, cost=mean_cost, inlier_fraction=n_in.to(src.dtype) / N, warped=warped)
+    return ShapeMatch(indices=idx, tps=sol.spline(), cost=mean_cost, inlier_fraction=n_in.to(src.dtype) / N,
+                      warped=warped)

@@ -103,29 +103,81 @@ def fit_tps(src, dst, regularization: float = 0.0, weights=None) -> TPS:
     dst = as_tensor(dst, "dst", dtype=src.dtype)
     check_shape(dst, "dst", tuple(src.shape))
     check_finite(dst, "dst")
+    return tps_solve(tps_precompute(src), dst, regularization, weights).spline()
+
+
+class TPSPrecomputation(NamedTuple):
+    """What a TPS fit needs from src alone (:func:`tps_precompute`), reused by every :func:`tps_solve`
+    that changes only targets, weights or the regulariser (e.g. the rounds of shape matching)."""
+
+    src: torch.Tensor  # (B, N, 2) in the solve's dtype (float64 for float32 input)
+    K: torch.Tensor  # (B, N, N) kernel matrix of src in normalised units (a view into L)
+    P: torch.Tensor  # (B, N, 3) [1, x', y']
+    p2: torch.Tensor  # (B, N, 1) |x'|^2
+    centre: torch.Tensor  # (B, 1, 2)
+    s: torch.Tensor  # (B,) scale
+    L: torch.Tensor  # (B, N+3, N+3) the unregularised, unweighted system [[K, P], [P^T, 0]]
+    dtype: Optional[torch.dtype] = None  # src's dtype as given: the spline's
+
+
+class TPSSolution(NamedTuple):
+    """The coefficients :func:`tps_solve` found, in the precomputation's normalised units."""
+
+    pre: TPSPrecomputation
+    coefficients: torch.Tensor  # (B, N + 3, 2) [w; a], w exactly 0 for weight-0 points
+
+    def spline(self) -> TPS:
+        """The :class:`TPS` in original units and src's dtype."""
+        tps = _to_tps(self.pre, self.coefficients)
+        dt = self.pre.dtype or self.pre.src.dtype
+        return TPS(control=tps.control.to(dt), kernel=tps.kernel.to(dt), affine=tps.affine.to(dt))
+
+    def warp_controls(self) -> torch.Tensor:
+        """``(B, N, 2)`` the spline at its own control points (src), in src's dtype, without rebuilding kernels."""
+        N = self.pre.src.shape[1]
+        sol = self.coefficients
+        out = torch.baddbmm(self.pre.P @ sol[:, N:], self.pre.K, sol[:, :N])
+        return out.to(self.pre.dtype or self.pre.src.dtype)
+
+
+def tps_precompute(src) -> TPSPrecomputation:
+    """Precompute the TPS system of control points ``src (B, N, 2)`` once, for many :func:`tps_solve`
+    (in float64 whatever src's dtype; see :func:`fit_tps`)."""
+    src = _check_pts(src, "src")
+    if src.shape[1] < 3:
+        raise InputError(f"src: expected at least 3 points per shape, got {src.shape[1]}")
+    return _precompute(src.to(_wide(src.dtype)))._replace(dtype=src.dtype)
+
+
+def tps_solve(pre: TPSPrecomputation, dst, regularization: float = 0.0, weights=None) -> TPSSolution:
+    """Solve the precomputed TPS system for targets ``dst (B, N, 2)``: see :func:`fit_tps` for the energy,
+    ``regularization`` and ``weights``. ``.spline()`` of the result is the :class:`TPS`,
+    ``.warp_controls()`` the warped control points.
+
+    Raises:
+        InputError: bad shapes, values, or fewer than 3 weighted points.
+        ConvergenceError: the system is singular (e.g. all weighted points collinear).
+    """
+    B, N, _ = pre.src.shape
+    wide = pre.L.dtype
+    dst = as_tensor(dst, "dst", dtype=wide)
+    check_shape(dst, "dst", (B, N, 2))
+    check_finite(dst, "dst")
     if isinstance(regularization, bool) or not isinstance(regularization, (int, float)) or not (
             0 <= regularization < math.inf):
         raise InputError(f"regularization: expected a finite number >= 0, got {regularization!r}")
-    B, N, _ = src.shape
     if weights is not None:
-        weights = as_tensor(weights, "weights", dtype=src.dtype)
+        weights = as_tensor(weights, "weights", dtype=wide)
         check_shape(weights, "weights", (B, N))
         check_finite(weights, "weights")
         if bool((weights < 0).any()):
             raise InputError("weights: expected values >= 0, got negative weights")
-        active = weights > 0
-        n_active = active.sum(1)
+        n_active = (weights > 0).sum(1)
         if bool((n_active < 3).any()):
             b = int(torch.nonzero(n_active < 3)[0])
             raise InputError(f"weights: expected at least 3 points of non-zero weight per shape, "
                              f"got {int(n_active[b])} in batch element {b}")
-    elif N < 3:
-        raise InputError(f"src: expected at least 3 points per shape, got {N}")
-
-    wide = _wide(src.dtype)
-    pre = _precompute(src.to(wide))
-    tps = _solve(pre, dst.to(wide), float(regularization), None if weights is None else weights.to(wide))
-    return TPS(control=src, kernel=tps.kernel.to(src.dtype), affine=tps.affine.to(src.dtype))
+    return TPSSolution(pre, _solve_raw(pre, dst, float(regularization), weights))
 
 
 def _wide(dtype: torch.dtype) -> torch.dtype:
@@ -134,19 +186,7 @@ def _wide(dtype: torch.dtype) -> torch.dtype:
     return torch.float64 if dtype in (torch.float16, torch.bfloat16, torch.float32) else dtype
 
 
-class _Pre(NamedTuple):
-    """What a TPS fit needs from src alone; reused across rounds that change only targets and weights."""
-
-    src: torch.Tensor  # (B, N, 2)
-    K: torch.Tensor  # (B, N, N) kernel matrix of src in normalised units (a view into L)
-    P: torch.Tensor  # (B, N, 3) [1, x', y']
-    p2: torch.Tensor  # (B, N, 1) |x'|^2
-    centre: torch.Tensor  # (B, 1, 2)
-    s: torch.Tensor  # (B,) scale
-    L: torch.Tensor  # (B, N+3, N+3) the unregularised, unweighted system [[K, P], [P^T, 0]]
-
-
-def _precompute(src: torch.Tensor) -> _Pre:
+def _precompute(src: torch.Tensor) -> TPSPrecomputation:
     B, N, _ = src.shape
     # Normalise for conditioning: x' = (x - c) / s, s^2 the mean squared pairwise distance,
     # sum_ij |x_i - x_j|^2 / (N (N - 1)) = 2 sum_i |x_i - c|^2 / (N - 1) (no N x N pass).
@@ -166,14 +206,11 @@ def _precompute(src: torch.Tensor) -> _Pre:
         K.mul_(torch.log(torch.where(K > 0, K, torch.ones_like(K))))
         L[:, :N, N:] = P
         L[:, N:, :N] = P.transpose(1, 2)
-    return _Pre(src, L[:, :N, :N], P, q2 / (s * s)[:, None, None], centre, s, L)
+    return TPSPrecomputation(src, L[:, :N, :N], P, q2 / (s * s)[:, None, None], centre, s, L)
 
 
-def _solve(pre: _Pre, dst: torch.Tensor, regularization: float, weights: Optional[torch.Tensor]) -> TPS:
-    return _to_tps(pre, _solve_raw(pre, dst, regularization, weights))
-
-
-def _solve_raw(pre: _Pre, dst: torch.Tensor, regularization: float, weights: Optional[torch.Tensor]) -> torch.Tensor:
+def _solve_raw(pre: TPSPrecomputation, dst: torch.Tensor, regularization: float,
+               weights: Optional[torch.Tensor]) -> torch.Tensor:
     """``(B, N + 3, 2)`` coefficients ``[w; a]`` in normalised units (``w`` exactly 0 for weight-0 points)."""
     B, N, _ = pre.src.shape
     dt = pre.src.dtype
@@ -194,7 +231,7 @@ def _solve_raw(pre: _Pre, dst: torch.Tensor, regularization: float, weights: Opt
     return sol
 
 
-def _lapack_tps(pre: _Pre, dst, regularization: float, weights, active) -> torch.Tensor:
+def _lapack_tps(pre: TPSPrecomputation, dst, regularization: float, weights, active) -> torch.Tensor:
     """:func:`_torch_tps` by LAPACK's dgesv, building each system in the Fortran-ordered copy dgesv needs.
 
     ``pre.L`` is exactly symmetric, so its C-ordered matrices read as Fortran-ordered are the same
@@ -256,7 +293,7 @@ def _lapack_tps(pre: _Pre, dst, regularization: float, weights, active) -> torch
     return torch.from_numpy(out)
 
 
-def _torch_tps(pre: _Pre, dst, regularization: float, weights, active) -> torch.Tensor:
+def _torch_tps(pre: TPSPrecomputation, dst, regularization: float, weights, active) -> torch.Tensor:
     B, N, _ = pre.src.shape
     dt = pre.src.dtype
     L = pre.L.clone()
@@ -284,7 +321,7 @@ def _torch_tps(pre: _Pre, dst, regularization: float, weights, active) -> torch.
                                f"collinear or repeated?): {exc}") from None
 
 
-def _to_tps(pre: _Pre, sol: torch.Tensor) -> TPS:
+def _to_tps(pre: TPSPrecomputation, sol: torch.Tensor) -> TPS:
     """The spline in original units from the coefficients of :func:`_solve_raw`."""
     N = pre.src.shape[1]
     w, a = sol[:, :N], sol[:, N:]  # f(x) = a0 + x' @ A' + sum w U(|x' - p'|)
@@ -296,12 +333,6 @@ def _to_tps(pre: _Pre, sol: torch.Tensor) -> TPS:
     const = a[:, :1] - torch.log(s2) * (w * pre.p2).sum(1, keepdim=True)
     trans = const - pre.centre @ lin
     return TPS(control=pre.src, kernel=kernel, affine=torch.cat([trans, lin], dim=1))
-
-
-def _warp_raw(pre: _Pre, sol: torch.Tensor) -> torch.Tensor:
-    """The spline of :func:`_solve_raw` coefficients evaluated at its own control points."""
-    N = pre.src.shape[1]
-    return torch.baddbmm(pre.P @ sol[:, N:], pre.K, sol[:, :N])
 
 
 def _batched_solve(A: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
