@@ -1,17 +1,9 @@
-"""Skinned glTF 2.0 models in and out: meshes, node hierarchy, skins, morph targets, animations.
+"""Reading skinned glTF 2.0 models: the data model, accessors, ``load_gltf`` and raw GLB containers.
 
 Reading uses pygltflib for the JSON and numpy for the accessors (byteStride, normalized integers,
 sparse accessors, accessors without a bufferView). Buffers and images resolve inside the model's
 folder (or from the GLB's binary chunk, or ``data:`` URIs); ``http(s)`` URIs and paths that escape
-the folder are refused: nothing is downloaded.
-
-Writing copies the model's JSON and buffers as they are, packs them into one GLB binary chunk and
-appends a new animation (translation/rotation/scale channels of nodes, morph weights), so the
-result opens in Blender and three.js like the original, with one more clip.
-
-Convention: glTF's own: right-handed, y up, file units (usually metres); quaternions ``(x, y, z, w)``;
-matrices column-major in the file, returned here as ordinary row-major ``(4, 4)`` numpy arrays
-acting on column vectors.
+the folder are refused: nothing is downloaded. Conventions: see :mod:`torchretarget.io.gltf`.
 """
 from __future__ import annotations
 
@@ -21,22 +13,18 @@ import pathlib
 import struct
 import warnings
 from dataclasses import dataclass, field
-from typing import Dict, List, Optional, Sequence, Union
+from typing import List, Optional, Sequence, Union
 
 import numpy as np
 
-from ..core.errors import InputError, OutputError, RetargetWarning
-from .files import atomic_path
+from ...core.errors import InputError, RetargetWarning
+from ...core.rotations import matrix_to_quat
 
 PathLike = Union[str, pathlib.Path]
 
 _COMPONENT = {5120: np.int8, 5121: np.uint8, 5122: np.int16, 5123: np.uint16, 5125: np.uint32, 5126: np.float32}
 _NCOMP = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9, "MAT4": 16}
 _NORM_DIV = {np.int8: 127.0, np.uint8: 255.0, np.int16: 32767.0, np.uint16: 65535.0, np.uint32: 4294967295.0}
-
-
-# ----------------------------------------------------------------------------------------------
-# data model
 
 
 @dataclass
@@ -151,10 +139,6 @@ class GltfModel:
         return names.index(animation)
 
 
-# ----------------------------------------------------------------------------------------------
-# reading
-
-
 def _resolve_inside(folder: pathlib.Path, uri: str, what: str, path: pathlib.Path) -> pathlib.Path:
     from urllib.parse import unquote
     low = uri.lower()
@@ -257,57 +241,6 @@ def read_accessor(g, buffers: Sequence[bytes], index: int, path: PathLike = "glT
     if out.dtype == np.float64 and not np.isfinite(out).all():
         raise InputError(f"{path}: {where} holds NaN or infinite values")
     return out
-
-
-def quat_to_matrix(q: np.ndarray) -> np.ndarray:
-    """``(..., 4)`` quaternions ``(x, y, z, w)`` (normalised here) to ``(..., 3, 3)`` rotations."""
-    q = q / np.maximum(np.linalg.norm(q, axis=-1, keepdims=True), 1e-12)
-    x, y, z, w = np.moveaxis(q, -1, 0)
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
-        np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
-        np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1)], -2)
-
-
-def matrix_to_quat(m: np.ndarray) -> np.ndarray:
-    """``(..., 3, 3)`` rotations to unit quaternions ``(..., 4)`` ``(x, y, z, w)`` with ``w >= 0``."""
-    m = np.asarray(m, dtype=np.float64)
-    shape = m.shape[:-2]
-    m = m.reshape(-1, 3, 3)
-    tr = np.trace(m, axis1=1, axis2=2)
-    cand = np.stack([tr, m[:, 0, 0], m[:, 1, 1], m[:, 2, 2]], -1)
-    best = cand.argmax(-1)
-    q = np.zeros((m.shape[0], 4))
-    for k in range(4):
-        sel = best == k
-        if not sel.any():
-            continue
-        r = m[sel]
-        if k == 0:
-            s = np.sqrt(np.maximum(1.0 + tr[sel], 1e-12)) * 2
-            q[sel] = np.stack([(r[:, 2, 1] - r[:, 1, 2]) / s, (r[:, 0, 2] - r[:, 2, 0]) / s,
-                               (r[:, 1, 0] - r[:, 0, 1]) / s, 0.25 * s], -1)
-        else:
-            i, j, l = [(0, 1, 2), (1, 2, 0), (2, 0, 1)][k - 1]
-            s = np.sqrt(np.maximum(1.0 + r[:, i, i] - r[:, j, j] - r[:, l, l], 1e-12)) * 2
-            v = np.zeros((r.shape[0], 4))
-            v[:, i] = 0.25 * s
-            v[:, j] = (r[:, j, i] + r[:, i, j]) / s
-            v[:, l] = (r[:, l, i] + r[:, i, l]) / s
-            v[:, 3] = (r[:, l, j] - r[:, j, l]) / s
-            q[sel] = v
-    q /= np.linalg.norm(q, axis=-1, keepdims=True)
-    q[q[:, 3] < 0] *= -1
-    return q.reshape(*shape, 4)
-
-
-def trs_matrix(t: np.ndarray, q: np.ndarray, s: np.ndarray) -> np.ndarray:
-    """``(..., 4, 4)`` matrices ``T @ R @ S`` from translations, quaternions (x, y, z, w) and scales."""
-    m = np.zeros(t.shape[:-1] + (4, 4))
-    m[..., :3, :3] = quat_to_matrix(q) * s[..., None, :]
-    m[..., :3, 3] = t
-    m[..., 3, 3] = 1.0
-    return m
 
 
 def _decompose(m: np.ndarray, where: str, path: pathlib.Path):
@@ -582,128 +515,6 @@ def load_gltf(path: PathLike) -> GltfModel:
     return GltfModel(path, names, parents, t, q, s, order, mesh_nodes, skins, animations)
 
 
-# ----------------------------------------------------------------------------------------------
-# animation sampling
-
-
-def animation_times(model: GltfModel, animation: Union[None, int, str] = None, fps: float = 30.0) -> np.ndarray:
-    """Frame times ``(F,)`` in seconds: from the animation's first key to its last, at ``fps``."""
-    if not (isinstance(fps, (int, float)) and np.isfinite(fps) and fps > 0):
-        raise InputError(f"fps: expected a positive number, got {fps!r}")
-    anim = model.animations[model.animation_index(animation)]
-    count = int(np.floor((anim.end - anim.start) * fps + 1e-6)) + 1
-    return anim.start + np.arange(count) / fps
-
-
-def _slerp(q0: np.ndarray, q1: np.ndarray, u: np.ndarray) -> np.ndarray:
-    dot = np.sum(q0 * q1, -1, keepdims=True)
-    q1 = np.where(dot < 0, -q1, q1)  # shortest path
-    dot = np.abs(dot)
-    theta = np.arccos(np.clip(dot, -1.0, 1.0))
-    sin = np.sin(theta)
-    small = sin < 1e-6
-    w0 = np.where(small, 1 - u, np.sin((1 - u) * theta) / np.where(small, 1, sin))
-    w1 = np.where(small, u, np.sin(u * theta) / np.where(small, 1, sin))
-    q = w0 * q0 + w1 * q1
-    return q / np.linalg.norm(q, axis=-1, keepdims=True)
-
-
-def sample_channel(ch: GltfChannel, times: np.ndarray) -> np.ndarray:
-    """Values ``(F, C)`` of a channel at ``times`` (clamped to its key range), per the glTF rules:
-    STEP holds, LINEAR lerps (slerp for rotations), CUBICSPLINE is a Hermite spline with tangents
-    scaled by the key interval; rotations are normalised."""
-    t = np.clip(np.asarray(times, dtype=np.float64), ch.times[0], ch.times[-1])
-    k = len(ch.times)
-    cubic = ch.interpolation == "CUBICSPLINE"
-    vals = ch.values[:, 1] if cubic else ch.values
-    if k == 1:
-        out = np.repeat(vals[:1], len(t), 0)
-    else:
-        i = np.clip(np.searchsorted(ch.times, t, side="right") - 1, 0, k - 2)
-        t0, t1 = ch.times[i], ch.times[i + 1]
-        dt = t1 - t0
-        u = np.where(dt > 0, (t - t0) / np.where(dt > 0, dt, 1), 0.0)[:, None]
-        if ch.interpolation == "STEP":
-            out = np.where(u >= 1.0, vals[i + 1], vals[i])
-        elif cubic:
-            p0, p1 = vals[i], vals[i + 1]
-            m0 = ch.values[i, 2] * dt[:, None]
-            m1 = ch.values[i + 1, 0] * dt[:, None]
-            u2, u3 = u * u, u * u * u
-            out = (2 * u3 - 3 * u2 + 1) * p0 + (u3 - 2 * u2 + u) * m0 + (-2 * u3 + 3 * u2) * p1 + (u3 - u2) * m1
-        elif ch.path == "rotation":
-            out = _slerp(vals[i], vals[i + 1], u)
-        else:
-            out = (1 - u) * vals[i] + u * vals[i + 1]
-    if ch.path == "rotation":
-        out = out / np.maximum(np.linalg.norm(out, axis=-1, keepdims=True), 1e-12)
-    return out
-
-
-@dataclass
-class AnimationPose:
-    """Local node transforms over time: ``translation (F, N, 3)``, ``rotation (F, N, 4)`` (x, y, z, w),
-    ``scale (F, N, 3)``, and morph ``weights`` per mesh node index ``(F, M)``."""
-
-    times: np.ndarray
-    translation: np.ndarray
-    rotation: np.ndarray
-    scale: np.ndarray
-    weights: Dict[int, np.ndarray]
-    animated: Dict[str, set]  # path -> nodes it animates
-
-
-def sample_pose(model: GltfModel, animation: Union[None, int, str] = None, times=None, fps: float = 30.0
-                ) -> AnimationPose:
-    """Evaluate an animation at ``times`` (default: :func:`animation_times` at ``fps``).
-
-    Nodes the animation does not touch keep their rest transforms; morph weights default to the
-    node's (or mesh's) default weights.
-    """
-    idx = model.animation_index(animation)
-    anim = model.animations[idx]
-    times = animation_times(model, idx, fps) if times is None else np.asarray(times, dtype=np.float64).reshape(-1)
-    f = len(times)
-    tr = np.repeat(model.rest_translation[None], f, 0)
-    rot = np.repeat(model.rest_rotation[None], f, 0)
-    sc = np.repeat(model.rest_scale[None], f, 0)
-    weights = {mn.node: np.repeat(mn.default_weights[None], f, 0) for mn in model.mesh_nodes}
-    animated: Dict[str, set] = {"translation": set(), "rotation": set(), "scale": set(), "weights": set()}
-    for ch in anim.channels:
-        v = sample_channel(ch, times)
-        animated[ch.path].add(ch.node)
-        if ch.path == "translation":
-            tr[:, ch.node] = v
-        elif ch.path == "rotation":
-            rot[:, ch.node] = v
-        elif ch.path == "scale":
-            sc[:, ch.node] = v
-        elif ch.node in weights and v.shape[1] == weights[ch.node].shape[1]:
-            weights[ch.node] = v
-    return AnimationPose(times, tr, rot, sc, weights, animated)
-
-
-# ----------------------------------------------------------------------------------------------
-# writing
-
-
-def _pad4(b: bytes, fill: bytes = b"\x00") -> bytes:
-    return b + fill * ((4 - len(b) % 4) % 4)
-
-
-def write_glb(path: PathLike, doc: dict, blob: bytes) -> pathlib.Path:
-    """Write a GLB container (JSON chunk + one BIN chunk) atomically."""
-    js = _pad4(json.dumps(doc, separators=(",", ":")).encode("utf-8"), b" ")
-    bn = _pad4(blob)
-    total = 12 + 8 + len(js) + (8 + len(bn) if bn else 0)
-    out = struct.pack("<4sII", b"glTF", 2, total) + struct.pack("<I4s", len(js), b"JSON") + js
-    if bn:
-        out += struct.pack("<I4s", len(bn), b"BIN\x00") + bn
-    with atomic_path(path) as tmp:
-        tmp.write_bytes(out)
-    return pathlib.Path(path)
-
-
 def read_glb_raw(path: PathLike) -> tuple:
     """``(json_dict, bin_bytes)`` of a GLB file, checking the container (magic, version, lengths)."""
     path = pathlib.Path(path)
@@ -728,170 +539,3 @@ def read_glb_raw(path: PathLike) -> tuple:
     if doc is None:
         raise InputError(f"{path}: GLB without a JSON chunk")
     return doc, blob
-
-
-def _normalise_skin_weights(g, buffers, doc: dict, add_accessor, model_path: pathlib.Path) -> None:
-    """Point skinned primitives whose weights do not sum to one at normalised copies (float32).
-
-    The rig normalises weights when it is built, as three.js does when it plays such a file, so the
-    written file plays the same; without this, a model like RobotExpressive (hand weights summing to
-    up to 1.755) makes every output fail the Khronos validator (ACCESSOR_WEIGHTS_NON_NORMALIZED).
-    """
-    done: Dict[tuple, tuple] = {}
-    for m_i, mesh in enumerate(doc.get("meshes", [])):
-        for prim in mesh.get("primitives", []):
-            attrs = prim.get("attributes", {})
-            keys = [k for k in (f"WEIGHTS_{i}" for i in range(8)) if k in attrs]
-            if not keys:
-                continue
-            ids = tuple(attrs[k] for k in keys)
-            if ids not in done:
-                sets = [read_accessor(g, buffers, i, model_path) for i in ids]
-                total = sum(w.sum(1) for w in sets)
-                if np.abs(total - 1.0).max() <= 2e-4 or np.any(total <= 0):  # fine, or beyond repair here
-                    done[ids] = ids
-                else:
-                    done[ids] = tuple(add_accessor(w / total[:, None], "VEC4") for w in sets)
-            for k, acc in zip(keys, done[ids]):
-                attrs[k] = acc
-
-
-def write_animated_gltf(model_path: PathLike, out_path: PathLike, times, *, name: str = "retargeted",
-                        translation: Optional[Dict[int, np.ndarray]] = None,
-                        rotation: Optional[Dict[int, np.ndarray]] = None,
-                        scale: Optional[Dict[int, np.ndarray]] = None,
-                        weights: Optional[Dict[int, np.ndarray]] = None,
-                        keep_animations: bool = True) -> pathlib.Path:
-    """Write ``model_path`` with one more animation as a GLB at ``out_path``.
-
-    The model's JSON and buffers are copied as they are (external buffers and images packed into the
-    GLB binary chunk); the new animation has LINEAR samplers on ``times``.
-
-    Args:
-        model_path: the ``.glb``/``.gltf`` model.
-        out_path: the ``.glb`` to write (atomically).
-        times: ``(F,)`` increasing seconds.
-        translation, rotation, scale: node index -> ``(F, 3)``, ``(F, 4)`` quaternions (x, y, z, w),
-            ``(F, 3)`` local values.
-        weights: node index of a mesh node -> ``(F, M)`` morph weights.
-        name: the new animation's name.
-        keep_animations: keep the model's own animations (the new one is appended last).
-
-    Raises:
-        InputError: the model cannot be read, a node index does not exist, arrays have wrong shapes or
-            non-finite values.
-        OutputError: the file cannot be written.
-
-    Convention: local node transforms as in glTF (parent space, file units).
-    """
-    import pygltflib
-
-    model_path, out_path = pathlib.Path(model_path), pathlib.Path(out_path)
-    if out_path.suffix.lower() != ".glb":
-        raise OutputError(f"{out_path}: expected a .glb output path")
-    if not model_path.is_file():
-        raise InputError(f"{model_path}: glTF file not found")
-    try:
-        g = pygltflib.GLTF2().load(str(model_path))
-    except Exception as exc:
-        raise InputError(f"{model_path}: cannot read glTF ({type(exc).__name__}: {exc})") from None
-    buffers = _buffer_bytes(g, model_path)
-    # the file's own JSON, not a re-serialisation: extensions and extras pass through untouched
-    if model_path.suffix.lower() == ".glb":
-        doc = read_glb_raw(model_path)[0]
-    else:
-        try:
-            doc = json.loads(model_path.read_text(encoding="utf-8"))
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise InputError(f"{model_path}: cannot read glTF JSON ({exc})") from None
-    times = np.asarray(times, dtype=np.float64).reshape(-1)
-    f = len(times)
-    if f == 0 or not np.isfinite(times).all() or np.any(np.diff(times) <= 0):
-        raise InputError(f"times: expected increasing finite seconds, got {times[:5]}...")
-    n_nodes = len(doc.get("nodes", []))
-
-    # pack all buffers into one blob, remapping bufferViews
-    blob = bytearray()
-    starts = []
-    for data in buffers:
-        blob += b"\x00" * ((8 - len(blob) % 8) % 8)
-        starts.append(len(blob))
-        blob += data
-    for view in doc.get("bufferViews", []):
-        view["byteOffset"] = starts[view.get("buffer", 0)] + view.get("byteOffset", 0)
-        view["buffer"] = 0
-    for i, img in enumerate(doc.get("images", [])):
-        uri = img.get("uri")
-        if uri is None:
-            continue
-        if uri.startswith("data:"):
-            data = base64.b64decode(uri.split(",", 1)[1])
-            mime = uri[5:].split(";")[0] or "image/png"
-        else:
-            p = _resolve_inside(model_path.parent, uri, f"images[{i}]", model_path)
-            data = p.read_bytes()
-            mime = "image/jpeg" if p.suffix.lower() in (".jpg", ".jpeg") else "image/png"
-        blob += b"\x00" * ((8 - len(blob) % 8) % 8)
-        doc.setdefault("bufferViews", []).append({"buffer": 0, "byteOffset": len(blob), "byteLength": len(data)})
-        blob += data
-        img.pop("uri")
-        img["bufferView"] = len(doc["bufferViews"]) - 1
-        img["mimeType"] = mime
-
-    def add_accessor(arr: np.ndarray, kind: str, with_bounds: bool = False) -> int:
-        nonlocal blob
-        arr = np.ascontiguousarray(arr, dtype=np.float32)
-        blob += b"\x00" * ((4 - len(blob) % 4) % 4)
-        doc.setdefault("bufferViews", []).append({"buffer": 0, "byteOffset": len(blob), "byteLength": arr.nbytes})
-        blob += arr.tobytes()
-        acc = {"bufferView": len(doc["bufferViews"]) - 1, "componentType": 5126, "count": int(arr.shape[0]),
-               "type": kind}
-        if with_bounds:  # required for animation inputs; harmless elsewhere
-            flat = arr.reshape(arr.shape[0], -1)
-            acc["min"] = [float(v) for v in flat.min(0)]
-            acc["max"] = [float(v) for v in flat.max(0)]
-        doc.setdefault("accessors", []).append(acc)
-        return len(doc["accessors"]) - 1
-
-    _normalise_skin_weights(g, buffers, doc, add_accessor, model_path)
-    samplers, channels = [], []
-    t_acc = add_accessor(times[:, None], "SCALAR", with_bounds=True)
-    groups = (("translation", translation, 3, "VEC3"), ("rotation", rotation, 4, "VEC4"), ("scale", scale, 3, "VEC3"))
-    for path_name, tracks, width, kind in groups:
-        for node, values in sorted((tracks or {}).items()):
-            values = np.asarray(values, dtype=np.float64)
-            if not 0 <= int(node) < n_nodes:
-                raise InputError(f"{path_name}: node {node} does not exist in {model_path} ({n_nodes} nodes)")
-            if values.shape != (f, width) or not np.isfinite(values).all():
-                raise InputError(f"{path_name}[{node}]: expected finite values of shape ({f}, {width}), "
-                                 f"got {values.shape}")
-            if path_name == "rotation":
-                values = values / np.linalg.norm(values, axis=1, keepdims=True)
-                # keep consecutive quaternions in one hemisphere so LINEAR (slerp) takes the short way
-                for i in range(1, f):
-                    if np.dot(values[i], values[i - 1]) < 0:
-                        values[i] = -values[i]
-            samplers.append({"input": t_acc, "output": add_accessor(values, kind, with_bounds=True),
-                             "interpolation": "LINEAR"})
-            channels.append({"sampler": len(samplers) - 1, "target": {"node": int(node), "path": path_name}})
-    for node, values in sorted((weights or {}).items()):
-        values = np.asarray(values, dtype=np.float64)
-        node_doc = doc["nodes"][int(node)] if 0 <= int(node) < n_nodes else None
-        if node_doc is None or "mesh" not in node_doc:
-            raise InputError(f"weights: node {node} is not a mesh node of {model_path}")
-        if values.ndim != 2 or values.shape[0] != f or not np.isfinite(values).all():
-            raise InputError(f"weights[{node}]: expected finite values of shape ({f}, M), got {values.shape}")
-        samplers.append({"input": t_acc, "output": add_accessor(values.reshape(-1, 1), "SCALAR", with_bounds=True),
-                         "interpolation": "LINEAR"})
-        channels.append({"sampler": len(samplers) - 1, "target": {"node": int(node), "path": "weights"}})
-    anims = doc.get("animations", []) if keep_animations else []
-    anims.append({"name": name, "samplers": samplers, "channels": channels})
-    doc["animations"] = anims
-    doc["buffers"] = [{"byteLength": len(_pad4(bytes(blob)))}]
-    doc.setdefault("asset", {"version": "2.0"})
-    return write_glb(out_path, doc, bytes(blob))
-
-
-__all__ = ["GltfModel", "GltfMeshNode", "GltfPrimitive", "GltfSkin", "GltfAnimation", "GltfChannel", "AnimationPose",
-           "load_gltf", "read_accessor", "sample_channel", "sample_pose", "animation_times", "quat_to_matrix",
-           "matrix_to_quat", "trs_matrix", "write_animated_gltf", "write_glb", "read_glb_raw"]
