@@ -34,7 +34,8 @@ def test_missing_input_paths_exit_2_naming_the_key_and_the_folder(tmp_path, caps
     assert "source.poses: no file matches" in err and f"'nope/*.obj' relative to {cfg}'s folder" in err
     assert not out.exists()
     assert main([command, str(cfg), "--set", "target.reference=gone.obj", *extra]) == 2
-    assert "target.reference: no such file or folder" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert f"target.reference: {cfg.parent / 'gone.obj'} not found ('gone.obj' relative to {cfg}'s folder" in err
 
 
 def test_arap_solve_reports_the_shape_it_was_given():

@@ -89,7 +89,7 @@ def test_tube_run_writes_everything(tube_case):
     ({"markers": {"pairs": [[0, 0], [1, 1], [2, 9999]]}}, "target vertex 9999"),
     ({"markers": {"pairs": [[0, 0], [1, 1]]}}, "at least 3"),
     ({"markers": {"file": "nowhere.cons"}}, "nowhere.cons"),
-    ({"source": {"reference": "data/src.obj", "poses": "data/none-*.obj"}}, "no mesh file"),
+    ({"source": {"reference": "data/src.obj", "poses": "data/none-*.obj"}}, "source.poses: no file matches"),
     ({"target": {"reference": "data/missing.obj"}}, "missing.obj"),
 ])
 def test_cli_errors_exit_2_and_leave_no_folder(tube_case, capsys, change, words):

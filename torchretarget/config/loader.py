@@ -140,8 +140,8 @@ def check_inputs(cfg, base_dir: Optional[pathlib.Path] = None, source: Optional[
             for i, p in enumerate(paths):
                 if isinstance(p, pathlib.Path) and missing(p):
                     key = f"{where}[{i}]" if isinstance(value, list) else where
-                    what = "no file matches" if glob.has_magic(str(p)) else "no such file or folder"
-                    raise ConfigError(f"{source + ': ' if source else ''}{key}: {what} {p}{where_found(p)}")
+                    what = f"no file matches {p}" if glob.has_magic(str(p)) else f"{p} not found"
+                    raise ConfigError(f"{source + ': ' if source else ''}{key}: {what}{where_found(p)}")
 
     walk(cfg, "")
 
