@@ -9,8 +9,9 @@ import torch
 
 from ..core.checks import as_tensor, check_finite, check_shape
 from ..core.errors import ConvergenceError, InputError, RetargetWarning
-from ..warp.tps import TPS, _precompute, _solve_raw, _to_tps, _warp_raw, _wide
-from .assign import _hungarian, _pool, _sinkhorn
+from ..warp.tps import TPS, tps_precompute, tps_solve
+from ..core.threads import shared_pool, torch_threads
+from .assign import _hungarian, _sinkhorn
 from .shape_context import (_check_bins, _chi2, _chi2_counts, _mean_pairwise_distance, _normalise, _sc_counts,
                             shape_context)
 
@@ -48,7 +49,7 @@ def match_shapes(src, dst, *, n_radial: int = 5, n_angular: int = 12, r_inner: f
                  r_outer: float = 2.0, rotation_invariant: bool = False, method: str = "hungarian",
                  outlier_cost: float = 0.25, locality: float = 0.1, sinkhorn_epsilon: float = 0.02,
                  sinkhorn_iterations: int = 100,
-                 regularization: Union[float, Sequence[float]] = (1.0, 0.1, 0.01)) -> ShapeMatch:
+                 regularization: Union[float, Sequence[float]] = (1.0, 0.1, 0.01), backend: str = "auto") -> ShapeMatch:
     """Match two batches of shapes point to point and fit the thin-plate spline between them.
 
     One round per entry of ``regularization`` (annealed, e.g. 1, 0.1, 0.01): shape contexts of the
@@ -75,6 +76,11 @@ def match_shapes(src, dst, *, n_radial: int = 5, n_angular: int = 12, r_inner: f
         sinkhorn_epsilon, sinkhorn_iterations: Sinkhorn settings (``method='sinkhorn'``).
         regularization: TPS regulariser of each round, in units of the mean squared pairwise
             distance of src; its length is the number of rounds.
+        backend: ``"numba"``: the compiled CPU path (:mod:`~torchretarget.match.kernels`, one pair per
+            call, the pairs over a thread pool), which needs ``method="hungarian"``, CPU tensors and no
+            gradients; ``"torch"``: torch ops (any device, differentiable up to the assignment);
+            ``"auto"``: numba where it applies and is importable, else torch. Both give the same
+            matches (tests/match/test_kernels.py).
 
     Returns:
         :class:`ShapeMatch`.
@@ -85,8 +91,15 @@ def match_shapes(src, dst, *, n_radial: int = 5, n_angular: int = 12, r_inner: f
     dst = as_tensor(dst, "dst", dtype=src.dtype)
     b = check_shape(src, "src", ("B", "N", 2))
     check_shape(dst, "dst", (b["B"], "M", 2))
-    compiled = (use_compiled and method == "hungarian" and src.device.type == "cpu" and dst.device.type == "cpu"
-                and not (src.requires_grad or dst.requires_grad))
+    if backend not in ("auto", "torch", "numba"):
+        raise InputError(f"backend: expected 'auto', 'torch' or 'numba', got {backend!r}")
+    applies = (method == "hungarian" and src.device.type == "cpu" and dst.device.type == "cpu"
+               and not (src.requires_grad or dst.requires_grad))
+    if backend == "numba" and not applies:
+        raise InputError(f"backend='numba': the compiled path runs method='hungarian' on CPU tensors without "
+                         f"gradients; got method={method!r}, device {src.device.type}, "
+                         f"requires_grad={src.requires_grad or dst.requires_grad}")
+    compiled = applies and backend != "torch"
     if not compiled:  # the compiled path checks its numpy copies (cheaper than torch's reductions)
         check_finite(src, "src")
         check_finite(dst, "dst")
@@ -121,26 +134,20 @@ def match_shapes(src, dst, *, n_radial: int = 5, n_angular: int = 12, r_inner: f
         if kernels.available():
             _check_bins(n_radial, n_angular, r_inner, r_outer)
             return _match_compiled(src, dst, sc_args, outlier_cost, locality, regs)
+        if backend == "numba":
+            raise InputError("backend='numba': numba is not importable here (pip install numba), use 'auto' or 'torch'")
         check_finite(src, "src")
         check_finite(dst, "dst")
     # A few pairs make many small ops (150 x 150) where intra-op threads cost more than they save
     # (measured: one pair at 150 points, 2 cores: ~1.3x faster on one thread); large batches keep
     # torch's threads (and share per-pair solvers over a small thread pool). torch's thread count
     # is process-wide: it is restored on return.
-    threads = torch.get_num_threads()
-    single_thread = threads > 1 and B * N * M <= _SINGLE_THREAD_MAX
-    if single_thread:
-        torch.set_num_threads(1)
-    try:
+    with torch_threads(1 if B * N * M <= _SINGLE_THREAD_MAX else None):
         return _match(src, dst, B, N, M, sc_args, method, outlier_cost, locality, sinkhorn_epsilon,
                       sinkhorn_iterations, regs)
-    finally:
-        if single_thread:
-            torch.set_num_threads(threads)
 
 
 _SINGLE_THREAD_MAX = 4 * 150 * 150  # B * N * M up to which match_shapes runs on one thread
-use_compiled = True  # the compiled CPU path where it applies (tests switch it off to compare)
 
 
 def _match_compiled(src, dst, sc_args, outlier_cost, locality, regs) -> ShapeMatch:
@@ -175,7 +182,7 @@ def _match_compiled(src, dst, sc_args, outlier_cost, locality, regs) -> ShapeMat
     try:
         if workers > 1:  # the kernel releases the GIL
             bounds = np.linspace(0, B, workers + 1).astype(int)
-            list(_pool().map(lambda k: run(bounds[k], bounds[k + 1]), range(workers)))
+            list(shared_pool().map(lambda k: run(bounds[k], bounds[k + 1]), range(workers)))
         else:
             run(0, B)
     except np.linalg.LinAlgError as exc:
@@ -209,8 +216,8 @@ def _match(src, dst, B, N, M, sc_args, method, outlier_cost, locality, sinkhorn_
         top = 0.5 * (1.0 + h_dst.sum(-1))[:, None, :]
     dst_scale = _mean_pairwise_distance(torch.cdist(dst, dst)).clamp_min(1e-12)
     loc_scale = (locality / dst_scale)[:, None, None]
-    wide = _wide(src.dtype)  # TPS work in float64 (see fit_tps)
-    pre = _precompute(src.to(wide))  # the TPS system's src part, shared by all rounds
+    pre = tps_precompute(src)  # the TPS system's src part, shared by all rounds (float64 inside, see fit_tps)
+    wide = pre.L.dtype
     dst_w = dst.to(wide)
     warped = src
     ones = torch.ones(B, N, dtype=wide)
@@ -237,13 +244,12 @@ def _match(src, dst, B, N, M, sc_args, method, outlier_cost, locality, sinkhorn_
                           f"inlier matches; their previous warp is kept", RetargetWarning, stacklevel=3)
             targets = torch.where(few[:, None, None], warped.to(wide), targets)
             weights = torch.where(few[:, None], ones, weights)
-        sol = _solve_raw(pre, targets, r, weights)
-        warped = _warp_raw(pre, sol).to(src.dtype)
+        sol = tps_solve(pre, targets, r, weights)
+        warped = sol.warp_controls()
 
     n_in = inlier.sum(1)
     matched_chi = torch.gather(chi, 2, idx.clamp_min(0)[..., None]).squeeze(2)
     mean_cost = torch.where(n_in > 0, (matched_chi * inlier).sum(1) / n_in.clamp_min(1), torch.ones_like(n_in,
                             dtype=src.dtype))
-    tps = _to_tps(pre, sol)
-    tps = TPS(control=src, kernel=tps.kernel.to(src.dtype), affine=tps.affine.to(src.dtype))
-    return ShapeMatch(indices=idx, tps=tps, cost=mean_cost, inlier_fraction=n_in.to(src.dtype) / N, warped=warped)
+    return ShapeMatch(indices=idx, tps=sol.spline(), cost=mean_cost, inlier_fraction=n_in.to(src.dtype) / N,
+                      warped=warped)
