@@ -117,9 +117,9 @@ def prepare_mesh(vertices: np.ndarray, faces: np.ndarray, name: str, weld_tolera
         warnings.warn(f"{name}: {len(bad)} degenerate triangles (zero area or a repeated vertex), first at face "
                       f"{int(bad[0])} {faces[int(bad[0])].tolist()}: ignored by the solve (no partner, no gradient)",
                       RetargetWarning, stacklevel=3)
-    if usable.any():
+    if usable.any() and warn:
         _, nonmanifold = face_adjacency(torch.from_numpy(fw[usable]))
-        if nonmanifold and warn:
+        if nonmanifold:
             warnings.warn(f"{name}: {nonmanifold} non-manifold edges (shared by more than two triangles); the "
                           "smoothness terms chain the triangles around each such edge", RetargetWarning,
                           stacklevel=3)
@@ -127,14 +127,118 @@ def prepare_mesh(vertices: np.ndarray, faces: np.ndarray, name: str, weld_tolera
 
 
 def _closest_valid(points, normals, tree, cand_normals, n_cand, max_distance, k=8):
-    dist, idx = tree.query(points, k=k, distance_upper_bound=max_distance)
+    """The nearest candidate within ``max_distance`` whose normal is less than 90 degrees from the point's,
+    among the ``k`` nearest; returns ``(index (N,), found (N,) bool)``."""
+    # the nearest candidate usually qualifies: one neighbour for all, k only for the rest (same answer)
+    _, idx = tree.query(points, k=1, distance_upper_bound=max_distance)
     valid = idx < n_cand
     safe = np.where(valid, idx, 0)
-    dots = np.einsum("nkc,nc->nk", cand_normals[safe], normals)
-    ok = valid & (dots > 0.0)  # normals less than 90 degrees apart
-    has = ok.any(axis=1)
-    first = ok.argmax(axis=1)
-    return safe[np.arange(len(points)), first], has
+    has = valid & (np.einsum("nc,nc->n", cand_normals[safe], normals) > 0.0)
+    redo = np.nonzero(valid & ~has)[0]  # nothing within reach: k neighbours would not find any either
+    if len(redo) and k > 1:
+        _, idx_k = tree.query(points[redo], k=k, distance_upper_bound=max_distance)
+        ok_k = idx_k < n_cand
+        safe_k = np.where(ok_k, idx_k, 0)
+        ok_k &= np.einsum("nkc,nc->nk", cand_normals[safe_k], normals[redo]) > 0.0
+        has[redo] = ok_k.any(axis=1)
+        safe[redo] = safe_k[np.arange(len(redo)), ok_k.argmax(axis=1)]
+    return safe, has
+
+
+def smoothness_term(gradient_op: sp.csr_matrix, adjacency: np.ndarray) -> sp.csr_matrix:
+    """E_S, deformation smoothness (Sumner and Popovic eq. 11): ``E_S = ||K y||^2``, ``K`` returned.
+
+    Args:
+        gradient_op: ``(3T, N)`` :func:`~.gradients.gradient_operator` of the mesh (``N`` unknowns:
+            vertices, then one fourth vertex per triangle).
+        adjacency: ``(P, 2)`` triangles sharing an edge.
+
+    Returns:
+        ``(3P, N)``: rows ``Q_i^T - Q_j^T`` of each pair; ``y`` is ``(N, 3)`` (x, y and z columns alike).
+    """
+    nt = gradient_op.shape[0] // 3
+    diff = selector(adjacency[:, 0], 3 * nt, 3) - selector(adjacency[:, 1], 3 * nt, 3)
+    return (diff @ gradient_op).tocsr()
+
+
+def identity_term(gradient_op: sp.csr_matrix) -> tuple:
+    """E_I, deformation identity (eq. 12): ``E_I = ||K y - c||^2`` with every ``Q_t`` close to ``I``.
+
+    Returns:
+        ``(K (3T, N), c (3T, 3))``: ``K`` is the gradient operator, ``c`` stacked identities.
+    """
+    nt = gradient_op.shape[0] // 3
+    return gradient_op, np.tile(np.eye(3), (nt, 1))
+
+
+def closest_term(n_unknowns: int, rows: np.ndarray, points: np.ndarray) -> tuple:
+    """E_C, closest points (eq. 13): ``E_C = ||K y - c||^2 = sum_i ||y[rows_i] - points_i||^2``.
+
+    Also the whisper of an anchor towards the markers' alignment (same form, another weight).
+
+    Returns:
+        ``(K (R, N), c (R, 3))``.
+    """
+    rows = np.asarray(rows, dtype=np.int64)
+    return selector(rows, n_unknowns), np.asarray(points, dtype=np.float64).reshape(len(rows), 3)
+
+
+def _normal(k: sp.spmatrix, c: Optional[np.ndarray] = None) -> tuple:
+    """``(K^T K, K^T c)``: the normal equations of ``||K y - c||^2``."""
+    kt = k.T.tocsr()
+    return (kt @ k).tocsr(), (None if c is None else kt @ c)
+
+
+def deform_rounds(reference: np.ndarray, y: np.ndarray, faces: np.ndarray, fixed: np.ndarray, closest, weights: Sequence[float], *,
+                  smoothness_weight: float, identity_weight: float, anchor: float = 1e-8,
+                  progress: bool = False) -> tuple:
+    """Sumner and Popovic's deformation of the source onto the target, one solve per closest-point weight.
+
+    Each round minimises ``ws E_S + wi E_I + anchor E_A + wc E_C`` over the free unknowns (markers and
+    unused vertices held at their values in ``y``), ``E_A`` pulling the vertices towards where ``y``
+    starts (keeps pieces without markers determined in the markers-only round), ``E_C`` towards the
+    closest points of the previous round's result. All rounds have one sparsity pattern, so the
+    first factorisation's ordering and symbolic analysis serve them all (:mod:`._cholesky`).
+
+    Args:
+        reference: ``(V, 3)`` the source reference, aligned to the target: the gradients' reference.
+        y: ``(V + T, 3)`` start: vertices (markers already on their targets) and fourth vertices.
+        faces: ``(T, 3)`` the triangles the unknowns' fourth vertices belong to.
+        fixed: ``(V + T,)`` bool, held unknowns.
+        closest: ``closest(vertices (V, 3)) -> (rows (R,), points (R, 3))``, the vertices with a closest
+            point and where it is.
+        weights: ``wc`` per round (0: no E_C).
+        smoothness_weight, identity_weight: ``ws``, ``wi``.
+
+    Returns:
+        ``(y (V + T, 3), last)``: the result and the last round's ``(rows, points)`` (None for wc = 0).
+    """
+    y = np.array(y, dtype=np.float64)
+    nv, nt = y.shape[0] - faces.shape[0], faces.shape[0]
+    n = nv + nt
+    G = gradient_operator(torch.from_numpy(np.asarray(reference, dtype=np.float64)), torch.from_numpy(faces))
+    adj, _ = face_adjacency(torch.from_numpy(faces))
+    A_s, _ = _normal(smoothness_term(G, adj.numpy()))
+    A_i, b_i = _normal(*identity_term(G))
+    A_a, b_a = _normal(*closest_term(n, np.arange(nv), reference))
+    A0 = (smoothness_weight * A_s + identity_weight * A_i + anchor * A_a).tocsr()
+    b0 = identity_weight * b_i + anchor * b_a
+    free = ~fixed
+    analysis, last = None, None
+    for wc in tqdm(weights, desc="correspondence", disable=not progress, leave=False):
+        M, b = A0, b0
+        last = None
+        if wc > 0:
+            last = closest(y[:nv])
+            A_c, b_c = _normal(*closest_term(n, *last))
+            M, b = (M + wc * A_c).tocsr(), b + wc * b_c
+        Mff = M[free][:, free]
+        rhs = b[free] - M[free][:, fixed] @ y[fixed]
+        factor = SPDFactor(Mff, "correspondence", analysis)
+        if analysis is None:
+            analysis = factor.analysis()  # the rounds differ in diagonal values only
+        y[free] = factor.solve(rhs)
+    return y, last
 
 
 def correspond(source_vertices, source_faces, target_vertices, target_faces, markers, *,
@@ -200,21 +304,11 @@ def correspond(source_vertices, source_faces, target_vertices, target_faces, mar
     nv, nt = src.shape[0], len(s_idx)
     src_t = torch.from_numpy(src)
     sfu_t = torch.from_numpy(sfu)
-    G = gradient_operator(src_t, sfu_t)
-    adj, _ = face_adjacency(sfu_t)
-    adj = adj.numpy()
-    diff = selector(adj[:, 0], 3 * nt, 3) - selector(adj[:, 1], 3 * nt, 3)
-    KS = (diff @ G).tocsr()
-    A_smooth = (KS.T @ KS).tocsr()
-    A_ident = (G.T @ G).tocsr()
-    b_ident = G.T @ np.tile(np.eye(3), (nt, 1))
-
     fixed = np.zeros(nv + nt, dtype=bool)
     fixed[sweld[m_np[:, 0]]] = True
     used = np.zeros(nv, dtype=bool)
     used[sfu.ravel()] = True
     fixed[:nv] |= ~used  # vertices of skipped triangles only: nothing constrains them, keep them aligned
-    free = ~fixed
     y = np.concatenate([src, fourth_vertices(src_t, sfu_t).numpy()])
     y[sweld[m_np[:, 0]]] = (tv_np[m_np[:, 1]] - centre) / diag
 
@@ -224,29 +318,14 @@ def correspond(source_vertices, source_faces, target_vertices, target_faces, mar
     cand_n = np.concatenate([vertex_normals(tgt_t, tfu_t).numpy(), face_normals(tgt_t, tfu_t).numpy()])
     tree = cKDTree(cand)
 
-    y_aligned = y.copy()
-    anchor = np.zeros(nv + nt)
-    anchor[:nv] = 1e-8
-    weights = [0.0, *closest_weights]
-    for wc in tqdm(weights, desc="correspondence", disable=not progress, leave=False):
-        # a whisper of "stay where the markers' similarity put you" keeps pieces without markers
-        # (separate components) determined in the markers-only round; negligible beside the other terms
-        M = smoothness_weight * A_smooth + identity_weight * A_ident + sp.diags(anchor)
-        b = identity_weight * b_ident + anchor[:, None] * y_aligned
-        if wc > 0:
-            x = y[:nv]
-            n = vertex_normals(torch.from_numpy(x), sfu_t).numpy()
-            idx, has = _closest_valid(x, n, tree, cand_n, len(cand), max_distance)
-            w = np.zeros(nv + nt)
-            w[:nv] = wc * (has & used)
-            M = M + sp.diags(w)
-            b = b.copy()
-            b[:nv] += w[:nv, None] * cand[idx]
-        M = M.tocsr()
-        Mff = M[free][:, free]
-        rhs = b[free] - M[free][:, fixed] @ y[fixed]
-        y[free] = SPDFactor(Mff, "correspondence").solve(rhs)
+    def closest(x):
+        idx, has = _closest_valid(x, vertex_normals(torch.from_numpy(x), sfu_t).numpy(), tree, cand_n, len(cand),
+                                  max_distance)
+        rows = np.nonzero(has & used)[0]
+        return rows, cand[idx[rows]]
 
+    y, _ = deform_rounds(src, y, sfu, fixed, closest, [0.0, *closest_weights], smoothness_weight=smoothness_weight,
+                         identity_weight=identity_weight, progress=progress)
     deformed = y[:nv]
     fit = float(tree.query(deformed[used])[0].mean()) * diag
 
@@ -260,7 +339,9 @@ def correspond(source_vertices, source_faces, target_vertices, target_faces, mar
     s_to_t, s_has = _closest_valid(sc, sn, t_tree, tn, len(t_idx), centroid_threshold, k=16)
     pairs = np.concatenate([np.stack([s_idx[t_to_s[t_has]], t_idx[t_has]], 1),
                             np.stack([s_idx[s_has], t_idx[s_to_t[s_has]]], 1)])
-    pairs = np.unique(pairs, axis=0).astype(np.int64)
+    n_key = max(int(sf.shape[0]), int(tf.shape[0]))  # (source, target) order kept: one int64 key each
+    key = np.unique(pairs[:, 0].astype(np.int64) * n_key + pairs[:, 1])
+    pairs = np.stack([key // n_key, key % n_key], axis=1)
     tf_np = tf.numpy()
     matched_t = np.zeros(tf_np.shape[0], dtype=bool)
     matched_t[pairs[:, 1]] = True

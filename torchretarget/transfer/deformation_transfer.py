@@ -51,9 +51,9 @@ from tqdm.auto import tqdm
 from ..core.checks import as_tensor, check_finite, check_shape
 from ..core.errors import InputError, RetargetWarning
 from ._sparse import SPDFactor, selector
-from .correspondence import Correspondence, correspond, prepare_mesh
+from .correspondence import Correspondence, _normal, correspond, prepare_mesh, smoothness_term
 from .gradients import (_check_mesh, _frames, degenerate_faces, edges_np, frames_np, gradient_operator,
-                        vertex_components)
+                        unique_pairs, vertex_components)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -81,6 +81,31 @@ def _block_diag(blocks: np.ndarray) -> sp.csr_matrix:
     rows = np.broadcast_to((3 * np.arange(n))[:, None, None] + np.arange(3)[None, :, None], (n, 3, 3))
     cols = np.broadcast_to((3 * np.arange(n))[:, None, None] + np.arange(3)[None, None, :], (n, 3, 3))
     return sp.csr_matrix((blocks.ravel(), (rows.ravel(), cols.ravel())), shape=(3 * n, 3 * n))
+
+
+def correspondence_term(gradient_op: sp.csr_matrix, target_rows: np.ndarray, source_triangles: np.ndarray,
+                        n_source: int) -> tuple:
+    """E1 (Sumner and Popovic's E_D): ``E1 = ||K y - P s||^2``, one block of rows per pair.
+
+    Args:
+        gradient_op: ``(3Ta, N)`` the target's :func:`~.gradients.gradient_operator` (its rows' triangles).
+        target_rows: ``(C,)`` each pair's target triangle, as a row block of ``gradient_op``.
+        source_triangles: ``(C,)`` each pair's source triangle.
+        n_source: source triangle count.
+
+    Returns:
+        ``(K (3C, N), P (3C, 3Ts))``: ``K y`` stacks the target gradients ``Q_t^T`` of the pairs, ``P s``
+        the partners' source gradients ``S^T`` from the stacked ``s`` ``(3Ts, 3)``.
+    """
+    na = gradient_op.shape[0] // 3
+    k = (selector(target_rows, 3 * na, 3) @ gradient_op).tocsr()
+    return k, selector(source_triangles, 3 * n_source, 3)
+
+
+def temporal_term(gradient_op: sp.csr_matrix) -> sp.csr_matrix:
+    """E5 (and E6): ``||K y - q||^2`` with ``q`` the neighbouring frame's stacked gradients ``Q^T``; ``K`` is
+    the gradient operator itself (every triangle with unknowns towards its own earlier gradient)."""
+    return gradient_op
 
 
 class _Solver:
@@ -200,9 +225,7 @@ class DeformationTransfer:
         self._ref_inv_act = np.linalg.inv(frames_np(tvw, self._faces_act))
 
         # E1: one block of rows per (source, target) pair
-        sel_t = selector(act_index[pairs[:, 1]], 3 * na, 3)
-        E1 = (sel_t @ G).tocsr()
-        sel_s = selector(pairs[:, 0], 3 * self.source_faces.shape[0], 3)
+        E1, sel_s = correspondence_term(G, act_index[pairs[:, 1]], pairs[:, 0], self.source_faces.shape[0])
         A1 = (E1.T @ E1).tocsr()
         B1 = (E1.T @ sel_s).tocsr()
 
@@ -213,12 +236,12 @@ class DeformationTransfer:
             nb = (inc[orphans] @ inc.T).tocoo()
             e2 = np.stack([orphans[nb.row], nb.col], 1)
             e2 = e2[(e2[:, 0] != e2[:, 1]) & active[e2[:, 1]]]
-            e2 = np.unique(np.sort(e2, axis=1), axis=0)
+            e2 = unique_pairs(e2, nt)
         else:
             e2 = np.zeros((0, 2), dtype=np.int64)
+        self._e2 = e2
         if len(e2):
-            D2 = ((selector(act_index[e2[:, 0]], 3 * na, 3) - selector(act_index[e2[:, 1]], 3 * na, 3)) @ G).tocsr()
-            A2 = (D2.T @ D2).tocsr()
+            A2, _ = _normal(smoothness_term(G, act_index[e2]))  # E_S of the correspondence, on orphans
         else:
             A2 = sp.csr_matrix((n, n))
         in_e2 = np.zeros(nt, dtype=bool)
@@ -233,7 +256,7 @@ class DeformationTransfer:
             src_i = np.repeat(np.arange(nvw), k).reshape(nvw, k)
             ok = (idx < nvw)
             ok[ok] = comp[idx[ok]] != comp[src_i[ok]]
-            e3 = np.unique(np.sort(np.stack([src_i[ok], idx[ok]], 1), axis=1), axis=0)
+            e3 = unique_pairs(np.stack([src_i[ok], idx[ok]], 1), nvw)
         self._e3 = e3
         if len(e3):
             K3 = sp.csr_matrix((np.concatenate([np.full(len(e3), 1 / h), np.full(len(e3), -1 / h)]),
@@ -282,7 +305,7 @@ class DeformationTransfer:
             A4, B4 = sp.csr_matrix((n, n)), sp.csr_matrix((n, 0))
             self._lap_delta = np.zeros((0, 3))
 
-        A5 = (G.T @ G).tocsr() if na else sp.csr_matrix((n, n))
+        A5 = _normal(temporal_term(G))[0] if na else sp.csr_matrix((n, n))
         self._A_static = (w.w1 * A1 + w.w2 * A2 + w.w3 * A3 + w.w4 * A4).tocsr()
         self._A5 = A5
         # one operator for every per-frame input:
@@ -552,7 +575,8 @@ class DeformationTransfer:
         y += (target_centroid - self._centroids(y))[self._group]
         return y[self._weld]
 
-    def transfer(self, source_poses, initial=None, progress: bool = True, two_sided: bool = True) -> torch.Tensor:
+    def transfer(self, source_poses, initial=None, progress: bool = True, two_sided: bool = True,
+                 dtype: torch.dtype = torch.float32) -> torch.Tensor:
         """Transfer a clip, each frame pulled towards its neighbours (E5).
 
         Args:
@@ -565,9 +589,11 @@ class DeformationTransfer:
                 lags (or leads) its source by about a frame; the average of the two is a zero-phase
                 smoothing, so the smoothed clip stays in time with the unsmoothed one. False: the
                 forward pass alone. Without E5 (``w5 = 0``) both give the same frames.
+            dtype: of the result (the solves run in float64); :func:`deformation_transfer` passes the
+                input's.
 
         Returns:
-            ``(F, Vt, 3)`` float32 target poses.
+            ``(F, Vt, 3)`` target poses of ``dtype``.
         """
         poses = as_tensor(source_poses, "source_poses")
         check_shape(poses, "source_poses", ("F", self.source_reference.shape[0], 3))
@@ -600,7 +626,7 @@ class DeformationTransfer:
                 back[f] = self._solve(inputs, wt, poses[f] - self.source_reference, [(nxt, self.weights.w5)])
                 nxt = back[f]
             out = 0.5 * (out + back)
-        return torch.from_numpy(out).float()
+        return torch.from_numpy(out).to(dtype)
 
 
 def deformation_transfer(source_reference, source_poses, source_faces, target_reference, target_faces,
@@ -631,7 +657,7 @@ def deformation_transfer(source_reference, source_poses, source_faces, target_re
             ``closest_weights``, ``max_distance``, ``centroid_threshold``, ``marker_source``).
 
     Returns:
-        ``(F, Vt, 3)`` float32 target poses.
+        ``(F, Vt, 3)`` target poses, of ``source_poses``'s floating dtype (float32 for other input).
     """
     dt_keys = {"weld_tolerance", "proximity", "warn"}
     corr_keys = {"smoothness_weight", "identity_weight", "closest_weights", "max_distance", "centroid_threshold",
@@ -653,7 +679,9 @@ def deformation_transfer(source_reference, source_poses, source_faces, target_re
     dt = DeformationTransfer(source_reference, source_faces, target_reference, target_faces, correspondence,
                              TransferWeights(w1, w2, w3, w4, temporal_weight(w5, sequence)),
                              **{k: v for k, v in options.items() if k in dt_keys})
-    return dt.transfer(source_poses, initial=initial, progress=progress, two_sided=two_sided)
+    poses = as_tensor(source_poses, "source_poses")
+    dtype = poses.dtype if poses.is_floating_point() else torch.float32
+    return dt.transfer(poses, initial=initial, progress=progress, two_sided=two_sided, dtype=dtype)
 
 
 def temporal_weight(w5: Optional[float], sequence: bool) -> float:
@@ -679,7 +707,7 @@ def edge_length_distortion(reference, poses, faces) -> dict:
     poses = as_tensor(poses, "poses")
     check_shape(poses, "poses", (None, reference.shape[0], 3))
     f = faces.numpy()
-    edges = np.unique(np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1), axis=0)
+    edges = unique_pairs(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), reference.shape[0])
     _, comp = vertex_components(reference.shape[0], faces)
     ecomp = comp.numpy()[edges[:, 0]]
     ref = reference.double().numpy()

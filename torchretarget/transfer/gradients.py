@@ -176,9 +176,19 @@ def face_adjacency(faces) -> tuple[torch.Tensor, int]:
     same = key[1:] == key[:-1]
     pairs = np.stack([owner[:-1][same], owner[1:][same]], axis=1)
     pairs = pairs[pairs[:, 0] != pairs[:, 1]]
-    _, counts = np.unique(key, return_counts=True)
-    pairs = np.unique(np.sort(pairs, axis=1), axis=0) if len(pairs) else pairs.reshape(0, 2)
-    return torch.from_numpy(pairs.astype(np.int64)), int((counts > 2).sum())
+    counts = np.diff(np.flatnonzero(np.concatenate([[True], ~same, [True]])))  # key is sorted: run lengths
+    pairs = unique_pairs(pairs, nt)
+    return torch.from_numpy(pairs), int((counts > 2).sum())
+
+
+def unique_pairs(pairs: np.ndarray, n: int) -> np.ndarray:
+    """``(P, 2)`` unordered pairs of indices below ``n``, each once, sorted (``np.unique(axis=0)`` of the
+    sorted rows, through one int64 key: several times faster)."""
+    if len(pairs) == 0:
+        return np.zeros((0, 2), dtype=np.int64)
+    p = np.sort(np.asarray(pairs, dtype=np.int64), axis=1)
+    key = np.unique(p[:, 0] * n + p[:, 1])
+    return np.stack([key // n, key % n], axis=1)
 
 
 def vertex_components(n_vertices: int, faces) -> tuple[int, torch.Tensor]:
