@@ -69,6 +69,9 @@ def against_plain(sv, sf, poses, tv, tf, markers, repeats: int) -> None:
           f"{', '.join(f'{t:.2f}' for t in t_ours)}) -> ours {ratio:.2f}x faster (target >= 3x: "
           f"{'met' if ratio >= 3 else 'NOT met'}); mean vertex distance after centring {100 * max(d):.3f} % of the "
           f"diagonal at most")
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(f"(load average {load:.1f} on {os.cpu_count()} CPUs; ours' first run includes loading numba's compiled "
+          "Cholesky, or compiling it where no cache is on disk)")
 
 
 def main() -> None:

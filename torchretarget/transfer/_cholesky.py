@@ -109,6 +109,8 @@ def _numeric(indptr, indices, data, parent, lp, li, lx):
                 x[li[p]] -= lx[p] * lki
             d -= lki * lki
             p = nxt[i]
+            if p >= lp[i + 1]:
+                return n  # more entries than the analysed pattern has: another pattern
             nxt[i] += 1
             li[p] = k
             lx[p] = lki

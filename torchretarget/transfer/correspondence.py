@@ -224,16 +224,17 @@ def deform_rounds(reference: np.ndarray, y: np.ndarray, faces: np.ndarray, fixed
     A0 = (smoothness_weight * A_s + identity_weight * A_i + anchor * A_a).tocsr()
     b0 = identity_weight * b_i + anchor * b_a
     free = ~fixed
+    # sliced once: E_C is diagonal, so it neither couples free and held unknowns nor changes the pattern
+    A0ff, A0fx = A0[free][:, free].tocsr(), A0[free][:, fixed].tocsr()
     analysis, last = None, None
     for wc in tqdm(weights, desc="correspondence", disable=not progress, leave=False):
-        M, b = A0, b0
+        Mff, b = A0ff, b0
         last = None
         if wc > 0:
             last = closest(y[:nv])
             A_c, b_c = _normal(*closest_term(n, *last))
-            M, b = (M + wc * A_c).tocsr(), b + wc * b_c
-        Mff = M[free][:, free]
-        rhs = b[free] - M[free][:, fixed] @ y[fixed]
+            Mff, b = (Mff + wc * sp.diags(A_c.diagonal()[free])).tocsr(), b + wc * b_c
+        rhs = b[free] - A0fx @ y[fixed]
         factor = SPDFactor(Mff, "correspondence", analysis)
         if analysis is None:
             analysis = factor.analysis()  # the rounds differ in diagonal values only
