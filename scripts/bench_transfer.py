@@ -55,11 +55,15 @@ def against_plain(sv, sf, poses, tv, tf, markers, repeats: int) -> None:
     def plain():
         return plain_transfer.transfer_poses(svn, sfn, tvn, tfn, mn, pn)[0]
 
-    t_plain, t_ours = [], []
+    t_plain, t_ours, c_plain, c_ours = [], [], [], []
     for _ in range(repeats):  # interleaved, so both see the same load
+        c = time.process_time()
         t, a = best(plain, 1)
+        c_plain.append(time.process_time() - c)
         t_plain.append(t)
+        c = time.process_time()
         t, b = best(ours, 1)
+        c_ours.append(time.process_time() - c)
         t_ours.append(t)
     diag = float(np.linalg.norm(tvn.max(0) - tvn.min(0)))
     d = [float(np.linalg.norm((x - x.mean(0)) - (y - y.mean(0)), axis=1).mean()) / diag for x, y in zip(a, b)]
@@ -69,6 +73,9 @@ def against_plain(sv, sf, poses, tv, tf, markers, repeats: int) -> None:
           f"{', '.join(f'{t:.2f}' for t in t_ours)}) -> ours {ratio:.2f}x faster (target >= 3x: "
           f"{'met' if ratio >= 3 else 'NOT met'}); mean vertex distance after centring {100 * max(d):.3f} % of the "
           f"diagonal at most")
+    # CPU seconds of this process: less sensitive than wall time to other jobs on a shared machine
+    print(f"CPU time (this process, all threads): plain {min(c_plain):.2f} s, ours {min(c_ours):.2f} s (best of "
+          f"{repeats}) -> {min(c_plain) / min(c_ours):.2f}x")
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(f"(load average {load:.1f} on {os.cpu_count()} CPUs; ours' first run includes loading numba's compiled "
           "Cholesky, or compiling it where no cache is on disk)")

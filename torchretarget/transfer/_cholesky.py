@@ -31,7 +31,8 @@ def available() -> bool:
 def _jit(fn):
     if _nb is None:
         return fn
-    return _nb.njit(cache=True, nogil=True, error_model="numpy")(fn)
+    # fastmath: lets LLVM reorder the updates (round-off only; no NaN or inf reaches these loops)
+    return _nb.njit(cache=True, nogil=True, error_model="numpy", fastmath=True)(fn)
 
 
 @_jit
@@ -166,7 +167,20 @@ class SymbolicCholesky:
 
     def _permuted(self, a: sp.spmatrix) -> sp.csc_matrix:
         p = self.perm
-        return sp.csc_matrix(sp.csr_matrix(a)[p][:, p])
+        a = sp.csr_matrix(a)
+        if not a.has_canonical_format:  # one entry per position: the tags below must not add up
+            a = a.copy()
+            a.sum_duplicates()
+        key = getattr(self, "_key", None)
+        if key is not None and a.nnz == len(key[2]) and np.array_equal(a.indptr, key[0]) and \
+                np.array_equal(a.indices, key[1]):
+            # the analysed pattern in the same storage order: permute the values only
+            return sp.csc_matrix((a.data[key[2]], self._c_indices, self._c_indptr), shape=a.shape)
+        tagged = sp.csr_matrix((np.arange(1, a.nnz + 1, dtype=np.float64), a.indices, a.indptr), shape=a.shape)
+        c = sp.csc_matrix(tagged[p][:, p])
+        self._key = (a.indptr.copy(), a.indices.copy(), c.data.astype(np.int64) - 1)
+        self._c_indices, self._c_indptr = c.indices, c.indptr
+        return sp.csc_matrix((a.data[self._key[2]], c.indices, c.indptr), shape=a.shape)
 
     def factor(self, matrix: sp.spmatrix) -> "NumericCholesky":
         """Factor a matrix of this pattern; raises ``ValueError`` if it is not SPD or has another pattern."""
