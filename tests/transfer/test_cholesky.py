@@ -54,3 +54,19 @@ def test_other_pattern_or_indefinite_falls_back_to_superlu():
         analysis.factor(a - 100.0 * sp.eye(a.shape[0]))
     with pytest.raises(ConvergenceError, match="singular"):
         SPDFactor(sp.csr_matrix((4, 4)), "test")
+
+
+def test_correspondence_with_and_without_the_reused_analysis_agree(monkeypatch):
+    import torch
+
+    from torchretarget.transfer import correspond
+    from test_correspondence import sphere
+
+    v, f = sphere()
+    tv = v * torch.tensor([1.3, 0.9, 1.0], dtype=torch.float64)
+    markers = torch.tensor([[0, 0], [20, 20], [50, 50], [90, 90], [130, 130]])
+    fast = correspond(v, f, tv, f, markers, progress=False)
+    monkeypatch.setattr(_cholesky, "available", lambda: False)  # every round through splu, as before
+    plain = correspond(v, f, tv, f, markers, progress=False)
+    assert torch.equal(fast.pairs, plain.pairs)
+    np.testing.assert_allclose(fast.deformed_source.numpy(), plain.deformed_source.numpy(), atol=1e-6)

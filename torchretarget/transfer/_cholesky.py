@@ -4,9 +4,9 @@ The correspondence solves six systems with one pattern (only the closest-point w
 diagonal change between rounds), and SuperLU (``splu``) redoes the ordering and the symbolic work
 every time and factors ``L`` and ``U`` both. Here the pattern is analysed once: the fill-reducing
 ordering of the first factorisation (SuperLU's minimum degree on ``A + A^T``, which it computes
-anyway), the elimination tree and the column pointers of ``L``; each new set of values is then one numeric up-looking
-factorisation (Davis, *Direct Methods for Sparse Linear Systems*, 2006, ``cs_chol``), compiled by
-numba. Solves take several right-hand sides at once (x, y and z).
+anyway), the elimination tree and the column pointers of ``L``; each new set of values is then one
+numeric up-looking factorisation (Davis, *Direct Methods for Sparse Linear Systems*, 2006,
+``cs_chol``), compiled by numba. Solves take several right-hand sides at once (x, y and z).
 
 :func:`available` is False where numba cannot load; callers then use ``splu``.
 """

@@ -189,14 +189,14 @@ def _normal(k: sp.spmatrix, c: Optional[np.ndarray] = None) -> tuple:
     return (kt @ k).tocsr(), (None if c is None else kt @ c)
 
 
-def deform_rounds(reference: np.ndarray, y: np.ndarray, faces: np.ndarray, fixed: np.ndarray, closest, weights: Sequence[float], *,
-                  smoothness_weight: float, identity_weight: float, anchor: float = 1e-8,
-                  progress: bool = False) -> tuple:
+def deform_rounds(reference: np.ndarray, y: np.ndarray, faces: np.ndarray, fixed: np.ndarray, closest,
+                  weights: Sequence[float], *, smoothness_weight: float, identity_weight: float,
+                  anchor: float = 1e-8, progress: bool = False) -> tuple:
     """Sumner and Popovic's deformation of the source onto the target, one solve per closest-point weight.
 
     Each round minimises ``ws E_S + wi E_I + anchor E_A + wc E_C`` over the free unknowns (markers and
-    unused vertices held at their values in ``y``), ``E_A`` pulling the vertices towards where ``y``
-    starts (keeps pieces without markers determined in the markers-only round), ``E_C`` towards the
+    unused vertices held at their values in ``y``), ``E_A`` pulling the vertices towards the
+    reference (keeps pieces without markers determined in the markers-only round), ``E_C`` towards the
     closest points of the previous round's result. All rounds have one sparsity pattern, so the
     first factorisation's ordering and symbolic analysis serve them all (:mod:`._cholesky`).
 

@@ -239,7 +239,6 @@ class DeformationTransfer:
             e2 = unique_pairs(e2, nt)
         else:
             e2 = np.zeros((0, 2), dtype=np.int64)
-        self._e2 = e2
         if len(e2):
             A2, _ = _normal(smoothness_term(G, act_index[e2]))  # E_S of the correspondence, on orphans
         else:
