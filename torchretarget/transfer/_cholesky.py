@@ -161,35 +161,34 @@ class SymbolicCholesky:
         n = pattern.shape[0]
         self.shape = pattern.shape
         self.perm = np.ascontiguousarray(perm, dtype=np.int64)
-        c = self._permuted(pattern)
-        self.parent, self.lp = _symbolic(c.indptr.astype(np.int64), c.indices.astype(np.int64), n)
+        a = self._canonical(pattern)
+        # the analysed pattern, and where each of its stored values goes in the permuted matrix
+        tagged = sp.csr_matrix((np.arange(1, a.nnz + 1, dtype=np.float64), a.indices, a.indptr), shape=a.shape)
+        c = sp.csc_matrix(tagged[self.perm][:, self.perm])
+        self._indptr, self._indices = a.indptr.copy(), a.indices.copy()
+        self._map = c.data.astype(np.int64) - 1
+        self._c_indptr, self._c_indices = c.indptr.astype(np.int64), c.indices.astype(np.int64)
+        self.parent, self.lp = _symbolic(self._c_indptr, self._c_indices, n)
         self.nnz = int(self.lp[-1])
 
-    def _permuted(self, a: sp.spmatrix) -> sp.csc_matrix:
-        p = self.perm
+    @staticmethod
+    def _canonical(a: sp.spmatrix) -> sp.csr_matrix:
         a = sp.csr_matrix(a)
-        if not a.has_canonical_format:  # one entry per position: the tags below must not add up
+        if not a.has_canonical_format:  # one entry per position, sorted
             a = a.copy()
             a.sum_duplicates()
-        key = getattr(self, "_key", None)
-        if key is not None and a.nnz == len(key[2]) and np.array_equal(a.indptr, key[0]) and \
-                np.array_equal(a.indices, key[1]):
-            # the analysed pattern in the same storage order: permute the values only
-            return sp.csc_matrix((a.data[key[2]], self._c_indices, self._c_indptr), shape=a.shape)
-        tagged = sp.csr_matrix((np.arange(1, a.nnz + 1, dtype=np.float64), a.indices, a.indptr), shape=a.shape)
-        c = sp.csc_matrix(tagged[p][:, p])
-        self._key = (a.indptr.copy(), a.indices.copy(), c.data.astype(np.int64) - 1)
-        self._c_indices, self._c_indptr = c.indices, c.indptr
-        return sp.csc_matrix((a.data[self._key[2]], c.indices, c.indptr), shape=a.shape)
+        return a
 
     def factor(self, matrix: sp.spmatrix) -> "NumericCholesky":
-        """Factor a matrix of this pattern; raises ``ValueError`` if it is not SPD or has another pattern."""
-        if matrix.shape != self.shape:
-            raise ValueError(f"expected a {self.shape} matrix, got {matrix.shape}")
-        c = self._permuted(matrix)
+        """Factor a matrix of exactly the analysed pattern (same stored entries); raises ``ValueError`` if
+        it has another pattern or is not SPD."""
+        a = self._canonical(matrix)
+        if a.shape != self.shape or a.nnz != len(self._map) or not np.array_equal(a.indptr, self._indptr) or \
+                not np.array_equal(a.indices, self._indices):
+            raise ValueError("the matrix's sparsity pattern is not the analysed one")
         li = np.empty(self.nnz, dtype=np.int64)
         lx = np.empty(self.nnz)
-        bad = _numeric(c.indptr.astype(np.int64), c.indices.astype(np.int64), c.data.astype(np.float64),
+        bad = _numeric(self._c_indptr, self._c_indices, np.ascontiguousarray(a.data[self._map], dtype=np.float64),
                        self.parent, self.lp, li, lx)
         if bad == self.shape[0]:
             raise ValueError("the matrix's sparsity pattern is not the analysed one")
