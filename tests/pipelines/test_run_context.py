@@ -17,6 +17,9 @@ def test_warnings_are_recorded_and_threads_restored(tmp_path):
             assert torch.get_num_threads() == want
             warnings.warn("careful: something", RetargetWarning)
             (ctx.path / "x.txt").write_text("x")
+            # what every run writes before it finishes (the report, written with run.json, reads them)
+            (ctx.path / "config.yaml").write_text("task: t\n")
+            (ctx.path / "metrics.json").write_text('{"a": 1}')
             ctx.finish(task="t", name="n", summary={"a": 1})
     assert torch.get_num_threads() == before
     record = json.loads((tmp_path / "r" / "run.json").read_text())
