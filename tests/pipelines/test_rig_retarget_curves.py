@@ -38,7 +38,9 @@ def test_auto_parameters_hold_what_the_source_does_not_move(pair):
     for name in chosen["held_names"]:
         assert spans[name][1] < 1e-6, name
     assert "Abdomen.rz" in chosen["held_names"] and "Torso.rz" in chosen["held_names"]  # source span 0.00
-    assert set(res.solved) == set(female.param_names) - set(chosen["held_names"])
+    # the root above feet and body is held too (its children redo any pose of it)
+    assert {"Bone.ry", "Bone.tx"} <= set(chosen["held_redundant"])
+    assert set(res.solved) == set(female.param_names) - set(chosen["held_names"]) - set(chosen["held_redundant"])
     skate = res.metrics["foot_skate"]
     assert skate["unit"].startswith("percent")
 

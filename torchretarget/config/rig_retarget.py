@@ -85,9 +85,18 @@ class RRRecoverySection(RecoverySection):
                                          "not move towards their first-frame values: a soft hold (they move only "
                                          "where the desired meshes need them, e.g. for a channel the rig lacks); "
                                          "null: held exactly", min=0)
-    prior: float = option(0.01, "weight of a pull towards the first frame's parameters (squared scale units, "
-                                "against Em in squared percent of the diagonal): settles what the meshes leave free",
+    prior: float = option(0.01, "weight of a pull towards recovery.prior_to (squared scale units, against Em in "
+                                "squared percent of the diagonal): settles what the meshes leave free",
                           min=0)
+    hold_redundant: bool = option(True, "when recovery.solve is empty, hold the parameters of joints that skin no "
+                                        "vertex and whose children have all six channels of their own (the root "
+                                        "above the feet and the body): other parameters redo any pose of them, an "
+                                        "exact null space the curves would wander in")
+    prior_to: Literal["source", "first"] = option(
+        "first", "where the prior pulls: first (the first frame's parameters) or source (per frame, the source's "
+                 "rotations of the joints both rigs name alike, in the target joint's axes; other parameters: the "
+                 "first frame's values; on RobotExpressive -> Casual Female it left larger spans than first, see "
+                 "docs/rig_retarget.md)")
     periodic: Optional[bool] = option(None, "the clip loops: the last frame is pulled towards the first frame's "
                                             "parameters so that the recovered loop closes; null: when the source's "
                                             "last pose is its first (within 1 % of the diagonal)")

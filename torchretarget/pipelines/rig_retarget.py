@@ -587,7 +587,8 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
                  w5: float = 1.0, correspondence_options: Optional[dict] = None, weld_tolerance: float = 1e-6,
                  proximity: float = 0.01, wu: float = 5000.0, ws: float = 5e-4, solve: Optional[Sequence[str]] = None,
                  mode: str = "per_frame", max_iter: int = 100, recovery_options: Optional[dict] = None,
-                 parameters: str = "all", prior: float = 0.01, hold: Optional[float] = 1.0,
+                 parameters: str = "all", prior: float = 0.01, prior_to: str = "first", hold: Optional[float] = 1.0,
+                 hold_redundant: bool = True,
                  periodic: Optional[bool] = None,
                  two_sided: bool = True, joint_pairs: bool = True, settle_first_frame: bool = True,
                  unwrap: bool = True, skin_blend: bool = True, skin_smooth: int = 0, threads: Optional[int] = 1,
@@ -629,13 +630,21 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
         hold: with ``parameters="auto"``, the prior weight that keeps the parameters the source does
             not move at their first-frame values (a soft hold: they still move where the desired
             meshes need them, e.g. for a channel the rig lacks); None: held exactly (not solved).
-        prior: weight of the recovery's pull towards the first frame's parameters (see
-            :func:`~torchretarget.recover.recover_rig_params`); 0: the thesis's energy.
+        prior: weight of the recovery's pull (see :func:`~torchretarget.recover.recover_rig_params`)
+            towards ``prior_to``; 0: the thesis's energy.
+        hold_redundant: hold the parameters :func:`~torchretarget.recover.chooser.redundant_parameters`
+            finds (a joint that skins nothing and whose children have every channel of their own, e.g. the
+            root above the feet and the body) at the first frame's values, unless ``solve`` is given.
+        prior_to: ``"source"``: per frame, the source's rotations of the joints both rigs name alike,
+            in the target joint's axes (:func:`~torchretarget.recover.chooser.source_prior_targets`;
+            other parameters: the first frame's values), so the target's curves follow the source's
+            rather than cancel each other (on RobotExpressive -> Casual Female it left larger spans);
+            ``"first"`` (default): the first frame's parameters (a mesh-sequence source always).
         periodic: the clip is a loop whose recovered ends must meet (None: when the source's last
             pose is its first, :func:`is_loop`).
-        settle_first_frame: with ``solve_first_frame``, solve frame 0 once more after the clip,
-            started from frame 1's parameters, and the clip again from it (no kink between frames
-            0 and 1; the recovery runs twice).
+        settle_first_frame: with ``solve_first_frame``, recover frame 1 from the solved frame 0, solve
+            frame 0 once more started from frame 1's parameters, and the clip from it (no kink between
+            frames 0 and 1; the clip is recovered once).
         unwrap: make the recovered rotation curves continuous (:func:`~torchretarget.recover.unwrap.
             unwrap_rotations`: the same rotations without whole turns), frame 0 near the source's.
         skin_blend: with two rigs, the desired meshes from the source's joint rotations blended by the
@@ -693,14 +702,22 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
     rec_opts = dict(recovery_options or {})
     if parameters not in ("auto", "all"):
         raise InputError(f"parameters: expected 'auto' or 'all', got {parameters!r}")
-    from ..recover.chooser import choose_parameters
+    if prior_to not in ("source", "first"):
+        raise InputError(f"prior_to: expected 'source' or 'first', got {prior_to!r}")
+    from ..recover.chooser import choose_parameters, redundant_parameters, source_prior_targets
     from ..recover.unwrap import unwrap_rotations
-    choice, solve_first, prior_first = None, solve, prior
+    src_params = None  # the source's clip as its rig's parameters (chooser, skin blend, prior, figures)
+    if src.rig is not None:
+        with torch.no_grad():
+            src_params = src.rig.params_from_animation(src.animation, fps=src.fps, warn=False)[src.frames]
+    follow = prior_to == "source" and src_params is not None
+
+    def prior_targets(base):
+        """``(F, P)`` where the prior pulls each frame (None: ``first``, recover_rig_params's default)."""
+        return source_prior_targets(tgt, src.rig, src_params, base).to(tgt.dtype) if follow else None
+
+    choice, solve_first, prior_first, user_solve = None, solve, prior, solve
     if solve is None and parameters == "auto":
-        src_params = None
-        if src.rig is not None:
-            with torch.no_grad():
-                src_params = src.rig.params_from_animation(src.animation, fps=src.fps, warn=False)[src.frames]
         choice = choose_parameters(tgt, src.rig, src_params)
         if hold is None:
             solve, solve_first = choice.solve, choice.solve_first
@@ -710,6 +727,15 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
             prior = choice.prior_weights(names, prior, hold)
         log.info("parameters: %d solved, %d more on the first frame, %d held (from what the source moves)",
                  len(choice.solve), len(choice.solve_first) - len(choice.solve), len(choice.held))
+    held_redundant = []
+    if user_solve is None and hold_redundant:
+        # a joint whose children redo any pose of it (the root above feet and body) is an exact null space
+        held_redundant = redundant_parameters(tgt)
+        red = set(held_redundant)
+        solve = [n for n in (solve or tgt.param_names) if n not in red]
+        solve_first = [n for n in (solve_first or tgt.param_names) if n not in red]
+        if held_redundant:
+            log.info("held (redundant: other parameters reproduce them): %s", ", ".join(held_redundant))
     loop = is_loop(src.poses) if periodic is None else bool(periodic)
     rec_kw = dict(wu=wu, ws=ws, solve=solve, max_iter=max_iter, threads=threads, prior=prior, **rec_opts)
 
@@ -726,6 +752,9 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
         with torch.no_grad():
             start_mesh = tgt.forward(first).vertices
         kw = dict(rec_kw, max_iter=max(max_iter, 300), solve=solve_first, prior=prior_first)
+        at0 = prior_targets(first)
+        if at0 is not None:
+            kw["prior_params"] = torch.cat([first[None].to(at0.dtype), at0[:1]])
         r0 = recover_rig_params(tgt, torch.cat([start_mesh, d0.to(start_mesh.dtype)]), first, progress=False, **kw)
         first = r0.params[1].clone()
         seconds["first_frame"] = time.perf_counter() - t0
@@ -739,36 +768,39 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
         # across a joint the per-triangle transfer hands neighbouring triangles two segments' rotations
         # and the mesh stretches between them: the target's skin weights blend the source's joints
         from ..transfer.skinned import SkinnedTransfer, skin_gradients
-        with torch.no_grad():
-            sp = src.rig.params_from_animation(src.animation, fps=src.fps, warn=False)[src.frames]
-        grads = skin_gradients(src.rig, sp, tgt, mt.correspondence.rotation, smooth=skin_smooth)
+        grads = skin_gradients(src.rig, src_params, tgt, mt.correspondence.rotation, smooth=skin_smooth)
         desired = SkinnedTransfer(target_ref, tgt.faces, weld_tolerance).solve(grads, desired.double()).float()
     seconds["transfer"] = time.perf_counter() - t0
     log.info("transfer: %d frames in %.2f s", desired.shape[0], seconds["transfer"])
     desired = desired.to(tgt.dtype)
-    res = recover_rig_params(tgt, desired, first, mode=mode, progress=progress, periodic=loop, **rec_kw)
-    seconds["recovery"] = res.seconds
-    if solve_first_frame and res.params.shape[0] > 1 and settle_first_frame:
+    if solve_first_frame and desired.shape[0] > 1 and settle_first_frame:
         # frame 0 came from a solve of its own, started at the rest pose: it may sit in another basin
-        # than frame 1 (a twist frame 1 then undoes in one step, a kink in every curve). Solve it again
-        # against its desired mesh, started from frame 1 and pulled towards it (Es), as any frame is,
-        # then the clip again from there.
+        # than frame 1 (a twist frame 1 then undoes in one step, a kink in every curve). Frame 1 alone
+        # from it (what the clip's sequential pass gives frame 1), then frame 0 again against its desired
+        # mesh, started from frame 1 and pulled towards it (Es), as any frame is; the clip once from there.
         t0 = time.perf_counter()
+        at = prior_targets(first)
+        pre = recover_rig_params(tgt, desired[:2], first, progress=False,
+                                 prior_params=None if at is None else at[:2], **rec_kw)
         with torch.no_grad():
-            m1 = tgt.forward(res.params[1]).vertices
+            m1 = tgt.forward(pre.params[1]).vertices
         kw0 = dict(rec_kw, max_iter=max(max_iter, 300))
-        r1 = recover_rig_params(tgt, torch.cat([m1, desired[:1]]), res.params[1], progress=False, **kw0)
+        at0 = prior_targets(pre.params[1])
+        if at0 is not None:
+            kw0["prior_params"] = at0[:2]
+        r1 = recover_rig_params(tgt, torch.cat([m1, desired[:1]]), pre.params[1], progress=False, **kw0)
         first = r1.params[1].clone()
-        res = recover_rig_params(tgt, desired, first, mode=mode, progress=progress, periodic=loop, **rec_kw)
         seconds["first_frame_settled"] = time.perf_counter() - t0
+    res = recover_rig_params(tgt, desired, first, mode=mode, progress=progress, periodic=loop,
+                             prior_params=prior_targets(first), **rec_kw)
+    seconds["recovery"] = res.seconds
     if unwrap:
         # whole turns of a rotation vector are no motion: measure spans and loop closure on the same
         # rotations made continuous, frame 0 near the source's frame 0 (joints of one name) or the first
         # frame's values
         ref = first.double().clone()
         if src.rig is not None:
-            with torch.no_grad():
-                sp0 = src.rig.params_from_animation(src.animation, fps=src.fps, warn=False)[src.frames[:1]][0]
+            sp0 = src_params[0]
             s_index = {n: i for i, n in enumerate(src.rig.param_names)}
             for k, n in enumerate(tgt.param_names):
                 if n in s_index:
@@ -788,13 +820,11 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
     loop_fig = {"periodic": loop, "source_loop": is_loop(src.poses),
                 "recovered_first_last": loop_closure(res.params, tgt.param_scale)}
     if src.rig is not None:
-        with torch.no_grad():
-            sp_all = src.rig.params_from_animation(src.animation, fps=src.fps, warn=False)[src.frames]
-        loop_fig["source_first_last"] = loop_closure(sp_all, src.rig.param_scale)
+        loop_fig["source_first_last"] = loop_closure(src_params, src.rig.param_scale)
     skate = foot_skate(src.joints, joints, src.rig, tgt) if src.joints is not None else None
     ranges = None
     if src.rig is not None:
-        ranges = parameter_ranges(sp_all, src.rig, res.params, tgt)
+        ranges = parameter_ranges(src_params, src.rig, res.params, tgt)
     metrics = {
         "frames": int(res.params.shape[0]), "source_frames": src.frames, "target_vertices": int(tgt.n_vertices),
         "parameters": int(tgt.n_params), "solved": int(len(res.solved)), "markers": int(markers.shape[0]),
@@ -810,9 +840,11 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
         "recovery": {**metrics, "iterations_mean": float(res.iterations[1:].float().mean())
                      if res.params.shape[0] > 1 else 0.0, "evaluations": int(res.evaluations.sum()),
                      "weights": {"wu": wu, "ws": ws, "prior": rec_kw["prior"] if isinstance(rec_kw["prior"], float)
-                                 else "per parameter", "hold": hold}, "mode": mode, "loop": loop_fig,
-                     "parameters": choice.summary() if choice is not None else
-                     {"solved": int(len(res.solved)), "mode": "given" if solve is not None else "all"}},
+                                 else "per parameter", "hold": hold, "prior_to": "source" if follow else "first"},
+                     "mode": mode, "loop": loop_fig,
+                     "parameters": {**(choice.summary() if choice is not None else
+                                     {"solved": int(len(res.solved)), "mode": "given" if user_solve is not None
+                                      else "all"}), "held_redundant": held_redundant}},
         "foot_skate": skate,
         "parameter_ranges": ranges,
         "seconds": {**seconds, "total": time.perf_counter() - t_start},
@@ -860,7 +892,7 @@ def run(cfg, out_dir: pathlib.Path, log: logging.Logger) -> dict:
         recovery_options=dict(tolerance=r.tolerance, history_size=r.history_size, warm_start=r.warm_start,
                               precondition=r.precondition, clip_max_iter=r.clip_max_iter,
                               periodic_weight=r.periodic_weight),
-        parameters=r.parameters, prior=r.prior, hold=r.hold, periodic=r.periodic, two_sided=w.two_sided,
+        parameters=r.parameters, prior=r.prior, prior_to=r.prior_to, hold=r.hold, hold_redundant=r.hold_redundant, periodic=r.periodic, two_sided=w.two_sided,
         unwrap=r.unwrap, skin_blend=cfg.desired.skin_blend,
         threads=cfg.run.threads or 1, log=log, progress=cfg.run.progress)
 

@@ -113,6 +113,65 @@ def choose_parameters(target_rig, source_rig=None, source_params: Optional[torch
     return ParameterChoice(solve, first, held, span, reason)
 
 
+_CHANNELS = ("rx", "ry", "rz", "tx", "ty", "tz")
+
+
+def redundant_parameters(rig) -> List[str]:
+    """Rotation and translation parameters of joints whose motion other parameters reproduce exactly.
+
+    A joint that skins no vertex, and each of whose children that moves skinned vertices has all six
+    channels ``rx ry rz tx ty tz`` of its own, only carries those children: any pose of it is undone
+    by theirs (Casual Female's root ``Bone``: its feet and ``Body`` have their own rotations and
+    translations). Solved, it opens an exact null space the recovery wanders in (Walking: ``Bone.ry``
+    swinging 1.3 rad, ``Body.ry`` and the feet turning back); held, no mesh is lost.
+    """
+    sk = rig.skeleton
+    parents = sk.parents.tolist() if hasattr(sk.parents, "tolist") else list(sk.parents)
+    n = len(sk.names)
+    skins = torch.zeros(n, dtype=torch.bool)
+    used = rig._weights.abs().sum(0) > 0 if hasattr(rig, "_weights") else torch.ones(len(rig._infl_nodes), dtype=bool)
+    skins[rig._infl_nodes[used]] = True
+    moves = skins.clone()  # the node or a descendant skins vertices
+    changed = True  # glTF node order need not be topological: propagate to a fixed point
+    while changed:
+        changed = False
+        for k, p in enumerate(parents):
+            if p >= 0 and bool(moves[k]) and not bool(moves[p]):
+                moves[p] = changed = True
+    names = set(rig.param_names)
+    out = []
+    for j, name in enumerate(sk.names):
+        own = [f"{name}.{c}" for c in _CHANNELS if f"{name}.{c}" in names]
+        if not own or bool(skins[j]):
+            continue
+        children = [k for k, p in enumerate(parents) if p == j and bool(moves[k])]
+        if all(all(f"{sk.names[k]}.{c}" in names for c in _CHANNELS) for k in children):
+            out.extend(own)
+    return out
+
+
+def source_prior_targets(target_rig, source_rig, source_params: torch.Tensor, base: torch.Tensor) -> torch.Tensor:
+    """``(F, P)`` where the recovery's prior pulls each frame: the source's rotation of a joint both rigs
+    name alike, turned into the target joint's axes (as the chooser reads it), on the target's rest
+    value; ``base (P,)`` (the first frame's values) for every other parameter.
+
+    The thesis's rig-space idea is that the target's curves look like the source's: among parameter
+    sets that fit a frame (a root yaw undone by the body's), the prior then picks the one that moves
+    as the source does, rather than the one that moves least. Translations and morph weights keep
+    ``base``: two rigs' lengths need not share units (RobotExpressive's nodes carry a scale of 100).
+    """
+    sp = source_params.double()
+    s_index = {n: i for i, n in enumerate(source_rig.param_names)}
+    mapped = _in_target_axes(target_rig, source_rig, sp - source_rig.default_params().double(), s_index)
+    rest = target_rig.default_params().double()
+    out = base.double().expand(sp.shape[0], -1).clone()
+    for k, n in enumerate(target_rig.param_names):
+        if n in mapped and n.rsplit(".", 1)[-1] in ("rx", "ry", "rz"):
+            out[:, k] = rest[k] + mapped[n]
+    lo, hi = target_rig.lower.double(), target_rig.upper.double()
+    return torch.maximum(torch.minimum(out, hi), lo)
+
+
 def _world_rest_rotations(rig) -> Dict[str, torch.Tensor]:
     """Per skeleton node name, its bind-pose world orientation ``(3, 3)`` (scale removed)."""
     sk = rig.skeleton

@@ -97,7 +97,9 @@ def recover_rig_params(rig: RigBase, desired_vertices, first_params, *, wu: floa
             equally (a twist null space), the one with least motion away from where the clip started.
             A number (one weight for all) or ``(P,)`` weights per parameter (the chooser's soft
             hold); 0 (default) leaves the thesis's energy unchanged.
-        prior_params: ``(P,)`` where the prior pulls (None: ``first_params``).
+        prior_params: ``(P,)`` or ``(F, P)`` (per frame) where the prior pulls (None: ``first_params``):
+            e.g. the source's rotations in the target's axes
+            (:func:`~torchretarget.recover.chooser.source_prior_targets`).
         periodic: the clip is a loop: the last frame is also pulled towards frame 0's parameters
             with weight ``periodic_weight`` (an ``Es``-like term) while solving, and what gap is
             left is spread over the last frames (:func:`close_loop`), so the recovered loop closes.
@@ -157,9 +159,13 @@ def recover_rig_params(rig: RigBase, desired_vertices, first_params, *, wu: floa
         raise InputError(f"reference_params: expected {rig.n_params} values, got {tuple(ref.shape)}")
     check_finite(ref, "reference_params")
     idx = rig.resolve(solve)
-    prior_at = first if prior_params is None else as_tensor(prior_params, "prior_params", dtype=rig.dtype).reshape(-1)
-    if prior_at.shape != first.shape:
-        raise InputError(f"prior_params: expected {rig.n_params} values, got {tuple(prior_at.shape)}")
+    prior_at = first[None] if prior_params is None else as_tensor(prior_params, "prior_params", dtype=rig.dtype)
+    if prior_at.dim() == 1:
+        prior_at = prior_at[None]
+    if prior_at.dim() != 2 or prior_at.shape[1] != rig.n_params or prior_at.shape[0] not in (1, desired.shape[0]):
+        raise InputError(f"prior_params: expected {rig.n_params} values or ({desired.shape[0]}, {rig.n_params}) "
+                         f"(one row per frame), got shape {tuple(prior_at.shape)}")
+    check_finite(prior_at, "prior_params")
     extra = _ExtraTerms(rig, idx, prior_w, prior_at, periodic_weight if periodic else 0.0)
 
     old_threads = torch.get_num_threads()
@@ -200,19 +206,21 @@ def close_loop(params: torch.Tensor, window: Optional[int] = None) -> torch.Tens
 
 
 class _ExtraTerms:
-    """The prior ``prior * Ep`` towards ``at`` and, for a loop, the last frame's pull towards frame 0."""
+    """The prior ``prior * Ep`` towards ``at`` (``(1, P)`` or ``(F, P)``, per frame) and, for a loop, the last
+    frame's pull towards frame 0."""
 
     def __init__(self, rig, idx, prior: torch.Tensor, at: torch.Tensor, closing: float):
         self.idx, self.closing = idx, float(closing)
         self.prior = prior.to(at.dtype)[idx]  # (S,)
-        self.at = at.detach()
+        self.at = (at[None] if at.dim() == 1 else at).detach()
         self.scale = rig.param_scale.to(at.dtype)
 
     def __call__(self, p: torch.Tensor, frames: torch.Tensor, n_frames: int, first: torch.Tensor) -> torch.Tensor:
         """``(B,)`` extra energy of parameters ``p (B, P)`` at frame numbers ``frames (B,)``."""
         e = p.new_zeros(p.shape[0])
         if bool((self.prior > 0).any()):
-            e = e + (self.prior * ((p - self.at) / self.scale)[:, self.idx].pow(2)).sum(-1)
+            at = self.at[frames] if self.at.shape[0] > 1 else self.at
+            e = e + (self.prior * ((p - at) / self.scale)[:, self.idx].pow(2)).sum(-1)
         if self.closing > 0 and n_frames > 2:
             last = (frames == n_frames - 1).to(p.dtype)
             e = e + self.closing * last * ((p - first) / self.scale)[:, self.idx].pow(2).sum(-1)
