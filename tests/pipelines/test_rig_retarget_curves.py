@@ -73,3 +73,17 @@ def test_stack_rows_and_three_quarter_view():
     # the camera looks along -z: +x and +z both face it, halfway round
     assert r[2] @ np.array([1.0, 0, 0]) == pytest.approx(r[2] @ np.array([0, 0, 1.0]), abs=1e-9)
     assert r[2] @ np.array([1.0, 0, 0]) > 0.5
+
+
+@pytest.mark.slow
+def test_default_curves_follow_the_source_spans(pair):
+    # issue 13's span target on a short Walking clip with the defaults (chooser with a soft hold, the
+    # redundant root held): no shared rotation spans more than its source counterpart's + 0.35 rad
+    robot, female = pair
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RetargetWarning)
+        res = retarget_rig(robot, female, animation="Walking", stop=8, solve_first_frame=True, progress=False)
+    ranges = res.metrics["parameter_ranges"]
+    assert ranges["worst_rotation_excess"] <= 0.35, ranges["worst_rotation_parameter"]
+    assert all(ranges["spans"][f"Bone.{c}"][1] == 0.0 for c in ("rx", "ry", "rz"))  # held: no root/body yaw pair
+    assert res.metrics["recovery"]["vertex_error"]["max_relative"] < 0.04

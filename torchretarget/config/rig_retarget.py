@@ -78,10 +78,10 @@ class RRRecoverySection(RecoverySection):
     """Rig parameter recovery (eq. 3.5), with what makes its curves usable by an animator."""
 
     parameters: Literal["auto", "all"] = option(
-        "all", "which parameters are solved when recovery.solve is empty: all (every parameter; the prior settles "
-               "the null spaces), or auto: the chooser keeps those the source animation does not move at their "
-               "first-frame values (see recovery.hold; a mesh-sequence source solves all)")
-    hold: Optional[float] = option(1.0, "with parameters: auto, the weight pulling the parameters the source does "
+        "auto", "which parameters are solved when recovery.solve is empty: auto (the chooser pulls those the source "
+                "animation does not move towards their first-frame values, see recovery.hold; a mesh-sequence "
+                "source solves all) or all (every parameter; the prior settles the null spaces)")
+    hold: Optional[float] = option(0.1, "with parameters: auto, the weight pulling the parameters the source does "
                                          "not move towards their first-frame values: a soft hold (they move only "
                                          "where the desired meshes need them, e.g. for a channel the rig lacks); "
                                          "null: held exactly", min=0)

@@ -587,7 +587,7 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
                  w5: float = 1.0, correspondence_options: Optional[dict] = None, weld_tolerance: float = 1e-6,
                  proximity: float = 0.01, wu: float = 5000.0, ws: float = 5e-4, solve: Optional[Sequence[str]] = None,
                  mode: str = "per_frame", max_iter: int = 100, recovery_options: Optional[dict] = None,
-                 parameters: str = "all", prior: float = 0.01, prior_to: str = "first", hold: Optional[float] = 1.0,
+                 parameters: str = "auto", prior: float = 0.01, prior_to: str = "first", hold: Optional[float] = 0.1,
                  hold_redundant: bool = True,
                  periodic: Optional[bool] = None,
                  two_sided: bool = True, joint_pairs: bool = True, settle_first_frame: bool = True,
@@ -624,9 +624,10 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
         max_iter: LBFGS iterations per frame.
         recovery_options: further options of ``recover_rig_params`` (``tolerance``, ``history_size``,
             ``warm_start``, ``precondition``, ``clip_max_iter``, ``periodic_weight``).
-        parameters: ``"all"``: every parameter (the prior settles what the meshes leave free);
-            ``"auto"``: :func:`~torchretarget.recover.chooser.choose_parameters` holds what the source
-            does not move (a glTF source; a mesh sequence solves all). ``solve`` given overrides it.
+        parameters: ``"auto"`` (default): :func:`~torchretarget.recover.chooser.choose_parameters` holds
+            what the source does not move, softly (``hold``; a glTF source; a mesh sequence solves all);
+            ``"all"``: every parameter (the prior settles what the meshes leave free). ``solve`` given
+            overrides it.
         hold: with ``parameters="auto"``, the prior weight that keeps the parameters the source does
             not move at their first-frame values (a soft hold: they still move where the desired
             meshes need them, e.g. for a channel the rig lacks); None: held exactly (not solved).
