@@ -893,7 +893,8 @@ def run(cfg, out_dir: pathlib.Path, log: logging.Logger) -> dict:
         recovery_options=dict(tolerance=r.tolerance, history_size=r.history_size, warm_start=r.warm_start,
                               precondition=r.precondition, clip_max_iter=r.clip_max_iter,
                               periodic_weight=r.periodic_weight),
-        parameters=r.parameters, prior=r.prior, prior_to=r.prior_to, hold=r.hold, hold_redundant=r.hold_redundant, periodic=r.periodic, two_sided=w.two_sided,
+        parameters=r.parameters, prior=r.prior, prior_to=r.prior_to, hold=r.hold, hold_redundant=r.hold_redundant,
+        periodic=r.periodic, two_sided=w.two_sided,
         unwrap=r.unwrap, skin_blend=cfg.desired.skin_blend,
         threads=cfg.run.threads or 1, log=log, progress=cfg.run.progress)
 
