@@ -2,13 +2,14 @@
 
 Each AnimatedDrawings character is deformed as-rigidly-as-possible along generated joint swings
 (torchretarget.synthetic.drawn_clips) and rendered; ``torchretarget.track_keypoints`` with its
-default options gets the images and the frame-0 joints; the plain method of the paper
+default options gets the images, the frame-0 joints and the drawing's skeleton (its joint parents;
+``--no-skeleton`` leaves them out); the plain method of the paper
 (scripts/plain_capture.py, numpy/scipy only) gets the true masks of the same clip. Errors are in %
 of the bounding-box diagonal of frame 0's true silhouette: the mean over frames 1.. and key-points,
 the largest single error, and the mean on the last frame (the loop closes: drift shows there).
 
     python scripts/eval_capture.py [--characters char1 char5] [--frames 48] [--variants moderate/paper large/flat]
-                                   [--max-size 320] [--true-masks] [--sheets DIR]
+                                   [--max-size 320] [--true-masks] [--no-skeleton] [--sheets DIR]
 """
 from __future__ import annotations
 
@@ -45,8 +46,11 @@ def errors(pred: np.ndarray, truth: np.ndarray, mask0: np.ndarray):
 
 
 def run_case(folder, motion: str, style: str, n_frames: int, max_size, seed: int = 0, plain=None,
-             true_masks: bool = False):
-    """One clip: ours and (when ``plain`` is given) the plain method. Returns a dict of results."""
+             true_masks: bool = False, skeleton: bool = True):
+    """One clip: ours and (when ``plain`` is given) the plain method. Returns a dict of results.
+
+    ``skeleton``: give the tracker the drawing's joint parents (``char_cfg.yaml``), as a user of an
+    AnimatedDrawings folder would; otherwise default options only."""
     from torchretarget import track_keypoints
     from torchretarget.core.errors import RetargetError
     from torchretarget.synthetic.drawn_clips import drawn_clip
@@ -55,11 +59,13 @@ def run_case(folder, motion: str, style: str, n_frames: int, max_size, seed: int
     truth = clip.keypoints.numpy()
     mask0 = clip.masks[0].numpy()
     out = {"clip": clip}
+    options = {"parents": clip.parents} if skeleton else {}
     t0 = time.perf_counter()
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            res = track_keypoints(clip.images, {n: tuple(map(float, truth[0, k])) for k, n in enumerate(clip.names)})
+            res = track_keypoints(clip.images, {n: tuple(map(float, truth[0, k])) for k, n in enumerate(clip.names)},
+                                  **options)
         out["ours"] = errors(res.keypoints.double().numpy(), truth, mask0)
         out["ours_kp"] = res.keypoints.double().numpy()
         out["ours_masks"] = res.masks.numpy()
@@ -70,7 +76,8 @@ def run_case(folder, motion: str, style: str, n_frames: int, max_size, seed: int
     if true_masks:  # our tracking on the true masks: separates the tracking from the foreground
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            res = track_keypoints(clip.masks, {n: tuple(map(float, truth[0, k])) for k, n in enumerate(clip.names)})
+            res = track_keypoints(clip.masks, {n: tuple(map(float, truth[0, k])) for k, n in enumerate(clip.names)},
+                                  **options)
         out["true_masks"] = errors(res.keypoints.double().numpy(), truth, mask0)
     if plain is not None:
         t0 = time.perf_counter()
@@ -115,6 +122,8 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", type=int, default=48)
     ap.add_argument("--max-size", type=int, default=320, help="larger side of the drawing, pixels")
     ap.add_argument("--true-masks", action="store_true", help="also our tracking on the true masks")
+    ap.add_argument("--no-skeleton", action="store_true",
+                    help="track without the drawing's joint parents (default options only)")
     ap.add_argument("--sheets", type=pathlib.Path, default=None, help="write a contact sheet PNG per clip here")
     args = ap.parse_args(argv)
     if not args.data.is_dir():
@@ -134,7 +143,7 @@ def main(argv=None) -> int:
         for variant in args.variants:
             motion, style = variant.split("/")
             r = run_case(args.data / name, motion, style, args.frames, args.max_size, plain=plain,
-                         true_masks=args.true_masks)
+                         true_masks=args.true_masks, skeleton=not args.no_skeleton)
             ours = fmt(r["ours"]) if "ours" in r else f"fails: {r['ours_error'][:90]}"
             tm = f" {fmt(r['true_masks'])} |" if args.true_masks else ""
             print(f"| {name} | {variant} | {ours} | {fmt(r['plain'])} |{tm} {r['ours_s']:.1f} | {r['plain_s']:.1f} |",

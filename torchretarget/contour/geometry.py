@@ -148,3 +148,22 @@ def distance_to_silhouette(masks, points) -> torch.Tensor:
         _, dist = _nearest_pixels(m, p, outside)
     dist = dist.to(torch.float32)
     return dist[0] if unbatched else dist
+
+
+def nearest_on_contour(points: torch.Tensor, contours: torch.Tensor) -> torch.Tensor:
+    """The nearest point of each closed polyline to each point (on its segments, not only its vertices).
+
+    Args:
+        points: ``(B, N, 2)``.
+        contours: ``(B, M, 2)`` closed polylines (the last vertex joins the first).
+
+    Returns:
+        ``(B, N, 2)`` in the dtype of ``points``.
+    """
+    a = contours.to(points.dtype)
+    ab = a.roll(-1, dims=1) - a  # (B, M, 2): segment m runs from vertex m to vertex m + 1
+    ap = points[:, :, None, :] - a[:, None]  # (B, N, M, 2)
+    t = ((ap * ab[:, None]).sum(-1) / ab.square().sum(-1).clamp_min(1e-12)[:, None]).clamp(0, 1)
+    foot = a[:, None] + t[..., None] * ab[:, None]
+    j = (points[:, :, None, :] - foot).square().sum(-1).argmin(2)  # (B, N)
+    return torch.gather(foot, 2, j[:, :, None, None].expand(-1, -1, 1, 2))[:, :, 0]

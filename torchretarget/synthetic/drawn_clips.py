@@ -12,7 +12,7 @@ Convention: pixels, x right, y down; images ``(F, 3, H, W)`` in [0, 1].
 from __future__ import annotations
 
 import math
-from typing import List, NamedTuple, Optional
+from typing import Dict, List, NamedTuple, Optional
 
 import numpy as np
 import torch
@@ -35,12 +35,14 @@ class DrawnClip(NamedTuple):
             inside the mask where the file puts them outside it).
         names: the K joint names, in the file's order.
         masks: ``(F, H, W)`` bool true coverage (rendered alpha > 0.5).
+        parents: the skeleton, joint name -> parent name (None for the root), as in ``char_cfg.yaml``.
     """
 
     images: torch.Tensor
     keypoints: torch.Tensor
     names: List[str]
     masks: torch.Tensor
+    parents: Dict[str, Optional[str]]
 
 
 def paper_backdrop(height: int, width: int, seed: int = 0) -> torch.Tensor:
@@ -144,4 +146,5 @@ def drawn_clip(folder, n_frames: int = 48, motion: str = "moderate", style: str 
     coverage = render_textured(torch.cat([torch.ones(3, h, w), rgba[3:]], 0), mesh.vertices, mesh.faces, verts,
                                size=(H, W), background=(0.0, 0.0, 0.0))[:, 0] > 0.5
     images = render_textured(rgba, mesh.vertices, mesh.faces, verts, size=(H, W), background=background)
-    return DrawnClip(images=images.clamp(0, 1).to(torch.float32), keypoints=truth, names=names, masks=coverage)
+    return DrawnClip(images=images.clamp(0, 1).to(torch.float32), keypoints=truth, names=names, masks=coverage,
+                     parents=dict(ch.parents))

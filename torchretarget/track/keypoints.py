@@ -9,7 +9,7 @@ and the two estimates are fused, weighted by how well each match went.
 from __future__ import annotations
 
 import warnings
-from typing import Dict, List, Optional, Sequence, Union
+from typing import Dict, List, Mapping, Optional, Sequence, Union
 
 import numpy as np
 import torch
@@ -57,6 +57,65 @@ def _bending(tps) -> torch.Tensor:
     return torch.from_numpy(np.maximum(e, 0.0))
 
 
+def _carrier(src: torch.Tensor, warped: torch.Tensor, dst: torch.Tensor):
+    """The spline that carries key-points from src to dst: the match's warped contour, laid onto the dst
+    contour (each point to its nearest point there), interpolated by a lightly regularised TPS.
+
+    The match's own spline is stiff (regulariser 1, so that noisy matches do not bend it) and explains the
+    contour only on average; an interior key-point then follows the motion of the whole shape, not of the
+    part around it (char6's torso stayed 16 px low while the head lifted). The laid-on contour is smooth
+    (it comes from the stiff spline) and lies on the target, so a softer spline through it can follow the
+    parts."""
+    from ..contour.geometry import nearest_on_contour
+    from ..warp.tps import fit_tps
+    return fit_tps(src, nearest_on_contour(warped, dst), regularization=_CARRY_REGULARIZATION)
+
+
+def _bone_pairs(parents: Optional[Mapping[str, Optional[str]]], names: List[str], keypoints: torch.Tensor):
+    """``[(child, parent)]`` index pairs of the skeleton's bones that have a length on frame 0, and their
+    lengths (joints that share a place, like a root on a hip, are left out)."""
+    if parents is None:
+        return [], []
+    missing = [n for n in names if n not in parents]
+    unknown = sorted({p for p in parents.values() if p is not None} - set(names))
+    if missing or unknown:
+        raise InputError(f"parents: expected a parent (or None) for every key-point ({', '.join(names)}); "
+                         + (f"missing {', '.join(missing)}" if missing else f"unknown parents {', '.join(unknown)}"))
+    pairs, lengths = [], []
+    for n in names:
+        if parents[n] is None:
+            continue
+        k, p = names.index(n), names.index(parents[n])
+        length = float((keypoints[k] - keypoints[p]).norm())
+        if length > 1e-6:
+            pairs.append((k, p))
+            lengths.append(length)
+    return pairs, lengths
+
+
+def _hold_bones(points: torch.Tensor, var: torch.Tensor, pairs, lengths, tolerance: float,
+                iterations: int = 3) -> torch.Tensor:
+    """Key-points moved so that each bone's length stays within ``tolerance`` (a fraction) of its frame-0
+    length; each bone's correction is shared by its two ends in proportion to their variances (the less
+    certain end moves more). A few Gauss-Seidel sweeps of position-based constraint projection, in plain
+    Python floats (16 joints: far cheaper than tensor ops)."""
+    x = points.detach().double().numpy().copy()
+    v = var.detach().double().numpy()
+    for _ in range(iterations):
+        for (k, p), length in zip(pairs, lengths):
+            d = x[k] - x[p]
+            n = float(np.hypot(d[0], d[1]))
+            lo, hi = length * (1 - tolerance), length * (1 + tolerance)
+            if n < 1e-9 or lo <= n <= hi:
+                continue
+            c = (n - (hi if n > hi else lo)) / n * d
+            total = v[k] + v[p]
+            share = v[k] / total if total > 0 else 0.5
+            x[k] -= share * c
+            x[p] += (1 - share) * c
+    return torch.from_numpy(x).to(points.dtype)
+
+
 def _apply_tps(control: torch.Tensor, kernel: torch.Tensor, affine: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
     """One spline at ``(K, 2)`` points (``tps_transform`` without its checks, for the per-frame loop)."""
     d2 = torch.cdist(pts.to(kernel.dtype), control).square()
@@ -68,6 +127,7 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
                    keypoint_names: Optional[Sequence[str]] = None, frame_names: Optional[Sequence[str]] = None,
                    anchor: str = "first", anchor_weight: float = 0.5, keep_inside: bool = True,
                    min_confidence: float = 0.3, keyframe_quality: float = 0.6, progress: bool = False,
+                   parents: Optional[Mapping[str, Optional[str]]] = None, bone_tolerance: float = 0.0,
                    **match_options) -> CaptureResult:
     """Track key-points given per-frame contours and masks (the stage after contour extraction).
 
@@ -90,6 +150,13 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
         keypoints: ``(K, 2)`` key-points on frame 0. Those outside the first silhouette by at most
             2 % of its bounding-box diagonal are moved onto it with a warning that names them.
         keypoint_names: K names (default ``kp0``...).
+        parents: the key-points' skeleton, name -> parent name (None for the root), e.g.
+            ``read_animated_drawing(folder).parents``. Each frame's key-points are then moved so that every
+            bone keeps its frame-0 length within ``bone_tolerance`` (the correction shared by the bone's
+            ends in proportion to their variances): interior key-points, which the contour pins down only
+            loosely, are held by their neighbours.
+        bone_tolerance: the fraction by which a bone may stretch or shrink before it is corrected (0: rigid
+            bones; raise it for squash and stretch).
         frame_names: F names used in warnings.
         anchor: ``"none"`` (chain only), ``"first"`` (also match every frame against frame 0) or
             ``"keyframes"`` (against the latest keyframe: a frame whose key-points all tracked with a
@@ -127,15 +194,19 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
     if len(names) != K:
         raise InputError(f"keypoint_names: expected {K} names, got {len(names)}")
 
+    if not 0.0 <= bone_tolerance < 1.0:
+        raise InputError(f"bone_tolerance: expected a fraction in [0, 1), got {bone_tolerance}")
     diag = _bbox_diagonal(contours)  # (F,)
     keypoints = _keypoints_onto_silhouette(masks[0], keypoints, names, float(diag[0]),
                                            _frame_name(frame_names, 0))
+    bones, bone_lengths = _bone_pairs(parents, names, keypoints)
     _warn_abrupt_changes(masks, contours, frame_names)
     # All consecutive pairs in one batched match: frame f -> f+1.
     step = match_shapes(contours[:-1], contours[1:], **match_options)
     step_q = _match_quality(step.cost, step.inlier_fraction)
     step_bend = _bending(step.tps)
     step_gap = _contour_gaps(step.warped, contours[1:])
+    step_carry = _carrier(contours[:-1], step.warped, contours[1:])
 
     kps = torch.empty(F, K, 2, dtype=contours.dtype)
     conf = torch.ones(F, K, dtype=contours.dtype)
@@ -148,7 +219,8 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
         anchor_q = _match_quality(anchor_match.cost, anchor_match.inlier_fraction)
         anchor_bend = _bending(anchor_match.tps)
         # everything of the frame-0 anchor at once: its estimates and their local residuals
-        anchored_all = tps_transform(anchor_match.tps, kps[:1].expand(F - 1, -1, -1))
+        anchored_all = tps_transform(_carrier(contours[:1].expand(F - 1, -1, -1), anchor_match.warped, contours[1:]),
+                                     kps[:1].expand(F - 1, -1, -1))
         res_a_all = _contour_gaps(anchor_match.warped, contours[1:]) @ \
             _local_weights(kps[0], contours[0], float(diag[0])).T  # (F-1, K)
     key_index = 0  # the anchor frame
@@ -159,7 +231,7 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
         from tqdm.auto import tqdm
         iterator = tqdm(iterator, desc="tracking", unit="frame", leave=False)
     for f in iterator:
-        chain = _apply_tps(contours[f - 1], step.tps.kernel[f - 1], step.tps.affine[f - 1], kps[f - 1])
+        chain = _apply_tps(contours[f - 1], step_carry.kernel[f - 1], step_carry.affine[f - 1], kps[f - 1])
         scale = float(diag[f])
         res_c = _local_weights(kps[f - 1], contours[f - 1], scale) @ step_gap[f - 1]
         var_c = var[f - 1] + res_c.square() + floor ** 2
@@ -173,7 +245,8 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
         elif anchor == "keyframes" and key_index < f - 1:
             m_a = match_shapes(contours[key_index:key_index + 1], contours[f:f + 1], **match_options)
             q_anchor, bend_a = float(_match_quality(m_a.cost, m_a.inlier_fraction)[0]), float(_bending(m_a.tps)[0])
-            anchored = tps_transform(m_a.tps, kps[key_index][None])[0]
+            anchored = tps_transform(_carrier(contours[key_index:key_index + 1], m_a.warped, contours[f:f + 1]),
+                                     kps[key_index][None])[0]
             res_a = _local_weights(kps[key_index], contours[key_index], scale) @ \
                 _contour_gaps(m_a.warped, contours[f:f + 1])[0]
         if anchored is not None and anchor_weight > 0 and q_anchor > 0.05 and bend_a <= _BEND_RATIO * chain_bend + 1e-9:
@@ -196,6 +269,8 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
             estimate = kps[f - 1].clone()
             var_f = var[f - 1] + (0.05 * scale) ** 2
             failed.append(f)
+        if bones:
+            estimate = _hold_bones(estimate, var_f, bones, bone_lengths, bone_tolerance)
         out_dist = torch.zeros(K, dtype=contours.dtype)
         if keep_inside and not bool(inside(masks[f:f + 1], estimate[None]).all()):
             out_dist = distance_to_silhouette(masks[f:f + 1], estimate[None])[0].to(contours.dtype)
@@ -236,6 +311,11 @@ TRACK_REGULARIZATION = (1.0, 1.0, 1.0)
 # char3 4.87 / 4.38 / 3.84 / 4.23, char4 9.81 / 9.62 / 10.27 / 11.88, char5 16.9 / - / 8.47 / -,
 # char6 7.52 / 7.10 / 7.04 / 7.32; means within 0.1, last frames 0.13-0.27 up to 16.
 _ANCHOR_INFLATION = 16.0
+# The regulariser of the spline that carries key-points through the laid-on contour (``_carrier``).
+# Measured on the drawn clips (moderate, paper, foreground masks, mean / max %): char6 at 1 (the match's
+# own spline) 1.09 / 4.46, at 0.1 0.96 / 4.45, at 0.01 1.03 / 5.26; with the bone prior, 0.1 gave
+# char1-char6 mean 0.35-0.85 against 0.45-1.00 without the carrier.
+_CARRY_REGULARIZATION = 0.1
 _BEND_RATIO = 4.0  # an anchor spline bending this many times more than the chain's since the anchor is rejected
 _EDGE_FRACTION = 0.02  # key-points this close outside the first silhouette (of its diagonal) are moved onto it
 
