@@ -70,6 +70,7 @@ def run_case(folder, motion: str, style: str, n_frames: int, max_size, seed: int
         out["ours_kp"] = res.keypoints.double().numpy()
         out["ours_masks"] = res.masks.numpy()
         out["warnings"] = [str(w.message) for w in caught]
+        out["calibration"] = calibration_pairs(res, truth)
     except RetargetError as exc:
         out["ours_error"] = str(exc)
     out["ours_s"] = time.perf_counter() - t0
@@ -86,6 +87,33 @@ def run_case(folder, motion: str, style: str, n_frames: int, max_size, seed: int
         out["plain_kp"] = kp
         out["plain_s"] = time.perf_counter() - t0
     return out
+
+
+def calibration_pairs(res, truth: np.ndarray):
+    """``(score, true error)`` of every tracked key-point on frames 1.., both as the tracker sees them (the
+    error in % of the frame's contour bounding-box diagonal, the tracker's scale)."""
+    from torchretarget.track.keypoints import _bbox_diagonal, error_score
+    diag = _bbox_diagonal(res.contours).double().numpy()[:, None]  # (F, 1)
+    sigma = res.sigma.double() / torch.from_numpy(diag) * 100
+    spread = res.spread.double() / torch.from_numpy(diag) * 100
+    score = error_score(sigma, spread).numpy()
+    err = np.linalg.norm(res.keypoints.double().numpy() - truth, axis=-1) / diag * 100
+    return score[1:].ravel(), err[1:].ravel()
+
+
+def fit_calibration(score: np.ndarray, err: np.ndarray, n_knots: int = 16):
+    """The isotonic (non-decreasing) fit of the true errors on the scores, reduced to knots at the scores'
+    quantiles: ``((score, expected error), ...)``."""
+    from scipy.optimize import isotonic_regression
+    order = np.argsort(score)
+    x, fit = score[order], isotonic_regression(err[order]).x
+    qs = np.quantile(x, np.r_[0.0, np.linspace(0.05, 0.95, n_knots - 3), 0.99, 1.0])
+    knots = []
+    for q in qs:
+        y = float(fit[min(np.searchsorted(x, q), len(x) - 1)])
+        if not knots or (q > knots[-1][0] + 1e-9 and y >= knots[-1][1]):
+            knots.append((round(float(q), 3), round(y, 3)))
+    return tuple(knots)
 
 
 def contact_sheet(path, clip, tracked, frames=(0, 8, 16, 24, 32, 40, 47)):
@@ -124,6 +152,9 @@ def main(argv=None) -> int:
     ap.add_argument("--true-masks", action="store_true", help="also our tracking on the true masks")
     ap.add_argument("--no-skeleton", action="store_true",
                     help="track without the drawing's joint parents (default options only)")
+    ap.add_argument("--calibrate", action="store_true",
+                    help="fit the confidence calibration (expected error against the tracker's score) on the clips "
+                         "and print its knots")
     ap.add_argument("--sheets", type=pathlib.Path, default=None, help="write a contact sheet PNG per clip here")
     args = ap.parse_args(argv)
     if not args.data.is_dir():
@@ -139,6 +170,7 @@ def main(argv=None) -> int:
     print("|---|---|---|---|" + ("---|" if args.true_masks else "") + "---|---|")
     if args.sheets:
         args.sheets.mkdir(parents=True, exist_ok=True)
+    pairs = []
     for name in args.characters:
         for variant in args.variants:
             motion, style = variant.split("/")
@@ -150,7 +182,41 @@ def main(argv=None) -> int:
                   flush=True)
             if args.sheets and "ours_kp" in r:
                 contact_sheet(args.sheets / f"{name}_{motion}_{style}.png", r["clip"], r["ours_kp"])
+            if "calibration" in r:
+                pairs.append((name, *r["calibration"]))
+    if args.calibrate and pairs:
+        report_calibration(pairs)
     return 0
+
+
+def report_calibration(pairs) -> None:
+    """Print the fitted knots and how well the current and the refitted expected errors rank the true ones
+    (in-sample, and refitted leaving each character out)."""
+    from scipy.stats import pearsonr, spearmanr
+
+    from torchretarget.track.keypoints import _CONFIDENCE_SCALE, _CALIBRATION
+    score = np.concatenate([p[1] for p in pairs])
+    err = np.concatenate([p[2] for p in pairs])
+    who = np.concatenate([[p[0]] * len(p[1]) for p in pairs])
+    knots = fit_calibration(score, err)
+
+    def expect(kn, s):
+        x, y = np.asarray(kn).T
+        return np.where(s > x[-1], s * y[-1] / x[-1], np.interp(s, x, y))
+
+    held = np.empty_like(err)
+    for name in np.unique(who):
+        m = who == name
+        held[m] = expect(fit_calibration(score[~m], err[~m]), score[m])
+    now = expect(_CALIBRATION, score)
+    print(f"\ncalibration on {len(err)} tracked key-points ({len(pairs)} clips): true error mean {err.mean():.2f} %, "
+          f"{(err > 3).mean() * 100:.1f} % of them over 3 %")
+    for label, e in (("installed map", now), ("refitted", expect(knots, score)), ("refitted, leave one character out", held)):
+        conf = np.exp(-e / _CONFIDENCE_SCALE)
+        print(f"  {label}: confidence vs error Spearman {spearmanr(conf, err)[0]:.3f}, Pearson {pearsonr(conf, err)[0]:.3f}; "
+              f"expected vs error mean |diff| {np.abs(e - err).mean():.2f} %; flagged (< 0.3) {int((conf < 0.3).sum())}, "
+              f"of them off by > 3 %: {int(((conf < 0.3) & (err > 3)).sum())} (all off by > 3 %: {int((err > 3).sum())})")
+    print("_CALIBRATION = " + repr(knots))
 
 
 if __name__ == "__main__":

@@ -287,3 +287,22 @@ def test_two_blobs_fall_back_to_the_largest_contour():
     m[0, 15:35, 20:55] = True
     c = outer_contours(m, n_points=40)[0]
     assert float(c[:, 0].min()) > 18 and float(c[:, 1].min()) > 13
+
+
+def test_nearest_on_contour_matches_a_dense_sampling_of_the_segments():
+    from torchretarget.contour.geometry import nearest_on_contour
+    # closed form: the unit square, a point off its right side lands on that side, one off a corner on it
+    square = torch.tensor([[[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]], dtype=torch.float64)
+    got = nearest_on_contour(torch.tensor([[[1.5, 0.3], [2.0, 2.0], [0.4, 0.5]]], dtype=torch.float64), square)
+    assert torch.allclose(got, torch.tensor([[[1.0, 0.3], [1.0, 1.0], [0.0, 0.5]]], dtype=torch.float64))
+    # naive reference: every segment sampled at 2001 points, the nearest sample
+    rng = np.random.default_rng(3)
+    poly = rng.normal(size=(2, 9, 2))
+    pts = rng.normal(size=(2, 5, 2)) * 1.5
+    t = np.linspace(0, 1, 2001)[:, None]
+    for b in range(2):
+        a, c = poly[b], np.roll(poly[b], -1, axis=0)
+        samples = (a[:, None] + t[None] * (c - a)[:, None]).reshape(-1, 2)
+        ref = samples[np.linalg.norm(pts[b][:, None] - samples[None], axis=-1).argmin(1)]
+        out = nearest_on_contour(torch.from_numpy(pts[b:b + 1]), torch.from_numpy(poly[b:b + 1]))[0].numpy()
+        assert np.abs(out - ref).max() < 2e-3

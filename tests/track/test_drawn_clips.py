@@ -117,3 +117,58 @@ def test_low_confidence_warning_names_the_keypoints():
     with pytest.warns(RetargetWarning, match=r"frame 1 \(a [0-9.]+, b [0-9.]+"):
         track_contours(contours, masks, torch.tensor([[40.0, 48.0], [45.0, 50.0]]), keypoint_names=["a", "b"],
                        min_confidence=1.0)
+
+
+def test_bone_prior_moves_the_less_certain_end():
+    from torchretarget.track.keypoints import _hold_bones
+    # closed form: one bone of rest length 10 stretched to 12; variances 1 and 3: the ends move 0.5 and 1.5
+    pts = torch.tensor([[0.0, 0.0], [12.0, 0.0]], dtype=torch.float64)
+    out = _hold_bones(pts, torch.tensor([1.0, 3.0], dtype=torch.float64), [(1, 0)], [10.0], tolerance=0.0)
+    assert torch.allclose(out, torch.tensor([[0.5, 0.0], [10.5, 0.0]], dtype=torch.float64))
+    # within the tolerance nothing moves; past it only back to its edge
+    same = _hold_bones(pts, torch.ones(2, dtype=torch.float64), [(1, 0)], [11.0], tolerance=0.1)
+    assert torch.equal(same, pts)
+    edge = _hold_bones(pts, torch.ones(2, dtype=torch.float64), [(1, 0)], [10.0], tolerance=0.1)
+    assert abs(float((edge[1] - edge[0]).norm()) - 11.0) < 1e-12
+
+
+def test_parents_must_name_every_keypoint():
+    masks = torch.zeros(3, 40, 40, dtype=torch.bool)
+    masks[:, 10:30, 10:30] = True
+    from torchretarget.contour import outer_contours
+    contours = outer_contours(masks, n_points=40)
+    kps = torch.tensor([[15.0, 15.0], [25.0, 25.0]])
+    with pytest.raises(InputError, match="missing b"):
+        track_contours(contours, masks, kps, keypoint_names=["a", "b"], parents={"a": None})
+    with pytest.raises(InputError, match="unknown parents c"):
+        track_contours(contours, masks, kps, keypoint_names=["a", "b"], parents={"a": None, "b": "c"})
+    with pytest.raises(InputError, match="bone_tolerance"):
+        track_contours(contours, masks, kps, keypoint_names=["a", "b"], bone_tolerance=1.5)
+
+
+def test_expected_error_is_monotone_and_follows_the_knots():
+    from torchretarget.track.keypoints import _CALIBRATION, error_score, expected_error
+    s = torch.linspace(0, 20, 400, dtype=torch.float64)
+    e = expected_error(s, s)
+    assert bool((e[1:] >= e[:-1] - 1e-12).all())
+    x, y = np.asarray(_CALIBRATION).T
+    # at a knot's score (sigma = spread = t gives score sqrt(t (t + 0.05))) the map returns the knot's value
+    t = torch.tensor([(-0.05 + np.sqrt(0.0025 + 4 * x[5] ** 2)) / 2], dtype=torch.float64)
+    assert abs(float(error_score(t, t)) - x[5]) < 1e-9
+    assert abs(float(expected_error(t, t)) - y[5]) < 1e-9
+
+
+def test_skeleton_and_confidence_on_a_drawing(clip):
+    # the bone prior lowers the error on the drawing, and the confidence ranks the true errors
+    from scipy.stats import spearmanr
+    truth = clip.keypoints.numpy()
+    kps = {n: tuple(truth[0, k]) for k, n in enumerate(clip.names)}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RetargetWarning)
+        plain = track_keypoints(clip.masks, kps)
+        skel = track_keypoints(clip.masks, kps, parents=clip.parents)
+    e_plain = _err(plain.keypoints, truth, clip.masks[0].numpy())
+    e_skel = _err(skel.keypoints, truth, clip.masks[0].numpy())
+    assert e_skel[1:].mean() < e_plain[1:].mean()
+    assert skel.expected_error.shape == skel.confidence.shape == (16, len(clip.names))
+    assert spearmanr(skel.confidence[1:].ravel(), e_skel[1:].ravel())[0] < -0.2

@@ -8,6 +8,7 @@ and the two estimates are fused, weighted by how well each match went.
 """
 from __future__ import annotations
 
+import math
 import warnings
 from typing import Dict, List, Mapping, Optional, Sequence, Union
 
@@ -210,6 +211,7 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
 
     kps = torch.empty(F, K, 2, dtype=contours.dtype)
     conf = torch.ones(F, K, dtype=contours.dtype)
+    sigma, gap, expected = (torch.zeros(F, K, dtype=contours.dtype) for _ in range(3))
     kps[0] = keypoints
     var = torch.zeros(F, K, dtype=contours.dtype)  # squared pixels; 0 at frame 0 (given)
     failed: List[int] = []
@@ -238,6 +240,7 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
         q_chain = float(step_q[f - 1])
         chain_bend += float(step_bend[f - 1])
         estimate, var_f, q_anchor = chain, var_c, 0.0
+        spread = None
         anchored = None
         if anchor == "first":
             q_anchor, bend_a = float(anchor_q[f - 1]), float(anchor_bend[f - 1])
@@ -260,7 +263,7 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
             estimate = (1 - w)[:, None] * chain + w[:, None] * anchored
             var_f = 1.0 / (w_a + w_c)
         else:
-            q_anchor = 0.0
+            q_anchor, spread = 0.0, None
         quality = max(q_chain, q_anchor)
         if quality < 0.05:
             # Neither match is usable (e.g. the silhouette's topology changed): hold the key-points.
@@ -275,8 +278,11 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
         if keep_inside and not bool(inside(masks[f:f + 1], estimate[None]).all()):
             out_dist = distance_to_silhouette(masks[f:f + 1], estimate[None])[0].to(contours.dtype)
             estimate = project_inside(masks[f:f + 1], estimate[None])[0]
-        c = quality * torch.exp(-var_f.sqrt() / (0.03 * scale)) * torch.exp(-out_dist / (0.02 * scale))
-        conf[f] = c.clamp(0, 1)
+        sigma[f] = var_f.sqrt()
+        gap[f] = spread if spread is not None else sigma[f]  # no second estimate: its spread is unknown
+        expected[f] = expected_error(100 * sigma[f] / scale, 100 * gap[f] / scale)
+        c = torch.exp(-expected[f] / _CONFIDENCE_SCALE) * torch.exp(-out_dist / (0.02 * scale))
+        conf[f] = (c * quality if f in failed else c).clamp(0, 1)
         kps[f] = estimate
         var[f] = var_f
         if (anchor == "keyframes" and f - key_index >= 4 and q_chain >= keyframe_quality
@@ -294,7 +300,7 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
     return CaptureResult(keypoints=kps, confidence=conf, keypoint_names=names,
                          frames=list(frame_names) if frame_names is not None else [str(i) for i in range(F)],
                          contours=contours, masks=masks, matches=step.indices, match_cost=step.cost,
-                         failed=sorted(set(failed) | set(low)))
+                         failed=sorted(set(failed) | set(low)), sigma=sigma, spread=gap, expected_error=expected)
 
 
 # The TPS regulariser of tracking, constant over the rounds (in units of the mean squared point
@@ -316,6 +322,13 @@ _ANCHOR_INFLATION = 16.0
 # own spline) 1.09 / 4.46, at 0.1 0.96 / 4.45, at 0.01 1.03 / 5.26; with the bone prior, 0.1 gave
 # char1-char6 mean 0.35-0.85 against 0.45-1.00 without the carrier.
 _CARRY_REGULARIZATION = 0.1
+# (score, expected error in % of the diagonal) knots of the isotonic fit, from
+# ``python scripts/eval_capture.py --calibrate`` (see docs/matching.md for the clips and the figures).
+_CALIBRATION = ((0.063, 0.041), (0.211, 0.184), (0.338, 0.257), (0.45, 0.383), (0.546, 0.415), (0.646, 0.506),
+                (0.755, 0.576), (0.88, 0.617), (1.031, 0.735), (1.269, 1.191), (1.682, 2.187), (2.299, 2.812),
+                (3.19, 4.311), (4.958, 5.933), (12.487, 6.095))
+# confidence = exp(-expected error / this): 0.3 (the default min_confidence) at 3 % of the diagonal
+_CONFIDENCE_SCALE = 3.0 / math.log(1 / 0.3)
 _BEND_RATIO = 4.0  # an anchor spline bending this many times more than the chain's since the anchor is rejected
 _EDGE_FRACTION = 0.02  # key-points this close outside the first silhouette (of its diagonal) are moved onto it
 
@@ -357,6 +370,25 @@ def _warn_abrupt_changes(masks: torch.Tensor, contours: torch.Tensor, frame_name
             warnings.warn(f"{_frame_name(frame_names, f)}: the silhouette's {what} changed by {100 * max(da, dl):.0f}% "
                           "from the previous frame (a topology change?); its key-points may be unreliable",
                           RetargetWarning, stacklevel=3)
+
+
+def error_score(sigma_pct: torch.Tensor, spread_pct: torch.Tensor) -> torch.Tensor:
+    """The score the expected error is a monotone function of: the geometric mean of the tracked standard
+    deviation and of the chain-anchor spread (both in % of the diagonal; +0.05 so that a zero spread does
+    not zero the score). On the drawn-clip harness the spread ranks the true errors best (Spearman 0.58
+    on the moderate clips), the deviation next (0.44); a least-squares fit of log error on both gave them
+    equal weights (0.38, 0.39)."""
+    return (sigma_pct.clamp_min(0) * (spread_pct.clamp_min(0) + 0.05)).sqrt()
+
+
+def expected_error(sigma_pct: torch.Tensor, spread_pct: torch.Tensor) -> torch.Tensor:
+    """The error to expect (% of the diagonal) of key-points tracked with these deviations and spreads: the
+    isotonic fit of the true errors on :func:`error_score` over the harness clips (``_CALIBRATION``),
+    interpolated linearly, extended past its last knot along the line through the origin and it."""
+    x, y = np.asarray(_CALIBRATION, dtype=np.float64).T
+    score = error_score(sigma_pct, spread_pct).detach().double().numpy()
+    out = np.where(score > x[-1], score * (y[-1] / x[-1]), np.interp(score, x, y))
+    return torch.from_numpy(out).to(sigma_pct.dtype)
 
 
 def _bbox_diagonal(points: torch.Tensor) -> torch.Tensor:

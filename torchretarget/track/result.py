@@ -1,7 +1,7 @@
 """What key-point capture returns."""
 from __future__ import annotations
 
-from typing import List, NamedTuple
+from typing import List, NamedTuple, Optional
 
 import torch
 
@@ -13,7 +13,9 @@ class CaptureResult(NamedTuple):
 
     Attributes:
         keypoints: ``(F, K, 2)`` tracked key-point positions.
-        confidence: ``(F, K)`` in [0, 1]; 1 at frame 0 (given by the user).
+        confidence: ``(F, K)`` in [0, 1]; 1 at frame 0 (given by the user). ``exp(-expected_error / 2.49)``
+            (times a penalty for key-points pulled back onto the silhouette): 0.3, the default warning
+            threshold, is an expected error of 3 % of the diagonal.
         keypoint_names: the K names, in order.
         frames: F frame names (source file names or ``frame_0000``-style indices).
         contours: ``(F, N, 2)`` outer contours, counter-clockwise as seen on screen.
@@ -22,6 +24,12 @@ class CaptureResult(NamedTuple):
             frame f+1, or -1 where it matched a dummy (outlier).
         match_cost: ``(F-1,)`` mean shape-context cost of each consecutive match.
         failed: indices of frames whose tracking was unreliable (warned about).
+        sigma: ``(F, K)`` pixels, the standard deviation the tracker carries for each key-point (0 at frame 0).
+        spread: ``(F, K)`` pixels, the distance between the chained and the anchored estimates (``sigma``
+            where there was no anchored estimate).
+        expected_error: ``(F, K)`` the error to expect, in % of the frame's bounding-box diagonal: a
+            monotone map of ``sigma`` and ``spread`` fitted on the drawn-clip harness
+            (``scripts/eval_capture.py --calibrate``; docs/matching.md).
     """
 
     keypoints: torch.Tensor
@@ -33,3 +41,6 @@ class CaptureResult(NamedTuple):
     matches: torch.Tensor
     match_cost: torch.Tensor
     failed: List[int]
+    sigma: Optional[torch.Tensor] = None
+    spread: Optional[torch.Tensor] = None
+    expected_error: Optional[torch.Tensor] = None
