@@ -295,10 +295,15 @@ def test_nearest_on_contour_matches_a_dense_sampling_of_the_segments():
     square = torch.tensor([[[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]], dtype=torch.float64)
     got = nearest_on_contour(torch.tensor([[[1.5, 0.3], [2.0, 2.0], [0.4, 0.5]]], dtype=torch.float64), square)
     assert torch.allclose(got, torch.tensor([[[1.0, 0.3], [1.0, 1.0], [0.0, 0.5]]], dtype=torch.float64))
-    # naive reference: every segment sampled at 2001 points, the nearest sample
+    # naive reference on finely sampled wobbly circles (150 vertices, as in tracking) and points near them:
+    # every segment sampled at 2001 points, the nearest sample
     rng = np.random.default_rng(3)
-    poly = rng.normal(size=(2, 9, 2))
-    pts = rng.normal(size=(2, 5, 2)) * 1.5
+    ang = np.linspace(0, 2 * np.pi, 150, endpoint=False)
+    r = 50 + 5 * np.sin(3 * ang)[None] + rng.normal(scale=0.5, size=(2, 150))
+    poly = np.stack([r * np.cos(ang), r * np.sin(ang)], -1)
+    pa = rng.uniform(0, 2 * np.pi, size=(2, 40))
+    pr = 50 + rng.uniform(-4, 4, size=(2, 40))
+    pts = np.stack([pr * np.cos(pa), pr * np.sin(pa)], -1)
     t = np.linspace(0, 1, 2001)[:, None]
     for b in range(2):
         a, c = poly[b], np.roll(poly[b], -1, axis=0)

@@ -151,7 +151,9 @@ def distance_to_silhouette(masks, points) -> torch.Tensor:
 
 
 def nearest_on_contour(points: torch.Tensor, contours: torch.Tensor) -> torch.Tensor:
-    """The nearest point of each closed polyline to each point (on its segments, not only its vertices).
+    """The nearest point of each closed polyline to each point, searched on the two segments at the
+    polyline's nearest vertex (the nearest point itself for points near a finely sampled contour, like a
+    warped contour near its target; far points may find a nearer segment elsewhere).
 
     Args:
         points: ``(B, N, 2)``.
@@ -161,9 +163,18 @@ def nearest_on_contour(points: torch.Tensor, contours: torch.Tensor) -> torch.Te
         ``(B, N, 2)`` in the dtype of ``points``.
     """
     a = contours.to(points.dtype)
-    ab = a.roll(-1, dims=1) - a  # (B, M, 2): segment m runs from vertex m to vertex m + 1
-    ap = points[:, :, None, :] - a[:, None]  # (B, N, M, 2)
-    t = ((ap * ab[:, None]).sum(-1) / ab.square().sum(-1).clamp_min(1e-12)[:, None]).clamp(0, 1)
-    foot = a[:, None] + t[..., None] * ab[:, None]
-    j = (points[:, :, None, :] - foot).square().sum(-1).argmin(2)  # (B, N)
-    return torch.gather(foot, 2, j[:, :, None, None].expand(-1, -1, 1, 2))[:, :, 0]
+    M = a.shape[1]
+    j = torch.cdist(points, a).argmin(2)  # (B, N) nearest vertex
+    best, best_d = None, None
+    for k in (j - 1) % M, j:  # the segment ending at the vertex and the one starting there
+        p0 = torch.gather(a, 1, k[..., None].expand(-1, -1, 2))
+        p1 = torch.gather(a, 1, ((k + 1) % M)[..., None].expand(-1, -1, 2))
+        ab = p1 - p0
+        t = (((points - p0) * ab).sum(-1) / ab.square().sum(-1).clamp_min(1e-12)).clamp(0, 1)
+        foot = p0 + t[..., None] * ab
+        d = (points - foot).square().sum(-1)
+        if best is None:
+            best, best_d = foot, d
+        else:
+            best = torch.where((d < best_d)[..., None], foot, best)
+    return best

@@ -37,10 +37,10 @@ def _contour_gaps(warped: torch.Tensor, dst: torch.Tensor) -> torch.Tensor:
     return torch.cdist(warped, dst).amin(2)
 
 
-def _local_weights(points: torch.Tensor, src: torch.Tensor, scale: float) -> torch.Tensor:
-    """``(K, N)`` Gaussian weights (sigma ``0.1 scale``) of src contour points around each key-point;
+def _local_weights(points: torch.Tensor, src: torch.Tensor, scale: float, sigma: float = 0.1) -> torch.Tensor:
+    """``(K, N)`` Gaussian weights (sigma ``sigma * scale``) of src contour points around each key-point;
     rows sum to 1."""
-    w = torch.exp(-torch.cdist(points, src).square() / (2 * (0.1 * scale) ** 2))
+    w = torch.exp(-torch.cdist(points, src).square() / (2 * (sigma * scale) ** 2))
     return w / w.sum(1, keepdim=True).clamp_min(1e-12)
 
 
@@ -58,18 +58,17 @@ def _bending(tps) -> torch.Tensor:
     return torch.from_numpy(np.maximum(e, 0.0))
 
 
-def _carrier(src: torch.Tensor, warped: torch.Tensor, dst: torch.Tensor):
-    """The spline that carries key-points from src to dst: the match's warped contour, laid onto the dst
-    contour (each point to its nearest point there), interpolated by a lightly regularised TPS.
+def _laid_on(warped: torch.Tensor, dst: torch.Tensor) -> torch.Tensor:
+    """``(B, N, 2)``: how far each warped src contour point is from the dst contour, as a displacement onto
+    its nearest point there.
 
-    The match's own spline is stiff (regulariser 1, so that noisy matches do not bend it) and explains the
+    The match's spline is stiff (regulariser 1, so that noisy matches do not bend it) and explains the
     contour only on average; an interior key-point then follows the motion of the whole shape, not of the
-    part around it (char6's torso stayed 16 px low while the head lifted). The laid-on contour is smooth
-    (it comes from the stiff spline) and lies on the target, so a softer spline through it can follow the
-    parts."""
+    part around it (char6's torso stayed 16 px low while the head lifted). Carried key-points are therefore
+    moved by these displacements too, averaged with Gaussian weights (sigma ``_CARRY_SIGMA`` of the
+    diagonal) of the contour points around each (``_local_weights``)."""
     from ..contour.geometry import nearest_on_contour
-    from ..warp.tps import fit_tps
-    return fit_tps(src, nearest_on_contour(warped, dst), regularization=_CARRY_REGULARIZATION)
+    return nearest_on_contour(warped, dst) - warped
 
 
 def _bone_pairs(parents: Optional[Mapping[str, Optional[str]]], names: List[str], keypoints: torch.Tensor):
@@ -207,7 +206,7 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
     step_q = _match_quality(step.cost, step.inlier_fraction)
     step_bend = _bending(step.tps)
     step_gap = _contour_gaps(step.warped, contours[1:])
-    step_carry = _carrier(contours[:-1], step.warped, contours[1:])
+    step_laid = _laid_on(step.warped, contours[1:])
 
     kps = torch.empty(F, K, 2, dtype=contours.dtype)
     conf = torch.ones(F, K, dtype=contours.dtype)
@@ -221,8 +220,8 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
         anchor_q = _match_quality(anchor_match.cost, anchor_match.inlier_fraction)
         anchor_bend = _bending(anchor_match.tps)
         # everything of the frame-0 anchor at once: its estimates and their local residuals
-        anchored_all = tps_transform(_carrier(contours[:1].expand(F - 1, -1, -1), anchor_match.warped, contours[1:]),
-                                     kps[:1].expand(F - 1, -1, -1))
+        anchored_all = tps_transform(anchor_match.tps, kps[:1].expand(F - 1, -1, -1)) + \
+            _local_weights(kps[0], contours[0], float(diag[0]), _CARRY_SIGMA) @ _laid_on(anchor_match.warped, contours[1:])
         res_a_all = _contour_gaps(anchor_match.warped, contours[1:]) @ \
             _local_weights(kps[0], contours[0], float(diag[0])).T  # (F-1, K)
     key_index = 0  # the anchor frame
@@ -233,7 +232,8 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
         from tqdm.auto import tqdm
         iterator = tqdm(iterator, desc="tracking", unit="frame", leave=False)
     for f in iterator:
-        chain = _apply_tps(contours[f - 1], step_carry.kernel[f - 1], step_carry.affine[f - 1], kps[f - 1])
+        chain = _apply_tps(contours[f - 1], step.tps.kernel[f - 1], step.tps.affine[f - 1], kps[f - 1]) + \
+            _local_weights(kps[f - 1], contours[f - 1], float(diag[f]), _CARRY_SIGMA) @ step_laid[f - 1]
         scale = float(diag[f])
         res_c = _local_weights(kps[f - 1], contours[f - 1], scale) @ step_gap[f - 1]
         var_c = var[f - 1] + res_c.square() + floor ** 2
@@ -248,8 +248,9 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
         elif anchor == "keyframes" and key_index < f - 1:
             m_a = match_shapes(contours[key_index:key_index + 1], contours[f:f + 1], **match_options)
             q_anchor, bend_a = float(_match_quality(m_a.cost, m_a.inlier_fraction)[0]), float(_bending(m_a.tps)[0])
-            anchored = tps_transform(_carrier(contours[key_index:key_index + 1], m_a.warped, contours[f:f + 1]),
-                                     kps[key_index][None])[0]
+            anchored = tps_transform(m_a.tps, kps[key_index][None])[0] + \
+                _local_weights(kps[key_index], contours[key_index], scale, _CARRY_SIGMA) @ \
+                _laid_on(m_a.warped, contours[f:f + 1])[0]
             res_a = _local_weights(kps[key_index], contours[key_index], scale) @ \
                 _contour_gaps(m_a.warped, contours[f:f + 1])[0]
         if anchored is not None and anchor_weight > 0 and q_anchor > 0.05 and bend_a <= _BEND_RATIO * chain_bend + 1e-9:
@@ -317,16 +318,17 @@ TRACK_REGULARIZATION = (1.0, 1.0, 1.0)
 # char3 4.87 / 4.38 / 3.84 / 4.23, char4 9.81 / 9.62 / 10.27 / 11.88, char5 16.9 / - / 8.47 / -,
 # char6 7.52 / 7.10 / 7.04 / 7.32; means within 0.1, last frames 0.13-0.27 up to 16.
 _ANCHOR_INFLATION = 16.0
-# The regulariser of the spline that carries key-points through the laid-on contour (``_carrier``).
-# Measured on the drawn clips (moderate, paper, foreground masks, mean / max %): char6 at 1 (the match's
-# own spline) 1.09 / 4.46, at 0.1 0.96 / 4.45, at 0.01 1.03 / 5.26; with the bone prior, 0.1 gave
-# char1-char6 mean 0.35-0.85 against 0.45-1.00 without the carrier.
-_CARRY_REGULARIZATION = 0.1
+# The width (fraction of the diagonal) of the Gaussian weights by which carried key-points follow the
+# contour's laid-on displacements (``_laid_on``). Measured on the drawn clips (moderate, paper, foreground
+# masks, with the bone prior; mean / max %): char6 without 1.00 / 3.80, 0.05 0.84 / 3.35, 0.1 0.87 / 3.46,
+# 0.2 0.92 / 3.62; char5 0.93 / 4.12, 0.78 / 3.79, 0.84 / 3.83, 0.89 / 3.94. (A second, softer spline
+# through the laid-on contour, regulariser 0.1, did as well, 0.85 / 3.37 on char6, at four times the cost.)
+_CARRY_SIGMA = 0.05
 # (score, expected error in % of the diagonal) knots of the isotonic fit, from
 # ``python scripts/eval_capture.py --calibrate`` (see docs/matching.md for the clips and the figures).
-_CALIBRATION = ((0.063, 0.041), (0.211, 0.184), (0.338, 0.257), (0.45, 0.383), (0.546, 0.415), (0.646, 0.506),
-                (0.755, 0.576), (0.88, 0.617), (1.031, 0.735), (1.269, 1.191), (1.682, 2.187), (2.299, 2.812),
-                (3.19, 4.311), (4.958, 5.933), (12.487, 6.095))
+_CALIBRATION = ((0.063, 0.04), (0.208, 0.205), (0.33, 0.28), (0.435, 0.382), (0.537, 0.466), (0.643, 0.533),
+                (0.754, 0.621), (0.883, 0.649), (1.033, 0.84), (1.263, 1.236), (1.679, 2.167), (2.272, 2.941),
+                (3.136, 4.364), (4.897, 5.804), (12.487, 5.977))
 # confidence = exp(-expected error / this): 0.3 (the default min_confidence) at 3 % of the diagonal
 _CONFIDENCE_SCALE = 3.0 / math.log(1 / 0.3)
 _BEND_RATIO = 4.0  # an anchor spline bending this many times more than the chain's since the anchor is rejected
