@@ -44,8 +44,12 @@ def test_two_corrections_the_nearer_one_weighs_more():
     dy = (res.keypoints - cap.keypoints)[:, 2, 1]
     assert dy[6] > 0 > dy[12] and dy[6] > dy[9] > dy[12]
     assert dy[9] == pytest.approx(8 * 0.5 - 8 * 0.5, abs=1e-5)
-    # after the last keyframe the correction fades out linearly: (F - f) / (F - 14) of it at frame f
-    assert torch.allclose(dy[15:], -8.0 * (20 - torch.arange(15, 20)) / 6.0)
+    # after the last keyframe the correction fades out linearly, (F - f) / (F - 14) of it at frame f, times
+    # 1 - the key-point's confidence there (a sure tracker has recovered); without confidences linearly only
+    fade = (20 - torch.arange(15, 20)) / 6.0 * (1 - cap.confidence[15:, 2].double())
+    assert torch.allclose(dy[15:].double(), -8.0 * fade, atol=1e-5)
+    plain = refine_keypoints(cap.keypoints, {14: {"foot": (cap.keypoints[14, 2] + down).tolist()}}, keypoint_names=NAMES)
+    assert torch.allclose((plain.keypoints - cap.keypoints)[15:, 2, 1], -8.0 * (20 - torch.arange(15, 20)) / 6.0)
     assert res.recomputed == [1, 2, 3] + list(range(5, 14)) + list(range(15, 20))
 
 

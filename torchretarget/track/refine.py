@@ -12,7 +12,11 @@ thesis's temporal distance ratio
 keyframe ``a`` the correction fades out, ``alpha_f = (F - f) / (F - a)``: carrying it forward whole
 (as this module first did) moved every later frame of the README demo by 27 px when true positions
 were given at frames 34 and 36, and raised the clip's mean error from 1.08 % to 1.19 %; a correction
-says where the tracker was wrong at that frame, not that it stays wrong by as much. Frames outside the
+says where the tracker was wrong at that frame, not that it stays wrong by as much. With confidences
+(a capture's), the fade is further scaled by ``1 - confidence`` of each later key-point: where the
+tracker is sure of itself it has recovered (the synthetic walk's r_hip, 8 px off at frames 2-3 where the
+silhouette changed and right again from frame 5, was pulled 5 px off at frame 4 by the plain fade).
+Frames outside the
 spans next to a corrected keyframe are returned unchanged. Corrected points get confidence 1.
 
 Convention: pixel coordinates of the source frames, x right, y down; frames 0-based.
@@ -138,6 +142,8 @@ def refine_keypoints(capture, corrections: Mapping[int, Mapping[str, Sequence[fl
             al, d_b = alpha[free][:, None, None], delta[b]
         else:  # after the last keyframe the correction fades out along the tracked motion
             al, d_b = ((n_frames - free).to(kp.dtype) / (n_frames - a))[:, None, None], torch.zeros_like(delta[a])
+            if conf is not None:  # and is not carried onto key-points the tracker is sure of
+                al = al * (1 - conf[free].to(kp.dtype).clamp(0, 1))[:, :, None]
         new[free] = kp[free] + al * delta[a] + (1 - al) * d_b
         recomputed += free.tolist()
     cap = capture._replace(keypoints=new, confidence=new_conf) if isinstance(capture, CaptureResult) else None
