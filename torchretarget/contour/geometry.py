@@ -148,3 +148,33 @@ def distance_to_silhouette(masks, points) -> torch.Tensor:
         _, dist = _nearest_pixels(m, p, outside)
     dist = dist.to(torch.float32)
     return dist[0] if unbatched else dist
+
+
+def nearest_on_contour(points: torch.Tensor, contours: torch.Tensor) -> torch.Tensor:
+    """The nearest point of each closed polyline to each point, searched on the two segments at the
+    polyline's nearest vertex (the nearest point itself for points near a finely sampled contour, like a
+    warped contour near its target; far points may find a nearer segment elsewhere).
+
+    Args:
+        points: ``(B, N, 2)``.
+        contours: ``(B, M, 2)`` closed polylines (the last vertex joins the first).
+
+    Returns:
+        ``(B, N, 2)`` in the dtype of ``points``.
+    """
+    a = contours.to(points.dtype)
+    M = a.shape[1]
+    j = torch.cdist(points, a).argmin(2)  # (B, N) nearest vertex
+    best, best_d = None, None
+    for k in (j - 1) % M, j:  # the segment ending at the vertex and the one starting there
+        p0 = torch.gather(a, 1, k[..., None].expand(-1, -1, 2))
+        p1 = torch.gather(a, 1, ((k + 1) % M)[..., None].expand(-1, -1, 2))
+        ab = p1 - p0
+        t = (((points - p0) * ab).sum(-1) / ab.square().sum(-1).clamp_min(1e-12)).clamp(0, 1)
+        foot = p0 + t[..., None] * ab
+        d = (points - foot).square().sum(-1)
+        if best is None:
+            best, best_d = foot, d
+        else:
+            best = torch.where((d < best_d)[..., None], foot, best)
+    return best

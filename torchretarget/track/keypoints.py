@@ -8,8 +8,9 @@ and the two estimates are fused, weighted by how well each match went.
 """
 from __future__ import annotations
 
+import math
 import warnings
-from typing import Dict, List, Optional, Sequence, Union
+from typing import Dict, List, Mapping, Optional, Sequence, Union
 
 import numpy as np
 import torch
@@ -36,10 +37,10 @@ def _contour_gaps(warped: torch.Tensor, dst: torch.Tensor) -> torch.Tensor:
     return torch.cdist(warped, dst).amin(2)
 
 
-def _local_weights(points: torch.Tensor, src: torch.Tensor, scale: float) -> torch.Tensor:
-    """``(K, N)`` Gaussian weights (sigma ``0.1 scale``) of src contour points around each key-point;
+def _local_weights(points: torch.Tensor, src: torch.Tensor, scale: float, sigma: float = 0.1) -> torch.Tensor:
+    """``(K, N)`` Gaussian weights (sigma ``sigma * scale``) of src contour points around each key-point;
     rows sum to 1."""
-    w = torch.exp(-torch.cdist(points, src).square() / (2 * (0.1 * scale) ** 2))
+    w = torch.exp(-torch.cdist(points, src).square() / (2 * (sigma * scale) ** 2))
     return w / w.sum(1, keepdim=True).clamp_min(1e-12)
 
 
@@ -57,6 +58,64 @@ def _bending(tps) -> torch.Tensor:
     return torch.from_numpy(np.maximum(e, 0.0))
 
 
+def _laid_on(warped: torch.Tensor, dst: torch.Tensor) -> torch.Tensor:
+    """``(B, N, 2)``: how far each warped src contour point is from the dst contour, as a displacement onto
+    its nearest point there.
+
+    The match's spline is stiff (regulariser 1, so that noisy matches do not bend it) and explains the
+    contour only on average; an interior key-point then follows the motion of the whole shape, not of the
+    part around it (char6's torso stayed 16 px low while the head lifted). Carried key-points are therefore
+    moved by these displacements too, averaged with Gaussian weights (sigma ``_CARRY_SIGMA`` of the
+    diagonal) of the contour points around each (``_local_weights``)."""
+    from ..contour.geometry import nearest_on_contour
+    return nearest_on_contour(warped, dst) - warped
+
+
+def _bone_pairs(parents: Optional[Mapping[str, Optional[str]]], names: List[str], keypoints: torch.Tensor):
+    """``[(child, parent)]`` index pairs of the skeleton's bones that have a length on frame 0, and their
+    lengths (joints that share a place, like a root on a hip, are left out)."""
+    if parents is None:
+        return [], []
+    missing = [n for n in names if n not in parents]
+    unknown = sorted({p for p in parents.values() if p is not None} - set(names))
+    if missing or unknown:
+        raise InputError(f"parents: expected a parent (or None) for every key-point ({', '.join(names)}); "
+                         + (f"missing {', '.join(missing)}" if missing else f"unknown parents {', '.join(unknown)}"))
+    pairs, lengths = [], []
+    for n in names:
+        if parents[n] is None:
+            continue
+        k, p = names.index(n), names.index(parents[n])
+        length = float((keypoints[k] - keypoints[p]).norm())
+        if length > 1e-6:
+            pairs.append((k, p))
+            lengths.append(length)
+    return pairs, lengths
+
+
+def _hold_bones(points: torch.Tensor, var: torch.Tensor, pairs, lengths, tolerance: float,
+                iterations: int = 3) -> torch.Tensor:
+    """Key-points moved so that each bone's length stays within ``tolerance`` (a fraction) of its frame-0
+    length; each bone's correction is shared by its two ends in proportion to their variances (the less
+    certain end moves more). A few Gauss-Seidel sweeps of position-based constraint projection, in plain
+    Python floats (16 joints: far cheaper than tensor ops)."""
+    x = points.detach().double().numpy().copy()
+    v = var.detach().double().numpy()
+    for _ in range(iterations):
+        for (k, p), length in zip(pairs, lengths):
+            d = x[k] - x[p]
+            n = float(np.hypot(d[0], d[1]))
+            lo, hi = length * (1 - tolerance), length * (1 + tolerance)
+            if n < 1e-9 or lo <= n <= hi:
+                continue
+            c = (n - (hi if n > hi else lo)) / n * d
+            total = v[k] + v[p]
+            share = v[k] / total if total > 0 else 0.5
+            x[k] -= share * c
+            x[p] += (1 - share) * c
+    return torch.from_numpy(x).to(points.dtype)
+
+
 def _apply_tps(control: torch.Tensor, kernel: torch.Tensor, affine: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
     """One spline at ``(K, 2)`` points (``tps_transform`` without its checks, for the per-frame loop)."""
     d2 = torch.cdist(pts.to(kernel.dtype), control).square()
@@ -68,6 +127,7 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
                    keypoint_names: Optional[Sequence[str]] = None, frame_names: Optional[Sequence[str]] = None,
                    anchor: str = "first", anchor_weight: float = 0.5, keep_inside: bool = True,
                    min_confidence: float = 0.3, keyframe_quality: float = 0.6, progress: bool = False,
+                   parents: Optional[Mapping[str, Optional[str]]] = None, bone_tolerance: float = 0.0,
                    **match_options) -> CaptureResult:
     """Track key-points given per-frame contours and masks (the stage after contour extraction).
 
@@ -90,6 +150,13 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
         keypoints: ``(K, 2)`` key-points on frame 0. Those outside the first silhouette by at most
             2 % of its bounding-box diagonal are moved onto it with a warning that names them.
         keypoint_names: K names (default ``kp0``...).
+        parents: the key-points' skeleton, name -> parent name (None for the root), e.g.
+            ``read_animated_drawing(folder).parents``. Each frame's key-points are then moved so that every
+            bone keeps its frame-0 length within ``bone_tolerance`` (the correction shared by the bone's
+            ends in proportion to their variances): interior key-points, which the contour pins down only
+            loosely, are held by their neighbours.
+        bone_tolerance: the fraction by which a bone may stretch or shrink before it is corrected (0: rigid
+            bones; raise it for squash and stretch).
         frame_names: F names used in warnings.
         anchor: ``"none"`` (chain only), ``"first"`` (also match every frame against frame 0) or
             ``"keyframes"`` (against the latest keyframe: a frame whose key-points all tracked with a
@@ -127,18 +194,23 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
     if len(names) != K:
         raise InputError(f"keypoint_names: expected {K} names, got {len(names)}")
 
+    if not 0.0 <= bone_tolerance < 1.0:
+        raise InputError(f"bone_tolerance: expected a fraction in [0, 1), got {bone_tolerance}")
     diag = _bbox_diagonal(contours)  # (F,)
     keypoints = _keypoints_onto_silhouette(masks[0], keypoints, names, float(diag[0]),
                                            _frame_name(frame_names, 0))
+    bones, bone_lengths = _bone_pairs(parents, names, keypoints)
     _warn_abrupt_changes(masks, contours, frame_names)
     # All consecutive pairs in one batched match: frame f -> f+1.
     step = match_shapes(contours[:-1], contours[1:], **match_options)
     step_q = _match_quality(step.cost, step.inlier_fraction)
     step_bend = _bending(step.tps)
     step_gap = _contour_gaps(step.warped, contours[1:])
+    step_laid = _laid_on(step.warped, contours[1:])
 
     kps = torch.empty(F, K, 2, dtype=contours.dtype)
     conf = torch.ones(F, K, dtype=contours.dtype)
+    sigma, gap, expected = (torch.zeros(F, K, dtype=contours.dtype) for _ in range(3))
     kps[0] = keypoints
     var = torch.zeros(F, K, dtype=contours.dtype)  # squared pixels; 0 at frame 0 (given)
     failed: List[int] = []
@@ -148,7 +220,8 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
         anchor_q = _match_quality(anchor_match.cost, anchor_match.inlier_fraction)
         anchor_bend = _bending(anchor_match.tps)
         # everything of the frame-0 anchor at once: its estimates and their local residuals
-        anchored_all = tps_transform(anchor_match.tps, kps[:1].expand(F - 1, -1, -1))
+        anchored_all = tps_transform(anchor_match.tps, kps[:1].expand(F - 1, -1, -1)) + \
+            _local_weights(kps[0], contours[0], float(diag[0]), _CARRY_SIGMA) @ _laid_on(anchor_match.warped, contours[1:])
         res_a_all = _contour_gaps(anchor_match.warped, contours[1:]) @ \
             _local_weights(kps[0], contours[0], float(diag[0])).T  # (F-1, K)
     key_index = 0  # the anchor frame
@@ -159,13 +232,15 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
         from tqdm.auto import tqdm
         iterator = tqdm(iterator, desc="tracking", unit="frame", leave=False)
     for f in iterator:
-        chain = _apply_tps(contours[f - 1], step.tps.kernel[f - 1], step.tps.affine[f - 1], kps[f - 1])
+        chain = _apply_tps(contours[f - 1], step.tps.kernel[f - 1], step.tps.affine[f - 1], kps[f - 1]) + \
+            _local_weights(kps[f - 1], contours[f - 1], float(diag[f]), _CARRY_SIGMA) @ step_laid[f - 1]
         scale = float(diag[f])
         res_c = _local_weights(kps[f - 1], contours[f - 1], scale) @ step_gap[f - 1]
         var_c = var[f - 1] + res_c.square() + floor ** 2
         q_chain = float(step_q[f - 1])
         chain_bend += float(step_bend[f - 1])
         estimate, var_f, q_anchor = chain, var_c, 0.0
+        spread = None
         anchored = None
         if anchor == "first":
             q_anchor, bend_a = float(anchor_q[f - 1]), float(anchor_bend[f - 1])
@@ -173,7 +248,9 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
         elif anchor == "keyframes" and key_index < f - 1:
             m_a = match_shapes(contours[key_index:key_index + 1], contours[f:f + 1], **match_options)
             q_anchor, bend_a = float(_match_quality(m_a.cost, m_a.inlier_fraction)[0]), float(_bending(m_a.tps)[0])
-            anchored = tps_transform(m_a.tps, kps[key_index][None])[0]
+            anchored = tps_transform(m_a.tps, kps[key_index][None])[0] + \
+                _local_weights(kps[key_index], contours[key_index], scale, _CARRY_SIGMA) @ \
+                _laid_on(m_a.warped, contours[f:f + 1])[0]
             res_a = _local_weights(kps[key_index], contours[key_index], scale) @ \
                 _contour_gaps(m_a.warped, contours[f:f + 1])[0]
         if anchored is not None and anchor_weight > 0 and q_anchor > 0.05 and bend_a <= _BEND_RATIO * chain_bend + 1e-9:
@@ -187,7 +264,7 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
             estimate = (1 - w)[:, None] * chain + w[:, None] * anchored
             var_f = 1.0 / (w_a + w_c)
         else:
-            q_anchor = 0.0
+            q_anchor, spread = 0.0, None
         quality = max(q_chain, q_anchor)
         if quality < 0.05:
             # Neither match is usable (e.g. the silhouette's topology changed): hold the key-points.
@@ -196,12 +273,17 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
             estimate = kps[f - 1].clone()
             var_f = var[f - 1] + (0.05 * scale) ** 2
             failed.append(f)
+        if bones:
+            estimate = _hold_bones(estimate, var_f, bones, bone_lengths, bone_tolerance)
         out_dist = torch.zeros(K, dtype=contours.dtype)
         if keep_inside and not bool(inside(masks[f:f + 1], estimate[None]).all()):
             out_dist = distance_to_silhouette(masks[f:f + 1], estimate[None])[0].to(contours.dtype)
             estimate = project_inside(masks[f:f + 1], estimate[None])[0]
-        c = quality * torch.exp(-var_f.sqrt() / (0.03 * scale)) * torch.exp(-out_dist / (0.02 * scale))
-        conf[f] = c.clamp(0, 1)
+        sigma[f] = var_f.sqrt()
+        gap[f] = spread if spread is not None else sigma[f]  # no second estimate: its spread is unknown
+        expected[f] = expected_error(100 * sigma[f] / scale, 100 * gap[f] / scale)
+        c = torch.exp(-expected[f] / _CONFIDENCE_SCALE) * torch.exp(-out_dist / (0.02 * scale))
+        conf[f] = (c * quality if f in failed else c).clamp(0, 1)
         kps[f] = estimate
         var[f] = var_f
         if (anchor == "keyframes" and f - key_index >= 4 and q_chain >= keyframe_quality
@@ -219,7 +301,7 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
     return CaptureResult(keypoints=kps, confidence=conf, keypoint_names=names,
                          frames=list(frame_names) if frame_names is not None else [str(i) for i in range(F)],
                          contours=contours, masks=masks, matches=step.indices, match_cost=step.cost,
-                         failed=sorted(set(failed) | set(low)))
+                         failed=sorted(set(failed) | set(low)), sigma=sigma, spread=gap, expected_error=expected)
 
 
 # The TPS regulariser of tracking, constant over the rounds (in units of the mean squared point
@@ -236,6 +318,19 @@ TRACK_REGULARIZATION = (1.0, 1.0, 1.0)
 # char3 4.87 / 4.38 / 3.84 / 4.23, char4 9.81 / 9.62 / 10.27 / 11.88, char5 16.9 / - / 8.47 / -,
 # char6 7.52 / 7.10 / 7.04 / 7.32; means within 0.1, last frames 0.13-0.27 up to 16.
 _ANCHOR_INFLATION = 16.0
+# The width (fraction of the diagonal) of the Gaussian weights by which carried key-points follow the
+# contour's laid-on displacements (``_laid_on``). Measured on the drawn clips (moderate, paper, foreground
+# masks, with the bone prior; mean / max %): char6 without 1.00 / 3.80, 0.05 0.84 / 3.35, 0.1 0.87 / 3.46,
+# 0.2 0.92 / 3.62; char5 0.93 / 4.12, 0.78 / 3.79, 0.84 / 3.83, 0.89 / 3.94. (A second, softer spline
+# through the laid-on contour, regulariser 0.1, did as well, 0.85 / 3.37 on char6, at four times the cost.)
+_CARRY_SIGMA = 0.05
+# (score, expected error in % of the diagonal) knots of the isotonic fit, from
+# ``python scripts/eval_capture.py --calibrate`` (see docs/matching.md for the clips and the figures).
+_CALIBRATION = ((0.063, 0.04), (0.208, 0.205), (0.33, 0.28), (0.435, 0.382), (0.537, 0.466), (0.643, 0.533),
+                (0.754, 0.621), (0.883, 0.649), (1.033, 0.84), (1.263, 1.236), (1.679, 2.167), (2.272, 2.941),
+                (3.136, 4.364), (4.897, 5.804), (12.487, 5.977))
+# confidence = exp(-expected error / this): 0.3 (the default min_confidence) at 3 % of the diagonal
+_CONFIDENCE_SCALE = 3.0 / math.log(1 / 0.3)
 _BEND_RATIO = 4.0  # an anchor spline bending this many times more than the chain's since the anchor is rejected
 _EDGE_FRACTION = 0.02  # key-points this close outside the first silhouette (of its diagonal) are moved onto it
 
@@ -277,6 +372,25 @@ def _warn_abrupt_changes(masks: torch.Tensor, contours: torch.Tensor, frame_name
             warnings.warn(f"{_frame_name(frame_names, f)}: the silhouette's {what} changed by {100 * max(da, dl):.0f}% "
                           "from the previous frame (a topology change?); its key-points may be unreliable",
                           RetargetWarning, stacklevel=3)
+
+
+def error_score(sigma_pct: torch.Tensor, spread_pct: torch.Tensor) -> torch.Tensor:
+    """The score the expected error is a monotone function of: the geometric mean of the tracked standard
+    deviation and of the chain-anchor spread (both in % of the diagonal; +0.05 so that a zero spread does
+    not zero the score). On the drawn-clip harness the spread ranks the true errors best (Spearman 0.58
+    on the moderate clips), the deviation next (0.44); a least-squares fit of log error on both gave them
+    equal weights (0.38, 0.39)."""
+    return (sigma_pct.clamp_min(0) * (spread_pct.clamp_min(0) + 0.05)).sqrt()
+
+
+def expected_error(sigma_pct: torch.Tensor, spread_pct: torch.Tensor) -> torch.Tensor:
+    """The error to expect (% of the diagonal) of key-points tracked with these deviations and spreads: the
+    isotonic fit of the true errors on :func:`error_score` over the harness clips (``_CALIBRATION``),
+    interpolated linearly, extended past its last knot along the line through the origin and it."""
+    x, y = np.asarray(_CALIBRATION, dtype=np.float64).T
+    score = error_score(sigma_pct, spread_pct).detach().double().numpy()
+    out = np.where(score > x[-1], score * (y[-1] / x[-1]), np.interp(score, x, y))
+    return torch.from_numpy(out).to(sigma_pct.dtype)
 
 
 def _bbox_diagonal(points: torch.Tensor) -> torch.Tensor:
