@@ -198,3 +198,48 @@ def test_bad_clips_exit_2_with_one_error_line(tmp_path, capsys, kind, keypoint, 
     if kind == "two":  # both candidates named by size and position (discs of radius 8 at x 16 and 46, y 32)
         assert re.search(r"\(\d+ and \d+ pixels, at \(16, 32\) and \(46, 32\)", err), err
     assert not (tmp_path / "run").exists()
+
+
+# the synthetic character's bones (synthetic/cartoon.py draws its limbs between these joints)
+SYNTH_SKELETON = {"pelvis": None, "neck": "pelvis", "head": "neck", "l_shoulder": "neck", "l_elbow": "l_shoulder",
+                  "l_hand": "l_elbow", "r_shoulder": "neck", "r_elbow": "r_shoulder", "r_hand": "r_elbow",
+                  "l_hip": "pelvis", "l_knee": "l_hip", "l_foot": "l_knee", "r_hip": "pelvis", "r_knee": "r_hip",
+                  "r_foot": "r_knee"}
+
+
+def _bone_spread(out):
+    """Largest relative change of a bone's length from frame 0 over the tracked clip."""
+    cap = json.loads((out / "capture.json").read_text())
+    kp, names = np.asarray(cap["keypoints"]), cap["keypoint_names"]
+    worst = 0.0
+    for child, parent in SYNTH_SKELETON.items():
+        if parent is None:
+            continue
+        length = np.linalg.norm(kp[:, names.index(child)] - kp[:, names.index(parent)], axis=-1)
+        worst = max(worst, float(np.abs(length / length[0] - 1).max()))
+    return worst
+
+
+def test_source_skeleton_holds_the_tracked_bones(tmp_path):
+    """source.skeleton reaches the tracker: bone lengths change far less than without it (the prior's few
+    projection sweeps and the keep-inside step leave it approximate, so no exact bound)."""
+    free = tmp_path / "free"
+    assert main(["run", str(_write_cfg(tmp_path, SMALL)), "--out", str(free)]) == 0
+    held = tmp_path / "held"
+    data = {**SMALL, "source": {**SMALL["source"], "skeleton": SYNTH_SKELETON},
+            "capture": {"tracking": {"bone_tolerance": 0.05}}}
+    assert main(["run", str(_write_cfg(tmp_path, data, "h.yaml")), "--out", str(held)]) == 0
+    spread_free, spread_held = _bone_spread(free), _bone_spread(held)
+    assert spread_held < 0.5 * spread_free
+    err = [json.loads((o / "metrics.json").read_text())["capture"]["ground_truth"]["mean_error_pct_of_diagonal"]
+           for o in (free, held)]
+    assert err[1] <= err[0] * 1.05  # the true bones keep their lengths: holding them must not cost accuracy
+
+
+def test_source_skeleton_naming_an_unknown_key_point_exits_2(tmp_path, capsys):
+    data = {**SMALL, "source": {**SMALL["source"], "skeleton": {**SYNTH_SKELETON, "tail": "pelvis"}}}
+    out = tmp_path / "run"
+    assert main(["run", str(_write_cfg(tmp_path, data)), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "source.skeleton" in err and "tail" in err and "Traceback" not in err
+    assert not out.exists()

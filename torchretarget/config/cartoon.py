@@ -31,6 +31,9 @@ class SourceSection:
     synthetic: SyntheticSource = option(SyntheticSource(), "the generated clip used when frames is null")
     keypoints: Dict[str, Tuple[float, float]] = option({}, "name: [x, y] on frame 0, pixels, x right, y down; "
                                                              "empty uses the synthetic character's joints")
+    skeleton: Dict[str, Optional[str]] = option({}, "key-point name: parent name (null for the root), the source's "
+                                                    "bones: tracking keeps each at its frame-0 length within "
+                                                    "capture.tracking.bone_tolerance; empty: no bone prior")
     fps: Optional[float] = option(None, "frame rate of the clip; null reads it from the file (12 for image folders)",
                                   min=0, exclusive_min=True)
     start: int = option(0, "first frame used", min=0)
@@ -113,6 +116,9 @@ class TrackingSection:
                  "that tracked well ('keyframes'), and fuse with the frame-to-frame chain")
     anchor_weight: float = option(0.5, "weight of the anchored estimate in the fusion (0 = chain only)", min=0, max=1)
     keep_inside: bool = option(True, "project key-points that leave the silhouette back onto it")
+    bone_tolerance: float = option(0.0, "with source.skeleton: the fraction by which a bone may stretch or shrink "
+                                        "before tracking corrects it (0: rigid bones; raise it for cartoon squash and "
+                                        "stretch or limbs that foreshorten)", min=0, max=0.95)
     min_confidence: float = option(0.3, "warn for frames whose key-point confidence falls below this", min=0, max=1)
 
 

@@ -64,7 +64,20 @@ def load_source(source):
             raise ConfigError("source.keypoints: required when source.frames is given (name: [x, y] on frame 0)")
         kp_names = list(source.keypoints)
         kps = torch.tensor([source.keypoints[k] for k in kp_names], dtype=torch.float32)
+    check_skeleton(source.skeleton, kp_names)
     return images, names, float(fps), kps, kp_names, truth
+
+
+def check_skeleton(skeleton, kp_names) -> None:
+    """``source.skeleton`` names every key-point once, its parents among them (or null)."""
+    if not skeleton:
+        return
+    missing = [k for k in kp_names if k not in skeleton]
+    unknown = sorted(set(skeleton) - set(kp_names)) + sorted(
+        {p for p in skeleton.values() if p is not None} - set(kp_names))
+    if missing or unknown:
+        raise ConfigError(f"source.skeleton: expected a parent (or null) for each key-point ({', '.join(kp_names)}); "
+                          + (f"missing {', '.join(missing)}" if missing else f"unknown names {', '.join(unknown)}"))
 
 
 def capture(cfg, log=None, progress: Optional[bool] = None):
@@ -98,7 +111,9 @@ def capture(cfg, log=None, progress: Optional[bool] = None):
                 log.info(note)
     result = track_contours(contours, masks, kps, keypoint_names=kp_names, frame_names=names, anchor=tr.anchor,
                             anchor_weight=tr.anchor_weight, keep_inside=tr.keep_inside,
-                            min_confidence=tr.min_confidence, progress=progress, **match_options(cfg.capture))
+                            min_confidence=tr.min_confidence, progress=progress,
+                            parents=dict(cfg.source.skeleton) or None, bone_tolerance=tr.bone_tolerance,
+                            **match_options(cfg.capture))
     timings["tracking_s"] = time.perf_counter() - t0
     if log is not None:
         log.info("captured %d frames, %d key-points (%s)", len(names), len(kp_names),
