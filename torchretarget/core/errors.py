@@ -1,10 +1,13 @@
-"""The package's exception and warning types.
+"""The package's exception and warning types, and :func:`warn`, which raises its warnings.
 
 Every error a user can cause is a :class:`RetargetError`; its message names the file, key or
 argument, what was expected and what came. The CLI turns these into exit status 2 without a
 traceback, so nothing here should be raised for programming errors (those stay ``TypeError`` etc.).
 """
 from __future__ import annotations
+
+import sys
+import warnings
 
 
 class RetargetError(Exception):
@@ -29,3 +32,18 @@ class OutputError(RetargetError, OSError):
 
 class RetargetWarning(UserWarning):
     """Something was done that the user should know about (a frame failed and was bridged...)."""
+
+
+def warn(message, category=RetargetWarning) -> None:
+    """``warnings.warn`` at the line that called into torchretarget, not at a line of the package.
+
+    The stack level is that of the frame just outside the outermost torchretarget frame, so
+    calls between the package's own functions (and through torch or contextlib wrappers between
+    them) never leave the warning pointing at library code.
+    """
+    frame, level, outside = sys._getframe(1), 2, 2
+    while frame is not None:
+        if frame.f_globals.get("__name__", "").partition(".")[0] == "torchretarget":
+            outside = level + 1
+        frame, level = frame.f_back, level + 1
+    warnings.warn(message, category, stacklevel=outside)

@@ -11,14 +11,13 @@ by name.
 from __future__ import annotations
 
 import math
-import warnings
 from typing import Dict, Optional, Sequence, Tuple
 
 import numpy as np
 import torch
 
 from ..core.checks import as_tensor, check_finite
-from ..core.errors import InputError, RetargetWarning
+from ..core.errors import InputError, warn
 
 METHODS = ("auto", "alpha", "median", "background", "color_key")
 
@@ -492,9 +491,9 @@ def foreground_masks(images, method: str = "auto", background=None, color_key=No
     if used == "median":
         empty = _nearly_empty(masks)
         if int(empty.sum()) * 2 > f:
-            warnings.warn(f"foreground 'median': the clip's median background leaves {int(empty.sum())} of {f} "
-                          f"frames nearly empty (the character moves too little); using each frame's border "
-                          f"colour as background instead", RetargetWarning, stacklevel=2)
+            warn(f"foreground 'median': the clip's median background leaves {int(empty.sum())} of {f} "
+                 f"frames nearly empty (the character moves too little); using each frame's border "
+                 f"colour as background instead")
             raw, used = _raw_masks(rgb, alpha, "border", None, None, threshold, float(blur_sigma),
                                    float(alpha_threshold))
             masks = binary_opening(raw, int(open_radius))

@@ -2,13 +2,12 @@
 from __future__ import annotations
 
 import math
-import warnings
 from typing import NamedTuple, Sequence, Union
 
 import torch
 
 from ..core.checks import as_tensor, check_finite, check_shape
-from ..core.errors import ConvergenceError, InputError, RetargetWarning
+from ..core.errors import ConvergenceError, InputError, warn
 from ..warp.tps import TPS, tps_precompute, tps_solve
 from ..core.threads import shared_pool, torch_threads
 from .assign import _hungarian, _sinkhorn
@@ -193,8 +192,8 @@ def _match_compiled(src, dst, sc_args, outlier_cost, locality, regs) -> ShapeMat
             raise ConvergenceError(f"match_shapes: the thin-plate spline of batch elements "
                                    f"{np.flatnonzero(status == 1).tolist()} gave non-finite coefficients "
                                    f"(are the matched src points collinear or repeated?)")
-        warnings.warn(f"match_shapes: batch elements {np.flatnonzero(status < 0).tolist()} have fewer than 3 "
-                      f"inlier matches in some round; their previous warp is kept", RetargetWarning, stacklevel=3)
+        warn(f"match_shapes: batch elements {np.flatnonzero(status < 0).tolist()} have fewer than 3 "
+             f"inlier matches in some round; their previous warp is kept")
     n_in = (indices >= 0).sum(1)
     mean_cost = np.where(n_in > 0, chi.sum(1) / np.maximum(n_in, 1), 1.0)
     def out(x):
@@ -240,8 +239,8 @@ def _match(src, dst, B, N, M, sc_args, method, outlier_cost, locality, sinkhorn_
             weights = torch.where(inlier, mass.clamp(0.0, 1.0), torch.zeros_like(mass))
         few = inlier.sum(1) < 3
         if bool(few.any()):
-            warnings.warn(f"match_shapes: batch elements {torch.nonzero(few).flatten().tolist()} have fewer than 3 "
-                          f"inlier matches; their previous warp is kept", RetargetWarning, stacklevel=3)
+            warn(f"match_shapes: batch elements {torch.nonzero(few).flatten().tolist()} have fewer than 3 "
+                 f"inlier matches; their previous warp is kept")
             targets = torch.where(few[:, None, None], warped.to(wide), targets)
             weights = torch.where(few[:, None], ones, weights)
         sol = tps_solve(pre, targets, r, weights)

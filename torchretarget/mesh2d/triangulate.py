@@ -8,7 +8,6 @@ bound holds. Shewchuk's Triangle is not used (its licence forbids commercial use
 from __future__ import annotations
 
 import math
-import warnings
 from typing import List, NamedTuple, Optional
 
 import numpy as np
@@ -16,7 +15,7 @@ import torch
 from scipy.spatial import cKDTree
 
 from ..core.checks import as_tensor, check_finite, check_shape
-from ..core.errors import InputError, RetargetWarning
+from ..core.errors import InputError, warn
 
 TARGET_VERTICES = 1500  # default mesh density: ~1.5k interior lattice vertices whatever the image size
 
@@ -67,8 +66,8 @@ def _largest_component(mask: np.ndarray) -> np.ndarray:
     keep = int(np.argmax(sizes)) + 1
     dropped = int(sizes.sum() - sizes[keep - 1])
     if dropped > 0.01 * sizes.sum():
-        warnings.warn(f"mask: kept the largest of {n} separate regions; {dropped} foreground pixels of the others "
-                      "are not meshed", RetargetWarning, stacklevel=3)
+        warn(f"mask: kept the largest of {n} separate regions; {dropped} foreground pixels of the others "
+             "are not meshed")
     return labels == keep
 
 
@@ -360,8 +359,8 @@ def triangulate_silhouette(mask, *, tolerance: float = 1.0, max_edge: Optional[f
             segs, pts = split_segments(segs, pts, enc_seg)
         pts = np.concatenate([pts, cc])
     if not reached:
-        warnings.warn(f"triangulate_silhouette: the quality bound (min_angle={min_angle}) was not reached everywhere "
-                      f"in {max_rounds} rounds; some triangles are worse", RetargetWarning, stacklevel=2)
+        warn(f"triangulate_silhouette: the quality bound (min_angle={min_angle}) was not reached everywhere "
+             f"in {max_rounds} rounds; some triangles are worse")
 
     # final: drop unused points, reindex, orient counter-clockwise on screen
     used = np.zeros(len(pts), dtype=bool)

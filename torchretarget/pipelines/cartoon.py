@@ -11,7 +11,7 @@ from typing import Dict, Optional
 
 import torch
 
-from ..core.errors import ConfigError
+from ..core.errors import ConfigError, warn
 from ..io.files import write_json
 
 _MATCH_FIELDS = {
@@ -136,10 +136,8 @@ def run(cfg, out_dir, log) -> Dict:
     from ..render.overlay import capture_overlay
 
     if cfg.run.device != "cpu":
-        import warnings
-        from ..core.errors import RetargetWarning
-        warnings.warn(f"run.device={cfg.run.device!r} is not used by the cartoon task: its contour matching and "
-                      "ARAP solves are small and run on the CPU", RetargetWarning, stacklevel=2)
+        warn(f"run.device={cfg.run.device!r} is not used by the cartoon task: its contour matching and "
+             "ARAP solves are small and run on the CPU")
     result, images, fps, truth, timings = capture(cfg, log)
     out_fps = cfg.output.overlay_fps or fps
     H, W = result.masks.shape[1:]

@@ -207,7 +207,7 @@ def _side_by_side(left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
 
 
 def retarget_capture(target: TargetSection, capture, source_images, out_dir, log: Optional[logging.Logger] = None,
-                     fps: float = 12.0, progress: bool = True) -> dict:
+                     fps: float = 12.0, progress: bool = False) -> dict:
     """Retarget a capture onto the target character and write its outputs into ``out_dir``.
 
     Args:

@@ -14,7 +14,7 @@ import warnings
 import numpy as np
 import torch
 
-from ..core.errors import InputError, RetargetWarning
+from ..core.errors import InputError, RetargetWarning, warn
 from ..io.files import write_json, write_npz
 from ..io.mesh import load_mesh, load_mesh_sequence, resolve_mesh_paths, write_obj
 from ..transfer import DeformationTransfer, TransferWeights, correspond, load_markers, validate_markers
@@ -49,8 +49,8 @@ def run(cfg, out_dir: pathlib.Path, log: logging.Logger) -> dict:
     """Run the task into ``out_dir`` (a fresh folder); returns the summary the CLI prints."""
     progress = cfg.run.progress
     if cfg.run.device != "cpu":
-        warnings.warn(f"run.device={cfg.run.device!r} is not used by deformation_transfer: its sparse solves run on "
-                      "the CPU (scipy)", RetargetWarning, stacklevel=2)
+        warn(f"run.device={cfg.run.device!r} is not used by deformation_transfer: its sparse solves run on "
+             "the CPU (scipy)")
     out_dir = pathlib.Path(out_dir)
     src_ref, src_faces = load_mesh(cfg.source.reference)
     paths = _source_paths(cfg)
@@ -95,7 +95,7 @@ def run(cfg, out_dir: pathlib.Path, log: logging.Logger) -> dict:
     for wrn in record:
         caught.append(str(wrn.message))
         log.warning("%s", wrn.message)
-        warnings.warn(wrn.message, RetargetWarning, stacklevel=2)  # the CLI prints them too
+        warn(wrn.message)  # the CLI prints them too
     log.info("transfer: build %.2f s, %d frames in %.2f s (%s)", t_build, poses.shape[0], t_transfer, dt.stats)
 
     if cfg.output.poses:

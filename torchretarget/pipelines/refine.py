@@ -27,7 +27,6 @@ import pathlib
 import re
 import shutil
 import time
-import warnings
 from dataclasses import asdict
 from typing import Tuple
 
@@ -35,7 +34,7 @@ import numpy as np
 import torch
 
 from ..config.rig_retarget import RROutputSection
-from ..core.errors import InputError, RetargetWarning
+from ..core.errors import InputError, warn
 from ..core.keyframes import as_mapping, check_edits, key_texts, parse_keys
 from ..io.files import write_json, write_npz
 from ..io.run_folder import COMPLETE_MARKER, is_run_folder
@@ -223,8 +222,8 @@ def refine_run(run_dir, keys, out=None, progress: bool = False, propagate: str =
     with run_context(out, "refine", threads=cfg.run.threads, start=start) as ctx:
         path, log = ctx.path, ctx.log
         if r.precondition != "gauss_newton":
-            warnings.warn(f"recovery.precondition={r.precondition!r} of the run is not used by refine: its span "
-                          "solves whiten by the Gauss-Newton matrix", RetargetWarning, stacklevel=2)
+            warn(f"recovery.precondition={r.precondition!r} of the run is not used by refine: its span "
+                 "solves whiten by the Gauss-Newton matrix")
         transfer_info = None
         if propagate == "transfer":
             new_keys = params.clone()

@@ -31,13 +31,12 @@ import math
 import pathlib
 import re
 import time
-import warnings
 from typing import Dict, List, NamedTuple, Optional, Sequence, Union
 
 import torch
 
 from ..core.checks import as_tensor, check_finite, check_shape
-from ..core.errors import InputError, RetargetWarning
+from ..core.errors import InputError, warn
 from ..recover import recover_rig_params
 from ..rig import Rig, load_rig
 from ..transfer import DeformationTransfer, TransferWeights, correspond, load_markers, validate_markers
@@ -380,7 +379,7 @@ class MotionTransfer(NamedTuple):
 def build_transfer(source_reference, source_faces, target_reference, target_faces, markers, *,
                    weights: TransferWeights = TransferWeights(), correspondence_options: Optional[dict] = None,
                    weld_tolerance: float = 1e-6, proximity: float = 0.01, marker_source: Optional[str] = None,
-                   progress: bool = True, rigs: Optional[tuple] = None) -> MotionTransfer:
+                   progress: bool = False, rigs: Optional[tuple] = None) -> MotionTransfer:
     """The correspondence and the factored deformation transfer (eq. 3.3) from source to target rest meshes.
 
     Args:
@@ -593,7 +592,7 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
                  two_sided: bool = True, joint_pairs: bool = True, settle_first_frame: bool = True,
                  unwrap: bool = True, skin_blend: bool = True, skin_smooth: int = 0, threads: Optional[int] = 1,
                  log: Optional[logging.Logger] = None,
-                 progress: bool = True) -> RigRetargetResult:
+                 progress: bool = False) -> RigRetargetResult:
     """Retarget a source animation onto a target rig: its rig parameters per frame (thesis fig. 3.2).
 
     Motion transfer (deformation transfer, E1..E5, eq. 3.3) gives desired target meshes; rig
@@ -865,8 +864,8 @@ def run(cfg, out_dir: pathlib.Path, log: logging.Logger) -> dict:
 
     out_dir = pathlib.Path(out_dir)
     if cfg.run.device != "cpu":
-        warnings.warn(f"run.device={cfg.run.device!r} is not used by rig_retarget: its sparse solves and small rig "
-                      "evaluations run on the CPU", RetargetWarning, stacklevel=2)
+        warn(f"run.device={cfg.run.device!r} is not used by rig_retarget: its sparse solves and small rig "
+             "evaluations run on the CPU")
     s, m, r, o = cfg.source, cfg.markers, cfg.recovery, cfg.output
     tgt = load_rig(cfg.target.path, cfg.target.controllers)
     first = first_frame_params(tgt, dict(cfg.first_frame.values), where="first_frame.values")

@@ -63,7 +63,7 @@ def recover_rig_params(rig: RigBase, desired_vertices, first_params, *, wu: floa
                        tolerance: float = 1e-5, history_size: int = 20, reference_params=None,
                        warm_start: str = "extrapolate", precondition: str = "gauss_newton", clip_max_iter: int = 500,
                        prior: float = 0.0, prior_params=None, periodic: bool = False, periodic_weight: float = 1.0,
-                       threads: Optional[int] = 1, progress: bool = True) -> RecoveryResult:
+                       threads: Optional[int] = 1, progress: bool = False) -> RecoveryResult:
     """Recover rig parameters whose meshes match ``desired_vertices``, frame by frame.
 
     Args:

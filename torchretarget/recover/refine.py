@@ -163,7 +163,7 @@ def refine_rig_params(rig: RigBase, desired_vertices, params, keyframes: Keyfram
                       previous_keyframes: Iterable[int] = (), wu: float = 5000.0, ws: float = 5e-4,
                       wb: Optional[float] = None, solve: Optional[Sequence[str]] = None, propagate: bool = True,
                       reference_params=None, max_iter: int = 200, tolerance: float = 1e-5,
-                      history_size: int = 20, threads: Optional[int] = 1, progress: bool = True
+                      history_size: int = 20, threads: Optional[int] = 1, progress: bool = False
                       ) -> RefinementResult:
     """Apply keyframe edits to recovered rig parameters and propagate them forwards and backwards.
 

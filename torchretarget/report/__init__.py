@@ -7,10 +7,9 @@
 from __future__ import annotations
 
 import pathlib
-import warnings
 from typing import Mapping
 
-from ..core.errors import RetargetWarning
+from ..core.errors import warn
 from .page import REPORT_NAME, environment_versions, finished_run, folder_outputs, write_index, write_report
 
 __all__ = ["REPORT_NAME", "environment_versions", "finished_run", "report_before_marker", "write_index",
@@ -31,6 +30,6 @@ def report_before_marker(folder, record: Mapping) -> dict:
     except Exception as exc:  # noqa: BLE001 -- a page must not cost the run its results
         message = (f"{REPORT_NAME} not written ({type(exc).__name__}: {exc}); the results are complete, "
                    f"`torchretarget report RUN` writes the page")
-        warnings.warn(message, RetargetWarning, stacklevel=2)
+        warn(message)
         record["warnings"] = list(record.get("warnings") or []) + [message]
     return record

@@ -29,7 +29,6 @@ from __future__ import annotations
 import fnmatch
 import math
 import pathlib
-import warnings
 from dataclasses import dataclass
 from typing import Dict, List, NamedTuple, Optional, Sequence, Tuple, Union
 
@@ -37,7 +36,8 @@ import numpy as np
 import torch
 
 from ..core.checks import as_tensor, check_finite
-from ..core.errors import ConfigError, InputError, RetargetWarning
+from ..core import errors
+from ..core.errors import ConfigError, InputError
 from ..io.gltf import GltfModel, load_gltf, quat_to_matrix, sample_pose, trs_matrix
 from .controllers import (AggregateSpec, FKSpec, IKSpec, MorphSpec, ScaleSpec, TranslationSpec, controller_name,
                           default_specs, merge_specs, parse_controllers, read_controllers_file)
@@ -279,8 +279,8 @@ class Rig(RigBase):
                 offset += nv
             self.mesh_ranges.append((mn.node, start, offset))
         if zero_rows:
-            warnings.warn(f"{model.path}: {zero_rows} skinned vertices have all-zero weights; they follow their "
-                          "first listed joint", RetargetWarning, stacklevel=2)
+            errors.warn(f"{model.path}: {zero_rows} skinned vertices have all-zero weights; they follow their "
+                        "first listed joint")
         self.n_vertices = offset
         rest_v = np.concatenate(verts, 0)
         self.faces = torch.as_tensor(np.concatenate(faces, 0), dtype=torch.long)
@@ -735,8 +735,8 @@ class Rig(RigBase):
             mn = next(x for x in self.model.mesh_nodes if x.node == node)
             out[:, p] = torch.tensor(pose.weights[node][:, mn.target_names.index(self.morph_names[m][1])])
         if warn and lost:
-            warnings.warn(f"{self.path}: animation channels the rig cannot represent were dropped: "
-                          f"{', '.join(lost[:8])}{'...' if len(lost) > 8 else ''}", RetargetWarning, stacklevel=2)
+            errors.warn(f"{self.path}: animation channels the rig cannot represent were dropped: "
+                        f"{', '.join(lost[:8])}{'...' if len(lost) > 8 else ''}")
         return torch.maximum(torch.minimum(out, self.upper.double()), self.lower.double()).to(self._dtype)
 
     def local_transforms(self, params) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

@@ -9,14 +9,13 @@ and the two estimates are fused, weighted by how well each match went.
 from __future__ import annotations
 
 import math
-import warnings
 from typing import Dict, List, Mapping, Optional, Sequence, Union
 
 import numpy as np
 import torch
 
 from ..core.checks import as_tensor, check_finite, check_shape
-from ..core.errors import InputError, RetargetWarning
+from ..core.errors import InputError, warn
 from .result import CaptureResult
 
 _MATCH_KEYS = ("n_radial", "n_angular", "r_inner", "r_outer", "rotation_invariant", "method", "outlier_cost",
@@ -268,8 +267,8 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
         quality = max(q_chain, q_anchor)
         if quality < 0.05:
             # Neither match is usable (e.g. the silhouette's topology changed): hold the key-points.
-            warnings.warn(f"{_frame_name(frame_names, f)}: contour match failed (quality {quality:.2f}); "
-                          "key-points held from the previous frame", RetargetWarning, stacklevel=2)
+            warn(f"{_frame_name(frame_names, f)}: contour match failed (quality {quality:.2f}); "
+                 "key-points held from the previous frame")
             estimate = kps[f - 1].clone()
             var_f = var[f - 1] + (0.05 * scale) ** 2
             failed.append(f)
@@ -296,8 +295,7 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
             shown = ", ".join(f"{names[k]} {float(conf[f, k]):.2f}" for k in ks[:4]) + (" ..." if len(ks) > 4 else "")
             return f"{_frame_name(frame_names, f)} ({shown})"
         shown = "; ".join(weak(f) for f in low[:5]) + (" ..." if len(low) > 5 else "")
-        warnings.warn(f"{len(low)} frame(s) with key-points tracked at low confidence (< {min_confidence}): {shown}",
-                      RetargetWarning, stacklevel=2)
+        warn(f"{len(low)} frame(s) with key-points tracked at low confidence (< {min_confidence}): {shown}")
     return CaptureResult(keypoints=kps, confidence=conf, keypoint_names=names,
                          frames=list(frame_names) if frame_names is not None else [str(i) for i in range(F)],
                          contours=contours, masks=masks, matches=step.indices, match_cost=step.cost,
@@ -352,8 +350,8 @@ def _keypoints_onto_silhouette(mask: torch.Tensor, keypoints: torch.Tensor, name
     if not near:
         return keypoints
     moved = project_inside(mask[None], keypoints[None])[0]
-    warnings.warn(f"keypoints: moved onto the first frame's silhouette ({frame}): "
-                  + ", ".join(f"{names[k]} ({float(dist[k]):.1f} px)" for k in near), RetargetWarning, stacklevel=3)
+    warn(f"keypoints: moved onto the first frame's silhouette ({frame}): "
+         + ", ".join(f"{names[k]} ({float(dist[k]):.1f} px)" for k in near))
     return moved
 
 
@@ -369,9 +367,8 @@ def _warn_abrupt_changes(masks: torch.Tensor, contours: torch.Tensor, frame_name
         dl = abs(float(length[f] / length[f - 1].clamp_min(1e-9)) - 1)
         if max(da, dl) > limit:
             what = "area" if da >= dl else "outline length"
-            warnings.warn(f"{_frame_name(frame_names, f)}: the silhouette's {what} changed by {100 * max(da, dl):.0f}% "
-                          "from the previous frame (a topology change?); its key-points may be unreliable",
-                          RetargetWarning, stacklevel=3)
+            warn(f"{_frame_name(frame_names, f)}: the silhouette's {what} changed by {100 * max(da, dl):.0f}% "
+                 "from the previous frame (a topology change?); its key-points may be unreliable")
 
 
 def error_score(sigma_pct: torch.Tensor, spread_pct: torch.Tensor) -> torch.Tensor:

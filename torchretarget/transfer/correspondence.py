@@ -14,7 +14,6 @@ Sumner's weights (``ws = 1``, ``wi = 0.001``, ``wc`` from 1 to 5000) independent
 from __future__ import annotations
 
 import dataclasses
-import warnings
 from typing import Optional, Sequence
 
 import numpy as np
@@ -22,7 +21,8 @@ import scipy.sparse as sp
 import torch
 from tqdm.auto import tqdm
 
-from ..core.errors import InputError, RetargetWarning
+from ..core import errors
+from ..core.errors import InputError
 from ._sparse import SPDFactor, selector
 from .gradients import (_check_mesh, degenerate_faces, face_adjacency, face_normals, fourth_vertices,
                         gradient_operator, vertex_normals, weld_vertices)
@@ -114,15 +114,13 @@ def prepare_mesh(vertices: np.ndarray, faces: np.ndarray, name: str, weld_tolera
     bad = degenerate_faces(torch.from_numpy(vw), torch.from_numpy(fw)).numpy()
     usable[bad] = False
     if len(bad) and warn:
-        warnings.warn(f"{name}: {len(bad)} degenerate triangles (zero area or a repeated vertex), first at face "
-                      f"{int(bad[0])} {faces[int(bad[0])].tolist()}: ignored by the solve (no partner, no gradient)",
-                      RetargetWarning, stacklevel=3)
+        errors.warn(f"{name}: {len(bad)} degenerate triangles (zero area or a repeated vertex), first at face "
+                    f"{int(bad[0])} {faces[int(bad[0])].tolist()}: ignored by the solve (no partner, no gradient)")
     if usable.any() and warn:
         _, nonmanifold = face_adjacency(torch.from_numpy(fw[usable]))
         if nonmanifold:
-            warnings.warn(f"{name}: {nonmanifold} non-manifold edges (shared by more than two triangles); the "
-                          "smoothness terms chain the triangles around each such edge", RetargetWarning,
-                          stacklevel=3)
+            errors.warn(f"{name}: {nonmanifold} non-manifold edges (shared by more than two triangles); the "
+                        "smoothness terms chain the triangles around each such edge")
     return weld, vw, fw, usable
 
 
@@ -246,7 +244,7 @@ def correspond(source_vertices, source_faces, target_vertices, target_faces, mar
                smoothness_weight: float = 1.0, identity_weight: float = 0.001,
                closest_weights: Sequence[float] = (1.0, 10.0, 100.0, 1000.0, 5000.0),
                max_distance: float = 0.1, centroid_threshold: float = 0.05, weld_tolerance: float = 1e-6,
-               marker_source: Optional[str] = None, progress: bool = True) -> Correspondence:
+               marker_source: Optional[str] = None, progress: bool = False) -> Correspondence:
     """Deform the source reference onto the target and pair their triangles (Sumner and Popovic 2004).
 
     Args:

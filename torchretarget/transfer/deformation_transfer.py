@@ -40,7 +40,6 @@ unwelded on output, so the output has the input's vertex count and order.
 from __future__ import annotations
 
 import dataclasses
-import warnings
 from typing import Dict, Optional, Sequence
 
 import numpy as np
@@ -49,7 +48,8 @@ import torch
 from tqdm.auto import tqdm
 
 from ..core.checks import as_tensor, check_finite, check_shape
-from ..core.errors import InputError, RetargetWarning
+from ..core import errors
+from ..core.errors import InputError
 from ._sparse import SPDFactor, selector
 from .correspondence import Correspondence, _normal, correspond, prepare_mesh, smoothness_term
 from .gradients import (_check_mesh, _frames, degenerate_faces, edges_np, frames_np, gradient_operator,
@@ -185,7 +185,7 @@ class DeformationTransfer:
                    "left out of the solve; their vertices follow their neighbours")
             self.warnings.append(msg)
             if warn:
-                warnings.warn(msg, RetargetWarning, stacklevel=3)
+                errors.warn(msg)
         nvw = tvw.shape[0]
         tf_w_t = torch.from_numpy(tf_w)
         self._weld, self._nvw = weld, nvw
@@ -203,7 +203,7 @@ class DeformationTransfer:
             msg = (f"correspondence: {int((~usable).sum())} pairs involve degenerate triangles and are ignored")
             self.warnings.append(msg)
             if warn:
-                warnings.warn(msg, RetargetWarning, stacklevel=3)
+                errors.warn(msg)
         pairs = pairs[usable]
         if len(pairs) == 0:
             raise InputError("correspondence.pairs: no pair joins two non-degenerate triangles")
@@ -372,7 +372,7 @@ class DeformationTransfer:
                         "displacement of the target")
         self.warnings.extend(news)
         for msg in news if warn else []:
-            warnings.warn(msg, RetargetWarning, stacklevel=3)
+            errors.warn(msg)
         self.stats = {"target_components": int(ncomp), "welded_vertices": int(len(weld) - nvw),
                       "orphans": int(len(orphans)), "e2_pairs": int(len(e2)), "e3_pairs": int(len(e3)),
                       "laplacian_vertices": int(len(lap_rows)), "unknowns": int(n),
@@ -574,7 +574,7 @@ class DeformationTransfer:
         y += (target_centroid - self._centroids(y))[self._group]
         return y[self._weld]
 
-    def transfer(self, source_poses, initial=None, progress: bool = True, two_sided: bool = True,
+    def transfer(self, source_poses, initial=None, progress: bool = False, two_sided: bool = True,
                  dtype: torch.dtype = torch.float32) -> torch.Tensor:
         """Transfer a clip, each frame pulled towards its neighbours (E5).
 
@@ -632,7 +632,7 @@ def deformation_transfer(source_reference, source_poses, source_faces, target_re
                          markers=None, *, w1: float = 1.0, w2: float = 1.0, w3: float = 2.0, w4: float = 1.0,
                          w5: Optional[float] = None, sequence: bool = False,
                          correspondence: Optional[Correspondence] = None, initial=None, two_sided: bool = True,
-                         progress: bool = True, **options) -> torch.Tensor:
+                         progress: bool = False, **options) -> torch.Tensor:
     """Transfer a source animation onto a target mesh (thesis eq. 3.3; Sumner and Popovic 2004).
 
     Args:

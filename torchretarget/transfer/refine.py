@@ -49,7 +49,7 @@ class TransferRefinement(NamedTuple):
 
 def refine_transfer(transfer: DeformationTransfer, source_poses, desired, keyframe_meshes: Mapping[int, object], *,
                     previous_keyframes: Iterable[int] = (), max_sweeps: int = 50, tolerance: float = 1e-5,
-                    progress: bool = True) -> TransferRefinement:
+                    progress: bool = False) -> TransferRefinement:
     """Re-solve the desired target meshes next to edited keyframes with E5 and E6.
 
     Args:

@@ -11,13 +11,12 @@ import base64
 import json
 import pathlib
 import struct
-import warnings
 from dataclasses import dataclass, field
 from typing import List, Optional, Sequence, Union
 
 import numpy as np
 
-from ...core.errors import InputError, RetargetWarning
+from ...core.errors import InputError, warn
 from ...core.rotations import matrix_to_quat
 
 PathLike = Union[str, pathlib.Path]
@@ -254,8 +253,7 @@ def _decompose(m: np.ndarray, where: str, path: pathlib.Path):
         s[0] = -s[0]
         r[:, 0] = -r[:, 0]
     if not np.allclose(r.T @ r, np.eye(3), atol=1e-4):
-        warnings.warn(f"{path}: {where}: matrix has shear; it is approximated by translation, rotation and scale",
-                      RetargetWarning, stacklevel=3)
+        warn(f"{path}: {where}: matrix has shear; it is approximated by translation, rotation and scale")
         u, _, vt = np.linalg.svd(r)
         r = u @ vt
     return t, matrix_to_quat(r), s
