@@ -54,6 +54,18 @@ def test_warning_from_a_constructor_names_the_test_line():
     assert {(w.filename, w.lineno) for w in record} == {(__file__, line)}
 
 
+def test_warning_two_package_calls_down_names_the_test_line():
+    # deformation_transfer -> correspond -> prepare_mesh: a fixed stacklevel pointed into deformation_transfer.
+    from torchretarget.transfer import deformation_transfer
+    v = torch.tensor([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], dtype=torch.float64)
+    f = torch.tensor([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
+    bad = torch.cat([f, torch.tensor([[0, 0, 1]])])
+    line = inspect.currentframe().f_lineno + 1
+    record = _caught(lambda: deformation_transfer(v, v[None], f, v, bad, markers=[[0, 0], [1, 1], [2, 2], [3, 3]]))
+    assert len(record) == 2 and all("degenerate triangles" in str(w.message) for w in record)
+    assert {(w.filename, w.lineno) for w in record} == {(__file__, line)}
+
+
 def _public_functions_with_progress():
     """(qualified name, default of ``progress``) of every function and method in the package that takes it."""
     import importlib
