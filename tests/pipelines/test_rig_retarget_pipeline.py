@@ -12,7 +12,8 @@ import torch
 from torchretarget.cli import main
 from torchretarget.core.errors import InputError, RetargetWarning
 from torchretarget.io.mesh import write_obj
-from torchretarget.pipelines.rig_retarget import first_frame_params, retarget_rig, shared_joint_markers
+from torchretarget.pipelines.rig_retarget import retarget_rig, shared_joint_markers
+from torchretarget.recover import first_frame_params
 from torchretarget.rig import load_rig
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]

@@ -21,7 +21,7 @@ import torch
 
 from ..core.errors import ConfigError, InputError, RetargetWarning, warn
 from ..io.files import write_json, write_npz
-from ..recover import recover_rig_params
+from ..recover import first_frame_params, recover_rig_params, solve_first_frame
 from ..rig import load_rig, save_animation
 
 
@@ -81,25 +81,12 @@ def _first_params(cfg, rig, desired, truth, log):
                           "(desired.meshes null and desired.animation_file null or the model)")
     if src == "auto":
         src = "animation" if (truth is not None and cfg.model.controllers is None) else "solve"
-    if src == "animation":
-        first = truth[0].clone()
-    else:
-        first = rig.default_params()
-    for name, value in cfg.first_frame.values.items():
-        if name not in rig.param_names:
-            raise ConfigError(f"first_frame.values.{name}: no parameter of that name (the rig has "
-                              f"{', '.join(rig.param_names[:6])}...)")
-        first[rig.param_names.index(name)] = float(value)
+    first = first_frame_params(rig, dict(cfg.first_frame.values), start=truth[0] if src == "animation" else None,
+                               where="first_frame.values")
     if src == "solve":  # recover frame 0 from the rest parameters (the temporal term pulls towards them)
-        with torch.no_grad():
-            bind = rig.forward(first).vertices
         r = cfg.recovery
-        res = recover_rig_params(rig, torch.cat([bind, desired[:1]]), first, wu=r.wu, ws=r.ws,
-                                 solve=r.solve or None, max_iter=max(r.max_iter, 300), tolerance=r.tolerance,
-                                 history_size=r.history_size, progress=False,
-                                 # a long way from the rest pose: the whitening of the start's Gauss-Newton
-                                 # matrix does not hold that far (a straight chain's twist is degenerate)
-                                 precondition="diagonal")
+        res = solve_first_frame(rig, first, desired[:1], wu=r.wu, ws=r.ws, solve=r.solve or None,
+                                max_iter=r.max_iter, tolerance=r.tolerance, history_size=r.history_size)
         first = res.params[1]
         log.info("first frame solved from the rest pose: %d iterations, max vertex error %.4g of the diagonal",
                  int(res.iterations[1]), float(res.relative_error[1]))

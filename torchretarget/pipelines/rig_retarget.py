@@ -6,7 +6,7 @@ Stages, each callable on its own (issue 6's refinement reruns parts of them):
    (its animation evaluated exactly, every channel) or a mesh sequence;
 2. :func:`shared_joint_markers`: marker pairs from the joints two skeletons name alike (when no
    markers are given);
-3. :func:`first_frame_params`: the target's first-frame parameters ``(P,)`` from the rig's defaults
+3. :func:`~torchretarget.recover.first_frame_params`: the target's first-frame parameters ``(P,)`` from the rig's defaults
    and ``{name: value}`` overrides;
 4. :func:`build_transfer`: the correspondence and the factored deformation transfer (E1..E5) from
    the source's rest mesh to the target's; its ``transfer.transfer(poses, initial=...)`` gives the
@@ -25,7 +25,6 @@ order (mesh nodes in node order, primitives in order, nothing welded).
 """
 from __future__ import annotations
 
-import difflib
 import logging
 import math
 import pathlib
@@ -37,7 +36,9 @@ import torch
 
 from ..core.checks import as_tensor, check_finite, check_shape
 from ..core.errors import InputError, warn
-from ..recover import recover_rig_params
+# the first-frame solve under another name: retarget_rig takes a flag named solve_first_frame
+from ..recover import first_frame_params, recover_rig_params
+from ..recover import solve_first_frame as _solve_first
 from ..rig import Rig, load_rig
 from ..transfer import DeformationTransfer, TransferWeights, correspond, load_markers, validate_markers
 from ..transfer.deformation_transfer import jitter
@@ -262,51 +263,6 @@ def shared_joint_markers(source_rig: Rig, target_rig: Rig, *, directions: bool =
         used_t.add(t)
         pairs.append((s, t))
     return torch.tensor(pairs, dtype=torch.int64).reshape(-1, 2)
-
-
-def first_frame_params(rig, values=None, *, where: str = "first_params") -> torch.Tensor:
-    """The target's first-frame parameters ``(P,)``.
-
-    Args:
-        rig: the target rig.
-        values: None (the rig's defaults, its rest pose), ``{name: value}`` overriding the defaults,
-            or a full ``(P,)`` vector.
-        where: name of the argument or config key, for messages.
-
-    Raises:
-        InputError: an unknown parameter name (the closest names are suggested), a missing (null)
-            or non-finite value, a vector of the wrong length, a value outside its bounds.
-    """
-    first = rig.default_params()
-    if values is None:
-        pass
-    elif isinstance(values, dict):
-        index = {n: i for i, n in enumerate(rig.param_names)}
-        for name, value in values.items():
-            if name not in index:
-                near = difflib.get_close_matches(str(name), rig.param_names, n=3)
-                hint = f"; did you mean {', '.join(near)}?" if near else \
-                    f"; parameters look like {', '.join(rig.param_names[:4])}..."
-                raise InputError(f"{where}.{name}: the target rig has no parameter of that name{hint}")
-            if value is None:
-                raise InputError(f"{where}.{name}: value is missing (null); expected a number")
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-                raise InputError(f"{where}.{name}: expected a finite number, got {value!r}")
-            first[index[name]] = float(value)
-    else:
-        t = as_tensor(values, where, dtype=first.dtype).reshape(-1) if not isinstance(values, torch.Tensor) \
-            else values.to(first.dtype).reshape(-1)
-        if t.shape[0] != rig.n_params:
-            raise InputError(f"{where}: expected {rig.n_params} values (the rig's parameters) or a "
-                             f"{{name: value}} mapping, got {t.shape[0]} values")
-        check_finite(t, where)
-        first = t.clone()
-    bad = torch.nonzero((first < rig.lower - 1e-6) | (first > rig.upper + 1e-6)).flatten()
-    if bad.numel():
-        i = int(bad[0])
-        raise InputError(f"{where}.{rig.param_names[i]}: {float(first[i]):.6g} is outside its bounds "
-                         f"[{float(rig.lower[i]):.6g}, {float(rig.upper[i]):.6g}]")
-    return first
 
 
 def triangle_joints(rig: Rig) -> List[str]:
@@ -749,13 +705,11 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
         # frame 0 alone through the transfer (no E5), then recovered starting from the given parameters
         t0 = time.perf_counter()
         d0 = mt.transfer.transfer(src.poses[:1], progress=False)
-        with torch.no_grad():
-            start_mesh = tgt.forward(first).vertices
-        kw = dict(rec_kw, max_iter=max(max_iter, 300), solve=solve_first, prior=prior_first)
+        kw = dict(rec_kw, solve=solve_first, prior=prior_first)
         at0 = prior_targets(first)
         if at0 is not None:
             kw["prior_params"] = torch.cat([first[None].to(at0.dtype), at0[:1]])
-        r0 = recover_rig_params(tgt, torch.cat([start_mesh, d0.to(start_mesh.dtype)]), first, progress=False, **kw)
+        r0 = _solve_first(tgt, first, d0, **kw)
         first = r0.params[1].clone()
         seconds["first_frame"] = time.perf_counter() - t0
         log.info("first frame solved: %d iterations, max vertex error %.4g of the diagonal",
