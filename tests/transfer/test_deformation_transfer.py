@@ -176,6 +176,21 @@ def test_multi_component_e3_e4_and_unrelated_component_warns():
     assert float(gap.min()) < 0.2
 
 
+def test_edge_length_distortion_per_component_and_over_the_mesh():
+    # two separate triangles, the second scaled by 1.5: its edges stretch by 0.5, the first's by 0
+    v = torch.tensor([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [5, 0, 0], [6, 0, 0], [5, 1, 0]], dtype=torch.float64)
+    f = torch.tensor([[0, 1, 2], [3, 4, 5]])
+    pose = v.clone()
+    pose[3:] = v[3] + 1.5 * (v[3:] - v[3])
+    per = edge_length_distortion(v, pose[None], f)
+    assert per[0] == {"median": 0.0, "p95": 0.0, "max": 0.0}
+    assert per[1]["median"] == pytest.approx(0.5) and per[1]["max"] == pytest.approx(0.5)
+    whole = edge_length_distortion(v, pose[None], f, per_component=False)
+    dev = np.array([0.0, 0.0, 0.0, 0.5, 0.5, 0.5])
+    assert whole == pytest.approx({"median": float(np.median(dev)), "p95": float(np.percentile(dev, 95)),
+                                   "max": 0.5})
+
+
 def test_bad_input():
     v, f = tube()
     corr = identity_correspondence(v, f)

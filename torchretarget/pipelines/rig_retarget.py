@@ -13,7 +13,8 @@ Stages, each callable on its own (issue 6's refinement reruns parts of them):
    desired meshes ``(F, V, 3)``, frame 0 pulled by E5 towards the target's first-frame mesh;
 5. :func:`recover_rig_params` (``torchretarget.recover``): the rig parameters ``(F, P)`` whose meshes
    match the desired meshes, frame 0 held at the first-frame parameters;
-6. :func:`retarget_metrics` and :func:`edge_stretch`: fidelity, bone lengths, jitter, stretch.
+6. :func:`retarget_metrics` and ``edge_length_distortion`` (``torchretarget.transfer``): fidelity, bone
+   lengths, jitter, stretch.
 
 :func:`retarget_rig` chains them; :func:`run` (``task: rig_retarget``) is a thin layer over it that
 reads the config and writes ``rig_params.json``, ``transfer.npz``, ``retargeted.glb``,
@@ -41,7 +42,7 @@ from ..recover import first_frame_params, recover_rig_params
 from ..recover import solve_first_frame as _solve_first
 from ..rig import Rig, load_rig
 from ..transfer import DeformationTransfer, TransferWeights, correspond, load_markers, validate_markers
-from ..transfer.deformation_transfer import jitter
+from ..transfer.deformation_transfer import edge_length_distortion, jitter
 
 PathLike = Union[str, pathlib.Path]
 _GLTF_SUFFIXES = (".glb", ".gltf")
@@ -365,23 +366,6 @@ def build_transfer(source_reference, source_faces, target_reference, target_face
                              weld_tolerance=weld_tolerance, proximity=proximity)
     dt.stats["pairs_dropped_by_joint"] = dropped
     return MotionTransfer(dt, corr, {"correspondence": t1 - t0, "factor_setup": time.perf_counter() - t1})
-
-
-def edge_stretch(reference, poses, faces) -> dict:
-    """Median, 95th percentile and max over all edges and frames of ``|len / len_ref - 1|``.
-
-    Args:
-        reference: ``(V, 3)``. poses: ``(F, V, 3)``. faces: ``(T, 3)`` int64.
-    """
-    f = faces.long()
-    e = torch.cat([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]).sort(1).values.unique(dim=0)
-    l0 = (reference[e[:, 0]] - reference[e[:, 1]]).norm(dim=-1).double()
-    keep = l0 > 0
-    e, l0 = e[keep], l0[keep]
-    lf = (poses[:, e[:, 0]] - poses[:, e[:, 1]]).norm(dim=-1).double()
-    d = (lf / l0 - 1).abs().flatten().float()
-    d = d[torch.randperm(d.numel())[:1_000_000]] if d.numel() > 1_000_000 else d  # quantile's size limit
-    return {"median": float(d.median()), "p95": float(torch.quantile(d, 0.95)), "max": float(d.max())}
 
 
 def retarget_metrics(rig, params: torch.Tensor, desired: torch.Tensor, recovered: torch.Tensor,
@@ -779,6 +763,9 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
     ranges = None
     if src.rig is not None:
         ranges = parameter_ranges(src_params, src.rig, res.params, tgt)
+    def stretch(reference, poses, faces):  # over the whole mesh: the rigs' meshes are several components
+        return edge_length_distortion(reference, poses, faces, per_component=False)
+
     metrics = {
         "frames": int(res.params.shape[0]), "source_frames": src.frames, "target_vertices": int(tgt.n_vertices),
         "parameters": int(tgt.n_params), "solved": int(len(res.solved)), "markers": int(markers.shape[0]),
@@ -786,9 +773,9 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
         "transfer": {"correspondence": mt.correspondence.summary(), "solve": mt.transfer.stats,
                      "source_jitter_relative": jitter(src.poses) / src_diag,
                      "desired_jitter_relative": metrics.pop("desired_jitter_relative"),
-                     "edge_stretch": edge_stretch(target_ref, desired.double(), tgt.faces),
-                     "source_edge_stretch": edge_stretch(src.reference, src.poses, src.faces),
-                     "recovered_edge_stretch": edge_stretch(target_ref, recovered.double(), tgt.faces),
+                     "edge_stretch": stretch(target_ref, desired.double(), tgt.faces),
+                     "source_edge_stretch": stretch(src.reference, src.poses, src.faces),
+                     "recovered_edge_stretch": stretch(target_ref, recovered.double(), tgt.faces),
                      "weights": dict(w1=w1, w2=w2, w3=w3, w4=w4, w5=w5), "two_sided": two_sided,
                      "skin_blend": bool(skin_blend and src.rig is not None)},
         "recovery": {**metrics, "iterations_mean": float(res.iterations[1:].float().mean())

@@ -692,15 +692,17 @@ def temporal_weight(w5: Optional[float], sequence: bool) -> float:
     return float(w5)
 
 
-def edge_length_distortion(reference, poses, faces) -> dict:
-    """How much the poses stretch the reference's edges, per connected component.
+def edge_length_distortion(reference, poses, faces, *, per_component: bool = True) -> dict:
+    """How much the poses stretch the reference's edges, per connected component or over the mesh.
 
     Args:
         reference: ``(V, 3)``. poses: ``(F, V, 3)``. faces: ``(T, 3)`` int64.
+        per_component: one entry per connected component (False: one over the whole mesh).
 
     Returns:
         ``{component: {"median": m, "p95": p, "max": x}}`` of ``|len_pose / len_ref - 1|`` over all
-        edges of the component (zero-length reference edges skipped) and all frames.
+        edges of the component (zero-length reference edges skipped) and all frames; with
+        ``per_component=False``, the ``{"median", "p95", "max"}`` over every edge and frame.
     """
     reference, faces = _check_mesh(reference, faces, "reference")
     poses = as_tensor(poses, "poses")
@@ -716,11 +718,13 @@ def edge_length_distortion(reference, poses, faces) -> dict:
     edges, ecomp, l0 = edges[keep], ecomp[keep], l0[keep]
     lf = np.linalg.norm(p[:, edges[:, 0]] - p[:, edges[:, 1]], axis=2)
     dev = np.abs(lf / np.maximum(l0, 1e-300) - 1.0)
-    out = {}
-    for c in np.unique(ecomp):
-        d = dev[:, ecomp == c].ravel()
-        out[int(c)] = {"median": float(np.median(d)), "p95": float(np.percentile(d, 95)), "max": float(d.max())}
-    return out
+
+    def stats(d):
+        return {"median": float(np.median(d)), "p95": float(np.percentile(d, 95)), "max": float(d.max())}
+
+    if not per_component:
+        return stats(dev.ravel())
+    return {int(c): stats(dev[:, ecomp == c].ravel()) for c in np.unique(ecomp)}
 
 
 def jitter(poses) -> float:
