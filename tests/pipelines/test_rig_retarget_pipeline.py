@@ -12,9 +12,10 @@ import torch
 from torchretarget.cli import main
 from torchretarget.core.errors import InputError, RetargetWarning
 from torchretarget.io.mesh import write_obj
-from torchretarget.pipelines.rig_retarget import retarget_rig, shared_joint_markers
+from torchretarget.pipelines.rig_retarget import retarget_rig
 from torchretarget.recover import first_frame_params
 from torchretarget.rig import load_rig
+from torchretarget.transfer import shared_joint_markers
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 EXAMPLE = ROOT / "configs" / "rig_retarget_robot_to_female.yaml"

@@ -4,10 +4,10 @@ Stages, each callable on its own (issue 6's refinement reruns parts of them):
 
 1. :func:`load_source_animation`: the source's rest mesh and poses ``(F, Vs, 3)`` from a rigged glTF
    (its animation evaluated exactly, every channel) or a mesh sequence;
-2. :func:`shared_joint_markers`: marker pairs from the joints two skeletons name alike (when no
-   markers are given);
-3. :func:`~torchretarget.recover.first_frame_params`: the target's first-frame parameters ``(P,)`` from the rig's defaults
-   and ``{name: value}`` overrides;
+2. ``shared_joint_markers`` (``torchretarget.transfer``): marker pairs from the joints two skeletons
+   name alike (when no markers are given);
+3. ``first_frame_params`` (``torchretarget.recover``): the target's first-frame parameters ``(P,)``
+   from the rig's defaults and ``{name: value}`` overrides;
 4. :func:`build_transfer`: the correspondence and the factored deformation transfer (E1..E5) from
    the source's rest mesh to the target's; its ``transfer.transfer(poses, initial=...)`` gives the
    desired meshes ``(F, V, 3)``, frame 0 pulled by E5 towards the target's first-frame mesh;
@@ -43,11 +43,10 @@ from ..recover import solve_first_frame as _solve_first
 from ..rig import Rig, load_rig
 from ..transfer import DeformationTransfer, TransferWeights, correspond, load_markers, validate_markers
 from ..transfer.deformation_transfer import edge_length_distortion, jitter
+from ..transfer.markers import bind_pose, shared_joint_markers
 
 PathLike = Union[str, pathlib.Path]
 _GLTF_SUFFIXES = (".glb", ".gltf")
-# the six axis directions markers are looked for in, from each shared joint
-_AXES = torch.tensor([[1.0, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], dtype=torch.float64)
 
 
 class SourceAnimation(NamedTuple):
@@ -188,82 +187,6 @@ def load_source_animation(source, animation: Union[None, int, str] = None, fps: 
     check_finite(poses, "source poses")
     return SourceAnimation(ref.double(), poses[frames].double(), faces.long(), rig, frames,
                            None if joints is None else joints[frames].double(), animation, fps)
-
-
-def _bind(rig: Rig):
-    with torch.no_grad():
-        out = rig.forward(rig.default_params())
-    return out.vertices[0].double(), out.joints[0].double()
-
-
-def _joint_markers(vertices: torch.Tensor, joints: torch.Tensor, directions: bool) -> Dict[tuple, int]:
-    """Per joint ``k``: key ``(k, -1)`` the vertex nearest to it; with ``directions``, keys ``(k, a)``
-    the vertex, among those nearest to joint ``k`` (of these joints), whose direction from the joint
-    is closest to axis ``a`` (kept within 25 degrees)."""
-    dist = torch.cdist(vertices, joints)
-    out = {(k, -1): int(dist[:, k].argmin()) for k in range(joints.shape[0])}
-    if directions:
-        owner = dist.argmin(1)
-        for k in range(joints.shape[0]):
-            cand = torch.nonzero(owner == k).flatten()
-            if cand.numel() == 0:
-                continue
-            d = vertices[cand] - joints[k]
-            d = d / d.norm(dim=1, keepdim=True).clamp_min(1e-12)
-            cos = d @ _AXES.T  # (C, 6)
-            best = cos.argmax(0)
-            for a in range(6):
-                if cos[best[a], a] >= math.cos(math.radians(25)):
-                    out[(k, a)] = int(cand[best[a]])
-    return out
-
-
-def shared_joint_markers(source_rig: Rig, target_rig: Rig, *, directions: bool = True,
-                         joints: Optional[Sequence[str]] = None) -> torch.Tensor:
-    """Marker pairs from the joints two rigs name alike, in their bind poses.
-
-    For each shared joint: the vertex nearest to the joint on each mesh; with ``directions``, also, on
-    each mesh, among the vertices nearest to that joint (of the shared joints), the one whose direction
-    from the joint lies closest to each of the six axis directions ``+-x, +-y, +-z`` (within 25
-    degrees; a direction found on one mesh only is dropped). Both skeletons must share axes (y up,
-    the same facing), as rigs of one family (Quaternius's, Mixamo's) do. A vertex picked twice on
-    either side is kept for its first pair only.
-
-    Args:
-        source_rig, target_rig: rigged models.
-        directions: add the six directional markers per joint (more markers, better-posed
-            correspondence on limbs, where the nearest vertex's side is arbitrary).
-        joints: restrict to these joint names (None: every shared name).
-
-    Returns:
-        ``(M, 2)`` int64 (source vertex, target vertex).
-
-    Raises:
-        InputError: fewer than 3 shared joints (name them and say how to give markers instead).
-    """
-    names = [n for n in target_rig.joint_names if n in set(source_rig.joint_names)]
-    if joints is not None:
-        unknown = [n for n in joints if n not in names]
-        if unknown:
-            raise InputError(f"joints: {unknown[0]!r} is not a joint of both rigs (shared: {', '.join(names[:8])}"
-                             f"{'...' if len(names) > 8 else ''})")
-        names = [n for n in names if n in set(joints)]
-    if len(names) < 3:
-        raise InputError(f"markers: the rigs share {len(names)} joint names ({', '.join(names) or 'none'}); "
-                         f"automatic markers need at least 3: give marker pairs (markers.file or markers.pairs)")
-    sv, sj = _bind(source_rig)
-    tv, tj = _bind(target_rig)
-    ms = _joint_markers(sv, sj[[source_rig.joint_names.index(n) for n in names]], directions)
-    mt = _joint_markers(tv, tj[[target_rig.joint_names.index(n) for n in names]], directions)
-    pairs, used_s, used_t = [], set(), set()
-    for key, s in ms.items():
-        t = mt.get(key)
-        if t is None or s in used_s or t in used_t:
-            continue
-        used_s.add(s)
-        used_t.add(t)
-        pairs.append((s, t))
-    return torch.tensor(pairs, dtype=torch.int64).reshape(-1, 2)
 
 
 def triangle_joints(rig: Rig) -> List[str]:
@@ -423,13 +346,13 @@ def _side(name: str) -> str:
 def leg_length(rig: Rig, foot: str) -> float:
     """Bind-pose distance from a foot joint to the thigh joint of its side (``UpperLeg.L``, ``LeftUpLeg``,
     ``thigh_r``...); without one, 0.45 of the bind mesh's height (a humanoid's leg)."""
-    _, joints = _bind(rig)
+    _, joints = bind_pose(rig)
     names = rig.joint_names
     k = names.index(foot)
     thighs = [i for i, n in enumerate(names) if _THIGH.search(n) and _side(n) == _side(foot)]
     if thighs:
         return float((joints[thighs[0]] - joints[k]).norm())
-    v, _ = _bind(rig)
+    v, _ = bind_pose(rig)
     return 0.45 * float(v[:, 1].max() - v[:, 1].min())
 
 

@@ -7,12 +7,15 @@ Three spellings are read, all 0-based vertex indices:
 * YAML files with a ``markers:`` list of ``"source:target"`` strings or ``[source, target]`` pairs
   (as ``markers-cat-lion.yml``); other keys in the file are ignored.
 * Inline lists: ``[[s, t], ...]``, ``["s:t", ...]`` or an ``(M, 2)`` array/tensor.
+
+Without any, :func:`shared_joint_markers` places pairs from the joints two rigs name alike.
 """
 from __future__ import annotations
 
+import math
 import pathlib
 import re
-from typing import Optional, Sequence, Union
+from typing import Dict, Optional, Sequence, Union
 
 import numpy as np
 import torch
@@ -20,6 +23,8 @@ import torch
 from ..core.errors import InputError
 
 MIN_MARKERS = 3  # fewer cannot fix a rotation and a scale
+# the six axis directions markers are looked for in, from each shared joint
+_AXES = torch.tensor([[1.0, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], dtype=torch.float64)
 
 
 def _parse_pair(item, where: str) -> tuple:
@@ -170,3 +175,80 @@ def validate_markers(markers: torch.Tensor, n_source: int, n_target: int, *, sou
     if uniq.shape[0] < min_markers:
         raise InputError(f"{where}: expected at least {min_markers} distinct marker pairs, got {uniq.shape[0]}")
     return markers
+
+
+def bind_pose(rig) -> tuple:
+    """``(vertices (V, 3), joints (J, 3))`` float64 of the rig at its default parameters."""
+    with torch.no_grad():
+        out = rig.forward(rig.default_params())
+    return out.vertices[0].double(), out.joints[0].double()
+
+
+def _joint_markers(vertices: torch.Tensor, joints: torch.Tensor, directions: bool) -> Dict[tuple, int]:
+    """Per joint ``k``: key ``(k, -1)`` the vertex nearest to it; with ``directions``, keys ``(k, a)``
+    the vertex, among those nearest to joint ``k`` (of these joints), whose direction from the joint
+    is closest to axis ``a`` (kept within 25 degrees)."""
+    dist = torch.cdist(vertices, joints)
+    out = {(k, -1): int(dist[:, k].argmin()) for k in range(joints.shape[0])}
+    if directions:
+        owner = dist.argmin(1)
+        for k in range(joints.shape[0]):
+            cand = torch.nonzero(owner == k).flatten()
+            if cand.numel() == 0:
+                continue
+            d = vertices[cand] - joints[k]
+            d = d / d.norm(dim=1, keepdim=True).clamp_min(1e-12)
+            cos = d @ _AXES.T  # (C, 6)
+            best = cos.argmax(0)
+            for a in range(6):
+                if cos[best[a], a] >= math.cos(math.radians(25)):
+                    out[(k, a)] = int(cand[best[a]])
+    return out
+
+
+def shared_joint_markers(source_rig, target_rig, *, directions: bool = True,
+                         joints: Optional[Sequence[str]] = None) -> torch.Tensor:
+    """Marker pairs from the joints two rigs name alike, in their bind poses.
+
+    For each shared joint: the vertex nearest to the joint on each mesh; with ``directions``, also, on
+    each mesh, among the vertices nearest to that joint (of the shared joints), the one whose direction
+    from the joint lies closest to each of the six axis directions ``+-x, +-y, +-z`` (within 25
+    degrees; a direction found on one mesh only is dropped). Both skeletons must share axes (y up,
+    the same facing), as rigs of one family (Quaternius's, Mixamo's) do. A vertex picked twice on
+    either side is kept for its first pair only.
+
+    Args:
+        source_rig, target_rig: rigged models.
+        directions: add the six directional markers per joint (more markers, better-posed
+            correspondence on limbs, where the nearest vertex's side is arbitrary).
+        joints: restrict to these joint names (None: every shared name).
+
+    Returns:
+        ``(M, 2)`` int64 (source vertex, target vertex).
+
+    Raises:
+        InputError: fewer than 3 shared joints (name them and say how to give markers instead).
+    """
+    names = [n for n in target_rig.joint_names if n in set(source_rig.joint_names)]
+    if joints is not None:
+        unknown = [n for n in joints if n not in names]
+        if unknown:
+            raise InputError(f"joints: {unknown[0]!r} is not a joint of both rigs (shared: {', '.join(names[:8])}"
+                             f"{'...' if len(names) > 8 else ''})")
+        names = [n for n in names if n in set(joints)]
+    if len(names) < 3:
+        raise InputError(f"markers: the rigs share {len(names)} joint names ({', '.join(names) or 'none'}); "
+                         f"automatic markers need at least 3: give marker pairs (markers.file or markers.pairs)")
+    sv, sj = bind_pose(source_rig)
+    tv, tj = bind_pose(target_rig)
+    ms = _joint_markers(sv, sj[[source_rig.joint_names.index(n) for n in names]], directions)
+    mt = _joint_markers(tv, tj[[target_rig.joint_names.index(n) for n in names]], directions)
+    pairs, used_s, used_t = [], set(), set()
+    for key, s in ms.items():
+        t = mt.get(key)
+        if t is None or s in used_s or t in used_t:
+            continue
+        used_s.add(s)
+        used_t.add(t)
+        pairs.append((s, t))
+    return torch.tensor(pairs, dtype=torch.int64).reshape(-1, 2)
