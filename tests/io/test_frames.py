@@ -275,6 +275,21 @@ def test_load_mask_threshold_and_write_masks_roundtrip(tmp_path):
         load_mask(tmp_path / "nope.png")
 
 
+def test_load_mask_cut_off_key_and_zero_one_masks(tmp_path):
+    gray = np.array([[0, 60, 200, 255]], np.uint8)
+    Image.fromarray(gray, "L").save(tmp_path / "m.png")
+    assert load_mask(tmp_path / "m.png", threshold=0.2).tolist() == [[False, True, True, True]]
+    assert load_mask(tmp_path / "m.png", threshold=0.9).tolist() == [[False, False, False, True]]
+    # a saved boolean array (values 0 and 1) reads as the booleans, not as near-black
+    Image.fromarray(np.array([[0, 1, 1, 0]], np.uint8), "L").save(tmp_path / "b.png")
+    assert load_mask(tmp_path / "b.png").tolist() == [[False, True, True, False]]
+    with pytest.raises(InputError, match=r"target\.mask: mask file .*nope\.png not found"):
+        load_mask(tmp_path / "nope.png", key="target.mask")
+    (tmp_path / "bad.png").write_bytes(b"not a png")
+    with pytest.raises(InputError, match=r"target\.image: .*bad\.png: unreadable"):
+        load_image(tmp_path / "bad.png", key="target.image")
+
+
 # ---------------------------------------------------------------- real data
 
 def _palette_alpha_reference(path):

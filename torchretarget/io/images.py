@@ -14,11 +14,28 @@ from .animation import write_png_frames
 from .frames import _read_still
 
 
-def load_image(path) -> torch.Tensor:
+def _existing(path, key: Optional[str], what: str) -> str:
+    text = os.fspath(path)
+    if not os.path.isfile(text):
+        raise InputError(f"{key}: {what} file {text} not found" if key else f"{text}: {what} file not found")
+    return text
+
+
+def _read(text: str, key: Optional[str]) -> np.ndarray:
+    try:
+        return _read_still(text)
+    except InputError as exc:
+        if key:  # name the config key too: the message then says which input to fix
+            raise InputError(f"{key}: {exc}") from None
+        raise
+
+
+def load_image(path, *, key: Optional[str] = None) -> torch.Tensor:
     """Read one image as RGBA.
 
     Args:
         path: a PNG or JPEG file (palette + tRNS, gray + alpha, RGB, RGBA, 16-bit gray...).
+        key: the config key or argument the path came from, named in error messages.
 
     Returns:
         ``(4, H, W)`` float32 RGBA in [0, 1]; alpha is 1 where the file has none.
@@ -28,34 +45,32 @@ def load_image(path) -> torch.Tensor:
     Raises:
         InputError: the file is missing or not a readable image.
     """
-    text = os.fspath(path)
-    if not os.path.isfile(text):
-        raise InputError(f"{text}: image file not found")
-    arr = _read_still(text)
+    arr = _read(_existing(path, key, "image"), key)
     return torch.from_numpy(np.array(arr, copy=True)).permute(2, 0, 1).to(torch.float32).div_(255.0)
 
 
-def load_mask(path) -> torch.Tensor:
+def load_mask(path, *, threshold: float = 0.5, key: Optional[str] = None) -> torch.Tensor:
     """Read an 8-bit mask (for example AnimatedDrawings' ``mask.png``: 255 = character).
 
-    Colour masks are reduced to their luminance; the alpha channel, if any, is ignored.
+    Colour masks are reduced to their luminance; the alpha channel, if any, is ignored. A mask
+    whose values are all 0 or 1 is read as 0/1 (a saved boolean array), not as near-black.
 
     Args:
         path: a PNG or JPEG mask file.
+        threshold: the cut-off in [0, 1] of the gray value (0.5: above 127.5 of 255).
+        key: the config key or argument the path came from, named in error messages.
 
     Returns:
-        ``(H, W)`` bool, True where the gray value is > 127.
+        ``(H, W)`` bool, True where the gray value is above the threshold.
 
     Raises:
         InputError: the file is missing or not a readable image.
     """
-    text = os.fspath(path)
-    if not os.path.isfile(text):
-        raise InputError(f"{text}: mask file not found")
-    arr = _read_still(text).astype(np.float32)
+    arr = _read(_existing(path, key, "mask"), key).astype(np.float32)
     # ITU-R 601 luma, as PIL's convert("L"): a gray mask stored as RGB reads the same
     gray = arr[..., 0] * 0.299 + arr[..., 1] * 0.587 + arr[..., 2] * 0.114
-    return torch.from_numpy(gray > 127.5)
+    scale = 255.0 if gray.max() > 1.5 else 1.0
+    return torch.from_numpy(gray / scale > threshold)
 
 
 def _png_name(name: str) -> str:

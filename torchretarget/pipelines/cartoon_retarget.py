@@ -27,6 +27,7 @@ from ..core.checks import as_tensor, check_shape
 from ..core.errors import InputError, OutputError
 from ..io.animation import write_gif, write_mp4, write_png_frames
 from ..io.files import write_npz
+from ..io.images import load_image, load_mask
 
 
 # the synthetic character's bones (torchretarget.synthetic.cartoon builds its joints along these)
@@ -46,19 +47,6 @@ class Target:
         self.image, self.mask, self.keypoints = image, mask, keypoints
         self.parents = dict(parents or {})
         self.joints = dict(joints if joints is not None else keypoints)  # every joint of the skeleton, at rest
-
-
-def _read_image(path: pathlib.Path, key: str) -> np.ndarray:
-    import imageio.v3 as iio
-    if not path.is_file():
-        raise InputError(f"{key}: file {path} does not exist")
-    try:
-        arr = iio.imread(path)
-    except Exception as exc:  # imageio raises many types for unreadable files
-        raise InputError(f"{key}: cannot read {path} as an image ({exc})") from None
-    if arr.ndim == 3 and arr.shape[0] > 1 and arr.shape[-1] not in (1, 3, 4):
-        arr = arr[0]  # first frame of an animated file
-    return arr
 
 
 @functools.lru_cache(maxsize=4)
@@ -105,14 +93,8 @@ def load_target(target: TargetSection) -> Target:
         image, mask, joints = _synthetic_target(target.synthetic_seed)
         kps = dict(target.keypoints) if target.keypoints else dict(joints)
         return Target(image.clone(), mask.clone(), kps, parents or dict(SYNTHETIC_PARENTS))
-    arr = _read_image(image_path, "target.image")
-    if arr.ndim == 2:
-        arr = np.stack([arr] * 3, -1)
-    if arr.shape[-1] == 1:
-        arr = np.repeat(arr, 3, -1)
-    scale = 65535.0 if arr.dtype == np.uint16 else 255.0 if arr.dtype == np.uint8 else 1.0
-    img = torch.from_numpy(arr.astype(np.float32) / scale).permute(2, 0, 1)
-    has_alpha = img.shape[0] == 4 and bool((img[3] < 0.999).any())
+    img = load_image(image_path, key="target.image")
+    has_alpha = bool((img[3] < 0.999).any())
     method = target.silhouette
     if method == "auto":
         method = "mask" if mask_path is not None else "alpha" if has_alpha else "background"
@@ -120,16 +102,13 @@ def load_target(target: TargetSection) -> Target:
     if method == "mask":
         if mask_path is None:
             raise InputError("target.mask: required for silhouette 'mask', got null")
-        m = _read_image(mask_path, "target.mask")
-        m = m[..., :3].mean(-1) if m.ndim == 3 else m
-        if m.shape != (H, W):
-            raise InputError(f"target.mask: expected the image's size {H}x{W}, got {m.shape[0]}x{m.shape[1]}")
-        mscale = 65535.0 if m.dtype == np.uint16 else 255.0 if m.max() > 1 else 1.0
-        mask = torch.from_numpy(m.astype(np.float32) / mscale > target.threshold)
+        mask = load_mask(mask_path, threshold=target.threshold, key="target.mask")
+        if mask.shape != (H, W):
+            raise InputError(f"target.mask: expected the image's size {H}x{W}, got {mask.shape[0]}x{mask.shape[1]}")
     elif method == "alpha":
-        if img.shape[0] != 4:
-            raise InputError(f"target.image: silhouette 'alpha' needs an RGBA image, {image_path} has "
-                             f"{img.shape[0]} channels")
+        if not has_alpha:
+            raise InputError(f"target.image: silhouette 'alpha' needs an image with transparency, {image_path} "
+                             f"is opaque everywhere")
         mask = img[3] > target.threshold
     else:
         rgb = img[:3]
@@ -352,9 +331,7 @@ def retarget_capture(target: TargetSection, capture, source_images, out_dir, log
     bg = torch.tensor(target.render.background, dtype=torch.float32)
     if target.render.background_image is not None:
         import torch.nn.functional as Fn
-        arr = _read_image(target.render.background_image, "target.render.background_image")
-        arr = np.stack([arr] * 3, -1) if arr.ndim == 2 else arr[..., :3]
-        t = torch.from_numpy(arr.astype(np.float32) / (255.0 if arr.dtype == np.uint8 else 1.0)).permute(2, 0, 1)
+        t = load_image(target.render.background_image, key="target.render.background_image")[:3]
         bg = Fn.interpolate(t[None], size=canvas, mode="bilinear", align_corners=False, antialias=True)[0]
 
     def render(v: torch.Tensor) -> torch.Tensor:
