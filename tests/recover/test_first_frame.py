@@ -28,22 +28,27 @@ def test_overrides_apply_to_the_start_and_bounds_are_checked(rig):
         first_frame_params(rig, {name + "x": 0.1})
 
 
-def test_solve_forces_the_diagonal_rule_and_reaches_the_pose(rig, monkeypatch):
-    torch.manual_seed(0)
+def test_solve_keeps_the_better_of_both_preconditioners(rig, monkeypatch):
     truth = rig.default_params().clone()
     truth[1] = 0.4
     with torch.no_grad():
         target = rig.forward(truth).vertices[0]
-    seen = {}
+    seen = []
     real = ff.recover_rig_params
 
     def spy(*args, **kw):
-        seen.update(kw)
-        return real(*args, **kw)
+        seen.append((kw["precondition"], kw["max_iter"], real(*args, **kw)))
+        return seen[-1][2]
 
     monkeypatch.setattr(ff, "recover_rig_params", spy)
     res = solve_first_frame(rig, rig.default_params(), target, max_iter=10, precondition="gauss_newton")
-    assert seen["precondition"] == "diagonal" and seen["max_iter"] == ff.FIRST_FRAME_MIN_ITER
+    assert [(p, m) for p, m, _ in seen] == [("gauss_newton", ff.FIRST_FRAME_MIN_ITER),
+                                            ("diagonal", ff.FIRST_FRAME_MIN_ITER)]
+    errors = [float(r.relative_error[1]) for _, _, r in seen]
+    assert float(res.relative_error[1]) == min(errors)
     with torch.no_grad():
         got = rig.forward(res.params[1]).vertices[0]
     assert float((got - target).norm(dim=-1).max()) < 1e-3 * rig.diagonal
+    seen.clear()
+    solve_first_frame(rig, rig.default_params(), target, precondition="diagonal")
+    assert [p for p, _, _ in seen] == ["diagonal"]  # one solve when the run's is the diagonal already

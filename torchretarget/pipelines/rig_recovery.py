@@ -86,7 +86,8 @@ def _first_params(cfg, rig, desired, truth, log):
     if src == "solve":  # recover frame 0 from the rest parameters (the temporal term pulls towards them)
         r = cfg.recovery
         res = solve_first_frame(rig, first, desired[:1], wu=r.wu, ws=r.ws, solve=r.solve or None,
-                                max_iter=r.max_iter, tolerance=r.tolerance, history_size=r.history_size)
+                                max_iter=r.max_iter, tolerance=r.tolerance, history_size=r.history_size,
+                                precondition=r.precondition)
         first = res.params[1]
         log.info("first frame solved from the rest pose: %d iterations, max vertex error %.4g of the diagonal",
                  int(res.iterations[1]), float(res.relative_error[1]))

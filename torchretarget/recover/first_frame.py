@@ -64,25 +64,31 @@ def first_frame_params(rig, values=None, *, start=None, where: str = "first_para
 
 
 def solve_first_frame(rig, start: torch.Tensor, desired: torch.Tensor, *, max_iter: int = 100,
-                      **options) -> RecoveryResult:
+                      precondition: str = "gauss_newton", **options) -> RecoveryResult:
     """Recover frame 0 from ``start``: the clip ``[rig(start), desired]`` solved, frame 0 held at ``start``.
 
-    The one rule for a first-frame solve: at least :data:`FIRST_FRAME_MIN_ITER` iterations and the
-    ``"diagonal"`` preconditioner whatever the run's ``precondition`` (the Gauss-Newton whitening is
-    taken at the start, and the first frame lies a long way from it: a straight chain's twist is
-    degenerate at the rest pose, and the whitened variables then point the wrong way).
+    The one rule for a first-frame solve: at least :data:`FIRST_FRAME_MIN_ITER` iterations, solved
+    with the run's ``precondition`` and with ``"diagonal"``, the result with the smaller worst vertex
+    error kept (the run's on a tie). Neither change of variables wins everywhere from the rest pose:
+    the Gauss-Newton whitening is taken at the start, and on a straight chain, whose twist is
+    degenerate there, it stalls at 2-4 % of the diagonal where the diagonal scaling reaches 0.01-0.25 %
+    (the synthetic cylinder); on CesiumMan and RobotExpressive -> Casual Female the whitening lands
+    closer (0.24 % against 0.44 % on CesiumMan's frame 0). One frame, so the second solve is cheap.
 
     Args:
         rig: the rig. start: ``(P,)`` the start parameters. desired: ``(V, 3)`` or ``(1, V, 3)`` frame 0's mesh.
         max_iter: the run's iteration limit (raised to the minimum above).
-        options: further keyword arguments of :func:`recover_rig_params` (``precondition`` is overridden).
+        precondition: the run's preconditioner (see :func:`recover_rig_params`).
+        options: further keyword arguments of :func:`recover_rig_params`.
 
     Returns:
         The two-frame :class:`RecoveryResult`; ``.params[1]`` are the solved first-frame parameters.
     """
     with torch.no_grad():
         start_mesh = rig.forward(start).vertices
-    options = dict(options, precondition="diagonal", max_iter=max(max_iter, FIRST_FRAME_MIN_ITER))
-    options.setdefault("progress", False)
     frame0 = desired.reshape(1, *desired.shape[-2:]).to(start_mesh.dtype)
-    return recover_rig_params(rig, torch.cat([start_mesh, frame0]), start, **options)
+    options = dict(options, max_iter=max(max_iter, FIRST_FRAME_MIN_ITER))
+    options.setdefault("progress", False)
+    results = [recover_rig_params(rig, torch.cat([start_mesh, frame0]), start, precondition=p, **options)
+               for p in dict.fromkeys((precondition, "diagonal"))]
+    return min(results, key=lambda r: float(r.relative_error[1]))
