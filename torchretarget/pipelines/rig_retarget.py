@@ -4,16 +4,17 @@ Stages, each callable on its own (issue 6's refinement reruns parts of them):
 
 1. :func:`load_source_animation`: the source's rest mesh and poses ``(F, Vs, 3)`` from a rigged glTF
    (its animation evaluated exactly, every channel) or a mesh sequence;
-2. :func:`shared_joint_markers`: marker pairs from the joints two skeletons name alike (when no
-   markers are given);
-3. :func:`first_frame_params`: the target's first-frame parameters ``(P,)`` from the rig's defaults
-   and ``{name: value}`` overrides;
+2. ``shared_joint_markers`` (``torchretarget.transfer``): marker pairs from the joints two skeletons
+   name alike (when no markers are given);
+3. ``first_frame_params`` (``torchretarget.recover``): the target's first-frame parameters ``(P,)``
+   from the rig's defaults and ``{name: value}`` overrides;
 4. :func:`build_transfer`: the correspondence and the factored deformation transfer (E1..E5) from
    the source's rest mesh to the target's; its ``transfer.transfer(poses, initial=...)`` gives the
    desired meshes ``(F, V, 3)``, frame 0 pulled by E5 towards the target's first-frame mesh;
 5. :func:`recover_rig_params` (``torchretarget.recover``): the rig parameters ``(F, P)`` whose meshes
    match the desired meshes, frame 0 held at the first-frame parameters;
-6. :func:`retarget_metrics` and :func:`edge_stretch`: fidelity, bone lengths, jitter, stretch.
+6. :func:`retarget_metrics` and ``edge_length_distortion`` (``torchretarget.transfer``): fidelity, bone
+   lengths, jitter, stretch.
 
 :func:`retarget_rig` chains them; :func:`run` (``task: rig_retarget``) is a thin layer over it that
 reads the config and writes ``rig_params.json``, ``transfer.npz``, ``retargeted.glb``,
@@ -25,7 +26,6 @@ order (mesh nodes in node order, primitives in order, nothing welded).
 """
 from __future__ import annotations
 
-import difflib
 import logging
 import math
 import pathlib
@@ -37,15 +37,16 @@ import torch
 
 from ..core.checks import as_tensor, check_finite, check_shape
 from ..core.errors import InputError, warn
-from ..recover import recover_rig_params
+# the first-frame solve under another name: retarget_rig takes a flag named solve_first_frame
+from ..recover import first_frame_params, recover_rig_params
+from ..recover import solve_first_frame as _solve_first
 from ..rig import Rig, load_rig
 from ..transfer import DeformationTransfer, TransferWeights, correspond, load_markers, validate_markers
-from ..transfer.deformation_transfer import jitter
+from ..transfer.deformation_transfer import edge_length_distortion, jitter
+from ..transfer.markers import bind_pose, shared_joint_markers
 
 PathLike = Union[str, pathlib.Path]
 _GLTF_SUFFIXES = (".glb", ".gltf")
-# the six axis directions markers are looked for in, from each shared joint
-_AXES = torch.tensor([[1.0, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], dtype=torch.float64)
 
 
 class SourceAnimation(NamedTuple):
@@ -188,127 +189,6 @@ def load_source_animation(source, animation: Union[None, int, str] = None, fps: 
                            None if joints is None else joints[frames].double(), animation, fps)
 
 
-def _bind(rig: Rig):
-    with torch.no_grad():
-        out = rig.forward(rig.default_params())
-    return out.vertices[0].double(), out.joints[0].double()
-
-
-def _joint_markers(vertices: torch.Tensor, joints: torch.Tensor, directions: bool) -> Dict[tuple, int]:
-    """Per joint ``k``: key ``(k, -1)`` the vertex nearest to it; with ``directions``, keys ``(k, a)``
-    the vertex, among those nearest to joint ``k`` (of these joints), whose direction from the joint
-    is closest to axis ``a`` (kept within 25 degrees)."""
-    dist = torch.cdist(vertices, joints)
-    out = {(k, -1): int(dist[:, k].argmin()) for k in range(joints.shape[0])}
-    if directions:
-        owner = dist.argmin(1)
-        for k in range(joints.shape[0]):
-            cand = torch.nonzero(owner == k).flatten()
-            if cand.numel() == 0:
-                continue
-            d = vertices[cand] - joints[k]
-            d = d / d.norm(dim=1, keepdim=True).clamp_min(1e-12)
-            cos = d @ _AXES.T  # (C, 6)
-            best = cos.argmax(0)
-            for a in range(6):
-                if cos[best[a], a] >= math.cos(math.radians(25)):
-                    out[(k, a)] = int(cand[best[a]])
-    return out
-
-
-def shared_joint_markers(source_rig: Rig, target_rig: Rig, *, directions: bool = True,
-                         joints: Optional[Sequence[str]] = None) -> torch.Tensor:
-    """Marker pairs from the joints two rigs name alike, in their bind poses.
-
-    For each shared joint: the vertex nearest to the joint on each mesh; with ``directions``, also, on
-    each mesh, among the vertices nearest to that joint (of the shared joints), the one whose direction
-    from the joint lies closest to each of the six axis directions ``+-x, +-y, +-z`` (within 25
-    degrees; a direction found on one mesh only is dropped). Both skeletons must share axes (y up,
-    the same facing), as rigs of one family (Quaternius's, Mixamo's) do. A vertex picked twice on
-    either side is kept for its first pair only.
-
-    Args:
-        source_rig, target_rig: rigged models.
-        directions: add the six directional markers per joint (more markers, better-posed
-            correspondence on limbs, where the nearest vertex's side is arbitrary).
-        joints: restrict to these joint names (None: every shared name).
-
-    Returns:
-        ``(M, 2)`` int64 (source vertex, target vertex).
-
-    Raises:
-        InputError: fewer than 3 shared joints (name them and say how to give markers instead).
-    """
-    names = [n for n in target_rig.joint_names if n in set(source_rig.joint_names)]
-    if joints is not None:
-        unknown = [n for n in joints if n not in names]
-        if unknown:
-            raise InputError(f"joints: {unknown[0]!r} is not a joint of both rigs (shared: {', '.join(names[:8])}"
-                             f"{'...' if len(names) > 8 else ''})")
-        names = [n for n in names if n in set(joints)]
-    if len(names) < 3:
-        raise InputError(f"markers: the rigs share {len(names)} joint names ({', '.join(names) or 'none'}); "
-                         f"automatic markers need at least 3: give marker pairs (markers.file or markers.pairs)")
-    sv, sj = _bind(source_rig)
-    tv, tj = _bind(target_rig)
-    ms = _joint_markers(sv, sj[[source_rig.joint_names.index(n) for n in names]], directions)
-    mt = _joint_markers(tv, tj[[target_rig.joint_names.index(n) for n in names]], directions)
-    pairs, used_s, used_t = [], set(), set()
-    for key, s in ms.items():
-        t = mt.get(key)
-        if t is None or s in used_s or t in used_t:
-            continue
-        used_s.add(s)
-        used_t.add(t)
-        pairs.append((s, t))
-    return torch.tensor(pairs, dtype=torch.int64).reshape(-1, 2)
-
-
-def first_frame_params(rig, values=None, *, where: str = "first_params") -> torch.Tensor:
-    """The target's first-frame parameters ``(P,)``.
-
-    Args:
-        rig: the target rig.
-        values: None (the rig's defaults, its rest pose), ``{name: value}`` overriding the defaults,
-            or a full ``(P,)`` vector.
-        where: name of the argument or config key, for messages.
-
-    Raises:
-        InputError: an unknown parameter name (the closest names are suggested), a missing (null)
-            or non-finite value, a vector of the wrong length, a value outside its bounds.
-    """
-    first = rig.default_params()
-    if values is None:
-        pass
-    elif isinstance(values, dict):
-        index = {n: i for i, n in enumerate(rig.param_names)}
-        for name, value in values.items():
-            if name not in index:
-                near = difflib.get_close_matches(str(name), rig.param_names, n=3)
-                hint = f"; did you mean {', '.join(near)}?" if near else \
-                    f"; parameters look like {', '.join(rig.param_names[:4])}..."
-                raise InputError(f"{where}.{name}: the target rig has no parameter of that name{hint}")
-            if value is None:
-                raise InputError(f"{where}.{name}: value is missing (null); expected a number")
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-                raise InputError(f"{where}.{name}: expected a finite number, got {value!r}")
-            first[index[name]] = float(value)
-    else:
-        t = as_tensor(values, where, dtype=first.dtype).reshape(-1) if not isinstance(values, torch.Tensor) \
-            else values.to(first.dtype).reshape(-1)
-        if t.shape[0] != rig.n_params:
-            raise InputError(f"{where}: expected {rig.n_params} values (the rig's parameters) or a "
-                             f"{{name: value}} mapping, got {t.shape[0]} values")
-        check_finite(t, where)
-        first = t.clone()
-    bad = torch.nonzero((first < rig.lower - 1e-6) | (first > rig.upper + 1e-6)).flatten()
-    if bad.numel():
-        i = int(bad[0])
-        raise InputError(f"{where}.{rig.param_names[i]}: {float(first[i]):.6g} is outside its bounds "
-                         f"[{float(rig.lower[i]):.6g}, {float(rig.upper[i]):.6g}]")
-    return first
-
-
 def triangle_joints(rig: Rig) -> List[str]:
     """Per triangle, the name of the joint that moves it most (its vertices' summed skin weights)."""
     w = rig._weights.double()  # (V, G) skin weights per influence
@@ -411,23 +291,6 @@ def build_transfer(source_reference, source_faces, target_reference, target_face
     return MotionTransfer(dt, corr, {"correspondence": t1 - t0, "factor_setup": time.perf_counter() - t1})
 
 
-def edge_stretch(reference, poses, faces) -> dict:
-    """Median, 95th percentile and max over all edges and frames of ``|len / len_ref - 1|``.
-
-    Args:
-        reference: ``(V, 3)``. poses: ``(F, V, 3)``. faces: ``(T, 3)`` int64.
-    """
-    f = faces.long()
-    e = torch.cat([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]).sort(1).values.unique(dim=0)
-    l0 = (reference[e[:, 0]] - reference[e[:, 1]]).norm(dim=-1).double()
-    keep = l0 > 0
-    e, l0 = e[keep], l0[keep]
-    lf = (poses[:, e[:, 0]] - poses[:, e[:, 1]]).norm(dim=-1).double()
-    d = (lf / l0 - 1).abs().flatten().float()
-    d = d[torch.randperm(d.numel())[:1_000_000]] if d.numel() > 1_000_000 else d  # quantile's size limit
-    return {"median": float(d.median()), "p95": float(torch.quantile(d, 0.95)), "max": float(d.max())}
-
-
 def retarget_metrics(rig, params: torch.Tensor, desired: torch.Tensor, recovered: torch.Tensor,
                      joints: torch.Tensor, reference_joints: Optional[torch.Tensor] = None) -> dict:
     """Fidelity of the recovered rig to the desired meshes, bone lengths and jitter.
@@ -483,13 +346,13 @@ def _side(name: str) -> str:
 def leg_length(rig: Rig, foot: str) -> float:
     """Bind-pose distance from a foot joint to the thigh joint of its side (``UpperLeg.L``, ``LeftUpLeg``,
     ``thigh_r``...); without one, 0.45 of the bind mesh's height (a humanoid's leg)."""
-    _, joints = _bind(rig)
+    _, joints = bind_pose(rig)
     names = rig.joint_names
     k = names.index(foot)
     thighs = [i for i, n in enumerate(names) if _THIGH.search(n) and _side(n) == _side(foot)]
     if thighs:
         return float((joints[thighs[0]] - joints[k]).norm())
-    v, _ = _bind(rig)
+    v, _ = bind_pose(rig)
     return 0.45 * float(v[:, 1].max() - v[:, 1].min())
 
 
@@ -749,13 +612,11 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
         # frame 0 alone through the transfer (no E5), then recovered starting from the given parameters
         t0 = time.perf_counter()
         d0 = mt.transfer.transfer(src.poses[:1], progress=False)
-        with torch.no_grad():
-            start_mesh = tgt.forward(first).vertices
-        kw = dict(rec_kw, max_iter=max(max_iter, 300), solve=solve_first, prior=prior_first)
+        kw = dict(rec_kw, solve=solve_first, prior=prior_first)
         at0 = prior_targets(first)
         if at0 is not None:
             kw["prior_params"] = torch.cat([first[None].to(at0.dtype), at0[:1]])
-        r0 = recover_rig_params(tgt, torch.cat([start_mesh, d0.to(start_mesh.dtype)]), first, progress=False, **kw)
+        r0 = _solve_first(tgt, first, d0, **kw)
         first = r0.params[1].clone()
         seconds["first_frame"] = time.perf_counter() - t0
         log.info("first frame solved: %d iterations, max vertex error %.4g of the diagonal",
@@ -825,6 +686,9 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
     ranges = None
     if src.rig is not None:
         ranges = parameter_ranges(src_params, src.rig, res.params, tgt)
+    def stretch(reference, poses, faces):  # over the whole mesh: the rigs' meshes are several components
+        return edge_length_distortion(reference, poses, faces, per_component=False)
+
     metrics = {
         "frames": int(res.params.shape[0]), "source_frames": src.frames, "target_vertices": int(tgt.n_vertices),
         "parameters": int(tgt.n_params), "solved": int(len(res.solved)), "markers": int(markers.shape[0]),
@@ -832,9 +696,9 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
         "transfer": {"correspondence": mt.correspondence.summary(), "solve": mt.transfer.stats,
                      "source_jitter_relative": jitter(src.poses) / src_diag,
                      "desired_jitter_relative": metrics.pop("desired_jitter_relative"),
-                     "edge_stretch": edge_stretch(target_ref, desired.double(), tgt.faces),
-                     "source_edge_stretch": edge_stretch(src.reference, src.poses, src.faces),
-                     "recovered_edge_stretch": edge_stretch(target_ref, recovered.double(), tgt.faces),
+                     "edge_stretch": stretch(target_ref, desired.double(), tgt.faces),
+                     "source_edge_stretch": stretch(src.reference, src.poses, src.faces),
+                     "recovered_edge_stretch": stretch(target_ref, recovered.double(), tgt.faces),
                      "weights": dict(w1=w1, w2=w2, w3=w3, w4=w4, w5=w5), "two_sided": two_sided,
                      "skin_blend": bool(skin_blend and src.rig is not None)},
         "recovery": {**metrics, "iterations_mean": float(res.iterations[1:].float().mean())
