@@ -352,9 +352,9 @@ def test_iteration_arguments_are_checked(grid):
         ARAPDeformer(v, f, h, acceleration="fast")
 
 
-def test_fold_of_the_closed_form_is_removed(shared_data):
-    """char1 on the harness's crossing motion (the pre-calibration moderate): the two-step closed form inverts triangles on many frames
-    (up to 3, 21 frames); the refinement with the flip guard leaves none."""
+def _char1_on_harness(motion):
+    """AnimatedDrawings char1's mesh (its joints as handle vertices), 48 frames of the harness's joint motion
+    as handle targets (joints at one place averaged), and its deformer."""
     import imageio.v3 as iio
     from torchretarget.io.characters import read_animated_drawing
     from torchretarget.synthetic.joint_motion import swing_skeleton
@@ -364,16 +364,22 @@ def test_fold_of_the_closed_form_is_removed(shared_data):
     kp = torch.tensor(list(ch.joints.values()), dtype=torch.float64)
     uniq, group = torch.unique(kp, dim=0, return_inverse=True)
     mesh = triangulate_silhouette(mask, points=uniq)
-    paths = swing_skeleton(ch.joints, ch.parents, n_frames=48, motion="crossing", seed=0)
+    paths = swing_skeleton(ch.joints, ch.parents, n_frames=48, motion=motion, seed=0)
     q = torch.zeros(48, len(uniq), 2, dtype=torch.float64).index_add_(1, group, paths)
     q /= torch.bincount(group).to(torch.float64)[None, :, None]
-    arap = ARAPDeformer(mesh.vertices, mesh.faces, torch.arange(len(uniq)))
+    return mesh, q, ARAPDeformer(mesh.vertices, mesh.faces, torch.arange(len(uniq)))
+
+
+def test_fold_of_the_closed_form_is_removed(shared_data):
+    """char1 on the harness's crossing motion (the pre-calibration moderate): the two-step closed form inverts triangles on many frames
+    (up to 3, 21 frames); the refinement with the flip guard leaves none."""
+    mesh, q, arap = _char1_on_harness("crossing")
     before = arap.solve_report(q[8:36], iterations=0, flip_rounds=0)
     assert int(before.flipped.max()) > 0 and int((before.flipped > 0).sum()) >= 10
     after = arap.solve_report(q[8:36])
     assert int(after.flipped.max()) == 0 and after.unresolved_frames == []
     assert after.guarded_frames  # the guard did work
-    assert torch.allclose(after.vertices[:, :len(uniq)], q[8:36], atol=1e-8)
+    assert torch.allclose(after.vertices[:, :q.shape[1]], q[8:36], atol=1e-8)
     from torchretarget.warp.distortion import flipped_triangles
     assert int(flipped_triangles(after.vertices, mesh.vertices, mesh.faces).max()) == 0
 
@@ -417,26 +423,14 @@ def test_flip_guard_clears_the_large_motion_locally(shared_data):
     (the guard that refactored the whole mesh left 1 on one frame); the patch guard leaves none, moves only
     the vertices near the folds (most of the mesh keeps the refined positions exactly) and, after its flip-free
     descent, costs little distortion over the unguarded (folded) refinement."""
-    import imageio.v3 as iio
-    from torchretarget.io.characters import read_animated_drawing
-    from torchretarget.synthetic.joint_motion import swing_skeleton
     from torchretarget.warp.distortion import arap_energy, flipped_triangles
-    folder = shared_file("characters", "animated-drawings", "char1")
-    ch = read_animated_drawing(folder)
-    mask = iio.imread(folder / "mask.png") > 127
-    kp = torch.tensor(list(ch.joints.values()), dtype=torch.float64)
-    uniq, group = torch.unique(kp, dim=0, return_inverse=True)
-    mesh = triangulate_silhouette(mask, points=uniq)
-    paths = swing_skeleton(ch.joints, ch.parents, n_frames=48, motion="large", seed=0)
-    q = torch.zeros(48, len(uniq), 2, dtype=torch.float64).index_add_(1, group, paths)
-    q /= torch.bincount(group).to(torch.float64)[None, :, None]
-    arap = ARAPDeformer(mesh.vertices, mesh.faces, torch.arange(len(uniq)))
+    mesh, q, arap = _char1_on_harness("large")
     plain = arap.solve_report(q, flip_rounds=0)
     assert int((plain.flipped > 0).sum()) >= 20
     after = arap.solve_report(q)
     assert int(flipped_triangles(after.vertices, mesh.vertices, mesh.faces).max()) == 0
     assert after.unresolved_frames == [] and after.guarded_frames == [int(b) for b in torch.nonzero(plain.flipped)]
-    assert torch.allclose(after.vertices[:, :len(uniq)], q, atol=1e-8)
+    assert torch.allclose(after.vertices[:, :q.shape[1]], q, atol=1e-8)
     same = (after.vertices == plain.vertices).all(-1).to(torch.float64).mean(-1)  # (F,) share of untouched vertices
     assert float(same[after.guarded_frames].min()) > 0.5
     e_plain = float(arap_energy(plain.vertices, mesh.vertices, mesh.faces).mean())
