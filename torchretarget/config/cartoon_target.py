@@ -58,8 +58,8 @@ class TargetARAPSection:
                 "(cotangent edge weights, a second factorisation); edges, step two's uniform edge energy on its "
                 "own factorisation")
     flip_rounds: int = option(12, "flip guard: on a frame with inverted triangles, rounds of stiffening them and "
-                                  "their neighbours (x2 rigidity per round) and re-solving that frame; 0 only "
-                                  "reports them",
+                                  "their neighbours (x2 rigidity per round) and re-solving the patch around them "
+                                  "(the rest of the frame held), then flip-free descent; 0 only reports them",
                               min=0)
 
 

@@ -64,20 +64,10 @@ def load_source(source):
             raise ConfigError("source.keypoints: required when source.frames is given (name: [x, y] on frame 0)")
         kp_names = list(source.keypoints)
         kps = torch.tensor([source.keypoints[k] for k in kp_names], dtype=torch.float32)
-    check_skeleton(source.skeleton, kp_names)
+    if source.skeleton:  # checked before the clip is tracked
+        from ..track.keypoints import check_parents
+        check_parents(source.skeleton, kp_names, where="source.skeleton")
     return images, names, float(fps), kps, kp_names, truth
-
-
-def check_skeleton(skeleton, kp_names) -> None:
-    """``source.skeleton`` names every key-point once, its parents among them (or null)."""
-    if not skeleton:
-        return
-    missing = [k for k in kp_names if k not in skeleton]
-    unknown = sorted(set(skeleton) - set(kp_names)) + sorted(
-        {p for p in skeleton.values() if p is not None} - set(kp_names))
-    if missing or unknown:
-        raise ConfigError(f"source.skeleton: expected a parent (or null) for each key-point ({', '.join(kp_names)}); "
-                          + (f"missing {', '.join(missing)}" if missing else f"unknown names {', '.join(unknown)}"))
 
 
 def capture(cfg, log=None, progress: Optional[bool] = None):
