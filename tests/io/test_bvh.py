@@ -1,5 +1,4 @@
 """The BVH reader: closed-form chains, a naive per-joint FK on the shared files, every shared file, bad input."""
-import math
 
 import numpy as np
 import pytest
@@ -7,7 +6,7 @@ from scipy.spatial.transform import Rotation
 
 from torchretarget.core.errors import InputError
 from torchretarget.io.bvh import load_bvh
-from tests.conftest import SHARED_DATA, shared_file
+from conftest import SHARED_DATA, shared_file
 
 BVH_DIR = SHARED_DATA / "motion" / "bvh"
 

@@ -16,11 +16,12 @@ from __future__ import annotations
 import dataclasses
 import math
 import pathlib
-from typing import List, Optional, Tuple
+from typing import List, Tuple
 
 import numpy as np
 
 from ..core.errors import InputError
+from .files import read_text
 
 __all__ = ["BVHMotion", "load_bvh", "CHANNEL_NAMES"]
 
@@ -183,13 +184,7 @@ def load_bvh(path) -> BVHMotion:
             what was expected and what came.
     """
     path = pathlib.Path(path)
-    try:
-        text = path.read_text(encoding="utf-8-sig")
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such BVH file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"{path}: cannot read it as a text BVH file: {exc}") from None
-    lines = _Lines(path, text)
+    lines = _Lines(path, read_text(path, "BVH file"))
 
     n, toks = lines.next("HIERARCHY")
     if toks != ["HIERARCHY"]:

@@ -1,4 +1,5 @@
-"""Writing outputs whole or not at all: every file goes to a temporary name, then is renamed."""
+"""Writing outputs whole or not at all: every file goes to a temporary name, then is renamed; reading
+a text input with an error that names it."""
 from __future__ import annotations
 
 import contextlib
@@ -11,7 +12,7 @@ from typing import Any, Iterator
 
 import numpy as np
 
-from ..core.errors import OutputError
+from ..core.errors import InputError, OutputError
 
 
 @contextlib.contextmanager
@@ -77,3 +78,15 @@ def write_npz(path, **arrays) -> pathlib.Path:
     with atomic_path(path) as tmp:
         tmp.write_bytes(buf.getvalue())
     return pathlib.Path(path)
+
+
+def read_text(path, what: str) -> str:
+    """The text of input file ``path`` (UTF-8, a byte-order mark dropped); InputError "no such ``what``"
+    or "cannot read it" naming the file."""
+    path = pathlib.Path(path)
+    try:
+        return path.read_text(encoding="utf-8-sig")
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such {what}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(f"{path}: cannot read it as a {what}: {exc}") from None
