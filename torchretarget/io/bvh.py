@@ -14,6 +14,7 @@ offsets there; for the usual root, whose offset is zero, replacing and adding ag
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import pathlib
 from typing import List, Tuple
@@ -75,22 +76,39 @@ class BVHMotion:
             pos[j] = self.offsets[j] if p < 0 else pos[p] + self.offsets[j]
         return pos
 
+    @functools.cached_property
+    def _layout(self):
+        """Where each channel goes: position channels as (joints, axes, columns); rotation channels
+        as slots, slot k holding the k-th rotation channel of every joint that has k + 1 or more."""
+        pos: List[Tuple[int, int, int]] = []
+        slots: List[List[Tuple[int, int, int]]] = []
+        col = 0
+        for j, chans in enumerate(self.channels):
+            k = 0
+            for name in chans:
+                if name.endswith("position"):
+                    pos.append((j, "XYZ".index(name[0]), col))
+                else:
+                    if k == len(slots):
+                        slots.append([])
+                    slots[k].append((j, "XYZ".index(name[0]), col))
+                    k += 1
+                col += 1
+        as_arrays = lambda rows: tuple(np.array(c, dtype=np.int64) for c in zip(*rows)) if rows else None  # noqa: E731
+        return as_arrays(pos), [as_arrays(slot) for slot in slots]
+
     def local_transforms(self, frames=None) -> Tuple[np.ndarray, np.ndarray]:
         """``(F, J, 3, 3)`` local rotations and ``(F, J, 3)`` local translations of the chosen frames."""
         values = self.motion[_frame_index(frames, self.num_frames, self.path)]
         n = values.shape[0]
         rot = np.broadcast_to(np.eye(3), (n, len(self.names), 3, 3)).copy()
         trans = np.broadcast_to(self.offsets, (n, len(self.names), 3)).copy()
-        col = 0
-        for j, chans in enumerate(self.channels):
-            for name in chans:
-                axis = "XYZ".index(name[0])
-                v = values[:, col]
-                if name.endswith("position"):
-                    trans[:, j, axis] = v
-                else:
-                    rot[:, j] = rot[:, j] @ _axis_rotation(axis, np.deg2rad(v))
-                col += 1
+        pos, slots = self._layout
+        if pos is not None:
+            trans[:, pos[0], pos[1]] = values[:, pos[2]]
+        for k, (joints, axes, cols) in enumerate(slots):  # channel order: the k-th rotation multiplies on the right
+            turn = _axis_rotation(axes, np.deg2rad(values[:, cols]))
+            rot[:, joints] = turn if k == 0 else rot[:, joints] @ turn
         return rot, trans
 
     def world_positions(self, frames=None) -> np.ndarray:
@@ -102,25 +120,29 @@ class BVHMotion:
         rot, trans = self.local_transforms(frames)
         world_rot = np.empty_like(rot)
         world_pos = np.empty_like(trans)
+        has_children = np.zeros(len(self.names), dtype=bool)
+        has_children[self.parents[self.parents >= 0]] = True
         for j, p in enumerate(self.parents):
             if p < 0:
                 world_rot[:, j], world_pos[:, j] = rot[:, j], trans[:, j]
-            else:
+                continue
+            world_pos[:, j] = world_pos[:, p] + (world_rot[:, p] @ trans[:, j, :, None])[..., 0]
+            if has_children[j]:  # a leaf's orientation moves nothing
                 world_rot[:, j] = world_rot[:, p] @ rot[:, j]
-                world_pos[:, j] = world_pos[:, p] + np.einsum("fab,fb->fa", world_rot[:, p], trans[:, j])
         return world_pos
 
 
-def _axis_rotation(axis: int, angle: np.ndarray) -> np.ndarray:
-    """``(F,)`` radians about x, y or z -> ``(F, 3, 3)``."""
+def _axis_rotation(axes: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """``(F, M)`` radians about the ``(M,)`` axes (0, 1, 2 for x, y, z) -> ``(F, M, 3, 3)``."""
     c, s = np.cos(angle), np.sin(angle)
     m = np.zeros(angle.shape + (3, 3))
-    i, k = [(1, 2), (2, 0), (0, 1)][axis]
-    m[..., axis, axis] = 1.0
-    m[..., i, i] = c
-    m[..., k, k] = c
-    m[..., i, k] = -s
-    m[..., k, i] = s
+    idx = np.arange(axes.shape[0])
+    i, k = (axes + 1) % 3, (axes + 2) % 3   # x: (y, z), y: (z, x), z: (x, y)
+    m[:, idx, axes, axes] = 1.0
+    m[:, idx, i, i] = c
+    m[:, idx, k, k] = c
+    m[:, idx, i, k] = -s
+    m[:, idx, k, i] = s
     return m
 
 
@@ -284,7 +306,7 @@ def load_bvh(path) -> BVHMotion:
         raise InputError(f"{path}: line {lines.last_line}: the file ends early (truncated?): expected {num_frames} "
                          f"motion lines (Frames: {num_frames}), got {len(rows)}")
     try:
-        motion = np.array([t for _, t in rows], dtype=np.float64).reshape(num_frames, width)
+        motion = np.array([v for _, t in rows for v in t], dtype=np.float64).reshape(num_frames, width)
     except ValueError:
         for m, t in rows:
             for v in t:
