@@ -9,7 +9,7 @@ from conftest import SHARED_DATA, shared_file
 from torchretarget.core.errors import InputError
 from torchretarget.io.bvh import load_bvh
 from torchretarget.io.characters import read_animated_drawing
-from torchretarget.mocap import JointMapping, load_joint_overrides, map_joints, parse_joint_name
+from torchretarget.mocap import JointMapping, body_axes, load_joint_overrides, map_joints, parse_joint_name
 
 CHARS = SHARED_DATA / "characters" / "animated-drawings"
 CLIPS = ["ad-cmu1-jumping_jacks.bvh", "ad-fair1-dab.bvh", "ad-fair1-jumping.bvh", "ad-fair1-wave_hello.bvh",
@@ -172,6 +172,22 @@ def test_character_names_that_say_nothing(tmp_path):
     # Without the drawing the sides of a1.. are unknown: those joints stay unmapped and say so.
     m = map_joints(_bvh_file(tmp_path, BODY), list(parents), parents)
     assert m.joints["a1"] is None and m.reasons["a1"] == "unmapped" and m.joints["noggin"] is None
+
+
+def test_body_axes(tmp_path):
+    up, forward, left = body_axes(_bvh_file(tmp_path, BODY))
+    np.testing.assert_allclose(np.stack([up, forward, left]), np.eye(3)[[1, 2, 0]], atol=1e-12)
+    with pytest.raises(InputError, match="cannot tell up and forward"):
+        body_axes(_bvh_file(tmp_path, BODY[:5], name="spine_only.bvh"))
+
+
+@pytest.mark.parametrize("clip, want", [("ad-fair1-dab.bvh", [[0, 0, 1], [0, -1, 0], [1, 0, 0]]),
+                                        ("cmu-131_01.bvh", [[0, 1, 0], [0, 0, 1], [1, 0, 0]])])
+def test_body_axes_of_the_shared_clips(clip, want):
+    """fair1 is z-up facing -y, CMU y-up facing +z; both have the body's left on +x."""
+    axes = np.stack(body_axes(_clip(clip)))
+    np.testing.assert_allclose(axes, want, atol=0.05)
+    np.testing.assert_allclose(axes @ axes.T, np.eye(3), atol=1e-12)
 
 
 # -- the shared clips onto the shared characters ---------------------------------------------------

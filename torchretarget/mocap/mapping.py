@@ -34,7 +34,7 @@ from ..core.errors import InputError
 from ..io.bvh import BVHMotion
 from ..io.files import read_text
 
-__all__ = ["JointMapping", "map_joints", "load_joint_overrides", "parse_joint_name"]
+__all__ = ["JointMapping", "body_axes", "map_joints", "load_joint_overrides", "parse_joint_name"]
 
 REASONS = ("name", "synonym", "topology", "override", "unmapped")
 
@@ -170,7 +170,8 @@ class _Body:
                 self.children[p].append(j)
         self.parts: Dict[Tuple[str, Optional[str]], int] = {}
         self.up: Optional[np.ndarray] = None     # towards the head, from the rest pose
-        self.left: Optional[np.ndarray] = None   # up x forward (forward: towards the toes)
+        self.forward: Optional[np.ndarray] = None  # towards the toes, across up
+        self.left: Optional[np.ndarray] = None   # up x forward
         self._find()
 
     # small tools on the tree
@@ -255,7 +256,9 @@ class _Body:
             end = self._chain(leg)[-1]
             d = self.rest[end] - self.rest[pelvis]
             fwd += d - (d @ up) * up
-        self.left = np.cross(up, fwd / (np.linalg.norm(fwd) or 1.0)) if np.linalg.norm(fwd) > 1e-9 else None
+        if np.linalg.norm(fwd) > 1e-9:
+            self.forward = fwd / np.linalg.norm(fwd)
+            self.left = np.cross(up, self.forward)
         for limbs, base, kind in ((arms, chest, "arm"), (legs, pelvis, "leg")):
             for side, limb in self._sides(limbs, base):
                 self._limb(limb, base, side, kind)
@@ -338,6 +341,27 @@ class _Body:
             path.append(int(k))
             k = self.parents[k]
         return path[len(path) // 2] if path else None
+
+
+def body_axes(bvh: BVHMotion) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The BVH body's ``up``, ``forward`` and ``left`` unit vectors ``(3,)`` in file axes, from its rest pose.
+
+    ``up`` points from the pelvis to the head (the named head, else the upper body's centre);
+    ``forward`` the way the toes point, made orthogonal to up (the legs' sideways parts cancel);
+    ``left = up x forward``. AnimatedDrawings' fair1 clips are z-up facing -y, CMU's y-up facing +z.
+    The frontal plane is (left, up), the sagittal plane (forward, up).
+
+    Raises:
+        InputError: the skeleton has no legs reaching forward (no toes) or no upper body, naming the file.
+    """
+    body = _Body(bvh)
+    if body.up is None or body.forward is None:
+        raise InputError(f"{bvh.path}: cannot tell up and forward from the rest pose (expected a pelvis with an "
+                         "upper body and legs whose ends reach forward, like toes)")
+    up = body.up
+    forward = body.forward - (body.forward @ up) * up
+    forward /= np.linalg.norm(forward)
+    return up, forward, np.cross(up, forward)
 
 
 # -- the character ---------------------------------------------------------------------------------
