@@ -4,8 +4,8 @@ A block's fence says what it is: ```` ```python ```` runs (in a scratch folder, 
 text names prepared by :data:`PRELUDES`, and the substitutions of :data:`SMALL` that shorten clips);
 ```` ```python listing ```` is a signature or output listing (shapes in argument places) and is only
 read; ```` ```yaml ```` is a config (validated by the typed loader, every input path checked, paths
-relative to the repository root as the docs write them), a keys file (``refine --keys``) or a
-controllers file (loaded onto a rig). Blocks that need the shared data skip without it.
+relative to the repository root as the docs write them), a keys file (``refine --keys``), a
+controllers file (loaded onto a rig) or, in docs/mocap.md, a joint-mapping overrides file. Blocks that need the shared data skip without it.
 """
 from __future__ import annotations
 
@@ -157,6 +157,18 @@ def _check_yaml(code: str, tmp_path: pathlib.Path, where: str) -> None:
         rig = load_rig(tmp_path / "robot.glb", tmp_path / "controllers.yaml")
         want = {"Hips.tx", "UpperLeg.L.sy", "arm_l.x", "arm_l.pole_z", "spine_bend", "Head#13.morph.Sad"}
         assert want <= set(rig.param_names), where
+    elif where.startswith("mocap.md:"):  # a joint-mapping overrides file, on ad-fair1-dab.bvh and char1
+        from torchretarget.io.bvh import load_bvh
+        from torchretarget.io.characters import read_animated_drawing
+        from torchretarget.mocap import load_joint_overrides, map_joints
+        clip, char = DATA / "motion" / "bvh" / "ad-fair1-dab.bvh", DATA / "characters" / "animated-drawings" / "char1"
+        if not (clip.exists() and char.is_dir()):
+            pytest.skip(f"{clip} or {char} (shared data) is absent")
+        bvh, ch = load_bvh(clip), read_animated_drawing(char)
+        (tmp_path / "mapping.yaml").write_text(code)
+        overrides = load_joint_overrides(tmp_path / "mapping.yaml", bvh.names, list(ch.joints))
+        mapping = map_joints(bvh, list(ch.joints), ch.parents, overrides=overrides)
+        assert overrides and all(mapping.reasons[j] == "override" for j in overrides), where
     else:  # a refine --keys file
         from torchretarget.core.keyframes import keys_from_file
         (tmp_path / "edits.yaml").write_text(code)
