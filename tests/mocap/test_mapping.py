@@ -74,6 +74,10 @@ def test_name_variants():
     assert parse_joint_name("left_shoulder3").variant == "3"
     assert parse_joint_name("right_hip_b").variant == "b"
     assert parse_joint_name("Spine3").variant == "3"
+    # "front"/"back" mark a limb's variant, but "back" is the trunk's word in "lower_back"
+    assert parse_joint_name("hip_back_l")[:2] == ("L", "thigh") and parse_joint_name("hip_back_l").variant == "back"
+    assert parse_joint_name("knee_front_R")[:2] == ("R", "knee") and parse_joint_name("knee_front_R").variant == "front"
+    assert parse_joint_name("Lower_Back")[1:3] == ("spine", "lowerback")
 
 
 # -- synthetic skeletons ---------------------------------------------------------------------------
@@ -131,6 +135,22 @@ def test_unusual_names_by_synonym(tmp_path):
     assert m.reasons["right_hip"] == "synonym"        # thigh.R
     assert m.reasons["left_elbow"] == "synonym"       # lowerarm_l
     assert m.reasons["torso"] == "synonym"            # spine_02, found as the chest (where the arms branch)
+
+
+def test_twist_joints_are_passed_over(tmp_path):
+    """Helper joints halfway along the upper arm and the forearm (as game rigs have) take no part."""
+    joints = []
+    for n, p, o in BODY:
+        if n == "lowerarm_l":
+            joints.append(("upperarm_twist_l", "upperarm_l", (1.5, 0, 0)))
+            joints.append((n, "upperarm_twist_l", (1.5, 0, 0)))
+        elif n == "hand_l":
+            joints.append(("lowerarm_roll_l", "lowerarm_l", (1.5, 0, 0)))
+            joints.append((n, "lowerarm_roll_l", (1.5, 0, 0)))
+        else:
+            joints.append((n, p, o))
+    m = map_joints(_bvh_file(tmp_path, joints), list(HUMAN), HUMAN)
+    assert m.joints == BODY_FOR_CHAR1
 
 
 @pytest.mark.parametrize("mirror", [1, -1], ids=["facing+z", "facing-z"])
@@ -334,5 +354,7 @@ def test_bad_character_input(tmp_path):
         map_joints(bvh, ["a", "b"], {"a": "b", "b": "a"})
     with pytest.raises(InputError, match=r"char_positions: expected shape \(2, 2\)"):
         map_joints(bvh, ["root", "hip"], [-1, 0], char_positions=[[0, 0]])
+    with pytest.raises(InputError, match=r"char_positions: expected \(x, y\) pixels"):
+        map_joints(bvh, ["root", "hip"], [-1, 0], char_positions={"root": "here", "hip": (0, 1)})
     m = map_joints(bvh, ["root", "hip"], [-1, 0], char_positions=[[0, 0], [0, 1]])  # indices work too
     assert isinstance(m, JointMapping) and m.joints == {"root": "pelvis", "hip": "pelvis"}

@@ -44,7 +44,7 @@ LEG = ("thigh", "knee", "ankle", "toe")
 # Body part of a joint name with its side and numbers taken out, tried in order (first match wins):
 # end sites and fingers before hands, forearms before arms, upper legs before legs.
 _PARTS = [
-    (None, r"(end|nub|tip|site|top)$|finger|thumb|index|middle|ring|pink|carpal"),
+    (None, r"(end|nub|tip|site|top)$|finger|thumb|index|middle|ring|pink|carpal|twist|roll"),
     ("toe", r"toe|ball"),
     ("clavicle", r"collar|clavicle|clav"),
     ("elbow", r"forearm|lowerarm|lowarm|elbow"),
@@ -60,9 +60,10 @@ _PARTS = [
     ("chest", r"chest|torso|thorax|ribcage"),
     ("spine", r"spine|back|abdomen|waist|belly"),
 ]
-# Words a glued one-letter side may precede ("lhand", "rthigh"), and the variant words of legs.
+# Words a glued one-letter side may precede ("lhand", "rthigh").
 _GLUED = {"hand", "wrist", "hip", "thigh", "knee", "foot", "ankle", "shoulder", "shldr", "elbow", "arm", "forearm",
           "uparm", "upperarm", "leg", "upleg", "shin", "collar", "clavicle", "toe", "fingers", "thumb", "buttock"}
+# A four-legged character's front and hind legs ("right_hip_f", "knee_front_l"): variants of a limb part.
 _FRONT, _BACK = {"f", "front", "fore"}, {"b", "back", "hind", "rear"}
 
 
@@ -99,18 +100,26 @@ def parse_joint_name(name: str) -> JointName:
             if w in ("l", "left", "r", "right"):
                 continue
         rest.append(w)
-    variant = "".join(w for w in rest if w.isdigit() or len(w) == 1)
-    key = "".join(w for w in rest if not (w.isdigit() or len(w) == 1))
-    part = None
-    for p, pattern in _PARTS:
-        if re.search(pattern, key):
-            part = p
-            break
+    variant = [w for w in rest if w.isdigit() or len(w) == 1]
+    words = [w for w in rest if w not in variant]
+    # "front"/"back" are variants of a limb ("hip_back_l", "knee_front_r"), but words of the trunk
+    # ("lower_back") and of the forearm.
+    part = _part("".join(words), side)
+    limb_words = [w for w in words if w not in _FRONT | _BACK]
+    bare = _part("".join(limb_words), side)
+    if len(limb_words) < len(words) and (bare in ARM or bare in LEG) and (bare == part or part not in ARM + LEG):
+        variant += [w for w in words if w in _FRONT | _BACK]
+        words, part = limb_words, bare
+    return JointName(side, part, "".join(words), "".join(variant))
+
+
+def _part(key: str, side: Optional[str]) -> Optional[str]:
+    part = next((p for p, pattern in _PARTS if re.search(pattern, key)), None)
     if part == "pelvis" and side is not None:
-        part = "thigh"  # "right_hip", "LeftHip": the top of a leg
-    elif part is None and side is not None and re.search(r"hip|buttock", key) and not re.search(r"(end|nub|tip)$", key):
-        part = "thigh"  # "RHipJoint" (CMU's pelvis offset; the skeleton decides between it and its child)
-    return JointName(side, part, key, variant)
+        return "thigh"  # "right_hip", "LeftHip": the top of a leg
+    if part is None and side is not None and re.search(r"hip|buttock", key) and not re.search(r"(end|nub|tip)$", key):
+        return "thigh"  # "RHipJoint" (CMU's pelvis offset; the skeleton decides between it and its child)
+    return part
 
 
 @dataclasses.dataclass(frozen=True)
@@ -127,7 +136,8 @@ class JointMapping:
 
     def segments(self) -> Dict[str, Optional[Tuple[str, str]]]:
         """Character joint -> the BVH segment ``(joints[parent], joints[j])`` that drives its bone, or
-        None (the root, an unmapped end, or a segment of zero length: the bone keeps its parent's turn).
+        None (the root, a joint or parent left unmapped, a segment of zero length: the bone turns with
+        its parent).
         AnimatedDrawings' retarget files write this table by hand."""
         out: Dict[str, Optional[Tuple[str, str]]] = {}
         for j, b in self.joints.items():
@@ -155,7 +165,8 @@ class JointMapping:
 # -- the BVH body ----------------------------------------------------------------------------------
 
 class _Body:
-    """The BVH skeleton's body parts: (part, side) -> joint index, and how each was found."""
+    """The BVH skeleton's body parts, ``parts``: (part, side) -> joint index (side None on the trunk),
+    and the body's axes from the rest pose."""
 
     def __init__(self, bvh: BVHMotion):
         self.bvh = bvh
@@ -200,21 +211,21 @@ class _Body:
             k = self.parents[k]
         return None if k < 0 or k == stop else int(k)
 
-    def _moved_down(self, j: int, part: Optional[str] = None) -> Optional[int]:
-        """The nearest joint below ``j`` along its main chain at a non-zero distance (a child named as
-        ``part`` first, else the child with the most leaves); end sites only when nothing else is."""
-        eps = 1e-6 * self._scale()
-        k = j
-        while self.children[k]:
-            kids = self.children[k]
-            named = [c for c in kids if part is not None and self.parsed[c].part == part]
-            k = named[0] if named else max(kids, key=lambda c: (not self.bvh.is_end_site[c], self._leaves(c)))
-            if self._dist(k, j) > eps:
+    def _named_up(self, j: int, stop: int, part: str) -> Optional[int]:
+        """The nearest ancestor of ``j`` named as ``part``, at a non-zero distance, below ``stop``."""
+        k = self.parents[j]
+        while k >= 0 and k != stop:
+            if self.parsed[k].part == part and self._dist(k, j) > 1e-6 * self._scale():
                 return int(k)
+            k = self.parents[k]
         return None
 
+    def _moved_down(self, j: int) -> Optional[int]:
+        """The nearest joint below ``j`` along its main chain at a non-zero distance (None if none)."""
+        return next((k for k in self._chain(j)[1:] if self._dist(k, j) > 1e-6 * self._scale()), None)
+
     def _chain(self, j: int) -> List[int]:
-        """``j`` and its descendants along the main chain (most leaves first)."""
+        """``j`` and its descendants along the main chain: joints before end sites, then the most leaves."""
         out = [j]
         while self.children[out[-1]]:
             out.append(max(self.children[out[-1]], key=lambda c: (not self.bvh.is_end_site[c], self._leaves(c))))
@@ -306,8 +317,12 @@ class _Body:
             middle = self._moved_down(top) if top is not None else None
         if middle is None:
             return
-        top = self._moved_up(middle, base)
-        end = self._moved_down(middle, end_part)
+        # Named parts first (so twist or roll joints between them are passed over), else the nearest joints.
+        top = self._named_up(middle, base, top_part)
+        top = top if top is not None else self._moved_up(middle, base)
+        end = next((k for k in self._chain(middle)[1:] if self.parsed[k].part == end_part
+                    and self._dist(k, middle) > 1e-6 * self._scale()), None)
+        end = end if end is not None else self._moved_down(middle)
         for part, j in ((middle_part, middle), (top_part, top), (end_part, end)):
             if j is not None and j in sub:
                 self.parts[(part, side)] = j
@@ -315,10 +330,10 @@ class _Body:
             clav = self._moved_up(top, base)
             if clav is not None and kind == "arm":
                 self.parts[("clavicle", side)] = clav
-        if end is not None:
+        if end is not None and kind == "leg":
             toe = self._moved_down(end)
             if toe is not None and not self.bvh.is_end_site[toe]:
-                self.parts[("toe" if kind == "leg" else "hand_end", side)] = toe
+                self.parts[("toe", side)] = toe
 
     def _first_moved(self, limb: int, base: int) -> Optional[int]:
         eps = 1e-6 * self._scale()
@@ -419,9 +434,9 @@ def _check_character(char_names, char_parents, char_positions):
             missing = [n for n in names if n not in char_positions]
             if missing:
                 raise InputError(f"char_positions: expected (x, y) for every joint, missing {', '.join(missing)}")
-            positions = {n: np.asarray(char_positions[n], dtype=np.float64) for n in names}
+            positions = {n: _pixels(char_positions[n], char_positions) for n in names}
         else:
-            arr = np.asarray(char_positions, dtype=np.float64)
+            arr = _pixels(char_positions, char_positions)
             if arr.shape != (len(names), 2):
                 raise InputError(f"char_positions: expected shape ({len(names)}, 2), got {arr.shape}")
             positions = dict(zip(names, arr))
@@ -429,6 +444,13 @@ def _check_character(char_names, char_parents, char_positions):
         if bad:
             raise InputError(f"char_positions: expected finite (x, y) pixels, got {', '.join(bad)}")
     return names, parents, order, positions
+
+
+def _pixels(value, whole) -> np.ndarray:
+    try:
+        return np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InputError(f"char_positions: expected (x, y) pixels per joint, got {whole!r}") from None
 
 
 def _character_parts(names, parents, order, positions) -> Dict[str, Tuple[Optional[str], Optional[str], str, str]]:
