@@ -1,5 +1,6 @@
 """Automatic BVH -> drawn-character joint mapping: names, synonyms, topology, overrides; every shared clip
 onto every AnimatedDrawings character (char1's table written out; six arms; four legs)."""
+import dataclasses
 import re
 
 import numpy as np
@@ -205,9 +206,25 @@ def test_body_axes(tmp_path):
                                         ("cmu-131_01.bvh", [[0, 1, 0], [0, 0, 1], [1, 0, 0]])])
 def test_body_axes_of_the_shared_clips(clip, want):
     """fair1 is z-up facing -y, CMU y-up facing +z; both have the body's left on +x."""
-    axes = np.stack(body_axes(_clip(clip)))
+    bvh = _clip(clip)
+    axes = np.stack(body_axes(bvh))
     np.testing.assert_allclose(axes, want, atol=0.05)
     np.testing.assert_allclose(axes @ axes.T, np.eye(3), atol=1e-12)
+    # In a frame: the thighs' line. In the rest pose it gives the rest axes back (the hips are level).
+    rest_bvh = dataclasses.replace(bvh, motion=np.zeros_like(bvh.motion[:1]))
+    np.testing.assert_allclose(np.stack(body_axes(rest_bvh, 0)), axes, atol=0.05)
+    np.testing.assert_allclose(np.linalg.det(np.stack(body_axes(bvh, 0))), 1.0, atol=1e-12)
+
+
+def test_body_axes_in_a_frame_follow_the_root():
+    """fair1's dab starts with the root turned 158.9 degrees about z (up): the actor faces about +y."""
+    bvh = _clip("ad-fair1-dab.bvh")
+    assert bvh.channels[0][5] == "Zrotation" and bvh.motion[0, 5] == pytest.approx(158.9, abs=0.1)
+    _, rest_forward, _ = body_axes(bvh)
+    _, forward, _ = body_axes(bvh, 0)
+    assert forward @ rest_forward < -0.9
+    turn = np.deg2rad(bvh.motion[0, 5])  # the rest forward (-y) turned about z by the root's angle
+    np.testing.assert_allclose(forward[:2], [np.sin(turn), -np.cos(turn)], atol=0.1)
 
 
 # -- the shared clips onto the shared characters ---------------------------------------------------

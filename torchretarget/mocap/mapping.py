@@ -358,25 +358,37 @@ class _Body:
         return path[len(path) // 2] if path else None
 
 
-def body_axes(bvh: BVHMotion) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The BVH body's ``up``, ``forward`` and ``left`` unit vectors ``(3,)`` in file axes, from its rest pose.
+def body_axes(bvh: BVHMotion, frame: Optional[int] = None) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The BVH body's ``up``, ``forward`` and ``left`` unit vectors ``(3,)`` in file axes.
 
-    ``up`` points from the pelvis to the head (the named head, else the upper body's centre);
-    ``forward`` the way the toes point, made orthogonal to up (the legs' sideways parts cancel);
-    ``left = up x forward``. AnimatedDrawings' fair1 clips are z-up facing -y, CMU's y-up facing +z.
-    The frontal plane is (left, up), the sagittal plane (forward, up).
+    ``up`` points from the pelvis to the head in the rest pose (the named head, else the upper body's
+    centre): the file's vertical. With ``frame=None``, ``forward`` is the way the rest pose's toes
+    point, made orthogonal to up (the legs' sideways parts cancel), and ``left = up x forward``:
+    AnimatedDrawings' fair1 skeletons are z-up facing -y, CMU's y-up facing +z. With a frame index,
+    left is the line from the right thigh to the left one in that frame (across up) and
+    ``forward = left x up``: where the actor faces then (fair1's dab starts turned 159 degrees from
+    its rest pose). The frontal plane is (left, up), the sagittal plane (forward, up).
 
     Raises:
-        InputError: the skeleton has no legs reaching forward (no toes) or no upper body, naming the file.
+        InputError: the skeleton has no legs reaching forward (no toes) or no upper body, or (with a
+            frame) no thighs of both sides, naming the file.
     """
     body = _Body(bvh)
     if body.up is None or body.forward is None:
         raise InputError(f"{bvh.path}: cannot tell up and forward from the rest pose (expected a pelvis with an "
                          "upper body and legs whose ends reach forward, like toes)")
     up = body.up
-    forward = body.forward - (body.forward @ up) * up
-    forward /= np.linalg.norm(forward)
-    return up, forward, np.cross(up, forward)
+    if frame is None:
+        forward = body.forward - (body.forward @ up) * up
+        forward /= np.linalg.norm(forward)
+        return up, forward, np.cross(up, forward)
+    if ("thigh", "L") not in body.parts or ("thigh", "R") not in body.parts:
+        raise InputError(f"{bvh.path}: cannot tell the facing in frame {frame}: expected a left and a right thigh")
+    pos = bvh.world_positions(frame)[0]
+    left = pos[body.parts[("thigh", "L")]] - pos[body.parts[("thigh", "R")]]
+    left = left - (left @ up) * up
+    left /= np.linalg.norm(left) or 1.0
+    return up, np.cross(left, up), left
 
 
 # -- the character ---------------------------------------------------------------------------------
