@@ -243,3 +243,10 @@ def test_not_a_bvh_and_missing_file(tmp_path):
     _bad(tmp_path, "hello\n", "line 1", "HIERARCHY")
     with pytest.raises(InputError, match="no such BVH file"):
         load_bvh(tmp_path / "absent.bvh")
+
+
+def test_zero_frames_a_byte_order_mark_and_blank_lines(tmp_path):
+    text = _good_text().replace("Frames: 2", "Frames: 0").rsplit("Frame Time: 0.04\n", 1)[0] + "Frame Time: 0.04\n"
+    bvh = load_bvh(_write(tmp_path, "\ufeff" + text.replace("MOTION\n", "\n\nMOTION\n")))
+    assert bvh.num_frames == 0 and bvh.motion.shape == (0, 9) and bvh.world_positions().shape == (0, 3, 3)
+    np.testing.assert_allclose(bvh.rest_positions(), [[0, 0, 0], [0, 0, 1], [0, 0, 3]])
