@@ -1,6 +1,7 @@
 """Automatic BVH -> drawn-character joint mapping: names, synonyms, topology, overrides; every shared clip
 onto every AnimatedDrawings character (char1's table written out; six arms; four legs)."""
 import dataclasses
+import functools
 import re
 
 import numpy as np
@@ -49,7 +50,12 @@ def _character(name):
 
 
 def _clip(name):
-    return load_bvh(shared_file("motion", "bvh", name))
+    return _read_clip(shared_file("motion", "bvh", name))
+
+
+@functools.lru_cache(maxsize=None)
+def _read_clip(path):
+    return load_bvh(path)  # a BVHMotion is read-only: the tests share one per file
 
 
 # -- names -----------------------------------------------------------------------------------------
