@@ -99,17 +99,20 @@ class BVHMotion:
 
     def local_transforms(self, frames=None) -> Tuple[np.ndarray, np.ndarray]:
         """``(F, J, 3, 3)`` local rotations and ``(F, J, 3)`` local translations of the chosen frames."""
-        values = self.motion[_frame_index(frames, self.num_frames, self.path)]
-        n = values.shape[0]
-        rot = np.broadcast_to(np.eye(3), (n, len(self.names), 3, 3)).copy()
-        trans = np.broadcast_to(self.offsets, (n, len(self.names), 3)).copy()
-        pos, slots = self._layout
+        rot, values = self._local_rotations(frames)
+        trans = np.broadcast_to(self.offsets, values.shape[:1] + self.offsets.shape).copy()
+        pos = self._layout[0]
         if pos is not None:
             trans[:, pos[0], pos[1]] = values[:, pos[2]]
-        for k, (joints, axes, cols) in enumerate(slots):  # channel order: the k-th rotation multiplies on the right
+        return rot, trans
+
+    def _local_rotations(self, frames) -> Tuple[np.ndarray, np.ndarray]:
+        values = self.motion[_frame_index(frames, self.num_frames, self.path)]
+        rot = np.broadcast_to(np.eye(3), (values.shape[0], len(self.names), 3, 3)).copy()
+        for k, (joints, axes, cols) in enumerate(self._layout[1]):  # channel order: the k-th multiplies on the right
             turn = _axis_rotation(axes, np.deg2rad(values[:, cols]))
             rot[:, joints] = turn if k == 0 else rot[:, joints] @ turn
-        return rot, trans
+        return rot, values
 
     def world_positions(self, frames=None) -> np.ndarray:
         """``(F, J, 3)`` float64, file units: every joint's position in each chosen frame.
@@ -117,16 +120,28 @@ class BVHMotion:
         ``frames``: None (all), an int, a slice, or a sequence of frame indices. Vectorised over
         frames; one pass over the joints (parents come before children in a BVH file).
         """
-        rot, trans = self.local_transforms(frames)
+        rot, values = self._local_rotations(frames)
+        pos = self._layout[0]
+        # Only joints with position channels move their offset per frame; the others turn a constant.
+        moved = {}
+        if pos is not None:
+            for j in np.unique(pos[0]):
+                t = np.broadcast_to(self.offsets[j], (values.shape[0], 3)).copy()
+                sel = pos[0] == j
+                t[:, pos[1][sel]] = values[:, pos[2][sel]]
+                moved[int(j)] = t
         world_rot = np.empty_like(rot)
-        world_pos = np.empty_like(trans)
+        world_pos = np.empty(rot.shape[:2] + (3,))
         has_children = np.zeros(len(self.names), dtype=bool)
         has_children[self.parents[self.parents >= 0]] = True
         for j, p in enumerate(self.parents):
+            t = moved.get(j)
             if p < 0:
-                world_rot[:, j], world_pos[:, j] = rot[:, j], trans[:, j]
+                world_rot[:, j] = rot[:, j]
+                world_pos[:, j] = self.offsets[j] if t is None else t
                 continue
-            world_pos[:, j] = world_pos[:, p] + (world_rot[:, p] @ trans[:, j, :, None])[..., 0]
+            step = world_rot[:, p] @ self.offsets[j] if t is None else (world_rot[:, p] @ t[..., None])[..., 0]
+            world_pos[:, j] = world_pos[:, p] + step
             if has_children[j]:  # a leaf's orientation moves nothing
                 world_rot[:, j] = world_rot[:, p] @ rot[:, j]
         return world_pos
