@@ -211,13 +211,7 @@ def retarget_capture(target: TargetSection, capture, source_images, out_dir, log
             a degenerate mesh. OutputError: an unwritable ``out_dir``.
     """
     from ..mesh2d.motion import (bone_report, chain_reach, map_motion, map_skeleton_motion, motion_scale,
-                                 skeleton_layers, skeleton_parents)
-    from ..mesh2d.triangulate import triangulate_silhouette
-    from ..render.mesh_overlay import draw_mesh_overlay
-    from ..render.texture import render_textured
-    from ..warp.arap import ARAPDeformer
-    from ..warp.baseline import tps_baseline
-    from ..warp.distortion import distortion_report
+                                 skeleton_parents)
 
     log = log or logging.getLogger("torchretarget.retarget")
     out_dir = pathlib.Path(out_dir)
@@ -270,6 +264,47 @@ def retarget_capture(target: TargetSection, capture, source_images, out_dir, log
         bone_parents = skeleton_parents(names, tg.parents, positions) if tg.parents else None
         reach = chain_reach(names, tg.parents, positions) if tg.parents else None
         paths = map_motion(src_kp, kp, scale=scale, pose=pose)  # (F, K, 2) target image pixels
+    metrics = {"motion_scale": float(scale),
+               "motion": {"mapping": mapping,
+                          **(bone_report(paths, bone_parents, src_kp, [r is not None for r in reach])
+                             if bone_parents is not None else {})}}
+    metrics.update(deform_and_render(target, tg, names, kp, paths, bone_parents, _composite(images), out_dir, log,
+                                     fps, progress))
+    return metrics
+
+
+def deform_and_render(target, tg: Target, names: List[str], kp: torch.Tensor, paths: torch.Tensor,
+                      bone_parents: Optional[List[int]], left_frames: torch.Tensor, out_dir: pathlib.Path,
+                      log: logging.Logger, fps: float, progress: bool = False, canvas: Optional[tuple] = None,
+                      npz_extra: Optional[dict] = None) -> dict:
+    """The character's half of a retargeting, shared by ``task: cartoon`` and ``task: motion_to_drawing``:
+    mesh the silhouette with the key-points as vertices, solve the ARAP deformation for every frame on
+    one factorisation, render, and write the outputs (see the module docstring).
+
+    Args:
+        target: a section with ``mesh``, ``arap``, ``render`` and ``baseline`` (:class:`TargetSection`'s).
+        tg: the loaded character; names, kp ``(K, 2)``: its key-points; paths ``(F, K, 2)`` their targets
+            (image pixels); bone_parents: ``(K,)`` parent indices or None (layering, metrics).
+        left_frames: ``(F, 3, h, w)`` the left half of ``side_by_side.gif`` (scaled to the canvas height).
+        canvas: optional ``(origin (x, y), (H, W))``: the drawn window in image pixels; default the image
+            with ``render.margin`` on every side.
+        npz_extra: more arrays for ``retarget.npz``.
+
+    Returns:
+        The metrics: mesh sizes, ``arap`` distortion, ``refinement``, ``baseline``, ``timings``.
+    """
+    import time
+    from ..mesh2d.motion import skeleton_layers
+    from ..mesh2d.triangulate import triangulate_silhouette
+    from ..render.mesh_overlay import draw_mesh_overlay
+    from ..render.texture import render_textured
+    from ..warp.arap import ARAPDeformer
+    from ..warp.baseline import tps_baseline
+    from ..warp.distortion import distortion_report
+
+    F_, K = paths.shape[:2]
+    timings = {}
+    t0 = time.perf_counter()
     # coincident key-points (e.g. root and hip) share one vertex
     uniq, group = torch.unique(kp, dim=0, return_inverse=True)
     try:
@@ -292,17 +327,18 @@ def retarget_capture(target: TargetSection, capture, source_images, out_dir, log
     uq_paths = torch.zeros(F_, len(uniq), 2, dtype=torch.float64).index_add_(1, group, paths)
     uq_paths /= torch.bincount(group, minlength=len(uniq)).to(torch.float64)[None, :, None]
 
+    timings["mesh_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
     arap = ARAPDeformer(rest, faces, torch.arange(len(uniq)), weights=weights, iterations=target.arap.iterations,
                         flip_rounds=target.arap.flip_rounds, acceleration=target.arap.acceleration,
                         energy=target.arap.energy)
+    timings["factor_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
     sol = arap.solve_report(uq_paths)
     verts = sol.vertices  # (F, V, 2)
+    timings["solve_s"] = time.perf_counter() - t0
     log.info("ARAP: %d frames solved (%d refinement iterations)", F_, target.arap.iterations)
     metrics = {"n_vertices": rest.shape[0], "n_triangles": faces.shape[0], "n_handles": len(uniq),
-               "motion_scale": float(scale),
-               "motion": {"mapping": mapping,
-                          **(bone_report(paths, bone_parents, src_kp, [r is not None for r in reach])
-                             if bone_parents is not None else {})},
                "arap": distortion_report(verts, rest, faces, torch.arange(len(uniq)), uq_paths),
                "refinement": {"iterations": target.arap.iterations,
                               "energy_per_iteration": sol.energy.sum(1).tolist(),
@@ -325,9 +361,12 @@ def retarget_capture(target: TargetSection, capture, source_images, out_dir, log
         else:
             log.warning("baseline skipped: a TPS needs at least 3 distinct key-points, got %d", len(uniq))
 
+    H, W = tg.mask.shape
     m = target.render.margin
-    shift = torch.tensor([m, m], dtype=torch.float64)
-    canvas = (H + 2 * m, W + 2 * m)
+    if canvas is None:
+        canvas = ((-m, -m), (H + 2 * m, W + 2 * m))
+    shift = -torch.tensor(canvas[0], dtype=torch.float64)
+    canvas = tuple(int(c) for c in canvas[1])
     bg = torch.tensor(target.render.background, dtype=torch.float32)
     if target.render.background_image is not None:
         import torch.nn.functional as Fn
@@ -356,19 +395,21 @@ def retarget_capture(target: TargetSection, capture, source_images, out_dir, log
     if target.render.layers == "skeleton" and (bone_parents is not None or target.render.depth):
         priority = skeleton_layers(rest, faces, kp, bone_parents if bone_parents is not None else [-1] * K,
                                    {names.index(n): v for n, v in target.render.depth.items()})
+    t0 = time.perf_counter()
     rgba = render(verts)
+    timings["render_s"] = time.perf_counter() - t0
     frames = over_background(rgba)
     write_npz(out_dir / "retarget.npz", rest_vertices=rest, faces=faces, vertices=verts + shift,
               handle_vertices=handle_vertices, handle_positions=paths + shift, keypoint_names=np.array(names),
               triangle_weights=weights, **({"baseline_vertices": base + shift} if base is not None else {}),
-              **({"triangle_layers": priority} if priority is not None else {}))
+              **({"triangle_layers": priority} if priority is not None else {}), **(npz_extra or {}))
     if target.render.png_frames:
         write_png_frames(out_dir / "frames", frames)
     write_gif(out_dir / "animation.gif", frames, fps=fps)
     if target.render.mp4:
         write_mp4(out_dir / "animation.mp4", frames, fps=fps)
     if target.render.side_by_side:
-        write_gif(out_dir / "side_by_side.gif", _side_by_side(_composite(images), frames), fps=fps)
+        write_gif(out_dir / "side_by_side.gif", _side_by_side(left_frames, frames), fps=fps)
     if target.render.debug_overlay:
         overlay = draw_mesh_overlay(frames, verts + shift, faces, (verts + shift)[:, handle_vertices],
                                     targets=paths + shift)
@@ -382,4 +423,5 @@ def retarget_capture(target: TargetSection, capture, source_images, out_dir, log
              metrics["arap"]["arap_energy_mean"],
              f"{metrics['baseline']['arap_energy_mean']:.4g}" if "baseline" in metrics else "off",
              metrics["arap"]["flipped_triangles_max"])
+    metrics["timings"] = timings
     return metrics
