@@ -17,6 +17,8 @@ TASKS = {
     "deformation_transfer": ("torchretarget.config.deformation_transfer", "DeformationTransferConfig",
                              "torchretarget.pipelines.deformation_transfer"),
     "rig_retarget": ("torchretarget.config.rig_retarget", "RigRetargetConfig", "torchretarget.pipelines.rig_retarget"),
+    "motion_to_drawing": ("torchretarget.config.motion_to_drawing", "MotionToDrawingConfig",
+                          "torchretarget.pipelines.motion_to_drawing"),
 }
 
 

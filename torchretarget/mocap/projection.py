@@ -12,10 +12,11 @@ ancestor when the parent has no BVH joint):
    a character facing the viewer moves its left hand on the right of the picture), ``sagittal``
    (image x = forward), or ``pca``: of the two, the one that keeps the most of the group's motion over
    the clip (:func:`choose_plane`, AnimatedDrawings' ``bvh_projection_bodypart_groups``). Image y = -up.
-3. The drawn bone turns with its projected BVH segment: ``reference='first_frame'`` (default of the
-   task): by the segment's rotation since the clip's first frame, so frame 0 is the drawing as drawn;
-   ``'rest'``: since the BVH's rest pose (the drawing is taken to be drawn in that pose);
-   ``'absolute'``: to the segment's own direction (AnimatedDrawings' choice: the drawn pose is lost).
+3. The drawn bone turns with its projected BVH segment: ``reference='absolute'`` (the task's default):
+   to the segment's own direction (AnimatedDrawings' choice: the mocap's pose, the drawn pose is lost);
+   ``'rest'``: by the segment's rotation since the BVH's rest pose (the drawing is taken to be drawn in
+   that pose: a side-view quadruped keeps its horizontal body); ``'first_frame'``: by its rotation since
+   the clip's first frame, so frame 0 is the drawing as drawn.
    Where the projected segment is shorter than ``hold_below`` of its 3D length (the bone points at
    the viewer), its direction is not defined: the last defined one is held (before any: the drawn one).
 4. Lengths are the drawing's; with ``foreshortening`` a bone's drawn length is its rest length times
@@ -51,7 +52,8 @@ class Projection(NamedTuple):
     motion's); ``length_ratio`` ``(F, K)`` drawn over rest bone length (1 without foreshortening, 0 for
     joints without a bone); ``held`` ``(F, K)`` bool, frames where a bone's direction was held;
     ``lift`` ``(F,)`` pixels each frame was raised by the ground line; ``skeleton`` ``(F, K, 2)`` the
-    projected BVH joints in the same pixels (before the ground clamp; what the side-by-side draws).
+    projected BVH joints in the same pixels (before the ground clamp); ``local`` ``(F, J, 3)`` every BVH
+    joint in body coordinates (left, up, forward) relative to the root's BVH joint.
     """
 
     handles: torch.Tensor
@@ -60,6 +62,7 @@ class Projection(NamedTuple):
     held: torch.Tensor
     lift: torch.Tensor
     skeleton: torch.Tensor
+    local: torch.Tensor
 
 
 def axis_vector(up: str) -> torch.Tensor:
@@ -186,7 +189,7 @@ def _held_angles(d: torch.Tensor, valid: torch.Tensor, fallback: float) -> tuple
 
 def project_motion(positions, char_rest, char_parents: Sequence[int], source: Sequence[int], *,
                    planes: Sequence[str], up, scale: float, groups: Optional[Sequence[int]] = None, left: Sequence[int] = (), right: Sequence[int] = (),
-                   facing: str = "frame", reference: str = "first_frame", rest_positions=None,
+                   facing: str = "frame", reference: str = "absolute", rest_positions=None,
                    foreshortening: bool = False, min_length: float = 0.0, hold_below: float = 0.1,
                    root_motion: bool = True, ground: bool = True) -> Projection:
     """Drive a drawn skeleton by 3D joint motion projected on the drawing's plane.
@@ -346,4 +349,4 @@ def project_motion(positions, char_rest, char_parents: Sequence[int], source: Se
         low = H[..., 1].amax(1)
         lift = (low - low[0]).clamp_min(0)
         H[..., 1] -= lift[:, None]
-    return Projection(H, resolved, ratio, held, lift, skel)
+    return Projection(H, resolved, ratio, held, lift, skel, local)

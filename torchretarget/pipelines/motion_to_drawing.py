@@ -1,0 +1,192 @@
+"""``task: motion_to_drawing``: a BVH clip animates an AnimatedDrawings character through our ARAP.
+
+BVH (io.bvh) -> joint mapping (mocap.mapping, overrides from ``motion.mapping``) -> frame range and
+resampling to ``motion.fps`` -> projection of bone directions on the drawing's plane
+(mocap.projection) -> the character's handles per frame -> mesh, one-factorisation ARAP, render
+(:func:`~torchretarget.pipelines.cartoon_retarget.deform_and_render`, shared with ``task: cartoon``).
+
+Writes ``animation.gif``, ``animation.mp4``, ``side_by_side.gif`` (the projected BVH skeleton | the
+drawing), ``retarget.npz`` (the cartoon target's arrays, plus ``mapping_character`` / ``mapping_bvh``
+(K,) (``""``: follows its parent), ``bvh_skeleton`` (F, J, 2) canvas pixels, ``bvh_parents`` (J,),
+``bone_planes`` (K,)), ``metrics.json`` and the frames, debug overlay and sprite sheet the render
+section asks for.
+"""
+from __future__ import annotations
+
+import time
+from typing import Dict, List, Optional
+
+import numpy as np
+import torch
+
+from ..core.errors import ConfigError, InputError, warn
+from ..io.files import write_json
+
+
+def _swap_side(name: str) -> Optional[str]:
+    for a, b in (("left", "right"), ("right", "left"), ("Left", "Right"), ("Right", "Left")):
+        if a in name:
+            return name.replace(a, b)
+    return None
+
+
+def resample(bvh, start: int, stop: Optional[int], fps: Optional[float]) -> tuple:
+    """``(F, J, 3)`` world positions of frames ``start..stop`` of ``bvh``, resampled to ``fps`` (linear
+    interpolation between the clip's frames; None keeps them), and the output frame rate."""
+    n = bvh.num_frames
+    stop = n if stop is None else stop
+    if start >= n or stop > n:
+        key, value = ("motion.start", start) if start >= n else ("motion.stop", stop)
+        raise InputError(f"{key}: expected a frame of {bvh.path} (0..{n - 1}, {n} frames), got {value}")
+    P = bvh.world_positions(slice(start, stop))
+    if fps is None or abs(fps - bvh.fps) < 1e-9 * bvh.fps:
+        return P, float(bvh.fps)
+    t = np.arange(0.0, (P.shape[0] - 1) / bvh.fps + 1e-9, 1.0 / fps) * bvh.fps  # in source frames
+    i0 = np.minimum(np.floor(t).astype(np.int64), P.shape[0] - 1)
+    i1 = np.minimum(i0 + 1, P.shape[0] - 1)
+    w = (t - i0)[:, None, None]
+    return P[i0] * (1 - w) + P[i1] * w, float(fps)
+
+
+def skeleton_frames(points: torch.Tensor, parents, size: tuple, width: int, colours=None) -> torch.Tensor:
+    """``(F, 3, H, W)`` white frames with the 2D skeleton ``points`` ``(F, J, 2)`` (pixels) drawn as lines
+    between each joint and its parent (``parents`` ``(J,)``, -1 roots; NaN points skipped)."""
+    from PIL import Image, ImageDraw
+
+    H, W = size
+    pts = points.numpy()
+    out = np.empty((pts.shape[0], H, W, 3), dtype=np.uint8)
+    for f in range(pts.shape[0]):
+        img = Image.new("RGB", (W, H), (255, 255, 255))
+        draw = ImageDraw.Draw(img)
+        for j, p in enumerate(parents):
+            if p < 0 or not (np.isfinite(pts[f, j]).all() and np.isfinite(pts[f, p]).all()):
+                continue
+            colour = (40, 40, 40) if colours is None else colours[j]
+            draw.line([tuple(pts[f, p]), tuple(pts[f, j])], fill=colour, width=width)
+        out[f] = np.asarray(img)
+    return torch.from_numpy(out).permute(0, 3, 1, 2).to(torch.float32) / 255.0
+
+
+def run(cfg, out_dir, log) -> Dict:
+    from ..config.cartoon_target import TargetSection
+    from ..io.bvh import load_bvh
+    from ..mocap.mapping import load_joint_overrides, map_joints
+    from ..mocap.projection import axis_vector, detect_up, hip_height_scale, project_motion, project_points
+    from .cartoon_retarget import deform_and_render, load_target
+
+    if cfg.run.device != "cpu":
+        warn(f"run.device={cfg.run.device!r} is not used by motion_to_drawing: its ARAP solves run on the CPU")
+    timings = {}
+    t0 = time.perf_counter()
+    bvh = load_bvh(cfg.motion.bvh)
+    ch = cfg.character
+    tg = load_target(TargetSection(character=ch.folder))
+    names: List[str] = list(tg.joints)
+    par = [names.index(tg.parents[n]) if tg.parents.get(n) is not None else -1 for n in names]
+    rest = torch.tensor([tg.joints[n] for n in names], dtype=torch.float64)  # (K, 2) drawing pixels
+    timings["load_s"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    overrides = None
+    if cfg.motion.mapping is not None:
+        overrides = load_joint_overrides(cfg.motion.mapping, list(bvh.names), names)
+    mapping = map_joints(bvh, names, [names[p] if p >= 0 else None for p in par],
+                         char_positions={n: tg.joints[n] for n in names}, overrides=overrides)
+    source = [bvh.index(mapping.joints[n]) if mapping.joints.get(n) is not None else -1 for n in names]
+    log.info("joint mapping:\n%s", mapping.describe())
+    if all(s < 0 for s in source):
+        raise InputError(f"motion.mapping: no character joint of {ch.folder} maps to a joint of {cfg.motion.bvh}")
+    timings["mapping_s"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    P, fps = resample(bvh, cfg.motion.start, cfg.motion.stop, cfg.motion.fps)
+    P = torch.from_numpy(P)
+    bvh_rest = torch.from_numpy(bvh.rest_positions())
+    root = par.index(-1)
+    has_child = set(p for p in par if p >= 0)
+    feet = [k for k in range(len(names)) if k not in has_child and source[k] >= 0 and rest[k, 1] > rest[root, 1]]
+    up_name = cfg.motion.up
+    if up_name == "auto":
+        up_name = detect_up(bvh_rest, source[root] if source[root] >= 0 else 0, [source[k] for k in feet])
+    up = axis_vector(up_name)
+    pairs = [(source[k], source[names.index(o)]) for k, n in enumerate(names)
+             if (o := _swap_side(n)) in names and "left" in n.lower() and source[k] >= 0
+             and source[names.index(o)] >= 0 and source[k] != source[names.index(o)]]
+    left, right = [a for a, _ in pairs], [b for _, b in pairs]
+    pr = cfg.projection
+    planes, groups = [pr.method] * len(names), [0] * len(names)
+    for i, g in enumerate(pr.groups):
+        for j in g.joints:
+            if j not in names:
+                raise ConfigError(f"projection.groups[{i}].joints: {j!r} is not a joint of {ch.folder} "
+                                  f"({', '.join(names)})")
+            planes[names.index(j)], groups[names.index(j)] = g.method, i + 1
+    scale = pr.root_scale if pr.root_scale is not None else hip_height_scale(rest, par, P[0], source, up)
+    proj = project_motion(P, rest, par, source, planes=planes, groups=groups, up=up, scale=scale, left=left,
+                          right=right, facing=cfg.motion.facing, reference=pr.reference, rest_positions=bvh_rest,
+                          foreshortening=pr.foreshortening, min_length=pr.min_length, hold_below=pr.hold_below,
+                          root_motion=pr.root_motion, ground=pr.ground)
+    handles = proj.handles
+    F_ = handles.shape[0]
+    # the whole BVH skeleton for the side-by-side: each joint on the plane of the character bone it drives
+    # (else its parent's), at the character's scale, following the character's root
+    bplane = [None] * len(bvh.names)
+    for k, s in enumerate(source):
+        if s >= 0:
+            bplane[s] = proj.planes[k]
+    for j, p in enumerate(bvh.parents):
+        if bplane[j] is None:
+            bplane[j] = bplane[p] if p >= 0 else proj.planes[root]
+    bvh_2d = torch.stack([project_points(proj.local[:, j], bplane[j]) for j in range(len(bvh.names))], 1)
+    bvh_2d = bvh_2d * scale + handles[:, root][:, None]
+    timings["projection_s"] = time.perf_counter() - t0
+    log.info("projection: %d frames at %g fps, up %s, planes %s, %.3g pixels per BVH unit", F_, fps, up_name,
+             dict(zip(names, proj.planes)), scale)
+
+    H, W = tg.mask.shape
+    m = ch.render.margin
+    if ch.canvas == "fit":
+        ys, xs = torch.nonzero(tg.mask, as_tuple=True)
+        lo_pad = rest.amin(0) - torch.stack([xs.min(), ys.min()]).double()  # drawing beyond the joints
+        hi_pad = torch.stack([xs.max(), ys.max()]).double() - rest.amax(0)
+        lo = torch.minimum(handles.reshape(-1, 2).amin(0) - lo_pad, torch.zeros(2, dtype=torch.float64))
+        hi = torch.maximum(handles.reshape(-1, 2).amax(0) + hi_pad, torch.tensor([W - 1.0, H - 1.0]).double())
+        lo, hi = (lo - m).floor(), (hi + m).ceil()
+        canvas = ((float(lo[0]), float(lo[1])), (int(hi[1] - lo[1]) + 1, int(hi[0] - lo[0]) + 1))
+    else:
+        canvas = ((-m, -m), (H + 2 * m, W + 2 * m))
+    origin = torch.tensor(canvas[0], dtype=torch.float64)
+    left_frames = skeleton_frames(bvh_2d - origin, [int(p) for p in bvh.parents], canvas[1], ch.skeleton_width)
+    npz_extra = {"mapping_character": np.array(names),
+                 "mapping_bvh": np.array([mapping.joints.get(n) or "" for n in names]),
+                 "bvh_skeleton": bvh_2d - origin, "bvh_parents": np.asarray(bvh.parents),
+                 "bone_planes": np.array(proj.planes)}
+    out = deform_and_render(ch, tg, names, rest, handles, par, left_frames, out_dir, log, fps,
+                            progress=cfg.run.progress, canvas=canvas, npz_extra=npz_extra)
+    timings.update(out.pop("timings"))
+
+    bones = [k for k in range(len(names)) if par[k] >= 0 and float((rest[k] - rest[par[k]]).norm()) > 0]
+    drawn = torch.stack([(handles[:, k] - handles[:, par[k]]).norm(dim=-1) / (rest[k] - rest[par[k]]).norm()
+                         for k in bones], 1)  # (F, bones)
+    metrics = {
+        "frames": F_, "fps": fps, "bvh": str(cfg.motion.bvh), "bvh_fps": bvh.fps, "bvh_frames": bvh.num_frames,
+        "up": up_name, "scale_pixels_per_unit": float(scale),
+        "mapping": {n: mapping.joints.get(n) for n in names},
+        "mapping_table": mapping.describe(),
+        "planes": dict(zip(names, proj.planes)),
+        "bone_length_ratio": {"min": float(drawn.min()), "max": float(drawn.max()),
+                              "per_bone_min": {names[k]: float(drawn[:, i].min()) for i, k in enumerate(bones)},
+                              "per_bone_max": {names[k]: float(drawn[:, i].max()) for i, k in enumerate(bones)}},
+        "held_directions_frames": {names[k]: int(proj.held[:, k].sum()) for k in range(len(names))
+                                   if bool(proj.held[:, k].any())},
+        "ground_lift_max_px": float(proj.lift.max()),
+        "flipped_triangles_per_frame": out["arap"]["flipped_triangles"],
+        **out,
+        "timings": {**timings, "solve_fps": F_ / timings["solve_s"] if timings.get("solve_s") else None,
+                    "render_fps": F_ / timings["render_s"] if timings.get("render_s") else None},
+    }
+    write_json(out_dir / "metrics.json", metrics)
+    return {"frames": F_, "fps": round(fps, 3), "character joints": len(names),
+            "mapped": sum(s >= 0 for s in source), "flipped triangles (max)": out["arap"]["flipped_triangles_max"],
+            "animation": "animation.gif, side_by_side.gif"}
