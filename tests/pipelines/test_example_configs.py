@@ -23,6 +23,9 @@ SMALL = {
     "deformation_transfer": ["source.stop=2"],
     "rig_recovery": ["desired.stop=3"],
     "rig_retarget": ["source.stop=3"],
+    "motion_to_drawing": ["motion.stop=9", "motion.fps=10", "character.mesh.max_edge=30", "character.render.mp4=false",
+                          "character.render.png_frames=false", "character.render.debug_overlay=false",
+                          "character.render.spritesheet=false"],
 }
 
 
