@@ -1,1 +1,6 @@
-"""Motion capture onto drawn characters: BVH joints mapped to a drawing's joints, projected on its plane."""
+"""mocap stage: BVH skeletons onto drawn characters (which BVH joint drives which character joint), projected
+on the drawing's plane."""
+from .mapping import JointMapping, load_joint_overrides, map_joints, parse_joint_name
+from .projection import project_motion
+
+__all__ = ["JointMapping", "load_joint_overrides", "map_joints", "parse_joint_name", "project_motion"]
