@@ -127,10 +127,15 @@ def body_frames(positions, up, left: Sequence[int] = (), right: Sequence[int] = 
 
 
 def choose_plane(local) -> str:
-    """``"frontal"`` or ``"sagittal"``: the body plane that keeps more of the variance of ``local``
-    ``(F, n, 3)`` (body coordinates: left, up, forward), i.e. the one whose normal sees less of it."""
-    x = as_tensor(local, "local", dtype=torch.float64).reshape(-1, 3)
-    var = x.var(0, unbiased=False) if x.shape[0] > 1 else torch.zeros(3, dtype=torch.float64)
+    """``"frontal"`` or ``"sagittal"``: the body plane that keeps more of the motion of ``local``
+    ``(F, n, 3)`` (body coordinates: left, up, forward), i.e. the one whose normal sees less of it.
+
+    The motion is each joint's trajectory about its own mean over the clip: the skeleton's shape (the
+    left and right hands apart) is not motion, so a walk's swing picks the sagittal plane, a jumping
+    jack's the frontal one."""
+    x = as_tensor(local, "local", dtype=torch.float64)
+    x = (x - x.mean(0, keepdim=True)).reshape(-1, 3)
+    var = (x * x).mean(0)
     return "frontal" if float(var[2]) <= float(var[0]) else "sagittal"
 
 

@@ -23,11 +23,27 @@ from ..core.errors import ConfigError, InputError, warn
 from ..io.files import write_json
 
 
-def _swap_side(name: str) -> Optional[str]:
-    for a, b in (("left", "right"), ("right", "left"), ("Left", "Right"), ("Right", "Left")):
-        if a in name:
-            return name.replace(a, b)
-    return None
+def heading_pairs(names: List[str], source: List[int], bvh_names: List[str]) -> tuple:
+    """BVH ``(left, right)`` joint indices for the heading: the BVH joints of the character's left/right
+    joint pairs, each pair ordered by the BVH names' sides (a quadruped's front legs may take the other
+    side's BVH legs), each BVH pair once."""
+    from ..mocap.mapping import parse_joint_name
+
+    pairs = set()
+    for k, n in enumerate(names):
+        if "left" not in n.lower():
+            continue
+        i = n.lower().index("left")
+        o = n[:i] + ("Right" if n[i] == "L" else "right") + n[i + 4:]
+        if o not in names or source[k] < 0 or source[names.index(o)] < 0 or source[k] == source[names.index(o)]:
+            continue
+        a, b = source[k], source[names.index(o)]
+        sa, sb = parse_joint_name(bvh_names[a]).side, parse_joint_name(bvh_names[b]).side
+        if (sa, sb) == ("R", "L"):
+            a, b = b, a
+        pairs.add((a, b))
+    pairs = sorted(pairs)
+    return [a for a, _ in pairs], [b for _, b in pairs]
 
 
 def resample(bvh, start: int, stop: Optional[int], fps: Optional[float]) -> tuple:
@@ -110,10 +126,7 @@ def run(cfg, out_dir, log) -> Dict:
     if up_name == "auto":
         up_name = detect_up(bvh_rest, source[root] if source[root] >= 0 else 0, [source[k] for k in feet])
     up = axis_vector(up_name)
-    pairs = [(source[k], source[names.index(o)]) for k, n in enumerate(names)
-             if (o := _swap_side(n)) in names and "left" in n.lower() and source[k] >= 0
-             and source[names.index(o)] >= 0 and source[k] != source[names.index(o)]]
-    left, right = [a for a, _ in pairs], [b for _, b in pairs]
+    left, right = heading_pairs(names, source, list(bvh.names))
     pr = cfg.projection
     planes, groups = [pr.method] * len(names), [0] * len(names)
     for i, g in enumerate(pr.groups):
