@@ -1,8 +1,8 @@
 """Benchmark: the CMU 131_01 clip (994 frames at 120 fps) solved and rendered onto AnimatedDrawings' char1.
 
-Runs ``task: motion_to_drawing`` (configs/motion_to_drawing_cmu_walk_char1.yaml) on every frame of the
-clip (``motion.fps: null``) and prints frames per second for the ARAP solve alone, for the rendering, and
-for both, from the run's own timings. It counts the sparse factorisations (scipy ``splu`` and the banded
+Runs the stages of ``task: motion_to_drawing`` (configs/motion_to_drawing_cmu_walk_char1.yaml) on every
+frame of the clip (``motion.fps: null``), without writing files, and prints frames per second for the ARAP
+solve alone, for the rendering, and for both. It counts the sparse factorisations (scipy ``splu`` and the banded
 Cholesky) while the deformer is built and while the frames are solved, with their sizes: the solve must
 stay a back-substitution on the factors built once (the flip guard's small patch systems excepted, which
 are counted apart). The reference, in the same process: a per-frame ``spsolve`` of the same two-step
@@ -15,11 +15,9 @@ against our two-step solve of the whole clip.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import pathlib
 import sys
-import tempfile
 import time
 
 import numpy as np
@@ -90,61 +88,83 @@ def main() -> int:
     ap.add_argument("--spsolve-frames", type=int, default=20, help="frames timed for the per-frame reference")
     args = ap.parse_args()
 
-    from torchretarget.config import load_config
-    from torchretarget.pipelines import execute
+    import logging
 
-    overrides = ["motion.fps=null", "run.progress=false", "character.render.mp4=false",
-                 "character.render.png_frames=false", "character.render.spritesheet=false",
-                 "character.render.debug_overlay=false"]
-    if args.frames:
-        overrides.append(f"motion.stop={args.frames}")
-    cfg = load_config(args.config, overrides)
-    counter = FactorCounter()
-    with tempfile.TemporaryDirectory() as tmp:
-        t0 = time.perf_counter()
-        try:
-            out, _ = execute(cfg, pathlib.Path(tmp) / "run")
-        finally:
-            counter.restore()
-        wall = time.perf_counter() - t0
-        m = json.loads((out / "metrics.json").read_text())
-        npz = np.load(out / "retarget.npz")
-        rest, faces = torch.from_numpy(npz["rest_vertices"]), torch.from_numpy(npz["faces"])
-        hv, hp = torch.from_numpy(npz["handle_vertices"]), torch.from_numpy(npz["handle_positions"])
-        weights = torch.from_numpy(npz["triangle_weights"])
-    F, V, tm = m["frames"], m["n_vertices"], m["timings"]
-    print(f"load average {os.getloadavg()[0]:.1f}, torch threads {torch.get_num_threads()}")
-    print(f"{cfg.motion.bvh.name} onto {cfg.character.folder.name}: {F} frames at {m['fps']:g} fps, "
-          f"{V} vertices, {m['n_triangles']} triangles, {m['n_handles']} handles")
-    print(f"ARAP setup (factorisations): {tm['factor_s']:.2f} s; solve ({cfg.character.arap.iterations} "
-          f"refinement iterations, flip guard {cfg.character.arap.flip_rounds} rounds, "
-          f"{len(m['refinement']['flip_guard_frames'])} frames guarded): {tm['solve_s']:.2f} s = "
-          f"{F / tm['solve_s']:.1f} frames/s")
-    print(f"render: {tm['render_s']:.2f} s = {F / tm['render_s']:.1f} frames/s; solve + render "
-          f"{F / (tm['solve_s'] + tm['render_s']):.1f} frames/s; the whole run {wall:.1f} s "
-          f"({F / wall:.1f} frames/s)")
-    print(f"factorisations while building the deformer: {counter.summary('setup', V)}")
-    print(f"factorisations while solving {F} frames: {counter.summary('solve', V)}")
-    print(f"flipped triangles: max {m['arap']['flipped_triangles_max']} per frame, "
-          f"{sum(1 for x in m['flipped_triangles_per_frame'] if x)} frames with any")
-
-    # the reference: a new factorisation per frame (same two-step system), against ours on the whole clip
     from bench_arap import spsolve_per_frame
+    from torchretarget.config import load_config
+    from torchretarget.mesh2d.motion import skeleton_layers
+    from torchretarget.mesh2d.triangulate import triangulate_silhouette
+    from torchretarget.pipelines.cartoon_retarget import triangle_weights
+    from torchretarget.pipelines.motion_to_drawing import drive
+    from torchretarget.render.texture import render_textured
     from torchretarget.warp.arap import ARAPDeformer
 
-    uniq = hv.unique()
-    q = hp[:, [int(torch.nonzero(hv == u)[0]) for u in uniq]]
-    arap = ARAPDeformer(rest, faces, uniq, weights=weights, iterations=0, flip_rounds=0)
+    overrides = ["motion.fps=null", "run.progress=false"] + ([f"motion.stop={args.frames}"] if args.frames else [])
+    cfg = load_config(args.config, overrides)
+    ch = cfg.character
+    t0 = time.perf_counter()
+    d = drive(cfg, logging.getLogger("bench_mocap"))
+    t_drive = time.perf_counter() - t0
+    # the pipeline's mesh, weights and deformer (pipelines.cartoon_retarget.deform_and_render), without files
+    uniq, group = torch.unique(d.rest, dim=0, return_inverse=True)
+    mesh = triangulate_silhouette(d.tg.mask, tolerance=ch.mesh.tolerance, max_edge=ch.mesh.max_edge,
+                                  min_angle=ch.mesh.min_angle, holes=ch.mesh.holes, points=uniq)
+    rest, faces = mesh.vertices, mesh.faces
+    weights = triangle_weights(ch, rest, faces, d.names, d.rest)
+    paths = d.proj.handles
+    F, V = paths.shape[0], rest.shape[0]
+    q = torch.zeros(F, len(uniq), 2, dtype=torch.float64).index_add_(1, group, paths)
+    q /= torch.bincount(group, minlength=len(uniq)).to(torch.float64)[None, :, None]
+    counter = FactorCounter()
+    try:
+        t0 = time.perf_counter()
+        arap = ARAPDeformer(rest, faces, torch.arange(len(uniq)), weights=weights, iterations=ch.arap.iterations,
+                            flip_rounds=ch.arap.flip_rounds, acceleration=ch.arap.acceleration, energy=ch.arap.energy)
+        t_setup = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        sol = arap.solve_report(q)
+        t_solve = time.perf_counter() - t0
+        first = dict(counter.calls)
+        counter.calls = {}
+        t0 = time.perf_counter()
+        arap.solve_report(q[: min(F, 50)])  # a second clip on the same deformer: no whole-mesh factorisation
+        t_again = time.perf_counter() - t0
+        again = dict(counter.calls)
+    finally:
+        counter.restore()
+    priority = skeleton_layers(rest, faces, d.rest, d.par)
+    t0 = time.perf_counter()
+    for s in range(0, F, 16):
+        render_textured(d.tg.image, rest, faces, sol.vertices[s:s + 16], background=None,
+                        supersample=ch.render.supersample, priority=priority)
+    t_render = time.perf_counter() - t0
+
+    print(f"load average {os.getloadavg()[0]:.1f} (1 min), torch threads {torch.get_num_threads()}")
+    print(f"{cfg.motion.bvh.name} onto {ch.folder.name}: {F} frames at {d.fps:g} fps (every frame), {V} vertices, "
+          f"{faces.shape[0]} triangles, {len(uniq)} handles; read, mapped and projected in {t_drive:.2f} s")
+    print(f"ARAP setup: {t_setup:.2f} s; solve ({ch.arap.iterations} refinement iterations, flip guard "
+          f"{ch.arap.flip_rounds} rounds, {len(sol.guarded_frames)} frames guarded, {len(sol.unresolved_frames)} "
+          f"left inverted): {t_solve:.2f} s = {F / t_solve:.1f} frames/s")
+    print(f"render ({d.tg.image.shape[2]}x{d.tg.image.shape[1]}, supersample {ch.render.supersample}): "
+          f"{t_render:.2f} s = {F / t_render:.1f} frames/s; solve + render {F / (t_solve + t_render):.1f} frames/s")
+    counter.calls = {"setup": first.get("setup", []), "solve": first.get("solve", []), "again": again.get("solve", [])}
+    print(f"factorisations building the deformer: {counter.summary('setup', V)}")
+    print(f"factorisations solving the {F} frames: {counter.summary('solve', V)}")
+    print(f"factorisations solving 50 frames again on the same deformer ({t_again:.2f} s): "
+          f"{counter.summary('again', V)}")
+
+    # the reference: a new factorisation per frame (same two-step system, uniform weights), against ours
+    two = ARAPDeformer(rest, faces, torch.arange(len(uniq)), iterations=0, flip_rounds=0)
     n = min(args.spsolve_frames, F)
     t0 = time.perf_counter()
-    ref = spsolve_per_frame(arap, rest, faces, q[:n])
+    ref = spsolve_per_frame(two, rest, faces, q[:n])
     per_ref = (time.perf_counter() - t0) / n
     t0 = time.perf_counter()
-    ours = arap.solve(q)
+    ours = two.solve(q)
     per_ours = (time.perf_counter() - t0) / F
     err = float(np.abs(ours[:n].numpy() - ref).max())
-    print(f"two-step closed form, per-frame spsolve (reference, {n} frames): {per_ref * 1e3:.1f} ms/frame; "
-          f"ours on the whole clip: {per_ours * 1e3:.2f} ms/frame, {per_ref / per_ours:.0f}x "
+    print(f"two-step closed form: per-frame spsolve (reference, {n} frames) {per_ref * 1e3:.1f} ms/frame; ours, "
+          f"the whole clip on one factorisation, {per_ours * 1e3:.2f} ms/frame: {per_ref / per_ours:.0f}x "
           f"(max difference {err:.1e} px)")
     return 0
 

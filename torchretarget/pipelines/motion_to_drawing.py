@@ -14,6 +14,7 @@ section asks for.
 from __future__ import annotations
 
 import time
+from types import SimpleNamespace
 from typing import Dict, List, Optional
 
 import numpy as np
@@ -84,15 +85,17 @@ def skeleton_frames(points: torch.Tensor, parents, size: tuple, width: int, colo
     return torch.from_numpy(out).permute(0, 3, 1, 2).to(torch.float32) / 255.0
 
 
-def run(cfg, out_dir, log) -> Dict:
+def drive(cfg, log) -> SimpleNamespace:
+    """Everything before the mesh: the BVH read, mapped, resampled and projected; returns ``bvh``, ``tg``
+    (the character), ``names``, ``par``, ``rest`` ``(K, 2)``, ``mapping``, ``source``, ``proj``
+    (:class:`~torchretarget.mocap.projection.Projection`), ``fps``, ``scale``, ``up`` (its name),
+    ``bvh_2d`` ``(F, J, 2)`` the whole BVH skeleton in drawing pixels, ``timings``."""
     from ..config.cartoon_target import TargetSection
     from ..io.bvh import load_bvh
     from ..mocap.mapping import load_joint_overrides, map_joints
     from ..mocap.projection import axis_vector, detect_up, hip_height_scale, project_motion, project_points
-    from .cartoon_retarget import deform_and_render, load_target
+    from .cartoon_retarget import load_target
 
-    if cfg.run.device != "cpu":
-        warn(f"run.device={cfg.run.device!r} is not used by motion_to_drawing: its ARAP solves run on the CPU")
     timings = {}
     t0 = time.perf_counter()
     bvh = load_bvh(cfg.motion.bvh)
@@ -157,6 +160,21 @@ def run(cfg, out_dir, log) -> Dict:
     log.info("projection: %d frames at %g fps, up %s, planes %s, %.3g pixels per BVH unit", F_, fps, up_name,
              dict(zip(names, proj.planes)), scale)
 
+    return SimpleNamespace(bvh=bvh, tg=tg, names=names, par=par, rest=rest, mapping=mapping, source=source,
+                           proj=proj, fps=fps, scale=scale, up=up_name, bvh_2d=bvh_2d, timings=timings)
+
+
+def run(cfg, out_dir, log) -> Dict:
+    from .cartoon_retarget import deform_and_render
+
+    if cfg.run.device != "cpu":
+        warn(f"run.device={cfg.run.device!r} is not used by motion_to_drawing: its ARAP solves run on the CPU")
+    d = drive(cfg, log)
+    bvh, tg, names, par, rest, mapping, source = d.bvh, d.tg, d.names, d.par, d.rest, d.mapping, d.source
+    proj, fps, scale, up_name, bvh_2d, timings = d.proj, d.fps, d.scale, d.up, d.bvh_2d, d.timings
+    ch = cfg.character
+    handles = proj.handles
+    F_ = handles.shape[0]
     H, W = tg.mask.shape
     m = ch.render.margin
     if ch.canvas == "fit":
