@@ -143,6 +143,11 @@ def test_pca_keeps_the_plane_of_the_motion():
     out = run(swing_forward, planes=["frontal", "pca", "pca"], groups=[0, 1, 1])
     assert out.planes == ["frontal", "sagittal", "sagittal"]
     assert choose_plane(torch.tensor([[[1.0, 0, 0]], [[-1.0, 0, 0]]])) == "frontal"
+    # the skeleton's shape is not motion: hands far apart sideways, swinging a little forward -> sagittal
+    t = torch.linspace(0, 6.28, 20, dtype=torch.float64)
+    hands = torch.stack([torch.stack([torch.full_like(t, s), torch.zeros_like(t), 0.2 * torch.sin(t)], -1)
+                         for s in (-1.0, 1.0)], 1)  # (F, 2, 3)
+    assert choose_plane(hands) == "sagittal"
 
 
 def test_body_frames_remove_the_heading():
