@@ -1,6 +1,8 @@
-# CMU 131_01 (start, walk, stop; 994 frames at 120 fps, rendered at 30) onto the drawn char1. The walk
-# goes forward, so the legs and arms are drawn on the plane that keeps their swing (PCA: sagittal) and
-# the root moves sideways in the picture; the canvas grows to hold the whole walk.
+# CMU 131_01 (start, walk, stop in Michael Jackson's style; 994 frames at 120 fps, rendered at 30) onto
+# the drawn char1. The pelvis, shoulders and trunk stay on the frontal plane (their bones lie across the
+# drawing); the knees, feet and the root motion are seen from the side (sagittal: the walk goes forward,
+# so the character moves to the right), the elbows and hands on the plane that keeps their swing (PCA).
+# The canvas grows to hold the whole walk.
 task: motion_to_drawing
 name: cmu_walk_char1
 motion:
@@ -9,7 +11,7 @@ motion:
 character:
   folder: ../../shared/data/characters/animated-drawings/char1
 projection:
-  method: sagittal
+  method: frontal
   groups:
-    - {name: arms, method: pca, joints: [left_shoulder, left_elbow, left_hand, right_shoulder, right_elbow, right_hand]}
-    - {name: legs, method: pca, joints: [left_hip, left_knee, left_foot, right_hip, right_knee, right_foot]}
+    - {name: legs, method: sagittal, joints: [root, left_knee, left_foot, right_knee, right_foot]}
+    - {name: arms, method: pca, joints: [left_elbow, left_hand, right_elbow, right_hand]}

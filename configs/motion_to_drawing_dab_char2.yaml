@@ -7,5 +7,5 @@ motion:
 character:
   folder: ../../shared/data/characters/animated-drawings/char2
 projection:
-  groups:  # the arms on the plane that keeps most of their motion (AnimatedDrawings' fair1 groups)
-    - {name: arms, method: pca, joints: [left_shoulder, left_elbow, left_hand, right_shoulder, right_elbow, right_hand]}
+  groups:  # the arms on the plane that keeps most of their motion; shoulders and the rest frontal
+    - {name: arms, method: pca, joints: [left_elbow, left_hand, right_elbow, right_hand]}

@@ -1,5 +1,6 @@
 # AnimatedDrawings' zombie walk (fair1 performer, 30 fps) onto the drawn char2: the arms reach forward,
-# so they are drawn from the side (sagittal) and foreshortened, the legs on their PCA plane.
+# so the forearms and upper arms are drawn from the side (sagittal) and foreshortened, the legs on their
+# PCA plane; the shoulders and hips (bones across the drawing) stay frontal.
 task: motion_to_drawing
 name: zombie_char2
 motion:
@@ -9,5 +10,5 @@ character:
 projection:
   foreshortening: true
   groups:
-    - {name: arms, method: sagittal, joints: [left_shoulder, left_elbow, left_hand, right_shoulder, right_elbow, right_hand]}
-    - {name: legs, method: pca, joints: [left_hip, left_knee, left_foot, right_hip, right_knee, right_foot]}
+    - {name: arms, method: sagittal, joints: [left_elbow, left_hand, right_elbow, right_hand]}
+    - {name: legs, method: pca, joints: [left_knee, left_foot, right_knee, right_foot]}
