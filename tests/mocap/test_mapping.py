@@ -1,5 +1,7 @@
 """Automatic BVH -> drawn-character joint mapping: names, synonyms, topology, overrides; every shared clip
 onto every AnimatedDrawings character (char1's table written out; six arms; four legs)."""
+import dataclasses
+import functools
 import re
 
 import numpy as np
@@ -9,7 +11,7 @@ from conftest import SHARED_DATA, shared_file
 from torchretarget.core.errors import InputError
 from torchretarget.io.bvh import load_bvh
 from torchretarget.io.characters import read_animated_drawing
-from torchretarget.mocap import JointMapping, load_joint_overrides, map_joints, parse_joint_name
+from torchretarget.mocap import JointMapping, body_axes, load_joint_overrides, map_joints, parse_joint_name
 
 CHARS = SHARED_DATA / "characters" / "animated-drawings"
 CLIPS = ["ad-cmu1-jumping_jacks.bvh", "ad-fair1-dab.bvh", "ad-fair1-jumping.bvh", "ad-fair1-wave_hello.bvh",
@@ -48,7 +50,12 @@ def _character(name):
 
 
 def _clip(name):
-    return load_bvh(shared_file("motion", "bvh", name))
+    return _read_clip(shared_file("motion", "bvh", name))
+
+
+@functools.lru_cache(maxsize=None)
+def _read_clip(path):
+    return load_bvh(path)  # a BVHMotion is read-only: the tests share one per file
 
 
 # -- names -----------------------------------------------------------------------------------------
@@ -74,6 +81,10 @@ def test_name_variants():
     assert parse_joint_name("left_shoulder3").variant == "3"
     assert parse_joint_name("right_hip_b").variant == "b"
     assert parse_joint_name("Spine3").variant == "3"
+    # "front"/"back" mark a limb's variant, but "back" is the trunk's word in "lower_back"
+    assert parse_joint_name("hip_back_l")[:2] == ("L", "thigh") and parse_joint_name("hip_back_l").variant == "back"
+    assert parse_joint_name("knee_front_R")[:2] == ("R", "knee") and parse_joint_name("knee_front_R").variant == "front"
+    assert parse_joint_name("Lower_Back")[1:3] == ("spine", "lowerback")
 
 
 # -- synthetic skeletons ---------------------------------------------------------------------------
@@ -133,6 +144,22 @@ def test_unusual_names_by_synonym(tmp_path):
     assert m.reasons["torso"] == "synonym"            # spine_02, found as the chest (where the arms branch)
 
 
+def test_twist_joints_are_passed_over(tmp_path):
+    """Helper joints halfway along the upper arm and the forearm (as game rigs have) take no part."""
+    joints = []
+    for n, p, o in BODY:
+        if n == "lowerarm_l":
+            joints.append(("upperarm_twist_l", "upperarm_l", (1.5, 0, 0)))
+            joints.append((n, "upperarm_twist_l", (1.5, 0, 0)))
+        elif n == "hand_l":
+            joints.append(("lowerarm_roll_l", "lowerarm_l", (1.5, 0, 0)))
+            joints.append((n, "lowerarm_roll_l", (1.5, 0, 0)))
+        else:
+            joints.append((n, p, o))
+    m = map_joints(_bvh_file(tmp_path, joints), list(HUMAN), HUMAN)
+    assert m.joints == BODY_FOR_CHAR1
+
+
 @pytest.mark.parametrize("mirror", [1, -1], ids=["facing+z", "facing-z"])
 def test_names_that_say_nothing_by_topology(tmp_path, mirror):
     """Bones b00..b20: sides from the rest pose (up: towards the head; forward: towards the toes; left = up x
@@ -172,6 +199,38 @@ def test_character_names_that_say_nothing(tmp_path):
     # Without the drawing the sides of a1.. are unknown: those joints stay unmapped and say so.
     m = map_joints(_bvh_file(tmp_path, BODY), list(parents), parents)
     assert m.joints["a1"] is None and m.reasons["a1"] == "unmapped" and m.joints["noggin"] is None
+
+
+def test_body_axes(tmp_path):
+    up, forward, left = body_axes(_bvh_file(tmp_path, BODY))
+    np.testing.assert_allclose(np.stack([up, forward, left]), np.eye(3)[[1, 2, 0]], atol=1e-12)
+    with pytest.raises(InputError, match="cannot tell up and forward"):
+        body_axes(_bvh_file(tmp_path, BODY[:5], name="spine_only.bvh"))
+
+
+@pytest.mark.parametrize("clip, want", [("ad-fair1-dab.bvh", [[0, 0, 1], [0, -1, 0], [1, 0, 0]]),
+                                        ("cmu-131_01.bvh", [[0, 1, 0], [0, 0, 1], [1, 0, 0]])])
+def test_body_axes_of_the_shared_clips(clip, want):
+    """fair1 is z-up facing -y, CMU y-up facing +z; both have the body's left on +x."""
+    bvh = _clip(clip)
+    axes = np.stack(body_axes(bvh))
+    np.testing.assert_allclose(axes, want, atol=0.05)
+    np.testing.assert_allclose(axes @ axes.T, np.eye(3), atol=1e-12)
+    # In a frame: the thighs' line. In the rest pose it gives the rest axes back (the hips are level).
+    rest_bvh = dataclasses.replace(bvh, motion=np.zeros_like(bvh.motion[:1]))
+    np.testing.assert_allclose(np.stack(body_axes(rest_bvh, 0)), axes, atol=0.05)
+    np.testing.assert_allclose(np.linalg.det(np.stack(body_axes(bvh, 0))), 1.0, atol=1e-12)
+
+
+def test_body_axes_in_a_frame_follow_the_root():
+    """fair1's dab starts with the root turned 158.9 degrees about z (up): the actor faces about +y."""
+    bvh = _clip("ad-fair1-dab.bvh")
+    assert bvh.channels[0][5] == "Zrotation" and bvh.motion[0, 5] == pytest.approx(158.9, abs=0.1)
+    _, rest_forward, _ = body_axes(bvh)
+    _, forward, _ = body_axes(bvh, 0)
+    assert forward @ rest_forward < -0.9
+    turn = np.deg2rad(bvh.motion[0, 5])  # the rest forward (-y) turned about z by the root's angle
+    np.testing.assert_allclose(forward[:2], [np.sin(turn), -np.cos(turn)], atol=0.1)
 
 
 # -- the shared clips onto the shared characters ---------------------------------------------------
@@ -318,5 +377,7 @@ def test_bad_character_input(tmp_path):
         map_joints(bvh, ["a", "b"], {"a": "b", "b": "a"})
     with pytest.raises(InputError, match=r"char_positions: expected shape \(2, 2\)"):
         map_joints(bvh, ["root", "hip"], [-1, 0], char_positions=[[0, 0]])
+    with pytest.raises(InputError, match=r"char_positions: expected \(x, y\) pixels"):
+        map_joints(bvh, ["root", "hip"], [-1, 0], char_positions={"root": "here", "hip": (0, 1)})
     m = map_joints(bvh, ["root", "hip"], [-1, 0], char_positions=[[0, 0], [0, 1]])  # indices work too
     assert isinstance(m, JointMapping) and m.joints == {"root": "pelvis", "hip": "pelvis"}
