@@ -183,3 +183,16 @@ def test_projection_group_naming_an_unknown_joint_exits_2(tmp_path, capsys):
     _one_error_line(capsys, "projection.groups[0].joints", "left_wing")
     assert main(["validate", str(_config(tmp_path, motion={"bvh": "gone.bvh"}))]) == 2
     _one_error_line(capsys, "motion.bvh")
+
+
+def test_heading_pairs_follow_the_bvh_sides():
+    from torchretarget.pipelines.motion_to_drawing import heading_pairs
+
+    bvh = ["Hips", "LeftUpLeg", "RightUpLeg", "LeftArm", "RightArm"]
+    # a quadruped's trot: the front legs take the other side's BVH legs; both pairs give one heading pair
+    names = ["root", "left_hip_b", "right_hip_b", "left_hip_f", "right_hip_f", "left_shoulder", "right_shoulder"]
+    source = [0, 1, 2, 2, 1, 3, 4]
+    assert heading_pairs(names, source, bvh) == ([1, 3], [2, 4])
+    # unmapped or shared joints give no pair
+    assert heading_pairs(["root", "left_hip", "right_hip"], [0, 1, -1], bvh) == ([], [])
+    assert heading_pairs(["root", "left_hip", "right_hip"], [0, 1, 1], bvh) == ([], [])
