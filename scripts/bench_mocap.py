@@ -86,6 +86,7 @@ def main() -> int:
     ap.add_argument("--config", default=str(ROOT / "configs" / "motion_to_drawing_cmu_walk_char1.yaml"))
     ap.add_argument("--frames", type=int, default=None, help="BVH frames used (default: the whole clip)")
     ap.add_argument("--spsolve-frames", type=int, default=20, help="frames timed for the per-frame reference")
+    ap.add_argument("--render-frames", type=int, default=None, help="frames rendered (default: all)")
     args = ap.parse_args()
 
     import logging
@@ -133,11 +134,12 @@ def main() -> int:
     finally:
         counter.restore()
     priority = skeleton_layers(rest, faces, d.rest, d.par)
+    R = min(F, args.render_frames or F)
     t0 = time.perf_counter()
-    for s in range(0, F, 16):
-        render_textured(d.tg.image, rest, faces, sol.vertices[s:s + 16], background=None,
+    for s in range(0, R, 16):
+        render_textured(d.tg.image, rest, faces, sol.vertices[s:min(s + 16, R)], background=None,
                         supersample=ch.render.supersample, priority=priority)
-    t_render = time.perf_counter() - t0
+    t_render = (time.perf_counter() - t0) * F / R  # for all F frames
 
     print(f"load average {os.getloadavg()[0]:.1f} (1 min), torch threads {torch.get_num_threads()}")
     print(f"{cfg.motion.bvh.name} onto {ch.folder.name}: {F} frames at {d.fps:g} fps (every frame), {V} vertices, "
@@ -145,8 +147,9 @@ def main() -> int:
     print(f"ARAP setup: {t_setup:.2f} s; solve ({ch.arap.iterations} refinement iterations, flip guard "
           f"{ch.arap.flip_rounds} rounds, {len(sol.guarded_frames)} frames guarded, {len(sol.unresolved_frames)} "
           f"left inverted): {t_solve:.2f} s = {F / t_solve:.1f} frames/s")
-    print(f"render ({d.tg.image.shape[2]}x{d.tg.image.shape[1]}, supersample {ch.render.supersample}): "
-          f"{t_render:.2f} s = {F / t_render:.1f} frames/s; solve + render {F / (t_solve + t_render):.1f} frames/s")
+    print(f"render ({d.tg.image.shape[2]}x{d.tg.image.shape[1]}, supersample {ch.render.supersample}, {R} frames"
+          f"{'' if R == F else f' timed, scaled to {F}'}): {t_render:.2f} s = {F / t_render:.1f} frames/s; "
+          f"solve + render {F / (t_solve + t_render):.1f} frames/s")
     counter.calls = {"setup": first.get("setup", []), "solve": first.get("solve", []), "again": again.get("solve", [])}
     print(f"factorisations building the deformer: {counter.summary('setup', V)}")
     print(f"factorisations solving the {F} frames: {counter.summary('solve', V)}")
