@@ -179,8 +179,10 @@ def run(cfg, out_dir, log) -> Dict:
     m = ch.render.margin
     if ch.canvas == "fit":
         ys, xs = torch.nonzero(tg.mask, as_tuple=True)
-        lo_pad = rest.amin(0) - torch.stack([xs.min(), ys.min()]).double()  # drawing beyond the joints
-        hi_pad = torch.stack([xs.max(), ys.max()]).double() - rest.amax(0)
+        # the drawing beyond its joints, on every side (a limb turned sideways carries its end along)
+        pad = torch.cat([rest.amin(0) - torch.stack([xs.min(), ys.min()]).double(),
+                         torch.stack([xs.max(), ys.max()]).double() - rest.amax(0)]).max()
+        lo_pad = hi_pad = pad
         lo = torch.minimum(handles.reshape(-1, 2).amin(0) - lo_pad, torch.zeros(2, dtype=torch.float64))
         hi = torch.maximum(handles.reshape(-1, 2).amax(0) + hi_pad, torch.tensor([W - 1.0, H - 1.0]).double())
         lo, hi = (lo - m).floor(), (hi + m).ceil()
