@@ -312,7 +312,7 @@ def project_motion(positions, char_rest, char_parents: Sequence[int], source: Se
             p = par[k]
             if par[p] >= 0:
                 ang[:, k] = rest_ang[k] + ang[:, p] - rest_ang[p]
-            if a == b and b >= 0:
+            if a == b and b >= 0 and float(rest_len[k]) > 0:  # a drawn bone on one BVH joint: no direction
                 held[:, k] = True
             continue
         seg3 = local[:, b] - local[:, a]
