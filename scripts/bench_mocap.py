@@ -1,0 +1,176 @@
+"""Benchmark: the CMU 131_01 clip (994 frames at 120 fps) solved and rendered onto AnimatedDrawings' char1.
+
+Runs the stages of ``task: motion_to_drawing`` (configs/motion_to_drawing_cmu_walk_char1.yaml) on every
+frame of the clip (``motion.fps: null``), without writing files, and prints frames per second for the ARAP
+solve alone, for the rendering, and for both. It counts the sparse factorisations (scipy ``splu`` and the banded
+Cholesky) while the deformer is built and while the frames are solved, with their sizes: the solve must
+stay a back-substitution on the factors built once (the flip guard's small patch systems excepted, which
+are counted apart). The reference, in the same process: a per-frame ``spsolve`` of the same two-step
+system on ``--spsolve-frames`` frames (a new factorisation every frame, as AnimatedDrawings' ARAP does),
+against our two-step solve of the whole clip.
+
+    python scripts/bench_mocap.py                  # the whole clip
+    python scripts/bench_mocap.py --frames 200     # its first 200 frames
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import pathlib
+import sys
+import time
+
+import numpy as np
+import torch
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "scripts"))
+
+
+class FactorCounter:
+    """Counts ``scipy.sparse.linalg.splu`` calls and banded Cholesky builds per phase, with matrix sizes."""
+
+    def __init__(self):
+        import scipy.sparse.linalg as spla
+        from torchretarget.warp import arap
+
+        self.phase, self.calls = "other", {}
+        self._spla, self._arap = spla, arap
+        self._splu, self._band = spla.splu, arap._BandedCholesky.__init__
+        self._init, self._solve = arap.ARAPDeformer.__init__, arap.ARAPDeformer.solve_report
+        counter = self
+
+        def splu(A, *a, **k):
+            counter.calls.setdefault(counter.phase, []).append(("splu", A.shape[0]))
+            return counter._splu(A, *a, **k)
+
+        def band(obj, A, *a, **k):
+            counter.calls.setdefault(counter.phase, []).append(("banded Cholesky", A.shape[0]))
+            return counter._band(obj, A, *a, **k)
+
+        def init(obj, *a, **k):
+            counter.phase = "setup"
+            try:
+                return counter._init(obj, *a, **k)
+            finally:
+                counter.phase = "other"
+
+        def solve(obj, *a, **k):
+            counter.phase = "solve"
+            try:
+                return counter._solve(obj, *a, **k)
+            finally:
+                counter.phase = "other"
+
+        spla.splu, arap._BandedCholesky.__init__ = splu, band
+        arap.ARAPDeformer.__init__, arap.ARAPDeformer.solve_report = init, solve
+
+    def restore(self):
+        self._spla.splu, self._arap._BandedCholesky.__init__ = self._splu, self._band
+        self._arap.ARAPDeformer.__init__, self._arap.ARAPDeformer.solve_report = self._init, self._solve
+
+    def summary(self, phase: str, n_vertices: int) -> str:
+        calls = self.calls.get(phase, [])
+        whole = [c for c in calls if c[1] >= n_vertices]
+        patch = [c for c in calls if c[1] < n_vertices]
+        text = f"{len(whole)} of the whole mesh's systems"
+        if whole:
+            text += " (" + ", ".join(f"{k} {n}x{n}" for k, n in whole) + ")"
+        if patch:
+            text += f"; {len(patch)} flip-guard patch systems (largest {max(n for _, n in patch)} unknowns)"
+        return text
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--config", default=str(ROOT / "configs" / "motion_to_drawing_cmu_walk_char1.yaml"))
+    ap.add_argument("--frames", type=int, default=None, help="BVH frames used (default: the whole clip)")
+    ap.add_argument("--spsolve-frames", type=int, default=20, help="frames timed for the per-frame reference")
+    ap.add_argument("--render-frames", type=int, default=None, help="frames rendered (default: all)")
+    args = ap.parse_args()
+
+    import logging
+
+    from bench_arap import spsolve_per_frame
+    from torchretarget.config import load_config
+    from torchretarget.mesh2d.motion import skeleton_layers
+    from torchretarget.mesh2d.triangulate import triangulate_silhouette
+    from torchretarget.pipelines.cartoon_retarget import triangle_weights
+    from torchretarget.pipelines.motion_to_drawing import drive
+    from torchretarget.render.texture import render_textured
+    from torchretarget.warp.arap import ARAPDeformer
+
+    overrides = ["motion.fps=null", "run.progress=false"] + ([f"motion.stop={args.frames}"] if args.frames else [])
+    cfg = load_config(args.config, overrides)
+    ch = cfg.character
+    t0 = time.perf_counter()
+    d = drive(cfg, logging.getLogger("bench_mocap"))
+    t_drive = time.perf_counter() - t0
+    # the pipeline's mesh, weights and deformer (pipelines.cartoon_retarget.deform_and_render), without files
+    uniq, group = torch.unique(d.rest, dim=0, return_inverse=True)
+    mesh = triangulate_silhouette(d.tg.mask, tolerance=ch.mesh.tolerance, max_edge=ch.mesh.max_edge,
+                                  min_angle=ch.mesh.min_angle, holes=ch.mesh.holes, points=uniq)
+    rest, faces = mesh.vertices, mesh.faces
+    weights = triangle_weights(ch, rest, faces, d.names, d.rest)
+    paths = d.proj.handles
+    F, V = paths.shape[0], rest.shape[0]
+    q = torch.zeros(F, len(uniq), 2, dtype=torch.float64).index_add_(1, group, paths)
+    q /= torch.bincount(group, minlength=len(uniq)).to(torch.float64)[None, :, None]
+    counter = FactorCounter()
+    try:
+        t0 = time.perf_counter()
+        arap = ARAPDeformer(rest, faces, torch.arange(len(uniq)), weights=weights, iterations=ch.arap.iterations,
+                            flip_rounds=ch.arap.flip_rounds, acceleration=ch.arap.acceleration, energy=ch.arap.energy)
+        t_setup = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        sol = arap.solve_report(q)
+        t_solve = time.perf_counter() - t0
+        first = dict(counter.calls)
+        counter.calls = {}
+        t0 = time.perf_counter()
+        arap.solve_report(q[: min(F, 50)])  # a second clip on the same deformer: no whole-mesh factorisation
+        t_again = time.perf_counter() - t0
+        again = dict(counter.calls)
+    finally:
+        counter.restore()
+    priority = skeleton_layers(rest, faces, d.rest, d.par)
+    R = min(F, args.render_frames or F)
+    t0 = time.perf_counter()
+    for s in range(0, R, 16):
+        render_textured(d.tg.image, rest, faces, sol.vertices[s:min(s + 16, R)], background=None,
+                        supersample=ch.render.supersample, priority=priority)
+    t_render = (time.perf_counter() - t0) * F / R  # for all F frames
+
+    print(f"load average {os.getloadavg()[0]:.1f} (1 min), torch threads {torch.get_num_threads()}")
+    print(f"{cfg.motion.bvh.name} onto {ch.folder.name}: {F} frames at {d.fps:g} fps (every frame), {V} vertices, "
+          f"{faces.shape[0]} triangles, {len(uniq)} handles; read, mapped and projected in {t_drive:.2f} s")
+    print(f"ARAP setup: {t_setup:.2f} s; solve ({ch.arap.iterations} refinement iterations, flip guard "
+          f"{ch.arap.flip_rounds} rounds, {len(sol.guarded_frames)} frames guarded, {len(sol.unresolved_frames)} "
+          f"left inverted): {t_solve:.2f} s = {F / t_solve:.1f} frames/s")
+    print(f"render ({d.tg.image.shape[2]}x{d.tg.image.shape[1]}, supersample {ch.render.supersample}, {R} frames"
+          f"{'' if R == F else f' timed, scaled to {F}'}): {t_render:.2f} s = {F / t_render:.1f} frames/s; "
+          f"solve + render {F / (t_solve + t_render):.1f} frames/s")
+    counter.calls = {"setup": first.get("setup", []), "solve": first.get("solve", []), "again": again.get("solve", [])}
+    print(f"factorisations building the deformer: {counter.summary('setup', V)}")
+    print(f"factorisations solving the {F} frames: {counter.summary('solve', V)}")
+    print(f"factorisations solving 50 frames again on the same deformer ({t_again:.2f} s): "
+          f"{counter.summary('again', V)}")
+
+    # the reference: a new factorisation per frame (same two-step system, uniform weights), against ours
+    two = ARAPDeformer(rest, faces, torch.arange(len(uniq)), iterations=0, flip_rounds=0)
+    n = min(args.spsolve_frames, F)
+    t0 = time.perf_counter()
+    ref = spsolve_per_frame(two, rest, faces, q[:n])
+    per_ref = (time.perf_counter() - t0) / n
+    t0 = time.perf_counter()
+    ours = two.solve(q)
+    per_ours = (time.perf_counter() - t0) / F
+    err = float(np.abs(ours[:n].numpy() - ref).max())
+    print(f"two-step closed form: per-frame spsolve (reference, {n} frames) {per_ref * 1e3:.1f} ms/frame; ours, "
+          f"the whole clip on one factorisation, {per_ours * 1e3:.2f} ms/frame: {per_ref / per_ours:.0f}x "
+          f"(max difference {err:.1e} px)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
