@@ -6,7 +6,6 @@ an interruption removes the partial output and exits with 130.
 from __future__ import annotations
 
 import argparse
-import pathlib
 import sys
 import warnings
 from typing import Optional, Sequence
@@ -71,6 +70,23 @@ def _parser() -> argparse.ArgumentParser:
     rep.add_argument("--out", help="the index page (FILE.html, or a folder for index.html); default index.html "
                                    "in the runs' common parent folder")
 
+    bat = sub.add_parser("batch", help="run many configs (x a grid of overrides) as shots, each like `run`, "
+                                       "side by side on Ray (local, or a cluster) or one after another")
+    bat.add_argument("configs", nargs="+", metavar="CONFIG_OR_GLOB",
+                     help="config files or glob patterns (expanded by torchretarget, so quote them on any shell)")
+    bat.add_argument("--out", help="the batch folder: a run folder per shot, batch.json, index.html (default "
+                                   "runs/batch; the same command again skips the shots already finished)")
+    _add_set(bat)
+    bat.add_argument("--grid", dest="grids", action="append", default=[], metavar="KEY=V1,V2",
+                     help="one shot per value (repeatable: every combination), e.g. --grid recovery.wu=10,100")
+    bat.add_argument("--ray", dest="address", metavar="ADDRESS",
+                     help="join this Ray cluster (e.g. auto, ray://head:10001) instead of starting a local Ray")
+    bat.add_argument("--workers", help="CPUs of the local Ray (default: all); on a cluster, the most shots at once")
+    bat.add_argument("--threads", help="torch threads per shot (default 1 on Ray; torch's default with --no-ray)")
+    bat.add_argument("--no-ray", dest="use_ray", action="store_false",
+                     help="run the shots one after another in this process")
+    bat.add_argument("--no-progress", dest="progress", action="store_false", help="hide the progress bar")
+
     sub.add_parser("tasks", help="list the tasks this installation can run")
     return p
 
@@ -99,7 +115,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     warnings.formatwarning = lambda msg, cat, *a, **k: f"warning: {msg}\n" if issubclass(cat, RetargetWarning) \
         else f"{cat.__name__}: {msg}\n"
     try:
-        from .config import available_tasks, check_inputs, config_from_data, dump_config, load_config
+        from .config import available_tasks, config_from_data, dump_config, load_run_config
         from .pipelines import execute
         if args.command == "refine":
             from .core.keyframes import keys_from_file
@@ -118,6 +134,17 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             if len(args.run_dirs) > 1 or args.out:
                 print(f"wrote {write_index(args.run_dirs, args.out or _common_parent(args.run_dirs))}")
             return 0
+        if args.command == "batch":
+            from .batch import run_batch
+            outcome = run_batch(args.configs, args.out, args.overrides, args.grids, args.address, args.workers,
+                                args.threads, args.use_ray, args.progress)
+            print(f"wrote {outcome.summary}" + (f" and {outcome.index}" if outcome.index else ""))
+            if outcome.interrupted:
+                return 130
+            if outcome.failed:
+                print(f"{len(outcome.failed)} of {len(outcome.results)} shots failed", file=sys.stderr)
+                return 2
+            return 0
         if args.command == "tasks":
             print("\n".join(available_tasks()))
             return 0
@@ -132,9 +159,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         overrides = list(args.overrides)
         if not getattr(args, "progress", True):
             overrides.append("run.progress=false")
-        cfg = load_config(args.config, overrides)
         # every input path named by the config (or a --set) exists: checked before anything runs
-        check_inputs(cfg, pathlib.Path(args.config).resolve().parent, args.config)
+        cfg = load_run_config(args.config, overrides)
         if args.command == "validate":
             sys.stdout.write(dump_config(cfg))
             print(f"# {args.config}: valid {cfg.task} config", file=sys.stderr)

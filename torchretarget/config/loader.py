@@ -102,6 +102,14 @@ def load_config(path, overrides: Iterable[str] = ()):
     return config_from_data(data, path.resolve().parent, list(overrides), source=str(path))
 
 
+def load_run_config(path, overrides: Iterable[str] = ()):
+    """What ``torchretarget run CONFIG --set ...`` runs (and each shot of ``torchretarget batch``): the config
+    at ``path`` loaded with ``overrides``, every input path it names checked to exist."""
+    cfg = load_config(path, overrides)
+    check_inputs(cfg, pathlib.Path(path).resolve().parent, str(path))
+    return cfg
+
+
 def check_inputs(cfg, base_dir: Optional[pathlib.Path] = None, source: Optional[str] = None) -> None:
     """Check that every input path of ``cfg`` (every field typed as a path: files, folders, glob patterns,
     lists of them) names something that exists, before anything runs.

@@ -10,10 +10,11 @@ import pathlib
 from typing import Mapping
 
 from ..core.errors import warn
-from .page import REPORT_NAME, environment_versions, finished_run, folder_outputs, write_index, write_report
+from .page import (REPORT_NAME, environment_versions, finished_run, folder_outputs, key_metric_values, write_index,
+                   write_report)
 
-__all__ = ["REPORT_NAME", "environment_versions", "finished_run", "report_before_marker", "write_index",
-           "write_report"]
+__all__ = ["REPORT_NAME", "environment_versions", "finished_run", "key_metric_values", "report_before_marker",
+           "write_index", "write_report"]
 
 
 def report_before_marker(folder, record: Mapping) -> dict:

@@ -291,14 +291,19 @@ def write_report(run_dir, record: Optional[Mapping] = None) -> pathlib.Path:
     return write_text(pathlib.Path(run_dir) / REPORT_NAME, html)
 
 
+def key_metric_values(task: str, metrics: Mapping) -> Dict[str, Any]:
+    """The task's key metrics (``KEY_METRICS``; none for a task it does not list) that ``metrics`` has,
+    dotted key -> value, in the table's order."""
+    flat = {".".join(path): value for path, value in _flatten(metrics)}
+    return {key: flat[key] for key in KEY_METRICS.get(task, []) if key in flat}
+
+
 def _key_metrics(task: str, metrics: Mapping, config: Mapping) -> List[tuple]:
     """``(key, value text, met or None)`` of the task's key metrics that the run has."""
-    flat = {".".join(path): value for path, value in _flatten(metrics)}
     rows = []
-    for key in KEY_METRICS.get(task, []):
-        if key in flat:
-            target = target_for(key, flat[key], config)
-            rows.append((key, format_value(flat[key]), target[1] if target else None))
+    for key, value in key_metric_values(task, metrics).items():
+        target = target_for(key, value, config)
+        rows.append((key, format_value(value), target[1] if target else None))
     return rows
 
 
