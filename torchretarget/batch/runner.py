@@ -145,8 +145,11 @@ def ray_init(address: Optional[str], workers: Optional[int]) -> float:
 
     start = time.perf_counter()
     if address is None:
+        # the local workers import this very torchretarget (a checkout run without installing it too)
+        here = str(pathlib.Path(__file__).resolve().parents[2])
+        path = os.pathsep.join([here] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p])
         ray.init(num_cpus=workers or os.cpu_count(), include_dashboard=False, log_to_driver=False,
-                 logging_level=logging.WARNING)
+                 logging_level=logging.WARNING, runtime_env={"env_vars": {"PYTHONPATH": path}})
     else:
         ray.init(address=address, log_to_driver=False, logging_level=logging.WARNING)
     return time.perf_counter() - start
@@ -183,10 +186,13 @@ def run_ray(jobs: Sequence[Job], threads: Optional[int], done: Callable[[Job], N
                 _record(job, outcome)
                 done(job)
     except KeyboardInterrupt:
-        for ref in in_flight:
-            ray.cancel(ref)
-        if in_flight:  # let the interrupted shots remove their partial folders
-            ray.wait(list(in_flight), num_returns=len(in_flight), timeout=10)
+        try:
+            for ref in in_flight:
+                ray.cancel(ref)
+            if in_flight:  # let the interrupted shots remove their partial folders
+                ray.wait(list(in_flight), num_returns=len(in_flight), timeout=10)
+        except Exception:  # noqa: BLE001 -- a terminal's Ctrl-C may have stopped Ray's own processes too
+            pass
         for job in list(in_flight.values()) + pending:
             job.result.status = CANCELLED
         raise
