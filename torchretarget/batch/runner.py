@@ -27,6 +27,8 @@ from .shots import Shot
 TASK_MEMORY_MB = {"cartoon": 1536, "deformation_transfer": 2048, "rig_recovery": 1024, "rig_retarget": 3072}
 DEFAULT_MEMORY_MB = 2048
 
+NICENESS = "RAY_worker_niceness"  # Ray's setting of its workers' nice value (default 15)
+
 FINISHED, SKIPPED, FAILED, CANCELLED, PENDING = "finished", "skipped", "failed", "cancelled", "pending"
 
 
@@ -148,8 +150,17 @@ def ray_init(address: Optional[str], workers: Optional[int]) -> float:
         # the local workers import this very torchretarget (a checkout run without installing it too)
         here = str(pathlib.Path(__file__).resolve().parents[2])
         path = os.pathsep.join([here] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p])
-        ray.init(num_cpus=workers or os.cpu_count(), include_dashboard=False, log_to_driver=False,
-                 logging_level=logging.WARNING, runtime_env={"env_vars": {"PYTHONPATH": path}})
+        # Ray starts its workers at nice 15: on a machine that anything else keeps busy the shots then crawl
+        # (measured 8-10x slower than in-process at a load average of 8). A shot is the user's foreground
+        # work, as with `run`: nice 0, unless RAY_worker_niceness says otherwise.
+        nice = os.environ.get(NICENESS)
+        os.environ[NICENESS] = nice if nice is not None else "0"  # the raylet that ray.init starts reads it
+        try:
+            ray.init(num_cpus=workers or os.cpu_count(), include_dashboard=False, log_to_driver=False,
+                     logging_level=logging.WARNING, runtime_env={"env_vars": {"PYTHONPATH": path}})
+        finally:
+            if nice is None:
+                del os.environ[NICENESS]
     else:
         ray.init(address=address, log_to_driver=False, logging_level=logging.WARNING)
     return time.perf_counter() - start
