@@ -36,9 +36,9 @@ def _write_configs(folder: pathlib.Path) -> pathlib.Path:
 def local_ray():
     """A local Ray with 2 CPUs for this module (its start is paid once); batch uses it and leaves it running."""
     ray = pytest.importorskip("ray", reason="Ray is not installed (pip install -e '.[batch]')")
-    root = str(pathlib.Path(__file__).resolve().parents[2])
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, logging_level="WARNING",
-             runtime_env={"env_vars": {"PYTHONPATH": root}})
+    from torchretarget.batch.runner import ray_init
+
+    ray_init(None, 2)  # the batch's own local start: 2 CPUs, workers importing this checkout, at nice 0
     yield ray
     ray.shutdown()
 
