@@ -11,7 +11,8 @@ import time
 import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
-QUICK = "task: rig_recovery\nname: {name}\ndesired:\n  animation: Bend\n  stop: 2\noutput:\n  glb: false\n  curves: false\n"
+QUICK = ("task: rig_recovery\nname: {name}\ndesired:\n  animation: Bend\n  stop: 2\noutput:\n  glb: false\n"
+         "  curves: false\n")
 # about 90 s alone on this machine: it is still running when the signal comes
 SLOW = ("task: rig_recovery\nname: slow\ndesired:\n  animation: Bend\n  fps: 240\nrecovery:\n  tolerance: 0\n"
         "  max_iter: 200\noutput:\n  glb: false\n  curves: false\n")

@@ -15,8 +15,8 @@ import time
 from typing import Callable, List, Optional, Sequence
 
 from ..core.errors import ConfigError, OutputError
-from .runner import (CANCELLED, FAILED, FINISHED, SKIPPED, TASK_MEMORY_MB, ShotResult, plan, ray_available, ray_init,
-                     run_ray, run_sequential, task_memory)
+from .runner import (CANCELLED, FAILED, FINISHED, PENDING, SKIPPED, TASK_MEMORY_MB, ShotResult, plan, ray_available,
+                     ray_init, run_ray, run_sequential, task_memory)
 from .shots import Shot, expand_shots, parse_grid
 from .summary import write_batch_index, write_summary
 
@@ -139,6 +139,9 @@ def run_batch(configs: Sequence[str], out=None, overrides: Sequence[str] = (), g
             run_sequential(jobs, threads, done)
     except KeyboardInterrupt:
         interrupted = True
+        for r in results:  # Ctrl-C before a backend marked them (during Ray's start, say)
+            if r.status == PENDING:
+                r.status = CANCELLED
     finally:
         bar.close()
     summary = write_summary(out, results, **record, ray_startup_seconds=startup, seconds=time.perf_counter() - start,
@@ -146,6 +149,7 @@ def run_batch(configs: Sequence[str], out=None, overrides: Sequence[str] = (), g
     index = write_batch_index(out, results)
     if interrupted:
         n = sum(r.status == CANCELLED for r in results)
-        echo(f"interrupted: {n} shot(s) cancelled; finished shots are kept (the same command again skips them)", err=True)
+        echo(f"interrupted: {n} shot(s) cancelled; finished shots are kept (the same command again skips them)",
+             err=True)
     return BatchOutcome(results, backend, summary, index, startup, interrupted)
 
