@@ -81,8 +81,10 @@ def _parser() -> argparse.ArgumentParser:
                      help="one shot per value (repeatable: every combination), e.g. --grid recovery.wu=10,100")
     bat.add_argument("--ray", dest="address", metavar="ADDRESS",
                      help="join this Ray cluster (e.g. auto, ray://head:10001) instead of starting a local Ray")
-    bat.add_argument("--workers", metavar="N", help="CPUs of the local Ray (default: all); on a cluster, the most shots at once")
-    bat.add_argument("--threads", metavar="N", help="torch threads per shot (default 1 on Ray; torch's default with --no-ray)")
+    bat.add_argument("--workers", metavar="N",
+                     help="CPUs of the local Ray (default: all); on a cluster, the most shots at once")
+    bat.add_argument("--threads", metavar="N",
+                     help="torch threads per shot (default 1 on Ray; torch's default with --no-ray)")
     bat.add_argument("--no-ray", dest="use_ray", action="store_false",
                      help="run the shots one after another in this process")
     bat.add_argument("--no-progress", dest="progress", action="store_false", help="hide the progress bar")
