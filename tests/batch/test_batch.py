@@ -162,3 +162,32 @@ def test_grid_shots_get_their_values_and_names(capsys, tmp_path):
         ("b-recovery.wu=100", {"recovery.wu": 100}), ("b-recovery.wu=5000", {"recovery.wu": 5000})]
     resolved = yaml.safe_load((tmp_path / "out" / "b-recovery.wu=100" / "config.yaml").read_text())
     assert resolved["recovery"]["wu"] == 100.0 and resolved["run"]["progress"] is False
+
+
+@pytest.mark.parametrize("backend", ["sequential", "ray"])
+def test_a_shot_failing_while_it_runs_leaves_no_folder(capsys, tmp_path, backend, request):
+    if backend == "ray":
+        request.getfixturevalue("local_ray")
+    configs = _write_configs(tmp_path / "configs")
+    (configs / "model.glb").write_text("not a glTF file")  # exists (passes the input check), fails to read
+    (configs / "bad_model.yaml").write_text("task: rig_recovery\nmodel:\n  path: model.glb\n")
+    out = tmp_path / "out"
+    code, _, stderr = _batch(capsys, configs / "b.yaml", configs / "bad_model.yaml", "--out", out,
+                             *(["--no-ray"] if backend == "sequential" else []))
+    assert code == 2 and "1 of 2 shots failed" in stderr
+    summary = json.loads((out / "batch.json").read_text())
+    assert [s["status"] for s in summary["shots"]] == ["finished", "failed"]
+    error = summary["shots"][1]["error"]
+    assert "model.glb" in error and f"error: bad_model: {error}" in stderr
+    assert sorted(p.name for p in out.iterdir()) == ["b", "batch.json", "index.html"]
+
+
+def test_any_exception_of_a_shot_is_its_failure_with_its_type(tmp_path, monkeypatch):
+    import torchretarget.pipelines as pipelines
+    from torchretarget.batch.runner import run_shot
+
+    def boom(cfg, out):
+        raise RuntimeError("disk on fire")
+    monkeypatch.setattr(pipelines, "execute", boom)
+    outcome = run_shot(None, str(tmp_path / "x"), None)
+    assert outcome["status"] == "failed" and outcome["error"] == "RuntimeError: disk on fire"

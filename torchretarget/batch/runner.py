@@ -156,7 +156,8 @@ def ray_init(address: Optional[str], workers: Optional[int]) -> float:
         nice = os.environ.get(NICENESS)
         os.environ[NICENESS] = nice if nice is not None else "0"  # the raylet that ray.init starts reads it
         try:
-            ray.init(num_cpus=workers or os.cpu_count(), include_dashboard=False, log_to_driver=False,
+            # address="local": always a new local Ray, never a cluster that `ray start` left on this machine
+            ray.init(address="local", num_cpus=workers or os.cpu_count(), include_dashboard=False, log_to_driver=False,
                      logging_level=logging.WARNING, runtime_env={"env_vars": {"PYTHONPATH": path}})
         finally:
             if nice is None:
