@@ -6,8 +6,10 @@ process, torch's default threads). Ray: a local Ray on ``--workers`` CPUs, one t
 wall time counts from ``ray.init`` to ``ray.shutdown``, and ``ray.init`` (Ray's start-up) is also printed
 apart, as is the wall time without it. Rounds alternate (reference, Ray, reference, Ray...) and every
 round writes into a fresh folder, so no shot is skipped; ratios come from this run only.
+``--ray-niceness`` adds, per round, Ray with its own default worker priority (nice 15; the batch's
+local Ray uses nice 0).
 
-    python scripts/bench_batch.py [--frames 30] [--fps 30] [--workers 2] [--rounds 2]
+    python scripts/bench_batch.py [--frames 30] [--fps 30] [--workers 2] [--rounds 2] [--ray-niceness]
 """
 from __future__ import annotations
 
@@ -36,6 +38,8 @@ def main() -> None:
     ap.add_argument("--fps", type=float, default=30.0, help="sampling rate of the 2 s clip (more frames: raise it)")
     ap.add_argument("--workers", type=int, default=2, help="CPUs of the local Ray")
     ap.add_argument("--rounds", type=int, default=2)
+    ap.add_argument("--ray-niceness", action="store_true",
+                    help="also run Ray with its own default worker priority (nice 15) in every round")
     args = ap.parse_args()
 
     from torchretarget.batch import run_batch
@@ -59,6 +63,15 @@ def main() -> None:
         ray_wall.append(time.perf_counter() - t)
         ray_start.append(outcome.ray_startup_seconds)
         assert not outcome.failed and outcome.backend == "ray", outcome.failed
+        if args.ray_niceness:
+            os.environ["RAY_worker_niceness"] = "15"
+            t = time.perf_counter()
+            outcome = run_batch([str(config)], tmp / f"nice15-{r}", grids=grid, workers=args.workers, **quiet)
+            del os.environ["RAY_worker_niceness"]
+            nice15 = time.perf_counter() - t
+            assert not outcome.failed, outcome.failed
+            print(f"round {r + 1}: Ray with nice 15 workers {nice15:.1f} s (ray.init {outcome.ray_startup_seconds:.1f} s)"
+                  f", {nice15 / ray_wall[-1]:.2f}x the time of nice 0")
         print(f"round {r + 1}: one after another {sequential[-1]:.1f} s | Ray {ray_wall[-1]:.1f} s "
               f"(ray.init {ray_start[-1]:.1f} s, without it {ray_wall[-1] - ray_start[-1]:.1f} s) | "
               f"ratio {sequential[-1] / ray_wall[-1]:.2f}x, without start-up "

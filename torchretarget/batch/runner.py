@@ -150,9 +150,8 @@ def ray_init(address: Optional[str], workers: Optional[int]) -> float:
         # the local workers import this very torchretarget (a checkout run without installing it too)
         here = str(pathlib.Path(__file__).resolve().parents[2])
         path = os.pathsep.join([here] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p])
-        # Ray starts its workers at nice 15: on a machine that anything else keeps busy the shots then crawl
-        # (measured 8-10x slower than in-process at a load average of 8). A shot is the user's foreground
-        # work, as with `run`: nice 0, unless RAY_worker_niceness says otherwise.
+        # Ray starts its workers at nice 15 (to keep its own processes responsive); a shot is the user's
+        # foreground work, as with `run`: nice 0, unless RAY_worker_niceness says otherwise.
         nice = os.environ.get(NICENESS)
         os.environ[NICENESS] = nice if nice is not None else "0"  # the raylet that ray.init starts reads it
         try:
