@@ -48,30 +48,29 @@ def main() -> None:
     config = tmp / "shot.yaml"
     config.write_text(CONFIG.format(frames=args.frames, fps=args.fps))
     grid = ["recovery.wu=1000,2000,5000,10000"]
-    quiet = dict(progress=False, echo=lambda *a, **k: None)
     print(f"4 shots of {args.frames} frames (synthetic rig recovery), {os.cpu_count()} CPUs, "
           f"load average {os.getloadavg()[0]:.2f}")
 
     sequential, ray_wall, ray_start = [], [], []
     for r in range(args.rounds):
         t = time.perf_counter()
-        outcome = run_batch([str(config)], tmp / f"seq-{r}", grids=grid, use_ray=False, **quiet)
+        outcome = run_batch([str(config)], tmp / f"seq-{r}", grids=grid, use_ray=False)
         sequential.append(time.perf_counter() - t)
         assert not outcome.failed and outcome.backend == "sequential", outcome.failed
         t = time.perf_counter()
-        outcome = run_batch([str(config)], tmp / f"ray-{r}", grids=grid, workers=args.workers, **quiet)
+        outcome = run_batch([str(config)], tmp / f"ray-{r}", grids=grid, workers=args.workers)
         ray_wall.append(time.perf_counter() - t)
         ray_start.append(outcome.ray_startup_seconds)
         assert not outcome.failed and outcome.backend == "ray", outcome.failed
         if args.ray_niceness:
             os.environ["RAY_worker_niceness"] = "15"
             t = time.perf_counter()
-            outcome = run_batch([str(config)], tmp / f"nice15-{r}", grids=grid, workers=args.workers, **quiet)
+            outcome = run_batch([str(config)], tmp / f"nice15-{r}", grids=grid, workers=args.workers)
             del os.environ["RAY_worker_niceness"]
             nice15 = time.perf_counter() - t
             assert not outcome.failed, outcome.failed
-            print(f"round {r + 1}: Ray with nice 15 workers {nice15:.1f} s (ray.init {outcome.ray_startup_seconds:.1f} s)"
-                  f", {nice15 / ray_wall[-1]:.2f}x the time of nice 0")
+            print(f"round {r + 1}: Ray with nice 15 workers {nice15:.1f} s (ray.init "
+                  f"{outcome.ray_startup_seconds:.1f} s), {nice15 / ray_wall[-1]:.2f}x the time of nice 0")
         print(f"round {r + 1}: one after another {sequential[-1]:.1f} s | Ray {ray_wall[-1]:.1f} s "
               f"(ray.init {ray_start[-1]:.1f} s, without it {ray_wall[-1] - ray_start[-1]:.1f} s) | "
               f"ratio {sequential[-1] / ray_wall[-1]:.2f}x, without start-up "

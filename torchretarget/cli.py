@@ -137,9 +137,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                 print(f"wrote {write_index(args.run_dirs, args.out or _common_parent(args.run_dirs))}")
             return 0
         if args.command == "batch":
-            from .batch import run_batch
+            from .batch import print_line, run_batch
             outcome = run_batch(args.configs, args.out, args.overrides, args.grids, args.address, args.workers,
-                                args.threads, args.use_ray, args.progress)
+                                args.threads, args.use_ray, args.progress, print_line)
             print(f"wrote {outcome.summary}" + (f" and {outcome.index}" if outcome.index else ""))
             if outcome.interrupted:
                 return 130

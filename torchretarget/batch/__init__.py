@@ -21,7 +21,7 @@ from .shots import Shot, expand_shots, parse_grid
 from .summary import write_batch_index, write_summary
 
 __all__ = ["BatchOutcome", "Shot", "ShotResult", "TASK_MEMORY_MB", "expand_shots", "parse_grid", "positive_int",
-           "run_batch", "task_memory"]
+           "print_line", "run_batch", "task_memory"]
 
 DEFAULT_OUT = pathlib.Path("runs") / "batch"  # fixed, so that running the same command again resumes
 
@@ -55,14 +55,15 @@ def positive_int(value, name: str) -> Optional[int]:
     return number
 
 
-def _echo(text: str, err: bool = False) -> None:
+def print_line(text: str, err: bool = False) -> None:
+    """The CLI's ``echo`` for :func:`run_batch`: a line on stdout (stderr for errors) that keeps tqdm's bar whole."""
     from tqdm.auto import tqdm
     tqdm.write(text, file=sys.stderr if err else sys.stdout)
 
 
 def run_batch(configs: Sequence[str], out=None, overrides: Sequence[str] = (), grids: Sequence[str] = (),
               address: Optional[str] = None, workers=None, threads=None, use_ray: bool = True,
-              progress: bool = True, echo: Callable[..., None] = _echo) -> BatchOutcome:
+              progress: bool = False, echo: Optional[Callable[..., None]] = None) -> BatchOutcome:
     """Run every config x grid combination, each as ``torchretarget run`` would, into ``out/SHOT``.
 
     Args:
@@ -74,7 +75,9 @@ def run_batch(configs: Sequence[str], out=None, overrides: Sequence[str] = (), g
         workers: local Ray's CPUs; on a cluster, the most shots submitted at once.
         threads: torch threads per shot (default 1 on Ray, torch's default when sequential).
         use_ray: False (``--no-ray``), or Ray not installed: the shots run one after another here.
-        echo: ``echo(text, err=False)`` prints one line per shot (and the backend line).
+        progress: a tqdm bar over the shots on stderr (the API draws none unless asked; the CLI does).
+        echo: ``echo(text, err=False)`` receives one line per shot (and the backend line); None: silent
+            (the CLI passes :func:`print_line`).
 
     Returns:
         BatchOutcome. Failed shots do not raise: they are in ``outcome.failed``, with their error text.
@@ -84,6 +87,7 @@ def run_batch(configs: Sequence[str], out=None, overrides: Sequence[str] = (), g
             below 1, ``address`` without Ray installed or with ``use_ray`` False.
         OutputError: ``out`` cannot be created.
     """
+    echo = echo or (lambda *a, **k: None)
     workers, threads = positive_int(workers, "--workers"), positive_int(threads, "--threads")
     if address is not None and not use_ray:
         raise ConfigError(f"--ray {address}: expected Ray to be used, got --no-ray as well")
