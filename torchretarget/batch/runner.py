@@ -162,7 +162,11 @@ def ray_init(address: Optional[str], workers: Optional[int]) -> float:
             if nice is None:
                 del os.environ[NICENESS]
     else:
-        ray.init(address=address, log_to_driver=False, logging_level=logging.WARNING)
+        try:
+            ray.init(address=address, log_to_driver=False, logging_level=logging.WARNING)
+        except (ConnectionError, RuntimeError, ValueError) as exc:  # Ray's ways of saying "no cluster there"
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            raise ConfigError(f"--ray {address}: expected a Ray cluster to join, got none ({first})") from None
     return time.perf_counter() - start
 
 
