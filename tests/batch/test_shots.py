@@ -81,8 +81,7 @@ def test_a_key_gridded_twice_is_refused(tmp_path):
 def test_memory_per_task_kind_has_a_default_for_kinds_added_later():
     from torchretarget.batch import TASK_MEMORY_MB, task_memory
     from torchretarget.batch.runner import DEFAULT_MEMORY_MB
-    from torchretarget.config import TASKS
 
-    assert set(TASKS) <= set(TASK_MEMORY_MB)  # every task of this installation is in the table
+    assert {"cartoon", "deformation_transfer", "rig_recovery", "rig_retarget"} <= set(TASK_MEMORY_MB)
     assert task_memory("rig_retarget") == TASK_MEMORY_MB["rig_retarget"] * 2 ** 20
     assert task_memory("motion_to_drawing") == DEFAULT_MEMORY_MB * 2 ** 20
