@@ -385,7 +385,7 @@ def test_fold_of_the_closed_form_is_removed(shared_data):
 
 
 def test_first_root_matches_numpy_roots():
-    from torchretarget.warp.arap import _first_root
+    from torchretarget.warp.flip_guard import _first_root
     rng = np.random.default_rng(0)
     a, b = rng.standard_normal(200), rng.standard_normal(200)
     c = rng.random(200) + 0.1
@@ -411,7 +411,7 @@ def test_injective_descent_is_local_global_when_nothing_folds(grid):
     x = start.numpy()
     energies = [float(arap_energy(start, v, f))]
     for it in range(1, 4):
-        x = arap._injective_descent(x, region, 1)
+        x = arap._guard.descent(x[None], region[None], 1)[0]
         energies.append(float(arap_energy(torch.from_numpy(x), v, f)))
     ref = _naive_local_global(v, f, h, q, start, 3, None, "area")
     assert np.allclose(x, ref.numpy(), atol=1e-8)

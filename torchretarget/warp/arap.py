@@ -32,12 +32,10 @@ import torch
 from ..core.checks import as_tensor, batchify, check_batched, check_finite, check_shape
 from ..core.errors import ConvergenceError, InputError
 from ..mesh2d.handles import Handles, as_barycentric, constraint_matrix
+from .flip_guard import FlipGuard
 
 DEFAULT_ITERATIONS = 10  # local/global refinement iterations after the two-step solution (see docs/retarget2d.md)
 DEFAULT_FLIP_ROUNDS = 12  # flip guard: stiffening rounds on a frame that still holds inverted triangles
-FLIP_STIFFENING = 2.0  # factor applied per round to the rigidity of inverted triangles and their neighbours
-GUARD_DESCENT_STEPS = 10  # flip-free descent steps after the guard's stiffened solve
-GUARD_RINGS = 6  # the flip guard's patch: vertex rings around the inverted triangles of each round
 _AA_MEMORY = 5  # iterates remembered by the Anderson acceleration of the refinement
 _SPARSE_COLUMNS = 32  # up to this many right-hand sides (2 per frame), step two uses the sparse LU factor
 _EDGES = ((0, 1, 2), (1, 2, 0), (2, 0, 1))  # (i, j, k): corner k expressed in the frame of edge i -> j
@@ -303,21 +301,6 @@ def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return (torch.from_numpy(a) @ torch.from_numpy(np.ascontiguousarray(b))).numpy()
 
 
-def _first_root(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
-    """Per entry, the smallest ``t > 0`` with ``a t^2 + b t + c = 0`` (``c > 0``), inf where there is none."""
-    t = np.full(a.shape, np.inf)
-    lin = np.abs(a) <= 1e-12 * (np.abs(b) + np.abs(c))
-    m = lin & (b < 0)
-    t[m] = -c[m] / b[m]
-    disc = b * b - 4 * a * c
-    q = ~lin & (disc >= 0)
-    sq = np.sqrt(np.where(q, disc, 0.0))
-    for r in ((-b - sq) / np.where(q, 2 * a, 1.0), (-b + sq) / np.where(q, 2 * a, 1.0)):
-        ok = q & (r > 0)
-        t[ok] = np.minimum(t[ok], r[ok])
-    return t
-
-
 def _count(value, name: str) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
         raise InputError(f"{name}: expected an integer >= 0, got {value!r}")
@@ -478,9 +461,6 @@ class ARAPDeformer:
                             shape=(2 * T, 2 * V))
         self._Mq_np = Mcs @ Q1  # (2T, 2K)
         self._R_csr = _rotation_rhs_operator(rest, f, w.numpy(), V)
-        tri_of = np.repeat(np.arange(T), 3)
-        A = sp.csr_matrix((np.ones(3 * T), (tri_of, fn.ravel())), shape=(T, V))
-        self._adjacency = (A @ A.T).tocsr()  # triangles sharing a vertex (the flip guard's neighbourhoods)
         self._two_step_system = (self._R_csr, self._lu2, self._band, self._Q2_np, Hr.tocsr())
         # the refinement's per-edge weights: the rigidity (edges), or the rigidity times half the cotangent of
         # the opposite angle (area), whose edge energy is exactly sum_t w_t area_t |J_t - R_t|^2
@@ -500,6 +480,7 @@ class ARAPDeformer:
         self._D0, self._we, self._rex, self._rey = D0, we, rex, rey
         self._handle_vertex = np.zeros(V, dtype=bool)  # vertices a handle constraint touches (the guard pins them)
         self._handle_vertex[np.unique(C.nonzero()[1])] = True
+        self._guard = FlipGuard(fn, self._rest_sign, we, rex, rey, self._handle_vertex)
         self._L = (D0.T @ sp.diags(we) @ D0).tocsr()  # the refinement's weighted Laplacian (its energy)
         self._rest_edge_energy = float((we * (rex * rex + rey * rey)).sum())
         self._refine_cache = None if energy == "area" else self._two_step_system  # built on first use
@@ -630,9 +611,10 @@ class ARAPDeformer:
         flips_before = flips.copy()
         guarded = [int(b) for b in np.nonzero(flips)[0]]
         if n_flip > 0:
-            for b in guarded:
-                xb = self._guard_frame(np.stack([X[:, b], X[:, B + b]], 1), max(n_it, 1), n_flip)
-                X[:, b], X[:, B + b] = xb[:, 0], xb[:, 1]
+            if guarded:  # all guarded frames at once: (G, V, 2)
+                xg = self._guard.guard(np.stack([X[:, guarded], X[:, [B + b for b in guarded]]], -1).transpose(1, 0, 2),
+                                       max(n_it, 1), n_flip)
+                X[:, guarded], X[:, [B + b for b in guarded]] = xg[..., 0].T, xg[..., 1].T
             flips = self._flips(X)
         out = torch.from_numpy(np.stack([X[:, :B], X[:, B:]], -1).transpose(1, 0, 2).copy()).to(q.dtype)
         sol = ARAPSolution(out[0] if unbatched else out, torch.from_numpy(np.stack(energy)),
@@ -727,114 +709,6 @@ class ARAPDeformer:
             x, g, f, e = x_new, g_new, f_new, e_new
             energy.append(e)
         return unflat(x), energy
-
-    def _guard_frame(self, x: np.ndarray, iterations: int, rounds: int) -> np.ndarray:
-        """One frame's flip guard: ``x (V, 2)`` with inverted triangles -> the mesh with the fewest found.
-
-        Each round multiplies the rigidity of the inverted triangles and of the triangles sharing a vertex
-        with them by ``FLIP_STIFFENING`` (an inverted triangle costs more than a squashed one, so the
-        stiffened region shrinks instead of folding) and runs ``iterations`` local/global iterations of the
-        refinement's energy (stopping early once the patch holds none) on a patch around the inverted
-        triangles (``GUARD_RINGS`` vertex rings, the patches of earlier rounds kept), the rest of the mesh and
-        the handles fixed where they are: a small system factored per round, never the whole mesh's. From a flip-free result, :meth:`_injective_descent` then lowers the
-        unstiffened energy again without inverting a triangle.
-        """
-        T = self.faces.shape[0]
-        stiff = np.ones(T)
-        best, best_n = x, int(self._flips(x).sum())
-        region = np.zeros(T, dtype=bool)
-        for r in range(rounds):
-            bad = self._flips(x, per_triangle=True)[:, 0]
-            if not bad.any():
-                break
-            stiff[(self._adjacency @ bad.astype(np.float64)) > 0] *= FLIP_STIFFENING
-            grow = bad.astype(np.float64)
-            for _ in range(GUARD_RINGS):
-                grow = self._adjacency @ grow
-            region |= grow > 0
-            x = self._patch_solver(region, stiff)(x, iterations, until_unfolded=True)
-            n = int(self._flips(x).sum())
-            if n < best_n:
-                best, best_n = x, n
-        if best_n == 0 and region.any():
-            best = self._injective_descent(best, region, GUARD_DESCENT_STEPS)
-        return best
-
-    def _injective_descent(self, x: np.ndarray, region: np.ndarray, steps: int) -> np.ndarray:
-        """Local/global steps of the unstiffened energy on the guard's patch, each cut short before any
-        triangle inverts: from a flip-free ``x`` every step goes to ``x + t (y - x)``, ``y`` the plain
-        local/global iterate and ``t = min(1, 0.8 t_max)``, ``t_max`` the first time a triangle's area
-        reaches zero on that segment (a quadratic per triangle, as SLIM's line search bounds its steps).
-        The energy cannot rise: with the local step's rotations fixed the energy is a convex quadratic
-        minimised at ``y``, and re-fitting the rotations only lowers it."""
-        step = self._patch_solver(region, np.ones(self.faces.shape[0]))
-        f = self._faces_np[region]
-        sign = self._rest_sign[region]
-        for _ in range(steps):
-            d = step(x, 1) - x
-            a1, a2 = x[f[:, 1]] - x[f[:, 0]], x[f[:, 2]] - x[f[:, 0]]
-            b1, b2 = d[f[:, 1]] - d[f[:, 0]], d[f[:, 2]] - d[f[:, 0]]
-            cross = lambda u, v: u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]
-            qa, qb, qc = sign * cross(b1, b2), sign * (cross(a1, b2) + cross(b1, a2)), sign * cross(a1, a2)
-            t = _first_root(qa, qb, qc)
-            tau = min(1.0, 0.8 * float(t.min())) if t.size else 1.0
-            if tau <= 1e-6:
-                break
-            x = x + tau * d
-        return x
-
-    def _patch_solver(self, region: np.ndarray, stiff: np.ndarray):
-        """A local/global iteration of the refinement's energy, rigidities times ``stiff (T,)``, on the
-        triangles ``region (T,)`` bool: their vertices move, except handles and vertices that also belong to
-        a triangle outside the region (so the energy outside is unchanged). Returns
-        ``step(x (V, 2), iterations) -> (V, 2)``; the patch's small system is factored once here."""
-        import scipy.sparse as sp
-        import scipy.sparse.linalg as spla
-        f = self._faces_np
-        tri = np.nonzero(region)[0]
-        pinned = self._handle_vertex.copy()
-        pinned[f[~region].ravel()] = True
-        verts = np.unique(f[tri])
-        free = verts[~pinned[verts]]
-        if free.size == 0:
-            return lambda x, iterations, until_unfolded=False: x
-        loc = np.full(self.n_vertices, -1)
-        loc[free] = np.arange(free.size)
-        e = (3 * tri[:, None] + np.arange(3)).ravel()  # the patch's edge rows (edge n: corner n -> n + 1)
-        ei, ej = f[tri][:, [0, 1, 2]].ravel(), f[tri][:, [1, 2, 0]].ravel()
-        w = self._we[e] * np.repeat(stiff[tri], 3)
-        ex, ey = self._rex[e], self._rey[e]
-        rows = np.arange(e.size)
-        fi, fj = loc[ei] >= 0, loc[ej] >= 0
-        Df = sp.csr_matrix((np.concatenate([np.ones(fj.sum()), -np.ones(fi.sum())]),
-                            (np.concatenate([rows[fj], rows[fi]]), np.concatenate([loc[ej[fj]], loc[ei[fi]]]))),
-                           shape=(e.size, free.size))
-        DtW = (Df.T @ sp.diags(w)).tocsr()
-        lu = spla.splu((DtW @ Df).tocsc())
-
-        ft, sign = f[tri], self._rest_sign[tri]
-
-        def step(x: np.ndarray, iterations: int, until_unfolded: bool = False) -> np.ndarray:
-            x = x.copy()
-            fixed = x.copy()
-            fixed[free] = 0.0
-            d_fixed = fixed[ej] - fixed[ei]  # the pinned vertices' part of every edge
-            for _ in range(iterations):
-                d = x[ej] - x[ei]
-                c = (w * (ex * d[:, 0] + ey * d[:, 1])).reshape(-1, 3).sum(1)
-                s = (w * (ex * d[:, 1] - ey * d[:, 0])).reshape(-1, 3).sum(1)
-                n = np.sqrt(c * c + s * s)
-                ok = n > 0
-                cos = np.repeat(np.where(ok, c / np.where(ok, n, 1.0), 1.0), 3)
-                sin = np.repeat(np.where(ok, s / np.where(ok, n, 1.0), 0.0), 3)
-                target = np.stack([cos * ex - sin * ey, sin * ex + cos * ey], 1)
-                x[free] = lu.solve(np.ascontiguousarray(DtW @ (target - d_fixed)))
-                if until_unfolded:
-                    a1, a2 = x[ft[:, 1]] - x[ft[:, 0]], x[ft[:, 2]] - x[ft[:, 0]]
-                    if bool(((a1[:, 0] * a2[:, 1] - a1[:, 1] * a2[:, 0]) * sign > 0).all()):
-                        break
-            return x
-        return step
 
     def _rotations(self, cs: np.ndarray, with_norm: bool = False) -> tuple:
         """``(cos, sin) (T, B)`` of each triangle's best rotation from its ``(c, s)`` rows ``(2T, B)`` (and
