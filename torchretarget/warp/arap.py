@@ -250,9 +250,13 @@ class _BandedCholesky:
         eye = torch.eye(nb, dtype=torch.float64).expand(n, nb, nb)
         dinv = torch.linalg.solve_triangular(L[i, :, i, :], eye, upper=False)  # (n, nb, nb)
         sub = L[i[1:], :, i[:-1], :]  # L[k, k-1]
+        # y_k = L_kk^-1 r_k - (L_kk^-1 L_k,k-1) y_k-1: the first products for all blocks at once (batched), only
+        # the second in sequence; likewise for L^T
+        fwd = dinv[1:] @ sub  # (n - 1, nb, nb): L_kk^-1 L_k,k-1
+        bwd = dinv.transpose(1, 2)[:-1] @ sub.transpose(1, 2)  # L_kk^-T L_k+1,k^T
         # the blocks in the solve's precision, and in float32 for corrections (solve(..., low_precision=True))
-        self._blocks = {d: (dinv.to(d).contiguous(), dinv.transpose(1, 2).to(d).contiguous(), sub.to(d).contiguous(),
-                            sub.transpose(1, 2).to(d).contiguous()) for d in {dtype, torch.float32}}
+        self._blocks = {d: (dinv.to(d).contiguous(), dinv.transpose(1, 2).to(d).contiguous(), fwd.to(d).contiguous(),
+                            bwd.to(d).contiguous()) for d in {dtype, torch.float32}}
         self._perm = torch.from_numpy(perm.astype(np.int64))
         self._iperm = torch.from_numpy(np.argsort(perm).astype(np.int64))
         self._V, self._nb, self._n, self._dtype = V, nb, n, dtype
@@ -262,18 +266,15 @@ class _BandedCholesky:
         corrections, whose rounding error is then relative to the correction)."""
         V, nb, n = self._V, self._nb, self._n
         dtype = torch.float32 if low_precision else self._dtype
-        dinv, dinv_t, sub, sub_t = self._blocks[dtype]
+        dinv, dinv_t, fwd, bwd = self._blocks[dtype]
         r = torch.zeros(n * nb, R.shape[1], dtype=dtype)
         r[:V] = torch.from_numpy(R)[self._perm].to(dtype)
-        r = r.view(n, nb, -1)
-        y = torch.empty_like(r)
-        y[0] = dinv[0] @ r[0]
+        y = torch.bmm(dinv, r.view(n, nb, -1))
         for k in range(1, n):  # L y = r
-            y[k] = dinv[k] @ torch.addmm(r[k], sub[k - 1], y[k - 1], alpha=-1)
-        x = torch.empty_like(r)
-        x[n - 1] = dinv_t[n - 1] @ y[n - 1]
+            y[k].addmm_(fwd[k - 1], y[k - 1], alpha=-1)
+        x = torch.bmm(dinv_t, y)
         for k in range(n - 2, -1, -1):  # L^T x = y
-            x[k] = dinv_t[k] @ torch.addmm(y[k], sub_t[k], x[k + 1], alpha=-1)
+            x[k].addmm_(bwd[k], x[k + 1], alpha=-1)
         return x.reshape(n * nb, -1)[:V][self._iperm].to(torch.float64).numpy()
 
 
