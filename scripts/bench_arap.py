@@ -5,7 +5,8 @@ same handle paths for all three. Ours is timed twice: the two-step closed form (
 the default refinement (``DEFAULT_ITERATIONS`` local/global iterations, Anderson-accelerated; the flip
 guard off, as its work depends on the motion). Prints per-frame times and ratios measured in this run;
 the machine may be shared, so numbers are noisy. Also times 1,000 frames of a ~2,000-vertex mesh
-solved at once, both ways.
+solved at once, both ways, with the defaults (flip guard on: this motion, each handle circling its rest
+place by 4-14 px, inverts no triangle, so the guard only counts them).
 
     python scripts/bench_arap.py [--frames 1000] [--char char1]
 
@@ -185,16 +186,25 @@ def main() -> int:
             data.max_iter = 10
             igl.arap_precomputation(V2, F2, 2, b, data)
             precomp = time.perf_counter() - t0
-            U = V2.copy()
-            t0 = time.perf_counter()
-            for f in range(n):
-                U = igl.arap_solve(q[f].numpy(), data, U)
-            per_igl = (time.perf_counter() - t0) / n
+            rounds = []
+            for _ in range(3):  # alternate rounds (ours refined, libigl) so that both see the same load
+                t0 = time.perf_counter()
+                arap.solve(q[:nref], iterations=DEFAULT_ITERATIONS)
+                t_ours = (time.perf_counter() - t0) / nref
+                U = V2.copy()
+                t0 = time.perf_counter()
+                for f in range(n):
+                    U = igl.arap_solve(q[f].numpy(), data, U)
+                rounds.append((t_ours, (time.perf_counter() - t0) / n))
+            per_ref = min(per_ref, min(r[0] for r in rounds))
+            per_igl = min(r[1] for r in rounds)
             print(f"libigl arap_solve, 10 iterations: precomputation "
-                  f"{precomp * 1e3:.1f} ms, {per_igl * 1e3:.2f} ms/frame")
+                  f"{precomp * 1e3:.1f} ms, {per_igl * 1e3:.2f} ms/frame (best of 3 rounds)")
             print(f"  ratio libigl / ours two-step (clip at once): {per_igl / per_ours:.0f}x; "
                   f"libigl / ours two-step (one frame per call): {per_igl / per_single:.1f}x; "
-                  f"libigl / ours refined (clip at once): {per_igl / per_ref:.1f}x")
+                  f"libigl / ours refined (clip at once, best of the alternate rounds): {per_igl / per_ref:.1f}x "
+                  f"(target >= 10x); per round: "
+                  + ", ".join(f"{a * 1e3:.2f} vs {b * 1e3:.2f} ms/frame = {b / a:.1f}x" for a, b in rounds))
         except Exception as exc:  # the binding's API changes between releases
             print(f"libigl present but its ARAP API could not be driven ({type(exc).__name__}: {exc}); skipped")
 
@@ -233,14 +243,16 @@ def main() -> int:
             break
     q2 = handle_paths(pts2, 1000)
     for dtype in (torch.float64, torch.float32):
-        arap2 = ARAPDeformer(mesh2.vertices, mesh2.faces, torch.arange(pts2.shape[0]), dtype=dtype, flip_rounds=0)
+        # the defaults (flip guard on); this motion folds no triangle, so the guard only counts
+        arap2 = ARAPDeformer(mesh2.vertices, mesh2.faces, torch.arange(pts2.shape[0]), dtype=dtype)
         arap2.solve(q2[:40], iterations=0)
         for it in (0, DEFAULT_ITERATIONS):
             t0 = time.perf_counter()
-            arap2.solve(q2, iterations=it)
+            sol = arap2.solve_report(q2, iterations=it)
             t = time.perf_counter() - t0
             print(f"1000 frames of a {mesh2.vertices.shape[0]}-vertex mesh, operators in {dtype}, {it} iterations: "
-                  f"{t:.3f} s (target < 1 s)")
+                  f"{t:.3f} s (target < 1 s; frames with inverted triangles before the guard: "
+                  f"{int((sol.flipped_before_guard > 0).sum())})")
     print(f"load average at the end {os.getloadavg()[0]:.1f}")
     return 0
 

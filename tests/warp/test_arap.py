@@ -436,3 +436,16 @@ def test_flip_guard_clears_the_large_motion_locally(shared_data):
     e_plain = float(arap_energy(plain.vertices, mesh.vertices, mesh.faces).mean())
     e_after = float(arap_energy(after.vertices, mesh.vertices, mesh.faces).mean())
     assert e_plain <= e_after < 1.1 * e_plain
+
+
+def test_flip_guard_of_a_clip_equals_frame_by_frame(shared_data):
+    """The guard solves the patches of all guarded frames as one block-diagonal system per round (and one
+    local step over all of them); per frame that is guarding the frame alone: same meshes, none inverted."""
+    mesh, q, arap = _char1_on_harness("large")
+    plain = arap.solve_report(q[4:16], flip_rounds=0)
+    X = plain.vertices.numpy()[plain.flipped.numpy() > 0]
+    assert X.shape[0] >= 3
+    both = arap._guard.guard(X.copy(), 10, 12)
+    alone = np.concatenate([arap._guard.guard(X[i:i + 1].copy(), 10, 12) for i in range(X.shape[0])])
+    assert np.allclose(both, alone, atol=1e-9)
+    assert not arap._guard.inverted(both).any() and not np.allclose(both, X)

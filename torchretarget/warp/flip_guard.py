@@ -73,23 +73,22 @@ class FlipGuard:
         stiff = np.ones((G, T))
         region = np.zeros((G, T), dtype=bool)
         best, best_n = X.copy(), self.inverted(X).sum(1)
-        active = np.ones(G, dtype=bool)
+        a = np.arange(G)  # the frames still inverted
         for _ in range(rounds):
-            bad = self.inverted(X)
-            active &= bad.any(1)
-            if not active.any():
+            bad = self.inverted(X[a])
+            a, bad = a[bad.any(1)], bad[bad.any(1)]
+            if not a.size:
                 break
-            bad &= active[:, None]
-            stiff[(self.adjacency @ bad.T.astype(np.float64)).T > 0] *= FLIP_STIFFENING
+            near = (self.adjacency @ bad.T.astype(np.float64)).T > 0
+            stiff[a] = np.where(near, stiff[a] * FLIP_STIFFENING, stiff[a])
             grow = bad.T.astype(np.float64)
             for _ in range(GUARD_RINGS):
                 grow = self.adjacency @ grow
-            region |= grow.T > 0
-            a = np.nonzero(active)[0]
+            region[a] |= grow.T > 0
             X[a] = self._patch_solver(region[a], stiff[a])(X[a], iterations, until_unfolded=True)
-            n = self.inverted(X).sum(1)
-            better = n < best_n
-            best[better], best_n[better] = X[better], n[better]
+            n = self.inverted(X[a]).sum(1)
+            better = a[n < best_n[a]]
+            best[better], best_n[better] = X[better], n[n < best_n[a]]
         done = np.nonzero((best_n == 0) & region.any(1))[0]
         if done.size:
             best[done] = self.descent(best[done], region[done], GUARD_DESCENT_STEPS)
