@@ -267,8 +267,9 @@ class _BandedCholesky:
         V, nb, n = self._V, self._nb, self._n
         dtype = torch.float32 if low_precision else self._dtype
         dinv, dinv_t, fwd, bwd = self._blocks[dtype]
-        r = torch.zeros(n * nb, R.shape[1], dtype=dtype)
+        r = torch.empty(n * nb, R.shape[1], dtype=dtype)
         r[:V] = torch.from_numpy(R)[self._perm].to(dtype)
+        r[V:] = 0.0  # the identity padding
         y = torch.bmm(dinv, r.view(n, nb, -1))
         for k in range(1, n):  # L y = r
             y[k].addmm_(fwd[k - 1], y[k - 1], alpha=-1)
