@@ -411,7 +411,7 @@ def test_injective_descent_is_local_global_when_nothing_folds(grid):
     x = start.numpy()
     energies = [float(arap_energy(start, v, f))]
     for it in range(1, 4):
-        x = arap._guard.descent(x[None], region[None], 1)[0]
+        x = arap._guard.descent(x[None], region[None], 1, barrier=0.0)[0]
         energies.append(float(arap_energy(torch.from_numpy(x), v, f)))
     ref = _naive_local_global(v, f, h, q, start, 3, None, "area")
     assert np.allclose(x, ref.numpy(), atol=1e-8)
@@ -449,3 +449,28 @@ def test_flip_guard_of_a_clip_equals_frame_by_frame(shared_data):
     alone = np.concatenate([arap._guard.guard(X[i:i + 1].copy(), 10, 12) for i in range(X.shape[0])])
     assert np.allclose(both, alone, atol=1e-9)
     assert not arap._guard.inverted(both).any() and not np.allclose(both, X)
+
+
+def test_reweighted_descent_lowers_the_energy_without_inverting(shared_data, monkeypatch):
+    """From the guard's stiffened, flip-free meshes (char1's large motion), each step of the reweighted
+    flip-free descent keeps every triangle upright and never raises the energy, and five steps lower it over
+    the clip (on char6, where the unweighted descent is cut to nothing, it is what lowers E/TPS
+    0.294 -> 0.277 and 0.376 -> 0.305: docs/retarget2d.md)."""
+    import torchretarget.warp.flip_guard as fg
+    mesh, q, arap = _char1_on_harness("large")
+    plain = arap.solve_report(q[4:16], flip_rounds=0)
+    X = plain.vertices.numpy()[plain.flipped.numpy() > 0]
+    g = arap._guard
+    monkeypatch.setattr(fg, "GUARD_DESCENT_STEPS", 0)
+    start = g.guard(X.copy(), 10, 12)
+    assert not g.inverted(start).any()
+    region = np.zeros(g.inverted(start).shape, dtype=bool)
+    moved = np.abs(start - X).max(-1) > 0  # (G, V): the patches' vertices moved by the guard
+    region[:] = (g.incidence @ moved.T.astype(np.float64)).T > 0
+    x, energies = start, [g.energy(start)]
+    for _ in range(5):
+        x = g.descent(x, region, 1)
+        assert not g.inverted(x).any()
+        energies.append(g.energy(x))
+    assert all((b <= a).all() for a, b in zip(energies, energies[1:]))
+    assert energies[-1].sum() < energies[0].sum()

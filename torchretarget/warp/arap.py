@@ -482,7 +482,7 @@ class ARAPDeformer:
         self._D0, self._we, self._rex, self._rey = D0, we, rex, rey
         self._handle_vertex = np.zeros(V, dtype=bool)  # vertices a handle constraint touches (the guard pins them)
         self._handle_vertex[np.unique(C.nonzero()[1])] = True
-        self._guard = FlipGuard(fn, self._rest_sign, we, rex, rey, self._handle_vertex)
+        self._guard = FlipGuard(fn, self._rest_sign, we, rex, rey, self._handle_vertex, area2.numpy())
         self._L = (D0.T @ sp.diags(we) @ D0).tocsr()  # the refinement's weighted Laplacian (its energy)
         self._rest_edge_energy = float((we * (rex * rex + rey * rey)).sum())
         self._refine_cache = None if energy == "area" else self._two_step_system  # built on first use

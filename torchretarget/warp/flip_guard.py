@@ -6,7 +6,8 @@ then costs more than a squashed one, so the stiffened region shrinks instead of 
 refinement's energy on a patch around them (``GUARD_RINGS`` vertex rings, the patches of earlier rounds
 kept), the handles and every vertex that also belongs to a triangle outside the patch fixed where they are,
 until the patch holds no inverted triangle. From a flip-free result a flip-free descent lowers the
-unstiffened energy again (local/global steps cut before any triangle inverts).
+unstiffened energy again (reweighted local/global steps cut before any triangle inverts, kept where the
+energy falls).
 
 Every frame has its own patch and stiffening, but the frames do not interact: the patches of all frames of
 a round form one block-diagonal system, assembled and factored once per round (and once for the descent),
@@ -21,6 +22,7 @@ import numpy as np
 FLIP_STIFFENING = 2.0  # factor applied per round to the rigidity of inverted triangles and their neighbours
 GUARD_DESCENT_STEPS = 10  # flip-free descent steps after the guard's stiffened solve
 GUARD_RINGS = 6  # the flip guard's patch: vertex rings around the inverted triangles of each round
+DESCENT_BARRIER = 0.1  # the descent's reweighting: rigidity 1 + mu (1/r - 1)^2 where a triangle's area ratio r < 1
 
 
 def _first_root(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
@@ -49,18 +51,30 @@ class FlipGuard:
         faces: ``(T, 3)`` int64.
         rest_sign: ``(T,)`` the rest triangles' orientation (sign of the signed area).
         edge_weights: ``(3T,)`` the refinement's per-edge weights (edge ``3 t + n``: corner n -> n + 1).
-        rest_edges: ``(3T,)`` x and ``(3T,)`` y of the rest edges, same order.
+        rest_ex, rest_ey: ``(3T,)`` x and y of the rest edges, same order.
         handle_vertex: ``(V,)`` bool, the vertices a handle constraint touches (always fixed).
+        rest_area2: ``(T,)`` twice the rest triangles' areas (positive).
     """
 
     def __init__(self, faces: np.ndarray, rest_sign: np.ndarray, edge_weights: np.ndarray, rest_ex: np.ndarray,
-                 rest_ey: np.ndarray, handle_vertex: np.ndarray):
+                 rest_ey: np.ndarray, handle_vertex: np.ndarray, rest_area2: np.ndarray):
         import scipy.sparse as sp
         self.faces, self.rest_sign, self.we, self.ex, self.ey = faces, rest_sign, edge_weights, rest_ex, rest_ey
+        self.rest_area2 = rest_area2
         self.handle_vertex = handle_vertex
         T, V = faces.shape[0], handle_vertex.shape[0]
         self.incidence = sp.csr_matrix((np.ones(3 * T), (np.repeat(np.arange(T), 3), faces.ravel())), shape=(T, V))
         self.adjacency = (self.incidence @ self.incidence.T).tocsr()  # triangles sharing a vertex
+
+    def energy(self, X: np.ndarray) -> np.ndarray:
+        """``(G,)`` the refinement's (unstiffened) energy of ``X (G, V, 2)``: per triangle
+        ``min_R sum_e w_e |d_e - R e_e|^2 = sum w |d|^2 + sum w |e|^2 - 2 |(c, s)|``."""
+        f = self.faces
+        d = X[:, f[:, [1, 2, 0]].ravel()] - X[:, f.ravel()]  # (G, 3T, 2), edge 3 t + n
+        w, ex, ey = self.we, self.ex, self.ey
+        c = (w * (ex * d[..., 0] + ey * d[..., 1])).reshape(X.shape[0], -1, 3).sum(-1)
+        s = (w * (ex * d[..., 1] - ey * d[..., 0])).reshape(X.shape[0], -1, 3).sum(-1)
+        return (w * (d * d).sum(-1)).sum(1) + float((w * (ex * ex + ey * ey)).sum()) - 2 * np.sqrt(c * c + s * s).sum(1)
 
     def inverted(self, X: np.ndarray) -> np.ndarray:
         """``(G, T)`` bool: inverted (or collapsed) triangles of ``X (G, V, 2)``, relative to the rest."""
@@ -94,31 +108,43 @@ class FlipGuard:
             best[done] = self.descent(best[done], region[done], GUARD_DESCENT_STEPS)
         return best
 
-    def descent(self, X: np.ndarray, region: np.ndarray, steps: int) -> np.ndarray:
-        """Local/global steps of the unstiffened energy on each frame's patch ``region (G, T)``, each cut short
-        before any triangle inverts: from a flip-free ``X (G, V, 2)`` every step goes to ``x + t (y - x)``, ``y``
-        the plain local/global iterate and ``t = min(1, 0.8 t_max)``, ``t_max`` the first time a triangle's area
-        reaches zero on that segment (a quadratic per triangle, as SLIM's line search bounds its steps); a
-        frame whose step would be cut below 1e-6 stops there. The energy cannot rise: with the local step's
-        rotations fixed it is a convex quadratic minimised at ``y``, and re-fitting the rotations only lowers it.
+    def descent(self, X: np.ndarray, region: np.ndarray, steps: int, barrier: float = DESCENT_BARRIER) -> np.ndarray:
+        """Flip-free descent of the unstiffened energy on each frame's patch ``region (G, T)`` from a flip-free
+        ``X (G, V, 2)``. Each step solves one local/global iteration with the rigidity of every patch triangle
+        times ``1 + barrier (1/r - 1)^2`` where its area ratio to the rest ``r`` is below 1 (a reweighting in
+        the spirit of a barrier on the areas: the plain iterate of a clip that the guard had to unfold wants
+        the fold back, so an unweighted step is cut to nothing at once), then goes to ``x + t (y - x)``, ``y``
+        that iterate and ``t = min(1, 0.8 t_max)``, ``t_max`` the first time a triangle's area reaches zero on
+        the segment (a quadratic per triangle, as SLIM's line search bounds its steps). A frame keeps the
+        step only where its unweighted energy falls, else its next step is halved; a frame whose step is cut
+        below 1e-6 stops. So the energy never rises and no triangle inverts. With ``barrier=0`` and nothing
+        folding this is the plain local/global iteration.
         """
         G = X.shape[0]
-        step = self._patch_solver(region, np.ones(region.shape))
         g, t = np.nonzero(region)
-        f, sign = self.faces[t], self.rest_sign[t]
-        moving = np.ones(G, dtype=bool)
+        f, sign, rest2 = self.faces[t], self.rest_sign[t], self.rest_area2[t]
+        moving, scale, e_x = np.ones(G, dtype=bool), np.ones(G), self.energy(X)
+        X = X.copy()
         for _ in range(steps):
-            D = step(X, 1) - X
             a1, a2 = X[g, f[:, 1]] - X[g, f[:, 0]], X[g, f[:, 2]] - X[g, f[:, 0]]
+            stiff = np.ones(region.shape)
+            if barrier > 0:
+                r = sign * _cross(a1, a2) / rest2
+                stiff[g, t] = 1.0 + barrier * np.maximum(0.0, 1.0 / np.maximum(r, 1e-12) - 1.0) ** 2
+            D = self._patch_solver(region, stiff)(X, 1) - X
             b1, b2 = D[g, f[:, 1]] - D[g, f[:, 0]], D[g, f[:, 2]] - D[g, f[:, 0]]
             tr = _first_root(sign * _cross(b1, b2), sign * (_cross(a1, b2) + _cross(b1, a2)), sign * _cross(a1, a2))
             t_max = np.full(G, np.inf)
             np.minimum.at(t_max, g, tr)
-            tau = np.minimum(1.0, 0.8 * t_max)
+            tau = np.minimum(1.0, 0.8 * t_max) * scale
             moving &= tau > 1e-6
             if not moving.any():
                 break
-            X = X + np.where(moving, tau, 0.0)[:, None, None] * D
+            Xn = X + np.where(moving, tau, 0.0)[:, None, None] * D
+            e_n = self.energy(Xn)
+            ok = moving & (e_n < e_x)
+            X[ok], e_x[ok] = Xn[ok], e_n[ok]
+            scale[moving & ~ok] *= 0.5
         return X
 
     def _patch_solver(self, region: np.ndarray, stiff: np.ndarray):
