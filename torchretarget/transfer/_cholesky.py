@@ -86,66 +86,219 @@ def _symbolic(indptr, indices, n):
 
 
 @_jit
-def _numeric(indptr, indices, data, parent, lp, li, lx):
-    """Up-looking Cholesky (``cs_chol``); returns -1 on success, the column that is not positive, or
-    ``n`` when the matrix's pattern is not the analysed one."""
+def _pattern(indptr, indices, parent, lp):
+    """Row indices of ``L``'s columns (ascending, the diagonal first), from the row patterns (``cs_ereach``)."""
     n = parent.shape[0]
+    li = np.empty(lp[n], dtype=np.int64)
     nxt = lp[:n].copy()
-    x = np.zeros(n)
     stack = np.empty(n, dtype=np.int64)
     mark = -np.ones(n, dtype=np.int64)
     for k in range(n):
         top = _ereach(indptr, indices, k, parent, stack, mark)
-        x[k] = 0.0
-        for p in range(indptr[k], indptr[k + 1]):
-            if indices[p] <= k:
-                x[indices[p]] += data[p]
-        d = x[k]
-        x[k] = 0.0
         for t in range(top, n):
             i = stack[t]
-            lki = x[i] / lx[lp[i]]
-            x[i] = 0.0
-            for p in range(lp[i] + 1, nxt[i]):
-                x[li[p]] -= lx[p] * lki
-            d -= lki * lki
-            p = nxt[i]
-            if p >= lp[i + 1]:
-                return n  # more entries than the analysed pattern has: another pattern
+            li[nxt[i]] = k
             nxt[i] += 1
-            li[p] = k
-            lx[p] = lki
-        if not d > 0.0:
-            return k
-        p = nxt[k]
+        li[nxt[k]] = k
         nxt[k] += 1
-        li[p] = k
-        lx[p] = math.sqrt(d)
+    return li
+
+
+@_jit
+def _supernodes(parent, lp, li, indptr, indices):
+    """Columns ``j, j+1`` share a supernode when ``j+1`` is ``j``'s parent and their patterns agree below it.
+
+    Returns ``(start (S+1,), of (n,) supernode of each column, offset (S+1,) of each dense block,
+    amap (nnz,) where each stored entry of the matrix goes in the blocks, -1 above the diagonal)``.
+    A supernode's block is column-major, ``h x w``: its rows are ``li[lp[f]:lp[f+1]]`` of its first column.
+    """
+    n = parent.shape[0]
+    start = np.empty(n + 1, dtype=np.int64)
+    ns = 0
     for j in range(n):
-        if nxt[j] != lp[j + 1]:
-            return n  # a pattern other than the analysed one: columns not filled as planned
+        if j == 0 or not (parent[j - 1] == j and lp[j] - lp[j - 1] == lp[j + 1] - lp[j] + 1):
+            start[ns] = j
+            ns += 1
+    start[ns] = n
+    start = start[:ns + 1].copy()
+    of = np.empty(n, dtype=np.int64)
+    offset = np.zeros(ns + 1, dtype=np.int64)
+    for s in range(ns):
+        f, l = start[s], start[s + 1]
+        of[f:l] = s
+        offset[s + 1] = offset[s] + (lp[f + 1] - lp[f]) * (l - f)
+    amap = -np.ones(indices.shape[0], dtype=np.int64)
+    pos = np.zeros(n, dtype=np.int64)
+    for s in range(ns):
+        f, l = start[s], start[s + 1]
+        h = lp[f + 1] - lp[f]
+        for r in range(h):
+            pos[li[lp[f] + r]] = r
+        for j in range(f, l):
+            for p in range(indptr[j], indptr[j + 1]):
+                i = indices[p]
+                if i >= j:
+                    amap[p] = offset[s] + (j - f) * h + pos[i]
+    return start, of, offset, amap
+
+
+@_jit
+def _groups(start, of, lp, li):
+    """The updates of the supernodal factorisation, found once per pattern: for each supernode ``s`` the runs
+    of its rows below its own columns that are the columns of one later supernode ``t`` (``gs[s]:gs[s+1]``
+    index ``(t, a, b)``: rows ``a..b-1`` of ``s`` are columns of ``t``), and where rows ``a..h-1`` of ``s``
+    sit in ``t``'s rows (``rel[rp[g]:rp[g+1]]``)."""
+    ns = start.shape[0] - 1
+    ng = 0
+    nrel = 0
+    for s in range(ns):  # count first
+        f, w = start[s], start[s + 1] - start[s]
+        h = lp[f + 1] - lp[f]
+        a = w
+        while a < h:
+            lt = start[of[li[lp[f] + a]] + 1]
+            b = a
+            while b < h and li[lp[f] + b] < lt:
+                b += 1
+            ng += 1
+            nrel += h - a
+            a = b
+    gs = np.zeros(ns + 1, dtype=np.int64)
+    gt = np.empty(ng, dtype=np.int64)
+    ga = np.empty(ng, dtype=np.int64)
+    gb = np.empty(ng, dtype=np.int64)
+    rp = np.zeros(ng + 1, dtype=np.int64)
+    rel = np.empty(nrel, dtype=np.int64)
+    g = 0
+    for s in range(ns):
+        f, w = start[s], start[s + 1] - start[s]
+        h = lp[f + 1] - lp[f]
+        r0 = lp[f]
+        a = w
+        while a < h:
+            t = of[li[r0 + a]]
+            ft, lt = start[t], start[t + 1]
+            rt = lp[ft]
+            q = li[r0 + a] - ft  # the target's own columns come first among its rows
+            b = a
+            for i in range(a, h):  # rows of s from a on are a subset of t's rows (both ascending)
+                row = li[r0 + i]
+                while li[rt + q] != row:
+                    q += 1
+                rel[rp[g] + i - a] = q
+                if row < lt:
+                    b = i + 1
+            gt[g], ga[g], gb[g] = t, a, b
+            rp[g + 1] = rp[g] + h - a
+            g += 1
+            a = b
+        gs[s + 1] = g
+    return gs, gt, ga, gb, rp, rel
+
+
+@_jit
+def _numeric_super(data, amap, start, offset, lp, gs, gt, ga, gb, rp, rel, x):
+    """Right-looking supernodal Cholesky into the dense blocks ``x``; -1 on success, else the column that is
+    not positive. Each supernode is factored as a dense panel, then its outer product is scattered into
+    the supernodes its rows belong to (:func:`_groups`), one target column at a time (a dense product, one
+    scatter)."""
+    x[:] = 0.0
+    for p in range(data.shape[0]):
+        if amap[p] >= 0:
+            x[amap[p]] += data[p]
+    ns = start.shape[0] - 1
+    t0, t1, t2, t3 = np.empty(start[ns]), np.empty(start[ns]), np.empty(start[ns]), np.empty(start[ns])
+    for s in range(ns):
+        f, w = start[s], start[s + 1] - start[s]
+        h = lp[f + 1] - lp[f]
+        o = offset[s]
+        for c in range(w):  # the dense panel
+            d = x[o + c * h + c]
+            if not d > 0.0:
+                return f + c
+            d = math.sqrt(d)
+            x[o + c * h + c] = d
+            for r in range(c + 1, h):
+                x[o + c * h + r] /= d
+            for c2 in range(c + 1, w):
+                v = x[o + c * h + c2]
+                for r in range(c2, h):
+                    x[o + c2 * h + r] -= x[o + c * h + r] * v
+        for g in range(gs[s], gs[s + 1]):
+            t, a, b = gt[g], ga[g], gb[g]
+            ft = start[t]
+            ht = lp[ft + 1] - lp[ft]
+            ot = offset[t]
+            rg = rp[g] - a
+            j = a
+            while j + 4 <= b:  # four target columns at once: each row of the panel read once for four
+                for i in range(j, h):
+                    t0[i] = 0.0
+                    t1[i] = 0.0
+                    t2[i] = 0.0
+                    t3[i] = 0.0
+                for k in range(w):
+                    base = o + k * h
+                    v0, v1, v2, v3 = x[base + j], x[base + j + 1], x[base + j + 2], x[base + j + 3]
+                    for i in range(j, h):
+                        xi = x[base + i]
+                        t0[i] += xi * v0
+                        t1[i] += xi * v1
+                        t2[i] += xi * v2
+                        t3[i] += xi * v3
+                for c, tt in ((0, t0), (1, t1), (2, t2), (3, t3)):
+                    tc = ot + rel[rg + j + c] * ht  # rel of row j is its column in t
+                    for i in range(j + c, h):
+                        x[tc + rel[rg + i]] -= tt[i]
+                j += 4
+            while j < b:
+                for i in range(j, h):
+                    t0[i] = 0.0
+                for k in range(w):
+                    base = o + k * h
+                    v = x[base + j]
+                    for i in range(j, h):
+                        t0[i] += x[base + i] * v
+                tc = ot + rel[rg + j] * ht
+                for i in range(j, h):
+                    x[tc + rel[rg + i]] -= t0[i]
+                j += 1
     return -1
 
 
 @_jit
-def _solve(lp, li, lx, b):
-    """``L L^T x = b`` in place for ``b`` of shape ``(n, K)``."""
-    n = lp.shape[0] - 1
+def _solve_super(start, offset, lp, li, x, b):
+    """``L L^T y = b`` in place for ``b`` of shape ``(n, K)``, ``L`` in supernodal blocks."""
+    ns = start.shape[0] - 1
     m = b.shape[1]
-    for j in range(n):
-        for c in range(m):
-            b[j, c] /= lx[lp[j]]
-        for p in range(lp[j] + 1, lp[j + 1]):
-            i = li[p]
-            for c in range(m):
-                b[i, c] -= lx[p] * b[j, c]
-    for j in range(n - 1, -1, -1):
-        for p in range(lp[j] + 1, lp[j + 1]):
-            i = li[p]
-            for c in range(m):
-                b[j, c] -= lx[p] * b[i, c]
-        for c in range(m):
-            b[j, c] /= lx[lp[j]]
+    for s in range(ns):
+        f, w = start[s], start[s + 1] - start[s]
+        h = lp[f + 1] - lp[f]
+        o, r0 = offset[s], lp[f]
+        for c in range(w):
+            j = f + c
+            d = x[o + c * h + c]
+            for e in range(m):
+                b[j, e] /= d
+            for r in range(c + 1, h):
+                i = li[r0 + r]
+                v = x[o + c * h + r]
+                for e in range(m):
+                    b[i, e] -= v * b[j, e]
+    for s in range(ns - 1, -1, -1):
+        f, w = start[s], start[s + 1] - start[s]
+        h = lp[f + 1] - lp[f]
+        o, r0 = offset[s], lp[f]
+        for c in range(w - 1, -1, -1):
+            j = f + c
+            for r in range(c + 1, h):
+                i = li[r0 + r]
+                v = x[o + c * h + r]
+                for e in range(m):
+                    b[j, e] -= v * b[i, e]
+            d = x[o + c * h + c]
+            for e in range(m):
+                b[j, e] /= d
 
 
 class SymbolicCholesky:
@@ -170,6 +323,10 @@ class SymbolicCholesky:
         self._c_indptr, self._c_indices = c.indptr.astype(np.int64), c.indices.astype(np.int64)
         self.parent, self.lp = _symbolic(self._c_indptr, self._c_indices, n)
         self.nnz = int(self.lp[-1])
+        self._li = _pattern(self._c_indptr, self._c_indices, self.parent, self.lp)
+        self._start, of, self._offset, self._amap = _supernodes(self.parent, self.lp, self._li,
+                                                                self._c_indptr, self._c_indices)
+        self._groups = _groups(self._start, of, self.lp, self._li)
 
     @staticmethod
     def _canonical(a: sp.spmatrix) -> sp.csr_matrix:
@@ -186,15 +343,22 @@ class SymbolicCholesky:
         if a.shape != self.shape or a.nnz != len(self._map) or not np.array_equal(a.indptr, self._indptr) or \
                 not np.array_equal(a.indices, self._indices):
             raise ValueError("the matrix's sparsity pattern is not the analysed one")
-        li = np.empty(self.nnz, dtype=np.int64)
-        lx = np.empty(self.nnz)
-        bad = _numeric(self._c_indptr, self._c_indices, np.ascontiguousarray(a.data[self._map], dtype=np.float64),
-                       self.parent, self.lp, li, lx)
-        if bad == self.shape[0]:
-            raise ValueError("the matrix's sparsity pattern is not the analysed one")
+        x = np.empty(int(self._offset[-1]))
+        bad = _numeric_super(np.ascontiguousarray(a.data[self._map], dtype=np.float64), self._amap, self._start,
+                             self._offset, self.lp, *self._groups, x)
         if bad >= 0:
             raise ValueError(f"not positive definite (pivot {int(bad)} of {self.shape[0]})")
-        return NumericCholesky(self, li, lx)
+        return NumericCholesky(self, x)
+
+
+def fill_reducing_ordering(matrix: sp.spmatrix) -> np.ndarray:
+    """SuperLU's symmetric minimum-degree ordering ``perm[new] = old`` of a symmetric matrix, without its
+    factorisation: an incomplete LU that drops everything orders the columns as ``splu`` does (the same
+    ``get_perm_c`` and postorder) in about half its time. Raises ``RuntimeError`` where SuperLU fails."""
+    import scipy.sparse.linalg as spla
+    ilu = spla.spilu(sp.csc_matrix(matrix), drop_tol=1e300, fill_factor=1.0, permc_spec="MMD_AT_PLUS_A",
+                     diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+    return superlu_ordering(ilu)
 
 
 def superlu_ordering(lu) -> np.ndarray:
@@ -208,15 +372,16 @@ def superlu_ordering(lu) -> np.ndarray:
 class NumericCholesky:
     """``P A P^T = L L^T`` for one set of values; :meth:`solve` takes ``(n,)`` or ``(n, K)``."""
 
-    def __init__(self, symbolic: SymbolicCholesky, li: np.ndarray, lx: np.ndarray):
-        self.symbolic, self._li, self._lx = symbolic, li, lx
+    def __init__(self, symbolic: SymbolicCholesky, blocks: np.ndarray):
+        self.symbolic, self._blocks = symbolic, blocks
 
     def solve(self, rhs: np.ndarray) -> np.ndarray:
         rhs = np.asarray(rhs, dtype=np.float64)
         vec = rhs.ndim == 1
         p = self.symbolic.perm
         b = np.ascontiguousarray((rhs[:, None] if vec else rhs)[p])
-        _solve(self.symbolic.lp, self._li, self._lx, b)
+        sym = self.symbolic
+        _solve_super(sym._start, sym._offset, sym.lp, sym._li, self._blocks, b)
         out = np.empty_like(b)
         out[p] = b
         return out[:, 0] if vec else out

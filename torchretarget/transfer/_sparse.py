@@ -21,12 +21,20 @@ class SPDFactor:
     """
 
     def __init__(self, matrix: sp.spmatrix, what: str = "system", analysis=None):
+        from . import _cholesky
         self.shape = matrix.shape
-        self._lu = self._chol = None
+        self._lu = self._chol = self._analysis = None
         self._what = what
+        given = analysis is not None
+        if not given and _cholesky.available():
+            try:  # SuperLU's ordering alone, then the supernodal Cholesky: about 2x less time than splu
+                analysis = _cholesky.SymbolicCholesky(matrix, _cholesky.fill_reducing_ordering(matrix))
+            except (RuntimeError, ValueError):
+                analysis = None
         if analysis is not None:
             try:
                 self._chol = analysis.factor(matrix)
+                self._analysis = analysis
                 return
             except ValueError:  # another pattern, or numerically not SPD there: SuperLU decides
                 pass
@@ -42,6 +50,8 @@ class SPDFactor:
         """The ordering and ``L``'s pattern of this factor, to factor later matrices of the same pattern
         with a numeric Cholesky alone (``SPDFactor(m, analysis=...)``); None where numba is missing."""
         from . import _cholesky
+        if self._analysis is not None:
+            return self._analysis
         if self._lu is None or not _cholesky.available():
             return None
         return _cholesky.SymbolicCholesky(self._matrix, _cholesky.superlu_ordering(self._lu))
