@@ -197,11 +197,20 @@ def _groups(start, of, lp, li):
 
 
 @_jit
+def _scatter(x, column, rel, rg, lo, hi, update):
+    """Subtract ``update[lo:hi]`` (rows of a source supernode) from one column of the target's block
+    (``x[column:]``, rows at ``rel[rg + i]``; the row of the target column itself maps to its column)."""
+    for i in range(lo, hi):
+        x[column + rel[rg + i]] -= update[i]
+
+
+@_jit
 def _numeric_super(data, amap, start, offset, lp, gs, gt, ga, gb, rp, rel, x):
     """Right-looking supernodal Cholesky into the dense blocks ``x``; -1 on success, else the column that is
     not positive. Each supernode is factored as a dense panel, then its outer product is scattered into
-    the supernodes its rows belong to (:func:`_groups`), one target column at a time (a dense product, one
-    scatter)."""
+    the supernodes its rows belong to (:func:`_groups`), four target columns at a time (dense products,
+    then one scatter per column); wide panels (8 columns or more) are copied row-major first, so those
+    products are dot products along contiguous rows."""
     x[:] = 0.0
     for p in range(data.shape[0]):
         if amap[p] >= 0:
@@ -224,6 +233,13 @@ def _numeric_super(data, amap, start, offset, lp, gs, gt, ga, gb, rp, rel, x):
                 v = x[o + c * h + c2]
                 for r in range(c2, h):
                     x[o + c2 * h + r] -= x[o + c * h + r] * v
+        if w >= 8:  # a row-major copy of a wide panel: the updates' dot products run along contiguous rows
+            pt = np.empty((h, w))
+            for k in range(w):
+                for i in range(h):
+                    pt[i, k] = x[o + k * h + i]
+        else:
+            pt = np.empty((1, 1))
         for g in range(gs[s], gs[s + 1]):
             t, a, b = gt[g], ga[g], gb[g]
             ft = start[t]
@@ -231,6 +247,26 @@ def _numeric_super(data, amap, start, offset, lp, gs, gt, ga, gb, rp, rel, x):
             ot = offset[t]
             rg = rp[g] - a
             j = a
+            if w >= 8:  # wide supernodes: dot products along the panel's rows, four target columns at once
+                while j + 4 <= b:
+                    for i in range(j, h):
+                        s0 = 0.0
+                        s1 = 0.0
+                        s2 = 0.0
+                        s3 = 0.0
+                        for k in range(w):
+                            xi = pt[i, k]
+                            s0 += xi * pt[j, k]
+                            s1 += xi * pt[j + 1, k]
+                            s2 += xi * pt[j + 2, k]
+                            s3 += xi * pt[j + 3, k]
+                        t0[i] = s0
+                        t1[i] = s1
+                        t2[i] = s2
+                        t3[i] = s3
+                    for c, tt in ((0, t0), (1, t1), (2, t2), (3, t3)):
+                        _scatter(x, ot + rel[rg + j + c] * ht, rel, rg, j + c, h, tt)
+                    j += 4
             while j + 4 <= b:  # four target columns at once: each row of the panel read once for four
                 for i in range(j, h):
                     t0[i] = 0.0
@@ -247,9 +283,7 @@ def _numeric_super(data, amap, start, offset, lp, gs, gt, ga, gb, rp, rel, x):
                         t2[i] += xi * v2
                         t3[i] += xi * v3
                 for c, tt in ((0, t0), (1, t1), (2, t2), (3, t3)):
-                    tc = ot + rel[rg + j + c] * ht  # rel of row j is its column in t
-                    for i in range(j + c, h):
-                        x[tc + rel[rg + i]] -= tt[i]
+                    _scatter(x, ot + rel[rg + j + c] * ht, rel, rg, j + c, h, tt)
                 j += 4
             while j < b:
                 for i in range(j, h):
@@ -259,9 +293,7 @@ def _numeric_super(data, amap, start, offset, lp, gs, gt, ga, gb, rp, rel, x):
                     v = x[base + j]
                     for i in range(j, h):
                         t0[i] += x[base + i] * v
-                tc = ot + rel[rg + j] * ht
-                for i in range(j, h):
-                    x[tc + rel[rg + i]] -= t0[i]
+                _scatter(x, ot + rel[rg + j] * ht, rel, rg, j, h, t0)
                 j += 1
     return -1
 
