@@ -1,12 +1,13 @@
-"""A sparse Cholesky factor whose symbolic analysis is computed once per sparsity pattern.
+"""A supernodal sparse Cholesky factor whose symbolic analysis is computed once per sparsity pattern.
 
 The correspondence solves six systems with one pattern (only the closest-point weights on the
 diagonal change between rounds), and SuperLU (``splu``) redoes the ordering and the symbolic work
-every time and factors ``L`` and ``U`` both. Here the pattern is analysed once: the fill-reducing
-ordering of the first factorisation (SuperLU's minimum degree on ``A + A^T``, which it computes
-anyway), the elimination tree and the column pointers of ``L``; each new set of values is then one
-numeric up-looking factorisation (Davis, *Direct Methods for Sparse Linear Systems*, 2006,
-``cs_chol``), compiled by numba. Solves take several right-hand sides at once (x, y and z).
+every time and factors ``L`` and ``U`` both. Here the pattern is analysed once: SuperLU's
+fill-reducing ordering (minimum degree on ``A + A^T``, :func:`fill_reducing_ordering`, without its
+factorisation), the elimination tree, ``L``'s pattern (Davis, *Direct Methods for Sparse Linear
+Systems*, 2006, ``cs_etree``/``cs_ereach``), its supernodes and the map of their updates; each new
+set of values is then one numeric right-looking supernodal factorisation (dense panels), compiled by
+numba. Solves take several right-hand sides at once (x, y and z).
 
 :func:`available` is False where numba cannot load; callers then use ``splu``.
 """

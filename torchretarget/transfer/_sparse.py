@@ -9,15 +9,16 @@ from ..core.errors import ConvergenceError
 
 
 class SPDFactor:
-    """An LU factor of a symmetric positive definite sparse matrix, ordered for symmetry.
+    """A factor of a symmetric positive definite sparse matrix, ordered for symmetry.
 
-    ``splu`` with a symmetric ordering (minimum degree on ``A + A^T``) and no off-diagonal
-    pivoting behaves like a sparse Cholesky: less fill, faster back-substitution than the default
-    column ordering, and the same answer on an SPD matrix.
+    The numba supernodal Cholesky (:mod:`._cholesky`) on SuperLU's symmetric ordering (minimum
+    degree on ``A + A^T``), or, where numba cannot load or the matrix is numerically not positive
+    definite, ``splu`` with that ordering and no off-diagonal pivoting (Cholesky-like: the same
+    answer on an SPD matrix).
 
     With ``analysis`` (from an earlier factor's :meth:`analysis`, a matrix of the same pattern) the
-    ordering and symbolic work are reused and only a numeric Cholesky runs
-    (:mod:`._cholesky`, ~3x faster than ``splu`` on the correspondence's systems).
+    ordering and symbolic work are reused and only the numeric factorisation runs (the
+    correspondence's rounds); a matrix of another pattern then goes to ``splu``.
     """
 
     def __init__(self, matrix: sp.spmatrix, what: str = "system", analysis=None):
