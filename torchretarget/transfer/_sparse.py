@@ -9,24 +9,33 @@ from ..core.errors import ConvergenceError
 
 
 class SPDFactor:
-    """An LU factor of a symmetric positive definite sparse matrix, ordered for symmetry.
+    """A factor of a symmetric positive definite sparse matrix, ordered for symmetry.
 
-    ``splu`` with a symmetric ordering (minimum degree on ``A + A^T``) and no off-diagonal
-    pivoting behaves like a sparse Cholesky: less fill, faster back-substitution than the default
-    column ordering, and the same answer on an SPD matrix.
+    The numba supernodal Cholesky (:mod:`._cholesky`) on SuperLU's symmetric ordering (minimum
+    degree on ``A + A^T``), or, where numba cannot load or the matrix is numerically not positive
+    definite, ``splu`` with that ordering and no off-diagonal pivoting (Cholesky-like: the same
+    answer on an SPD matrix).
 
     With ``analysis`` (from an earlier factor's :meth:`analysis`, a matrix of the same pattern) the
-    ordering and symbolic work are reused and only a numeric Cholesky runs
-    (:mod:`._cholesky`, ~3x faster than ``splu`` on the correspondence's systems).
+    ordering and symbolic work are reused and only the numeric factorisation runs (the
+    correspondence's rounds); a matrix of another pattern then goes to ``splu``.
     """
 
     def __init__(self, matrix: sp.spmatrix, what: str = "system", analysis=None):
+        from . import _cholesky
         self.shape = matrix.shape
-        self._lu = self._chol = None
+        self._lu = self._chol = self._analysis = None
         self._what = what
+        given = analysis is not None
+        if not given and _cholesky.available():
+            try:  # SuperLU's ordering alone, then the supernodal Cholesky: about 2x less time than splu
+                analysis = _cholesky.SymbolicCholesky(matrix, _cholesky.fill_reducing_ordering(matrix))
+            except (RuntimeError, ValueError):
+                analysis = None
         if analysis is not None:
             try:
                 self._chol = analysis.factor(matrix)
+                self._analysis = analysis
                 return
             except ValueError:  # another pattern, or numerically not SPD there: SuperLU decides
                 pass
@@ -42,6 +51,8 @@ class SPDFactor:
         """The ordering and ``L``'s pattern of this factor, to factor later matrices of the same pattern
         with a numeric Cholesky alone (``SPDFactor(m, analysis=...)``); None where numba is missing."""
         from . import _cholesky
+        if self._analysis is not None:
+            return self._analysis
         if self._lu is None or not _cholesky.available():
             return None
         return _cholesky.SymbolicCholesky(self._matrix, _cholesky.superlu_ordering(self._lu))
