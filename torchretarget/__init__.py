@@ -64,6 +64,10 @@ _API = {
     "load_mesh": "torchretarget.io.mesh",
     "load_mesh_sequence": "torchretarget.io.mesh",
     "retarget_rig": "torchretarget.pipelines.rig_retarget",
+    # option types shared by configs and the API (the config sections themselves)
+    "TransferOptions": "torchretarget.config.rig_retarget",
+    "RetargetRecoveryOptions": "torchretarget.config.rig_retarget",
+    "RecoveryOptions": "torchretarget.config.rig_recovery",
 }
 
 __all__ = ["__version__", "RetargetError", "ConfigError", "InputError", "ConvergenceError", "OutputError",

@@ -8,6 +8,7 @@ import pytest
 import torch
 
 from torchretarget.core.errors import RetargetWarning
+from torchretarget.config.rig_retarget import RetargetRecoveryOptions
 from torchretarget.pipelines.rig_retarget import foot_skate, is_loop, joint_consistent_pairs, retarget_rig
 from torchretarget.rig import load_rig
 
@@ -29,8 +30,8 @@ def test_auto_parameters_hold_what_the_source_does_not_move(pair):
     robot, female = pair
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RetargetWarning)
-        res = retarget_rig(robot, female, animation="Walking", stop=6, solve_first_frame=True, parameters="auto",
-                           hold=None, progress=False)
+        res = retarget_rig(robot, female, animation="Walking", stop=6, solve_first_frame=True,
+                           recovery=RetargetRecoveryOptions(parameters="auto", hold=None), progress=False)
     chosen = res.metrics["recovery"]["parameters"]
     spans = res.metrics["parameter_ranges"]["spans"]
     assert chosen["reasons"]["still"] > 10 and chosen["reasons"]["moving"] > 10

@@ -10,12 +10,17 @@ import pytest
 import torch
 
 from torchretarget.cli import main
+from torchretarget.config.deformation_transfer import DTWeightsSection
+from torchretarget.config.rig_retarget import RetargetRecoveryOptions, TransferOptions
 from torchretarget.core.errors import InputError, RetargetWarning
 from torchretarget.io.mesh import write_obj
 from torchretarget.pipelines.rig_retarget import retarget_rig
 from torchretarget.recover import first_frame_params
 from torchretarget.rig import load_rig
 from torchretarget.transfer import shared_joint_markers
+
+# E5 off: a per-frame transfer (the identity and the mesh-sequence tests compare single frames)
+NO_E5 = TransferOptions(weights=DTWeightsSection(w5=0.0))
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 EXAMPLE = ROOT / "configs" / "rig_retarget_robot_to_female.yaml"
@@ -43,8 +48,8 @@ def test_robot_to_female_recovered_rig_follows_transfer(rigs, shared_data):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RetargetWarning)
         # the thesis's energy (every parameter, no prior): the figures below were measured with it
-        res = retarget_rig(robot, female, animation="Walking", stop=6, solve_first_frame=True, parameters="all",
-                           prior=0.0, progress=False)
+        res = retarget_rig(robot, female, animation="Walking", stop=6, solve_first_frame=True,
+                           recovery=RetargetRecoveryOptions(parameters="all", prior=0.0), progress=False)
     assert res.params.shape == (6, female.n_params) and res.names == female.param_names
     assert res.desired.shape == res.recovered.shape == (6, female.n_vertices, 3)
     # the recovered meshes are the rig's meshes for the returned parameters
@@ -74,7 +79,7 @@ def test_identity_retarget_reproduces_own_animation(rigs, shared_data):
     truth = rig.params_from_animation(None, fps=30.0, warn=False)
     # the per-triangle transfer alone (skin_blend=False): the skin blend replaces the gradients across
     # joints by the weights' blend, not the rig's own LBS gradients (measured 2.7 % of the diagonal here)
-    res = retarget_rig(rig, rig, None, truth[0], stop=6, w5=0.0, progress=False, skin_blend=False)
+    res = retarget_rig(rig, rig, None, truth[0], stop=6, transfer=NO_E5, progress=False, skin_blend=False)
     diag = rig.diagonal
     # markers from every joint onto the same mesh: the transfer is the identity
     assert torch.equal(res.markers[:, 0], res.markers[:, 1])
@@ -94,8 +99,8 @@ def test_mesh_sequence_source(rigs, shared_data, tmp_path):
         write_obj(tmp_path / "seq" / f"pose_{i}.obj", poses[i], rig.faces)
     write_obj(tmp_path / "ref.obj", ref, rig.faces)
     markers = shared_joint_markers(rig, rig)
-    res = retarget_rig(tmp_path / "seq", rig, markers, truth[0], source_reference=tmp_path / "ref.obj", w5=0.0,
-                       progress=False)
+    res = retarget_rig(tmp_path / "seq", rig, markers, truth[0], source_reference=tmp_path / "ref.obj",
+                       transfer=NO_E5, progress=False)
     assert res.params.shape == (4, rig.n_params)
     assert float((res.recovered - poses).norm(dim=-1).max()) < 0.01 * rig.diagonal
     with pytest.raises(InputError, match="markers"):

@@ -2,6 +2,7 @@
 (thesis section 3.2, equations 3.5-3.8)."""
 from __future__ import annotations
 
+import dataclasses
 import pathlib
 from dataclasses import dataclass
 from typing import Dict, List, Literal, Optional, Union
@@ -73,6 +74,16 @@ class RecoverySection:
     precondition: Literal["gauss_newton", "diagonal", "none"] = option(
         "gauss_newton", "change of variables for LBFGS: whiten the frame's Gauss-Newton matrix at the warm start "
                         "(few iterations), scale by the diagonal curvature at the first frame, or none")
+
+    def solver_kwargs(self) -> dict:
+        """These options as keyword arguments of :func:`torchretarget.recover.recover_rig_params` (an empty
+        ``solve`` is its ``None``: every parameter)."""
+        return {f.name: (getattr(self, f.name) or None) if f.name == "solve" else getattr(self, f.name)
+                for f in dataclasses.fields(RecoverySection)}
+
+
+# the Python API's name of the section (recover_rig_params's defaults are read from it)
+RecoveryOptions = RecoverySection
 
 
 @dataclass

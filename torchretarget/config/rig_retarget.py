@@ -7,6 +7,7 @@ the same thing in every task.
 """
 from __future__ import annotations
 
+import dataclasses
 import pathlib
 from dataclasses import dataclass
 from typing import Dict, List, Literal, Optional, Union
@@ -105,6 +106,26 @@ class RRRecoverySection(RecoverySection):
                                 "the equivalent (the same rotation, whole turns apart) closest to the previous "
                                 "frame's, frame 0 the one closest to the source's frame 0 (the meshes do not "
                                 "change; spans and loop closure measure real motion)")
+
+
+# the Python API's name of the section: retarget_rig(..., recovery=RetargetRecoveryOptions(...))
+RetargetRecoveryOptions = RRRecoverySection
+
+
+@dataclass
+class TransferOptions:
+    """The motion transfer's options of :func:`~torchretarget.pipelines.rig_retarget.retarget_rig`: the config's
+    ``weights``, ``correspondence`` and ``solve`` sections, as they are (``TransferOptions(cfg.weights,
+    cfg.correspondence, cfg.solve)``), so the config and the API share one definition of every default."""
+
+    weights: DTWeightsSection = dataclasses.field(default_factory=DTWeightsSection)
+    correspondence: DTCorrespondenceSection = dataclasses.field(default_factory=DTCorrespondenceSection)
+    solve: DTSolveSection = dataclasses.field(default_factory=DTSolveSection)
+
+    @classmethod
+    def from_config(cls, cfg) -> "TransferOptions":
+        """The options of a ``task: rig_retarget`` (or ``deformation_transfer``) config."""
+        return cls(cfg.weights, cfg.correspondence, cfg.solve)
 
 
 @dataclass

@@ -27,13 +27,12 @@ import pathlib
 import re
 import shutil
 import time
-from dataclasses import asdict
 from typing import Tuple
 
 import numpy as np
 import torch
 
-from ..config.rig_retarget import RROutputSection
+from ..config.rig_retarget import RROutputSection, TransferOptions
 from ..core.errors import InputError, warn
 from ..core.keyframes import as_mapping, check_edits, key_texts, parse_keys
 from ..io.files import write_json, write_npz
@@ -122,8 +121,6 @@ def _load_run(run_dir: pathlib.Path):
 
 def _refined_transfer(cfg, run_dir: pathlib.Path, arrays, rig, params, new_params, keyframes, previous, progress):
     """The desired meshes re-solved by motion transfer with E5/E6 (a ``rig_retarget`` run's own transfer)."""
-    from ..transfer import TransferWeights
-    from ..transfer.deformation_transfer import temporal_weight
     from ..transfer.refine import refine_transfer
     from .rig_retarget import build_transfer, load_source_animation
 
@@ -136,14 +133,10 @@ def _refined_transfer(cfg, run_dir: pathlib.Path, arrays, rig, params, new_param
                          f"{params.shape[0]} (has the source file changed?)")
     if "markers" not in arrays:
         raise InputError(f"{run_dir / 'transfer.npz'}: no 'markers' array; cannot rebuild the motion transfer")
-    w = cfg.weights
-    weights = TransferWeights(w.w1, w.w2, w.w3, w.w4, temporal_weight(w.w5, True))  # rig_retarget: an animation
     with torch.no_grad():
         target_ref = rig.forward(rig.default_params()).vertices[0].double()
     mt = build_transfer(src.reference, src.faces, target_ref, rig.faces, torch.as_tensor(arrays["markers"]).long(),
-                        weights=weights, correspondence_options=asdict(cfg.correspondence),
-                        weld_tolerance=cfg.solve.weld_tolerance, proximity=cfg.solve.proximity,
-                        marker_source="transfer.npz markers", progress=progress)
+                        TransferOptions.from_config(cfg), marker_source="transfer.npz markers", progress=progress)
     frames = sorted(keyframes)
     with torch.no_grad():
         meshes = rig.forward(new_params[frames]).vertices

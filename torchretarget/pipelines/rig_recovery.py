@@ -85,9 +85,9 @@ def _first_params(cfg, rig, desired, truth, log):
                                where="first_frame.values")
     if src == "solve":  # recover frame 0 from the rest parameters (the temporal term pulls towards them)
         r = cfg.recovery
-        res = solve_first_frame(rig, first, desired[:1], wu=r.wu, ws=r.ws, solve=r.solve or None,
-                                max_iter=r.max_iter, tolerance=r.tolerance, history_size=r.history_size,
-                                precondition=r.precondition)
+        # the section's solver options as they are (a first-frame solve is one frame: no clip mode)
+        res = solve_first_frame(rig, first, desired[:1],
+                                **{k: v for k, v in r.solver_kwargs().items() if k != "mode"})
         first = res.params[1]
         log.info("first frame solved from the rest pose: %d iterations, max vertex error %.4g of the diagonal",
                  int(res.iterations[1]), float(res.relative_error[1]))
@@ -111,10 +111,8 @@ def run(cfg, out_dir: pathlib.Path, log: logging.Logger) -> dict:
     desired, faces, frames, truth = _desired(cfg, rig, pathlib.Path(model_path), log)
     first, first_src = _first_params(cfg, rig, desired, truth, log)
     r = cfg.recovery
-    res = recover_rig_params(rig, desired, first, wu=r.wu, ws=r.ws, solve=r.solve or None, mode=r.mode,
-                             max_iter=r.max_iter, tolerance=r.tolerance, history_size=r.history_size,
-                             warm_start=r.warm_start, precondition=r.precondition, clip_max_iter=r.clip_max_iter,
-                             threads=cfg.run.threads or 1, progress=cfg.run.progress)
+    res = recover_rig_params(rig, desired, first, **r.solver_kwargs(), threads=cfg.run.threads or 1,
+                             progress=cfg.run.progress)
     n_frames = desired.shape[0]
     log.info("recovered %d frames in %.2f s (%.1f frames/s)", n_frames, res.seconds,
              (n_frames - 1) / max(res.seconds, 1e-9))

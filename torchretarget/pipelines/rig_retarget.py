@@ -26,15 +26,19 @@ order (mesh nodes in node order, primitives in order, nothing welded).
 """
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import pathlib
 import re
 import time
-from typing import Dict, List, NamedTuple, Optional, Sequence, Union
+from typing import Dict, List, NamedTuple, Optional, Union
 
 import torch
 
+from ..config.rig_recovery import RecoveryOptions
+from ..config.rig_retarget import (RetargetRecoveryOptions, RRDesiredSection, RRFirstFrameSection, RRMarkersSection,
+                                   RRSourceSection, TransferOptions)
 from ..core.checks import as_tensor, check_finite, check_shape
 from ..core.errors import InputError, warn
 # the first-frame solve under another name: retarget_rig takes a flag named solve_first_frame
@@ -42,10 +46,12 @@ from ..recover import first_frame_params, recover_rig_params
 from ..recover import solve_first_frame as _solve_first
 from ..rig import Rig, load_rig
 from ..transfer import DeformationTransfer, TransferWeights, correspond, load_markers, validate_markers
-from ..transfer.deformation_transfer import edge_length_distortion, jitter
+from ..transfer.deformation_transfer import edge_length_distortion, jitter, temporal_weight
 from ..transfer.markers import bind_pose, shared_joint_markers
 
 PathLike = Union[str, pathlib.Path]
+# the API's defaults are the config's (one definition; tests/pipelines/test_options.py compares them)
+_SOURCE, _FIRST, _MARKERS, _DESIRED = RRSourceSection(), RRFirstFrameSection(), RRMarkersSection(), RRDesiredSection()
 _GLTF_SUFFIXES = (".glb", ".gltf")
 
 
@@ -256,9 +262,8 @@ class MotionTransfer(NamedTuple):
     seconds: dict
 
 
-def build_transfer(source_reference, source_faces, target_reference, target_faces, markers, *,
-                   weights: TransferWeights = TransferWeights(), correspondence_options: Optional[dict] = None,
-                   weld_tolerance: float = 1e-6, proximity: float = 0.01, marker_source: Optional[str] = None,
+def build_transfer(source_reference, source_faces, target_reference, target_faces, markers,
+                   options: Optional[TransferOptions] = None, *, marker_source: Optional[str] = None,
                    progress: bool = False, rigs: Optional[tuple] = None) -> MotionTransfer:
     """The correspondence and the factored deformation transfer (eq. 3.3) from source to target rest meshes.
 
@@ -266,17 +271,22 @@ def build_transfer(source_reference, source_faces, target_reference, target_face
         source_reference: ``(Vs, 3)``. source_faces: ``(Ts, 3)`` int64.
         target_reference: ``(Vt, 3)`` the target's rest mesh. target_faces: ``(Tt, 3)`` int64.
         markers: ``(M, 2)`` (source vertex, target vertex).
-        weights: w1..w5.
-        correspondence_options: keyword arguments of :func:`torchretarget.transfer.correspond`.
-        weld_tolerance, proximity: as :class:`~torchretarget.transfer.DeformationTransfer`.
+        options: :class:`~torchretarget.config.rig_retarget.TransferOptions` (the config's ``weights``,
+            ``correspondence`` and ``solve`` sections; ``weights.w5`` None: 1, an animation; None: defaults).
         marker_source: where the markers came from, for messages.
         progress: progress bars.
         rigs: ``(source_rig, target_rig)`` whose skeletons name joints alike: the pairs are filtered
             by :func:`joint_consistent_pairs` (None: closest-point pairs as they are).
 
     Raises:
-        InputError: markers out of range or too few, bad meshes (see ``correspond``).
+        InputError: markers out of range or too few, bad weights, bad meshes (see ``correspond``).
     """
+    o = TransferOptions() if options is None else options
+    w = o.weights
+    weights = TransferWeights(w.w1, w.w2, w.w3, w.w4, temporal_weight(w.w5, True))  # an animation
+    weights.check()
+    weld_tolerance, proximity = o.solve.weld_tolerance, o.solve.proximity
+    correspondence_options = dataclasses.asdict(o.correspondence)
     t0 = time.perf_counter()
     corr = correspond(source_reference, source_faces, target_reference, target_faces, markers,
                       weld_tolerance=weld_tolerance, marker_source=marker_source, progress=progress,
@@ -440,22 +450,83 @@ def is_loop(poses: torch.Tensor, tolerance: float = 0.01) -> bool:
     return poses.shape[0] > 2 and float((poses[-1].double() - ref).norm(dim=-1).max()) <= tolerance * diag
 
 
+# the keywords of version 0.1 that the option types replace: name -> (options, field)
+_DEPRECATED = {**{k: ("transfer", "weights", k) for k in ("w1", "w2", "w3", "w4", "w5", "two_sided")},
+               "weld_tolerance": ("transfer", "solve", "weld_tolerance"),
+               "proximity": ("transfer", "solve", "proximity"),
+               "correspondence_options": ("transfer", "correspondence", None),
+               "recovery_options": ("recovery", None, None),
+               **{k: ("recovery", None, k) for k in ("wu", "ws", "solve", "mode", "max_iter", "parameters", "prior",
+                                                     "prior_to", "hold", "hold_redundant", "periodic", "unwrap")}}
+
+
+def _replace(options, fields: dict, what: str):
+    """``dataclasses.replace`` that names an unknown field (a TypeError, as for an unknown keyword)."""
+    known = {f.name for f in dataclasses.fields(options)}
+    unknown = sorted(set(fields) - known)
+    if unknown:
+        raise TypeError(f"{what}: unknown option(s) {unknown}; expected some of {sorted(known)}")
+    return dataclasses.replace(options, **fields)
+
+
+def api_options(transfer: Optional[TransferOptions], recovery, deprecated: dict, caller: str = "retarget_rig",
+                stacklevel: int = 3) -> tuple:
+    """``(TransferOptions, RetargetRecoveryOptions)`` of :func:`retarget_rig`: the given ones (None: the
+    defaults; a plain :class:`~torchretarget.config.rig_recovery.RecoveryOptions` completed with the
+    defaults of the other fields), with the deprecated keywords of version 0.1 applied on top of them.
+
+    Raises:
+        TypeError: a keyword that is neither an argument nor a deprecated one, options of another type.
+    """
+    topt = TransferOptions() if transfer is None else transfer
+    if not isinstance(topt, TransferOptions):
+        raise TypeError(f"{caller}: transfer: expected TransferOptions, got {type(topt).__name__}")
+    if recovery is None:
+        rc = RetargetRecoveryOptions()
+    elif isinstance(recovery, RetargetRecoveryOptions):
+        rc = recovery
+    elif isinstance(recovery, RecoveryOptions):
+        rc = RetargetRecoveryOptions(**{f.name: getattr(recovery, f.name) for f in dataclasses.fields(recovery)})
+    else:
+        raise TypeError(f"{caller}: recovery: expected RetargetRecoveryOptions or RecoveryOptions, got "
+                        f"{type(recovery).__name__}")
+    unknown = sorted(set(deprecated) - set(_DEPRECATED))
+    if unknown:
+        raise TypeError(f"{caller}() got an unexpected keyword argument {unknown[0]!r}")
+    if deprecated:
+        import warnings
+        warnings.warn(f"{caller}: the keywords {sorted(deprecated)} are deprecated and will be removed in the next "
+                      "release; pass transfer=TransferOptions(...) and recovery=RetargetRecoveryOptions(...)",
+                      DeprecationWarning, stacklevel=stacklevel)
+    sections = {"weights": {}, "solve": {}, "correspondence": {}}
+    rec = {}
+    for key, value in deprecated.items():
+        group, section, field = _DEPRECATED[key]
+        if key == "correspondence_options":
+            sections["correspondence"].update(value or {})
+        elif key == "recovery_options":
+            rec.update(value or {})
+        elif group == "transfer":
+            sections[section][field] = value
+        else:
+            if field == "solve":  # the API's None (every parameter) is the config's []
+                value = [] if value is None else [value] if isinstance(value, str) else list(value)
+            rec[field] = value
+    topt = TransferOptions(**{name: _replace(getattr(topt, name), fields, f"{caller}: transfer.{name}")
+                              for name, fields in sections.items()})
+    return topt, _replace(rc, rec, f"{caller}: recovery")
+
+
 # ---------------------------------------------------------------------------------------------- the API
 
-def retarget_rig(source, target, markers=None, first_params=None, *, fps: float = 30.0,
-                 animation: Union[None, int, str] = None, source_reference=None, start: int = 0,
-                 stop: Optional[int] = None, step: int = 1, target_controllers=None, solve_first_frame: bool = False,
-                 marker_directions: bool = True, w1: float = 1.0, w2: float = 1.0, w3: float = 2.0, w4: float = 1.0,
-                 w5: float = 1.0, correspondence_options: Optional[dict] = None, weld_tolerance: float = 1e-6,
-                 proximity: float = 0.01, wu: float = 5000.0, ws: float = 5e-4, solve: Optional[Sequence[str]] = None,
-                 mode: str = "per_frame", max_iter: int = 100, recovery_options: Optional[dict] = None,
-                 parameters: str = "auto", prior: float = 0.01, prior_to: str = "first", hold: Optional[float] = 0.1,
-                 hold_redundant: bool = True,
-                 periodic: Optional[bool] = None,
-                 two_sided: bool = True, joint_pairs: bool = True, settle_first_frame: bool = True,
-                 unwrap: bool = True, skin_blend: bool = True, skin_smooth: int = 0, threads: Optional[int] = 1,
-                 log: Optional[logging.Logger] = None,
-                 progress: bool = False) -> RigRetargetResult:
+def retarget_rig(source, target, markers=None, first_params=None, *, fps: float = _SOURCE.fps,
+                 animation: Union[None, int, str] = None, source_reference=None, start: int = _SOURCE.start,
+                 stop: Optional[int] = None, step: int = _SOURCE.step, target_controllers=None,
+                 solve_first_frame: bool = _FIRST.solve, marker_directions: bool = _MARKERS.directions,
+                 transfer: Optional[TransferOptions] = None, recovery: Optional[RetargetRecoveryOptions] = None,
+                 skin_blend: bool = _DESIRED.skin_blend, joint_pairs: bool = True, settle_first_frame: bool = True,
+                 skin_smooth: int = 0, threads: Optional[int] = 1, log: Optional[logging.Logger] = None,
+                 progress: bool = False, **deprecated) -> RigRetargetResult:
     """Retarget a source animation onto a target rig: its rig parameters per frame (thesis fig. 3.2).
 
     Motion transfer (deformation transfer, E1..E5, eq. 3.3) gives desired target meshes; rig
@@ -476,40 +547,25 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
         target_controllers: a controllers YAML for the target (when ``target`` is a path).
         solve_first_frame: recover frame 0 from the transfer of source frame 0 (starting from
             ``first_params``) instead of using ``first_params`` as given.
-        marker_directions: see :func:`shared_joint_markers`.
-        w1, w2, w3, w4, w5: transfer weights (the thesis: 1, 1, 2, 1, 1).
-        correspondence_options: options of :func:`torchretarget.transfer.correspond`.
-        weld_tolerance, proximity: see :class:`~torchretarget.transfer.DeformationTransfer`.
-        wu, ws: recovery weights (the thesis's 5000 and 0.01; ws = 5e-4 is that 0.01 in our units, docs/rigs.md).
-        solve: parameter/controller names or globs solved for (None: all); the others hold frame 0's.
-        mode: ``"per_frame"`` or ``"clip"`` (see :func:`~torchretarget.recover.recover_rig_params`).
-        max_iter: LBFGS iterations per frame.
-        recovery_options: further options of ``recover_rig_params`` (``tolerance``, ``history_size``,
-            ``warm_start``, ``precondition``, ``clip_max_iter``, ``periodic_weight``).
-        parameters: ``"auto"`` (default): :func:`~torchretarget.recover.chooser.choose_parameters` holds
-            what the source does not move, softly (``hold``; a glTF source; a mesh sequence solves all);
-            ``"all"``: every parameter (the prior settles what the meshes leave free). ``solve`` given
-            overrides it.
-        hold: with ``parameters="auto"``, the prior weight that keeps the parameters the source does
-            not move at their first-frame values (a soft hold: they still move where the desired
-            meshes need them, e.g. for a channel the rig lacks); None: held exactly (not solved).
-        prior: weight of the recovery's pull (see :func:`~torchretarget.recover.recover_rig_params`)
-            towards ``prior_to``; 0: the thesis's energy.
-        hold_redundant: hold the parameters :func:`~torchretarget.recover.chooser.redundant_parameters`
-            finds (a joint that skins nothing and whose children have every channel of their own, e.g. the
-            root above the feet and the body) at the first frame's values, unless ``solve`` is given.
-        prior_to: ``"source"``: per frame, the source's rotations of the joints both rigs name alike,
-            in the target joint's axes (:func:`~torchretarget.recover.chooser.source_prior_targets`;
-            other parameters: the first frame's values), so the target's curves follow the source's
-            rather than cancel each other (on RobotExpressive -> Casual Female it left larger spans);
-            ``"first"`` (default): the first frame's parameters (a mesh-sequence source always).
-        periodic: the clip is a loop whose recovered ends must meet (None: when the source's last
-            pose is its first, :func:`is_loop`).
+        marker_directions: see :func:`shared_joint_markers` (the config's ``markers.directions``).
+        transfer: :class:`~torchretarget.config.rig_retarget.TransferOptions`: the weights w1..w5 and E5's
+            sidedness, the correspondence and the meshes' welding (the config's ``weights``,
+            ``correspondence`` and ``solve`` sections; None: their defaults; ``weights.w5`` None: 1, an
+            animation).
+        recovery: :class:`~torchretarget.config.rig_retarget.RetargetRecoveryOptions` (the config's
+            ``recovery`` section; a plain :class:`~torchretarget.config.rig_recovery.RecoveryOptions` takes
+            the other fields' defaults; None: every default): the weights ``wu``, ``ws``, the solver, which
+            parameters are solved (``solve``, ``parameters``, ``hold``, ``hold_redundant``), the prior
+            (``prior``, ``prior_to``), loops (``periodic``, ``periodic_weight``) and ``unwrap``; see the
+            config reference in README.md for each field.
+        **deprecated: the keywords of version 0.1 that these options replace (``w1``..``w5``,
+            ``two_sided``, ``correspondence_options``, ``weld_tolerance``, ``proximity``, ``wu``, ``ws``,
+            ``solve``, ``mode``, ``max_iter``, ``recovery_options``, ``parameters``, ``prior``,
+            ``prior_to``, ``hold``, ``hold_redundant``, ``periodic``, ``unwrap``): still applied on top
+            of ``transfer`` / ``recovery``, with a DeprecationWarning; removed in the next release.
         settle_first_frame: with ``solve_first_frame``, recover frame 1 from the solved frame 0, solve
             frame 0 once more started from frame 1's parameters, and the clip from it (no kink between
             frames 0 and 1; the clip is recovered once).
-        unwrap: make the recovered rotation curves continuous (:func:`~torchretarget.recover.unwrap.
-            unwrap_rotations`: the same rotations without whole turns), frame 0 near the source's.
         skin_blend: with two rigs, the desired meshes from the source's joint rotations blended by the
             target's skin weights (:mod:`torchretarget.transfer.skinned`; no stretch across joints),
             each piece placed where the transfer put it.
@@ -517,8 +573,6 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
             first (0: as the rig has them; 10 and 40 changed nothing on Walking).
         joint_pairs: with two rigs, keep only correspondence pairs whose triangles the rigs skin to
             joints of one name (or parent/child): :func:`joint_consistent_pairs`.
-        two_sided: E5 towards both neighbouring frames (no lag; see
-            :meth:`~torchretarget.transfer.DeformationTransfer.transfer`).
         threads: torch threads of the recovery (None: torch's setting).
         log: a logger for stage summaries.
         progress: progress bars.
@@ -530,6 +584,7 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
     Raises:
         InputError: missing files, markers out of range or too few, unknown first-frame names or
             values out of bounds, automatic markers without two rigs.
+        TypeError: an unknown keyword, or options of the wrong type.
 
     Example:
         >>> res = retarget_rig("RobotExpressive.glb", "QuaterniusCasualFemale.glb", animation="Walking",
@@ -539,6 +594,8 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
     """
     log = log or logging.getLogger("torchretarget.rig_retarget")
     t_start = time.perf_counter()
+    topt, rc = api_options(transfer, recovery, deprecated)
+    w = topt.weights
     tgt = _as_rig(target, target_controllers)
     src = load_source_animation(source, animation, fps, reference=source_reference, start=start, stop=stop,
                                 step=step)
@@ -558,29 +615,27 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
         markers = load_markers(markers)
     markers = validate_markers(markers, src.reference.shape[0], tgt.n_vertices, source=m_source)
     first = first_frame_params(tgt, first_params)
-    weights = TransferWeights(w1, w2, w3, w4, w5)
-    weights.check()
     with torch.no_grad():
         target_ref = tgt.forward(tgt.default_params()).vertices[0].double()
-    rec_opts = dict(recovery_options or {})
-    if parameters not in ("auto", "all"):
-        raise InputError(f"parameters: expected 'auto' or 'all', got {parameters!r}")
-    if prior_to not in ("source", "first"):
-        raise InputError(f"prior_to: expected 'source' or 'first', got {prior_to!r}")
+    if rc.parameters not in ("auto", "all"):
+        raise InputError(f"recovery.parameters: expected 'auto' or 'all', got {rc.parameters!r}")
+    if rc.prior_to not in ("source", "first"):
+        raise InputError(f"recovery.prior_to: expected 'source' or 'first', got {rc.prior_to!r}")
     from ..recover.chooser import choose_parameters, redundant_parameters, source_prior_targets
     from ..recover.unwrap import unwrap_rotations
     src_params = None  # the source's clip as its rig's parameters (chooser, skin blend, prior, figures)
     if src.rig is not None:
         with torch.no_grad():
             src_params = src.rig.params_from_animation(src.animation, fps=src.fps, warn=False)[src.frames]
-    follow = prior_to == "source" and src_params is not None
+    follow = rc.prior_to == "source" and src_params is not None
 
     def prior_targets(base):
         """``(F, P)`` where the prior pulls each frame (None: ``first``, recover_rig_params's default)."""
         return source_prior_targets(tgt, src.rig, src_params, base).to(tgt.dtype) if follow else None
 
+    solve, prior, hold, max_iter = rc.solve or None, rc.prior, rc.hold, rc.max_iter
     choice, solve_first, prior_first, user_solve = None, solve, prior, solve
-    if solve is None and parameters == "auto":
+    if solve is None and rc.parameters == "auto":
         choice = choose_parameters(tgt, src.rig, src_params)
         if hold is None:
             solve, solve_first = choice.solve, choice.solve_first
@@ -591,7 +646,7 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
         log.info("parameters: %d solved, %d more on the first frame, %d held (from what the source moves)",
                  len(choice.solve), len(choice.solve_first) - len(choice.solve), len(choice.held))
     held_redundant = []
-    if user_solve is None and hold_redundant:
+    if user_solve is None and rc.hold_redundant:
         # a joint whose children redo any pose of it (the root above feet and body) is an exact null space
         held_redundant = redundant_parameters(tgt)
         red = set(held_redundant)
@@ -599,12 +654,13 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
         solve_first = [n for n in (solve_first or tgt.param_names) if n not in red]
         if held_redundant:
             log.info("held (redundant: other parameters reproduce them): %s", ", ".join(held_redundant))
-    loop = is_loop(src.poses) if periodic is None else bool(periodic)
-    rec_kw = dict(wu=wu, ws=ws, solve=solve, max_iter=max_iter, threads=threads, prior=prior, **rec_opts)
+    loop = is_loop(src.poses) if rc.periodic is None else bool(rc.periodic)
+    # the solver's options as the recovery section has them (mode and the periodic pull: the clip's solve only)
+    rec_kw = {k: v for k, v in rc.solver_kwargs().items() if k != "mode"}
+    rec_kw.update(solve=solve, threads=threads, prior=prior)
 
-    mt = build_transfer(src.reference, src.faces, target_ref, tgt.faces, markers, weights=weights,
-                        correspondence_options=correspondence_options, weld_tolerance=weld_tolerance,
-                        proximity=proximity, marker_source=m_source, progress=progress,
+    mt = build_transfer(src.reference, src.faces, target_ref, tgt.faces, markers, topt, marker_source=m_source,
+                        progress=progress,
                         rigs=(src.rig, tgt) if (joint_pairs and src.rig is not None) else None)
     seconds = dict(mt.seconds)
     log.info("correspondence: %s", mt.correspondence.summary())
@@ -624,13 +680,13 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
     with torch.no_grad():
         initial = tgt.forward(first).vertices[0].double()
     t0 = time.perf_counter()
-    desired = mt.transfer.transfer(src.poses, initial=initial, progress=progress, two_sided=two_sided)
+    desired = mt.transfer.transfer(src.poses, initial=initial, progress=progress, two_sided=w.two_sided)
     if skin_blend and src.rig is not None:
         # across a joint the per-triangle transfer hands neighbouring triangles two segments' rotations
         # and the mesh stretches between them: the target's skin weights blend the source's joints
         from ..transfer.skinned import SkinnedTransfer, skin_gradients
         grads = skin_gradients(src.rig, src_params, tgt, mt.correspondence.rotation, smooth=skin_smooth)
-        desired = SkinnedTransfer(target_ref, tgt.faces, weld_tolerance).solve(grads, desired.double()).float()
+        desired = SkinnedTransfer(target_ref, tgt.faces, topt.solve.weld_tolerance).solve(grads, desired.double()).float()
     seconds["transfer"] = time.perf_counter() - t0
     log.info("transfer: %d frames in %.2f s", desired.shape[0], seconds["transfer"])
     desired = desired.to(tgt.dtype)
@@ -652,10 +708,10 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
         r1 = recover_rig_params(tgt, torch.cat([m1, desired[:1]]), pre.params[1], progress=False, **kw0)
         first = r1.params[1].clone()
         seconds["first_frame_settled"] = time.perf_counter() - t0
-    res = recover_rig_params(tgt, desired, first, mode=mode, progress=progress, periodic=loop,
-                             prior_params=prior_targets(first), **rec_kw)
+    res = recover_rig_params(tgt, desired, first, mode=rc.mode, progress=progress, periodic=loop,
+                             periodic_weight=rc.periodic_weight, prior_params=prior_targets(first), **rec_kw)
     seconds["recovery"] = res.seconds
-    if unwrap:
+    if rc.unwrap:
         # whole turns of a rotation vector are no motion: measure spans and loop closure on the same
         # rotations made continuous, frame 0 near the source's frame 0 (joints of one name) or the first
         # frame's values
@@ -699,13 +755,14 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
                      "edge_stretch": stretch(target_ref, desired.double(), tgt.faces),
                      "source_edge_stretch": stretch(src.reference, src.poses, src.faces),
                      "recovered_edge_stretch": stretch(target_ref, recovered.double(), tgt.faces),
-                     "weights": dict(w1=w1, w2=w2, w3=w3, w4=w4, w5=w5), "two_sided": two_sided,
+                     "weights": {k: getattr(mt.transfer.weights, k) for k in ("w1", "w2", "w3", "w4", "w5")},
+                     "two_sided": w.two_sided,
                      "skin_blend": bool(skin_blend and src.rig is not None)},
         "recovery": {**metrics, "iterations_mean": float(res.iterations[1:].float().mean())
                      if res.params.shape[0] > 1 else 0.0, "evaluations": int(res.evaluations.sum()),
-                     "weights": {"wu": wu, "ws": ws, "prior": rec_kw["prior"] if isinstance(rec_kw["prior"], float)
+                     "weights": {"wu": rc.wu, "ws": rc.ws, "prior": rec_kw["prior"] if isinstance(rec_kw["prior"], float)
                                  else "per parameter", "hold": hold, "prior_to": "source" if follow else "first"},
-                     "mode": mode, "loop": loop_fig,
+                     "mode": rc.mode, "loop": loop_fig,
                      "parameters": {**(choice.summary() if choice is not None else
                                      {"solved": int(len(res.solved)), "mode": "given" if user_solve is not None
                                       else "all"}), "held_redundant": held_redundant}},
@@ -730,7 +787,7 @@ def run(cfg, out_dir: pathlib.Path, log: logging.Logger) -> dict:
     if cfg.run.device != "cpu":
         warn(f"run.device={cfg.run.device!r} is not used by rig_retarget: its sparse solves and small rig "
              "evaluations run on the CPU")
-    s, m, r, o = cfg.source, cfg.markers, cfg.recovery, cfg.output
+    s, m, o = cfg.source, cfg.markers, cfg.output
     tgt = load_rig(cfg.target.path, cfg.target.controllers)
     first = first_frame_params(tgt, dict(cfg.first_frame.values), where="first_frame.values")
     markers = None
@@ -742,23 +799,10 @@ def run(cfg, out_dir: pathlib.Path, log: logging.Logger) -> dict:
                                                  else list(s.meshes))
     if s.path is not None and s.controllers is not None:
         source = load_rig(s.path, s.controllers)
-    c = cfg.correspondence
-    w = cfg.weights
     res = retarget_rig(
         source, tgt, markers, first, fps=s.fps, animation=s.animation, source_reference=s.reference, start=s.start,
         stop=s.stop, step=s.step, solve_first_frame=cfg.first_frame.solve, marker_directions=m.directions,
-        w1=w.w1, w2=w.w2, w3=w.w3, w4=w.w4, w5=1.0 if w.w5 is None else w.w5,  # an animation
-        correspondence_options=dict(smoothness_weight=c.smoothness_weight, identity_weight=c.identity_weight,
-                                    closest_weights=c.closest_weights, max_distance=c.max_distance,
-                                    centroid_threshold=c.centroid_threshold),
-        weld_tolerance=cfg.solve.weld_tolerance, proximity=cfg.solve.proximity, wu=r.wu, ws=r.ws,
-        solve=r.solve or None, mode=r.mode, max_iter=r.max_iter,
-        recovery_options=dict(tolerance=r.tolerance, history_size=r.history_size, warm_start=r.warm_start,
-                              precondition=r.precondition, clip_max_iter=r.clip_max_iter,
-                              periodic_weight=r.periodic_weight),
-        parameters=r.parameters, prior=r.prior, prior_to=r.prior_to, hold=r.hold, hold_redundant=r.hold_redundant,
-        periodic=r.periodic, two_sided=w.two_sided,
-        unwrap=r.unwrap, skin_blend=cfg.desired.skin_blend,
+        transfer=TransferOptions.from_config(cfg), recovery=cfg.recovery, skin_blend=cfg.desired.skin_blend,
         threads=cfg.run.threads or 1, log=log, progress=cfg.run.progress)
 
     fps = s.fps / s.step

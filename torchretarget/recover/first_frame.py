@@ -12,7 +12,7 @@ import torch
 
 from ..core.checks import as_tensor, check_finite
 from ..core.errors import InputError
-from .recovery import RecoveryResult, recover_rig_params
+from .recovery import _OPT, RecoveryResult, recover_rig_params  # _OPT: the config's solver defaults
 
 # the first frame lies a long way from its start (the rest pose): more iterations than a tracked frame
 FIRST_FRAME_MIN_ITER = 300
@@ -63,8 +63,8 @@ def first_frame_params(rig, values=None, *, start=None, where: str = "first_para
     return first
 
 
-def solve_first_frame(rig, start: torch.Tensor, desired: torch.Tensor, *, max_iter: int = 100,
-                      precondition: str = "gauss_newton", **options) -> RecoveryResult:
+def solve_first_frame(rig, start: torch.Tensor, desired: torch.Tensor, *, max_iter: int = _OPT.max_iter,
+                      precondition: str = _OPT.precondition, **options) -> RecoveryResult:
     """Recover frame 0 from ``start``: the clip ``[rig(start), desired]`` solved, frame 0 held at ``start``.
 
     The one rule for a first-frame solve: at least :data:`FIRST_FRAME_MIN_ITER` iterations, solved

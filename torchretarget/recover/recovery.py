@@ -26,6 +26,8 @@ from typing import NamedTuple, Optional, Sequence
 
 import torch
 
+from ..config.rig_recovery import RecoveryOptions
+from ..config.rig_retarget import RetargetRecoveryOptions
 from ..core.checks import as_tensor, check_finite, check_shape
 from ..core.errors import InputError
 from ..rig.rig import RigBase, RigOutput
@@ -58,12 +60,19 @@ class RecoveryResult(NamedTuple):
     seconds: float
 
 
-def recover_rig_params(rig: RigBase, desired_vertices, first_params, *, wu: float = 5000.0, ws: float = 5e-4,
-                       solve: Optional[Sequence[str]] = None, mode: str = "per_frame", max_iter: int = 100,
-                       tolerance: float = 1e-5, history_size: int = 20, reference_params=None,
-                       warm_start: str = "extrapolate", precondition: str = "gauss_newton", clip_max_iter: int = 500,
-                       prior: float = 0.0, prior_params=None, periodic: bool = False, periodic_weight: float = 1.0,
-                       threads: Optional[int] = 1, progress: bool = False) -> RecoveryResult:
+# the defaults of the solver's options are the config's (task: rig_recovery's recovery section): one definition
+_OPT = RecoveryOptions()
+_PERIODIC_WEIGHT = RetargetRecoveryOptions().periodic_weight
+
+
+def recover_rig_params(rig: RigBase, desired_vertices, first_params, *, wu: float = _OPT.wu, ws: float = _OPT.ws,
+                       solve: Optional[Sequence[str]] = None, mode: str = _OPT.mode, max_iter: int = _OPT.max_iter,
+                       tolerance: float = _OPT.tolerance, history_size: int = _OPT.history_size,
+                       reference_params=None, warm_start: str = _OPT.warm_start,
+                       precondition: str = _OPT.precondition, clip_max_iter: int = _OPT.clip_max_iter,
+                       prior: float = 0.0, prior_params=None, periodic: bool = False,
+                       periodic_weight: float = _PERIODIC_WEIGHT, threads: Optional[int] = 1,
+                       progress: bool = False) -> RecoveryResult:
     """Recover rig parameters whose meshes match ``desired_vertices``, frame by frame.
 
     Args:
