@@ -144,6 +144,10 @@ def check_inputs(cfg, base_dir: Optional[pathlib.Path] = None, source: Optional[
                     raise ConfigError(f"{source + ': ' if source else ''}{key}: {what}{where_found(p)}")
 
     walk(cfg, "")
+    run = getattr(cfg, "run", None)
+    if run is not None:  # the device too: what can be checked without running
+        from .common import check_device
+        check_device(run.device)
 
 
 def dump_config(cfg) -> str:

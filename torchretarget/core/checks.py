@@ -52,8 +52,17 @@ def check_shape(t: torch.Tensor, name: str, shape: Sequence[Dim]) -> dict:
     return bound
 
 
+def has_values(t: torch.Tensor) -> bool:
+    """Whether ``t`` holds data (not a ``meta`` tensor, which carries shape, dtype and device only): checks
+    of values skip the tensors that have none."""
+    return t.device.type != "meta"
+
+
 def check_finite(t: torch.Tensor, name: str) -> None:
-    """Refuse NaN and infinite values, saying where the first one is."""
+    """Refuse NaN and infinite values, saying where the first one is (a ``meta`` tensor has no values: its
+    shape-only runs skip the check)."""
+    if t.is_floating_point() and not has_values(t):
+        return
     if t.is_floating_point() and not bool(torch.isfinite(t).all()):
         bad = torch.nonzero(~torch.isfinite(t))[0].tolist()
         raise InputError(f"{name}: expected finite values, found {t[tuple(bad)].item()} at index {tuple(bad)}")

@@ -78,7 +78,7 @@ def matrix_to_quaternion(r: torch.Tensor) -> torch.Tensor:
     ], 1)  # (n, 4 branches, 4): each is 4*q*q_k for the branch's largest component k
     diag = torch.stack([1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22], -1)
     best = diag.argmax(-1)
-    q = cands[torch.arange(m.shape[0]), best]
+    q = cands[torch.arange(m.shape[0], device=m.device), best]
     q = q / q.norm(dim=-1, keepdim=True).clamp_min(1e-12)
     q = torch.where(q[:, 3:] < 0, -q, q)
     return q.reshape(*r.shape[:-2], 4)

@@ -12,7 +12,7 @@ import math
 import numpy as np
 import torch
 
-from ..core.checks import as_tensor, check_finite, check_shape
+from ..core.checks import as_tensor, check_finite, check_shape, has_values
 from ..core.errors import InputError
 
 __all__ = ["shape_context", "contour_tangents", "chi2_cost", "mean_pairwise_distance"]
@@ -78,7 +78,7 @@ def contour_tangents(points) -> torch.Tensor:
         small = t.norm(dim=-1, keepdim=True) <= _TINY
         t = torch.where(small, alt, t)
     norm = t.norm(dim=-1, keepdim=True)
-    t = torch.where(norm > _TINY, t / norm.clamp_min(_TINY), torch.tensor([1.0, 0.0], dtype=t.dtype))
+    t = torch.where(norm > _TINY, t / norm.clamp_min(_TINY), torch.tensor([1.0, 0.0], dtype=t.dtype, device=t.device))
     # Screen counter-clockwise means negative raw shoelace area (y down); flip clockwise contours.
     sign = torch.where(_signed_area(points) > 0, -1.0, 1.0).to(t.dtype)
     return t * sign[:, None, None]
@@ -181,8 +181,13 @@ def _sc_counts(points: torch.Tensor, n_radial: int, n_angular: int, r_inner: flo
     flat = r_bin.mul_(n_angular).add_(a_bin)  # in place: r_bin is not needed any more
     flat.masked_fill_(flat >= n_bins, n_bins)
     flat.diagonal(dim1=1, dim2=2).fill_(n_bins)
-    flat.add_(torch.arange(B * N, dtype=idx_dtype).view(B, N, 1) * (n_bins + 1))
-    counts = torch.bincount(flat.view(-1), minlength=B * N * (n_bins + 1)).view(B, N, n_bins + 1)
+    flat.add_(torch.arange(B * N, dtype=idx_dtype, device=flat.device).view(B, N, 1) * (n_bins + 1))
+    if has_values(flat):
+        counts = torch.bincount(flat.view(-1), minlength=B * N * (n_bins + 1)).view(B, N, n_bins + 1)
+    else:  # meta (shape-only runs): bincount's size depends on the values, scatter_add's does not
+        idx = flat.view(-1)
+        counts = torch.zeros(B * N * (n_bins + 1), dtype=torch.int64, device=flat.device).scatter_add_(
+            0, idx.long(), torch.ones_like(idx, dtype=torch.int64)).view(B, N, n_bins + 1)
     counts[..., n_bins] = 0
     return counts
 
@@ -296,7 +301,7 @@ def chi2_cost(h1, h2) -> torch.Tensor:
     check_shape(h2, "h2", (b["B"], "M", b["D"]))
     check_finite(h1, "h1")
     check_finite(h2, "h2")
-    if bool((h1 < 0).any()) or bool((h2 < 0).any()):
+    if has_values(h1) and has_values(h2) and (bool((h1 < 0).any()) or bool((h2 < 0).any())):
         raise InputError("h1, h2: expected non-negative histograms, got negative values")
     return _chi2(h1, h2)
 
@@ -306,7 +311,7 @@ def _chi2(h1: torch.Tensor, h2: torch.Tensor) -> torch.Tensor:
     M = h2.shape[1]
     base = 0.5 * (h1.sum(-1)[:, :, None] + h2.sum(-1)[:, None, :])
     if h1.requires_grad or h2.requires_grad:
-        acc = torch.zeros(B, N, M, dtype=h1.dtype)
+        acc = torch.zeros(B, N, M, dtype=h1.dtype, device=h1.device)
         for k in range(D):
             x, y = h1[:, :, k, None], h2[:, None, :, k]
             s = x + y
@@ -316,7 +321,7 @@ def _chi2(h1: torch.Tensor, h2: torch.Tensor) -> torch.Tensor:
     sa, sb = h1.sum(-1)[:, :, None], h2.sum(-1)[:, None, :]
     base = 0.5 * sb - 1.5 * sa  # 0.5 (Sa + Sb) - 2 Sa
     top = 0.5 * (sa + sb)  # the cost lies in [0, top]; clamp round-off into it
-    out = torch.empty(B, N, M, dtype=h1.dtype)
+    out = torch.empty(B, N, M, dtype=h1.dtype, device=h1.device)
     budget = 1 << 21  # elements of the temporaries (8 MB in float32)
     # sum_k ab/(a+b) = sum a - sum_k a^2/(a+b); a tiny offset on b keeps a + b > 0 where both are 0
     # (the term is then 0^2/tiny = 0).
@@ -340,7 +345,7 @@ def _chi2(h1: torch.Tensor, h2: torch.Tensor) -> torch.Tensor:
     chunk = max(1, budget // (4 * N * M))
     for s0 in range(0, B, chunk):
         s1 = min(B, s0 + chunk)
-        acc = torch.zeros(s1 - s0, N, M, dtype=h1.dtype)
+        acc = torch.zeros(s1 - s0, N, M, dtype=h1.dtype, device=h1.device)
         s_buf = torch.empty_like(acc)
         for k in range(D):
             torch.add(a_t[s0:s1, k, :, None], b_t[s0:s1, k, None, :], out=s_buf)

@@ -219,7 +219,7 @@ def _match(src, dst, B, N, M, sc_args, method, outlier_cost, locality, sinkhorn_
     wide = pre.L.dtype
     dst_w = dst.to(wide)
     warped = src
-    ones = torch.ones(B, N, dtype=wide)
+    ones = torch.ones(B, N, dtype=wide, device=src.device)
     for r in regs:
         counts = _sc_counts(warped, **sc_args)
         chi = _chi2_counts(counts, inv_h_dst_t, top) if sparse_chi2 else _chi2(_normalise(counts, src.dtype), h_dst)

@@ -79,7 +79,7 @@ def locate_points(vertices, faces, points, names: Optional[Sequence[str]] = None
         label = f"key-point {names[i]!r}" if names is not None else f"points[{i}]"
         raise InputError(f"{label}: expected inside the target shape's mesh, got {p[i].tolist()} (outside the "
                          "silhouette)")
-    weights = w[torch.arange(len(p)), tri].clamp_min(0)
+    weights = w[torch.arange(len(p), device=w.device), tri].clamp_min(0)
     weights = weights / weights.sum(-1, keepdim=True)
     return BarycentricHandles(tri, weights)
 
@@ -125,7 +125,7 @@ def as_barycentric(handles: Handles, faces: torch.Tensor, n_vertices: int) -> tu
         if k and (int(tri.min()) < 0 or int(tri.max()) >= faces.shape[0]):
             raise InputError(f"handles.triangles: expected indices in [0, {faces.shape[0]}), got range "
                              f"[{int(tri.min())}, {int(tri.max())}]")
-        if k and not torch.allclose(w.sum(-1), torch.ones(k, dtype=w.dtype), atol=1e-6):
+        if k and not torch.allclose(w.sum(-1), torch.ones(k, dtype=w.dtype, device=w.device), atol=1e-6):
             raise InputError("handles.weights: expected barycentric weights summing to 1 per handle")
         return faces[tri], w
     idx = as_tensor(handles, "handles", dtype=None)
@@ -138,7 +138,7 @@ def as_barycentric(handles: Handles, faces: torch.Tensor, n_vertices: int) -> tu
                          f"[{int(idx.min())}, {int(idx.max())}]")
     if idx.numel() != torch.unique(idx).numel():
         raise InputError("handles: expected distinct vertex indices, got repeats")
-    w = torch.zeros(idx.numel(), 3, dtype=torch.float64)
+    w = torch.zeros(idx.numel(), 3, dtype=torch.float64, device=idx.device)
     w[:, 0] = 1.0
     return idx[:, None].expand(-1, 3).contiguous(), w
 

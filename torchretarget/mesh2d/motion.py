@@ -190,7 +190,7 @@ def map_skeleton_motion(source_keypoints, target_keypoints, parents: Sequence[in
         order += ready
         placed.update(ready)
     out = displaced.clone()
-    turn = torch.zeros(F, K, dtype=src.dtype)  # each bone's rotation since frame 0
+    turn = torch.zeros(F, K, dtype=src.dtype, device=src.device)  # each bone's rotation since frame 0
     eps = 1e-9 * max(1.0, float(src[0].abs().max()))
     for i in order:
         p = par[i]

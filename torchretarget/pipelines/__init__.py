@@ -19,7 +19,9 @@ import numpy as np
 import torch
 
 from ..config import dump_config
+from ..config.common import check_device
 from ..config.loader import pipeline_module
+from ..core.errors import warn
 from ..core.threads import torch_threads
 from ..io.files import write_json, write_text
 from ..io.run_folder import COMPLETE_MARKER, RunFolder, default_run_dir
@@ -93,12 +95,44 @@ def run_context(out: pathlib.Path, log_name: str = "run", threads: Optional[int]
                                          "warnings": [str(w.message) for w in caught]})
 
 
+# Where each task's stages run when run.device names an accelerator, and why (docs/rigs.md, "Devices"):
+# this version runs every stage on the CPU, and a run on another device records this in run.json.
+CPU_STAGES = {
+    "cartoon": "foreground and contours (scikit-image traces numpy masks), shape-context matching (the "
+               "compiled numba kernels; torch's path, which follows its input's device, still assigns with "
+               "scipy's Hungarian solver on the CPU), TPS fits (float64 LAPACK solves of 150-point systems), "
+               "the mesh, ARAP (scipy's sparse factorisations: ARAPDeformer solves on the CPU whatever its "
+               "input's device) and rendering (numpy)",
+    "deformation_transfer": "correspondence and deformation transfer (scipy sparse factorisations and solves, "
+                            "numpy inside)",
+    "rig_recovery": "rig recovery (Rig.to and recover_rig_params allocate on the rig's device, but the pipeline "
+                    "does not move the rig: it has not been run on a GPU)",
+    "rig_retarget": "deformation transfer (scipy sparse factorisations and solves) and rig recovery (Rig.to and "
+                    "recover_rig_params allocate on the rig's device, but the pipeline does not move the rig: it "
+                    "has not been run on a GPU)",
+}
+
+
+def device_warning(cfg) -> None:
+    """Warn (recorded in ``run.json``) which stages stay on the CPU when ``run.device`` is not the CPU."""
+    if cfg.run.device == "cpu":
+        return
+    stages = CPU_STAGES.get(cfg.task, "every stage (this task has not been written for a device)")
+    warn(f"run.device={cfg.run.device!r}: task {cfg.task} runs on the CPU in this version: {stages}")
+
+
 def execute(cfg, out: Optional[pathlib.Path] = None, extra: Optional[dict] = None) -> tuple:
-    """Run ``cfg``'s pipeline into a new run folder; returns ``(run_dir, summary)``."""
+    """Run ``cfg``'s pipeline into a new run folder; returns ``(run_dir, summary)``.
+
+    Raises:
+        ConfigError: ``run.device`` names a device this machine lacks (before any folder is made).
+    """
     out = pathlib.Path(out) if out is not None else default_run_dir(cfg.name)
+    check_device(cfg.run.device)
     seed_everything(cfg.run.seed)
     module = pipeline_module(cfg.task)
     with run_context(out, threads=cfg.run.threads) as ctx:
+        device_warning(cfg)
         write_text(ctx.path / "config.yaml", dump_config(cfg))
         start = time.perf_counter()
         summary = module.run(cfg, ctx.path, ctx.log) or {}

@@ -11,7 +11,7 @@ from typing import Dict, Optional
 
 import torch
 
-from ..core.errors import ConfigError, warn
+from ..core.errors import ConfigError
 from ..io.files import write_json
 
 _MATCH_FIELDS = {
@@ -140,9 +140,6 @@ def run(cfg, out_dir, log) -> Dict:
     from ..io.images import write_masks
     from ..render.overlay import capture_overlay
 
-    if cfg.run.device != "cpu":
-        warn(f"run.device={cfg.run.device!r} is not used by the cartoon task: its contour matching and "
-             "ARAP solves are small and run on the CPU")
     result, images, fps, truth, timings = capture(cfg, log)
     out_fps = cfg.output.overlay_fps or fps
     H, W = result.masks.shape[1:]

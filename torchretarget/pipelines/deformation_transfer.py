@@ -6,6 +6,7 @@ component, jitter, timings, warnings) and ``side_by_side.gif`` (source | target,
 """
 from __future__ import annotations
 
+import dataclasses
 import logging
 import pathlib
 import time
@@ -48,9 +49,6 @@ def fit_residuals(dt: DeformationTransfer, source_poses: torch.Tensor, target_po
 def run(cfg, out_dir: pathlib.Path, log: logging.Logger) -> dict:
     """Run the task into ``out_dir`` (a fresh folder); returns the summary the CLI prints."""
     progress = cfg.run.progress
-    if cfg.run.device != "cpu":
-        warn(f"run.device={cfg.run.device!r} is not used by deformation_transfer: its sparse solves run on "
-             "the CPU (scipy)")
     out_dir = pathlib.Path(out_dir)
     src_ref, src_faces = load_mesh(cfg.source.reference)
     paths = _source_paths(cfg)
@@ -75,11 +73,9 @@ def run(cfg, out_dir: pathlib.Path, log: logging.Logger) -> dict:
     caught = []
     with warnings.catch_warnings(record=True) as record:
         warnings.simplefilter("always", RetargetWarning)
-        c = cfg.correspondence
         t0 = time.perf_counter()
-        corr = correspond(src_ref, src_faces, tgt_ref, tgt_faces, markers, smoothness_weight=c.smoothness_weight,
-                          identity_weight=c.identity_weight, closest_weights=c.closest_weights,
-                          max_distance=c.max_distance, centroid_threshold=c.centroid_threshold,
+        # the correspondence section's fields are correspond's keywords (tests/config/test_options.py)
+        corr = correspond(src_ref, src_faces, tgt_ref, tgt_faces, markers, **dataclasses.asdict(cfg.correspondence),
                           weld_tolerance=cfg.solve.weld_tolerance, marker_source=m_source, progress=progress)
         t_corr = time.perf_counter() - t0
         log.info("correspondence in %.2f s: %s", t_corr, corr.summary())

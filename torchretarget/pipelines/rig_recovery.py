@@ -19,7 +19,7 @@ import warnings
 
 import torch
 
-from ..core.errors import ConfigError, InputError, RetargetWarning, warn
+from ..core.errors import ConfigError, InputError, RetargetWarning
 from ..io.files import write_json, write_npz
 from ..recover import first_frame_params, recover_rig_params, solve_first_frame
 from ..rig import load_rig, save_animation
@@ -98,8 +98,6 @@ def _first_params(cfg, rig, desired, truth, log):
 def run(cfg, out_dir: pathlib.Path, log: logging.Logger) -> dict:
     """Run the task into ``out_dir`` (a fresh folder); returns the summary the CLI prints."""
     out_dir = pathlib.Path(out_dir)
-    if cfg.run.device != "cpu":
-        warn(f"run.device: rig recovery runs on the CPU (small tensors), not on {cfg.run.device}")
     model_path = cfg.model.path
     if model_path is None:
         from ..synthetic.rig import rigged_cylinder_glb

@@ -40,7 +40,7 @@ from ..config.rig_recovery import RecoveryOptions
 from ..config.rig_retarget import (RetargetRecoveryOptions, RRDesiredSection, RRFirstFrameSection, RRMarkersSection,
                                    RRSourceSection, TransferOptions)
 from ..core.checks import as_tensor, check_finite, check_shape
-from ..core.errors import InputError, warn
+from ..core.errors import InputError
 # the first-frame solve under another name: retarget_rig takes a flag named solve_first_frame
 from ..recover import first_frame_params, recover_rig_params
 from ..recover import solve_first_frame as _solve_first
@@ -784,9 +784,6 @@ def run(cfg, out_dir: pathlib.Path, log: logging.Logger) -> dict:
     from ..rig import save_animation
 
     out_dir = pathlib.Path(out_dir)
-    if cfg.run.device != "cpu":
-        warn(f"run.device={cfg.run.device!r} is not used by rig_retarget: its sparse solves and small rig "
-             "evaluations run on the CPU")
     s, m, o = cfg.source, cfg.markers, cfg.output
     tgt = load_rig(cfg.target.path, cfg.target.controllers)
     first = first_frame_params(tgt, dict(cfg.first_frame.values), where="first_frame.values")

@@ -144,7 +144,7 @@ class SkinnedVertexTerm:
         self.n = rig.n_vertices
         solved = set(idx.tolist())
         rows = [m for p, m in zip(rig._morph_param.tolist(), rig._morph_row.tolist()) if p in solved]
-        moved = torch.zeros(self.n, dtype=torch.bool)
+        moved = torch.zeros(self.n, dtype=torch.bool, device=rig.device)
         if rows:
             moved = rig._morph_deltas[rows].abs().sum((0, 2)) > 0
         self.moved = torch.nonzero(moved)[:, 0]
@@ -179,7 +179,7 @@ class SkinnedVertexTerm:
         transforms, joints = self.rig._transforms(rot, tr, pad)
         n_s = st.shape[0] - 1
         hd = h.double()
-        h_m = torch.zeros(n_s, n_s, dtype=torch.float64)
+        h_m = torch.zeros(n_s, n_s, dtype=torch.float64, device=h.device)
         if self.quad is not None:
             m = transforms.double().transpose(-1, -2).reshape(n_s + 1, -1, 3)
             d = (m[1:] - m[:1]) / hd[:, None, None]  # (S, 4G, 3)

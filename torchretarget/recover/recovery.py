@@ -152,8 +152,8 @@ def recover_rig_params(rig: RigBase, desired_vertices, first_params, *, wu: floa
         raise InputError(f"precondition: expected 'gauss_newton', 'diagonal' or 'none', got {precondition!r}")
     if mode not in ("per_frame", "clip"):
         raise InputError(f"mode: expected 'per_frame' or 'clip', got {mode!r}")
-    prior_w = as_tensor(prior, "prior", dtype=rig.dtype).reshape(-1) if not isinstance(prior, (int, float)) else \
-        torch.full((rig.n_params,), float(prior), dtype=rig.dtype)
+    prior_w = as_tensor(prior, "prior", dtype=rig.dtype, device=rig.device).reshape(-1) if not isinstance(
+        prior, (int, float)) else torch.full((rig.n_params,), float(prior), dtype=rig.dtype, device=rig.device)
     if prior_w.shape[0] != rig.n_params or not bool(torch.isfinite(prior_w).all()) or bool((prior_w < 0).any()):
         raise InputError(f"prior: expected a weight >= 0 or {rig.n_params} of them (one per parameter), got "
                          f"shape {tuple(prior_w.shape)}")
@@ -194,7 +194,8 @@ _TRUSTED = 10  # a frame's solve that took at most this many LBFGS iterations is
 def _stencil(z0: torch.Tensor, h: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
     """``(S + 1, S)`` free variables: ``z0`` and ``z0 + h_i e_i``."""
     st = z0.expand(len(idx) + 1, -1).clone()
-    st[1 + torch.arange(len(idx)), torch.arange(len(idx))] += h
+    ar = torch.arange(len(idx), device=z0.device)
+    st[1 + ar, ar] += h
     return st
 
 
@@ -209,8 +210,8 @@ def close_loop(params: torch.Tensor, window: Optional[int] = None) -> torch.Tens
     k = window or max(2, min(8, n // 4))
     k = min(k, n - 1)
     gap = params[-1] - params[0]
-    ramp = torch.zeros(n, dtype=params.dtype)
-    ramp[n - k:] = torch.linspace(0, 1, k + 1, dtype=params.dtype)[1:]
+    ramp = torch.zeros(n, dtype=params.dtype, device=params.device)
+    ramp[n - k:] = torch.linspace(0, 1, k + 1, dtype=params.dtype, device=params.device)[1:]
     return params - ramp[:, None] * gap[None]
 
 
@@ -263,7 +264,7 @@ def _recover(rig, desired, first, ref, idx, wu, ws, mode, max_iter, tolerance, h
 
     def frame_energy(p: torch.Tensor, frames, prev: torch.Tensor) -> torch.Tensor:
         """Summed energy of parameters ``p (B, P)`` against desired ``frames``, temporal term to ``prev``."""
-        numbers = torch.arange(n_frames)[frames]
+        numbers = torch.arange(n_frames, device=p.device)[frames]
         more = extra(p, numbers, n_frames, first)
         if skinned is not None:
             em, joints = skinned(p, frames)
@@ -290,9 +291,9 @@ def _recover(rig, desired, first, ref, idx, wu, ws, mode, max_iter, tolerance, h
         fixed_metric = None
 
     params = first.expand(n_frames, -1).clone()
-    metrics = [torch.eye(n_s, dtype=rig.dtype)] * n_frames
-    iterations = torch.zeros(n_frames, dtype=torch.long)
-    evaluations = torch.zeros(n_frames, dtype=torch.long)
+    metrics = [torch.eye(n_s, dtype=rig.dtype, device=first.device)] * n_frames
+    iterations = torch.zeros(n_frames, dtype=torch.long, device=first.device)
+    evaluations = torch.zeros(n_frames, dtype=torch.long, device=first.device)
     bar = tqdm(total=max(n_frames - 1, 0), desc="recover rig parameters", unit="frame", disable=not progress,
                leave=False)
     for f in range(1, n_frames):
@@ -313,7 +314,7 @@ def _recover(rig, desired, first, ref, idx, wu, ws, mode, max_iter, tolerance, h
             hard = False
             metric = gauss_newton_metric(prev, z0, f) if fixed_metric is None else fixed_metric
             for attempt in range(1 + _RESTARTS):
-                u = torch.zeros(n_s, dtype=rig.dtype, requires_grad=True)
+                u = torch.zeros(n_s, dtype=rig.dtype, device=first.device, requires_grad=True)
 
                 def closure():
                     opt.zero_grad()
@@ -364,7 +365,7 @@ def _recover(rig, desired, first, ref, idx, wu, ws, mode, max_iter, tolerance, h
         base = first.detach()
         z0 = bounds.to_free(params[1:, idx]).detach()
         tm = torch.stack(metrics[1:])  # (F - 1, S, S): each frame's metric, block-diagonal
-        u = torch.zeros(n_frames - 1, n_s, dtype=rig.dtype, requires_grad=True)
+        u = torch.zeros(n_frames - 1, n_s, dtype=rig.dtype, device=first.device, requires_grad=True)
 
         def clip_closure():
             opt.zero_grad()
@@ -423,9 +424,10 @@ def whitening_metric(rig: RigBase, energy: RecoveryEnergy, skinned, stencil: tor
         lengths = energy.bone_lengths(joints).double()
         dl = (lengths[1:] - lengths[:1]) / h.double()[:, None] / energy.length
         hess = h_m + wu * dl @ dl.T + torch.diag(temporal / scale.double() ** 2)
-        hess = hess + (1e-9 * hess.diagonal().mean() + 1e-12) * torch.eye(n_s, dtype=hess.dtype)
+        eye = torch.eye(n_s, dtype=hess.dtype, device=hess.device)
+        hess = hess + (1e-9 * hess.diagonal().mean() + 1e-12) * eye
         chol = torch.linalg.cholesky(hess)
-        return torch.linalg.solve_triangular(chol.T, torch.eye(n_s, dtype=hess.dtype), upper=True).to(rig.dtype)
+        return torch.linalg.solve_triangular(chol.T, eye, upper=True).to(rig.dtype)
 
 
 def curvature_scale(rig: RigBase, energy: RecoveryEnergy, at: torch.Tensor, idx: torch.Tensor, ws: float,
@@ -436,7 +438,7 @@ def curvature_scale(rig: RigBase, energy: RecoveryEnergy, at: torch.Tensor, idx:
     """
     h = (step * rig.param_scale[idx]).to(at.dtype)
     stencil = at.expand(len(idx) + 1, -1).clone()
-    stencil[1 + torch.arange(len(idx)), idx] += h
+    stencil[1 + torch.arange(len(idx), device=at.device), idx] += h
     with torch.no_grad():
         v = rig.forward(stencil).vertices
     dv = (v[1:] - v[:1]) / h[:, None, None] / energy.length

@@ -78,7 +78,7 @@ class RefinementResult(NamedTuple):
     seconds: float
 
 
-def keyframe_alpha(n_frames: int, keyframes: Iterable[int]) -> torch.Tensor:
+def keyframe_alpha(n_frames: int, keyframes: Iterable[int], device=None) -> torch.Tensor:
     """``(F,)`` the temporal distance ratio ``alpha_f = (b - f) / (b - a)`` of eq. (3.10)/(3.12).
 
     ``a <= f`` and ``b > f`` are the nearest keyframes before and after ``f``; keyframes get 1, and
@@ -96,9 +96,9 @@ def keyframe_alpha(n_frames: int, keyframes: Iterable[int]) -> torch.Tensor:
         [1.0, 0.8, 0.6, 0.4, 0.2, 1.0, 1.0]
     """
     keys = sorted(set(int(k) for k in keyframes) | {0})
-    alpha = torch.ones(n_frames, dtype=torch.float64)
+    alpha = torch.ones(n_frames, dtype=torch.float64, device=device)
     for a, b in zip(keys[:-1], keys[1:]):
-        f = torch.arange(a + 1, b, dtype=torch.float64)
+        f = torch.arange(a + 1, b, dtype=torch.float64, device=device)
         alpha[a + 1:b] = (b - f) / (b - a)
     return alpha
 
@@ -248,17 +248,17 @@ def _refine(rig, desired, current, edits, prev_keys, ref, idx, wu, ws, wb, propa
             new[f, i] = v
         delta[f] = new[f] - current[f]
     spans = touched_spans(n_frames, keys, edits)
-    alpha = keyframe_alpha(n_frames, keys).to(rig.dtype)
+    alpha = keyframe_alpha(n_frames, keys, device=current.device).to(rig.dtype)
     desired = desired.clone()
     if propagate and edits:  # the edited keyframes' desired meshes move with their edits too
-        ef = torch.tensor(sorted(edits))
+        ef = torch.tensor(sorted(edits), device=current.device)
         with torch.no_grad():
             desired[ef] += rig.forward(new[ef]).vertices - rig.forward(current[ef]).vertices
     energy = RecoveryEnergy(rig, ref)
     iters: List[int] = []
     recomputed: List[int] = []
     for a, b in tqdm(spans, desc="refine spans", unit="span", disable=not progress, leave=False):
-        free = torch.arange(a + 1, min(b, n_frames))
+        free = torch.arange(a + 1, min(b, n_frames), device=current.device)
         al = alpha[free]
         d_b = delta[b] if b < n_frames else torch.zeros_like(delta[a])
         blend = al[:, None] * delta[a] + (1 - al[:, None]) * d_b  # (n, P): the edits blended by alpha
@@ -287,7 +287,7 @@ def _solve_span(rig, energy: RecoveryEnergy, desired: torch.Tensor, guess: torch
     scale = rig.param_scale[idx].to(rig.dtype)
     bounds = SoftBounds(rig.lower[idx], rig.upper[idx], torch.ones_like(scale), margin_scale=scale)
     held = guess.detach()  # parameters not solved follow the blended edit
-    held_cols = torch.ones(rig.n_params, dtype=torch.bool)
+    held_cols = torch.ones(rig.n_params, dtype=torch.bool, device=guess.device)
     held_cols[idx] = False
     # the quadratic form fixes the held morph weights: use it only where they do not vary in the span
     morph_held = [p for p in getattr(rig, "_morph_param", torch.zeros(0, dtype=torch.long)).tolist()
@@ -321,7 +321,7 @@ def _solve_span(rig, energy: RecoveryEnergy, desired: torch.Tensor, guess: torch
     z0 = bounds.to_free(guess[:, idx]).detach()
     metric = torch.stack([_gauss_newton_metric(rig, energy, skinned, held[i], z0[i], idx, bounds, wu,
                                                float(w_s[i] + w_b[i])) for i in range(n)])  # (n, S, S)
-    u = torch.zeros(n, n_s, dtype=rig.dtype, requires_grad=True)
+    u = torch.zeros(n, n_s, dtype=rig.dtype, device=guess.device, requires_grad=True)
 
     def closure():
         opt.zero_grad()

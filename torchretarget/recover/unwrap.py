@@ -38,7 +38,7 @@ def _closest(v: torch.Tensor, to: torch.Tensor, lower: torch.Tensor, upper: torc
     d = torch.where(ok, d, torch.full_like(d, math.inf))
     d[0] = torch.where(ok[0], d[0], torch.zeros_like(d[0]))           # out of bounds already: keep as is
     best = d.argmin(0)
-    return cand[best, torch.arange(v.shape[0])]
+    return cand[best, torch.arange(v.shape[0], device=best.device)]
 
 
 def rotation_triples(rig) -> torch.Tensor:
@@ -46,7 +46,7 @@ def rotation_triples(rig) -> torch.Tensor:
     rig does not solve, which stays 0); empty for a rig without FK rotations."""
     idx = getattr(rig, "_fk_idx", None)
     if idx is None or idx.numel() == 0:
-        return torch.zeros(0, 3, dtype=torch.long)
+        return torch.zeros(0, 3, dtype=torch.long, device=rig.device)
     idx = idx.clone()
     idx[idx >= rig.n_params] = -1
     return idx

@@ -129,7 +129,8 @@ class BlackBoxRig(RigBase):
             :class:`RigOutput` ``vertices (B, V, 3)``, ``joints (B, J, 3)``.
         """
         p, _ = self.check_params(params)
-        idx = torch.arange(self.n_params) if active is None else torch.as_tensor(active, dtype=torch.long).reshape(-1)
+        idx = (torch.arange(self.n_params, device=p.device) if active is None
+               else torch.as_tensor(active, dtype=torch.long, device=p.device).reshape(-1))
         v, j = _FiniteDifference.apply(p, self, idx)
         return RigOutput(v, j)
 
@@ -138,7 +139,7 @@ class BlackBoxRig(RigBase):
         b, a = params.shape[0], len(active)
         h = (self.step * self.param_scale[active]).to(params.dtype)
         stencil = params[:, None, :].repeat(1, a, 1)
-        ar = torch.arange(a)
+        ar = torch.arange(a, device=params.device)
         plus = stencil.clone()
         plus[:, ar, active] += h
         if self.scheme == "central":

@@ -70,10 +70,10 @@ def solve_ik(ik: _IK, rot, lin, wt, pad, rest_scale: torch.Tensor) -> torch.Tens
     r2 = rotation_between((r1 @ (pc - pb)[..., None])[..., 0], nc - nb)
     s = rest_scale
     la = lin[:, a]
-    par = lin[:, ik.parent] if ik.parent >= 0 else torch.eye(3, dtype=lin.dtype).expand_as(la)
+    par = lin[:, ik.parent] if ik.parent >= 0 else torch.eye(3, dtype=lin.dtype, device=lin.device).expand_as(la)
     new_a = r1 @ la
     loc_a = torch.linalg.solve(par, new_a) / s[a][None, None, :]
     new_b = r2 @ r1 @ lin[:, b]
     loc_b = torch.linalg.solve(new_a, new_b) / s[b][None, None, :]
-    idx = torch.as_tensor([a, b])
+    idx = torch.as_tensor([a, b], device=rot.device)
     return rot.index_copy(1, idx, torch.stack([loc_a, loc_b], 1))

@@ -48,6 +48,18 @@ __all__ = ["Rig", "RigBase", "RigOutput", "load_rig", "sample_animation", "save_
 PathLike = Union[str, pathlib.Path]
 
 
+def _moved(v, device: Optional[torch.device], dtype: Optional[torch.dtype]):
+    """``v`` with its tensors (also inside lists and tuples) on ``device``, floating ones cast to ``dtype``."""
+    if isinstance(v, torch.Tensor):
+        return v.to(device=v.device if device is None else device,
+                    dtype=dtype if dtype is not None and v.is_floating_point() else v.dtype)
+    if isinstance(v, list):
+        return [_moved(x, device, dtype) for x in v]
+    if isinstance(v, tuple) and not hasattr(v, "_fields"):
+        return tuple(_moved(x, device, dtype) for x in v)
+    return v
+
+
 class RigOutput(NamedTuple):
     """What a rig produces: ``vertices (B, V, 3)`` and joint positions ``(B, J, 3)``, file units."""
 
@@ -85,12 +97,17 @@ class RigBase:
         """``(P,)`` the rest pose's parameters."""
         return self._default.clone()
 
+    @property
+    def device(self) -> torch.device:
+        """Where the rig's tensors are (:meth:`Rig.to` moves them); the recovery allocates there."""
+        return self._default.device
+
     def __call__(self, params, **kwargs) -> RigOutput:
         return self.forward(params, **kwargs)
 
     def check_params(self, params, name: str = "params") -> Tuple[torch.Tensor, bool]:
         """``(B, P)`` tensor of the rig's dtype from ``(P,)`` or ``(B, P)``; says whether it was unbatched."""
-        t = as_tensor(params, name, dtype=self._default.dtype)
+        t = as_tensor(params, name, dtype=self._default.dtype, device=self._default.device)
         if t.dim() not in (1, 2) or t.shape[-1] != self.n_params:
             raise InputError(f"{name}: expected shape ({self.n_params},) or (B, {self.n_params}) for a rig with "
                              f"{self.n_params} parameters, got {tuple(t.shape)}")
@@ -105,7 +122,7 @@ class RigBase:
             InputError: an entry matches nothing.
         """
         if solve is None or len(solve) == 0:
-            return torch.arange(self.n_params)
+            return torch.arange(self.n_params, device=self._default.device)
         if isinstance(solve, str):
             solve = [solve]
         picked: List[int] = []
@@ -125,7 +142,7 @@ class RigBase:
                 raise InputError(f"solve: {entry!r} matches no parameter or controller of the rig "
                                  f"(parameters look like {', '.join(self.param_names[:4])}...)")
             picked += hits
-        return torch.as_tensor(sorted(set(picked)), dtype=torch.long)
+        return torch.as_tensor(sorted(set(picked)), dtype=torch.long, device=self._default.device)
 
 
 class Rig(_Binding, _ControllerCompiler, _AnimationIO, RigBase):
@@ -180,20 +197,30 @@ class Rig(_Binding, _ControllerCompiler, _AnimationIO, RigBase):
             else:
                 scale.append(1.0)
         self.param_scale = torch.tensor(scale, dtype=f64)
-        self.to(dtype)
+        self.to(dtype=dtype)
 
-    def to(self, dtype: torch.dtype) -> "Rig":
-        """Cast the rig's tensors (float32 is fast; float64 for gradient checks)."""
-        self._dtype = dtype
-        self.skeleton.to(dtype)
-        for k in ("_weights", "_infl_off", "rest_vertices", "_morph_deltas", "_morph_default_t", "lower", "upper",
-                  "_default",
-                  "param_scale"):
-            if hasattr(self, k):
-                setattr(self, k, getattr(self, k).to(dtype))
-        for ik in getattr(self, "_iks", []):
-            ik.rest_end, ik.rest_pole = ik.rest_end.to(dtype), ik.rest_pole.to(dtype)
-        self._agg = [(p, nodes, gains.to(dtype)) for p, nodes, gains in getattr(self, "_agg", [])]
+    def to(self, *args, device=None, dtype: Optional[torch.dtype] = None) -> "Rig":
+        """Move the rig's tensors to ``device`` and cast its floating ones to ``dtype`` (float32 is fast; float64
+        for gradient checks), in place, and return the rig: ``torch.nn.Module.to``'s semantics
+        (``rig.to(torch.float64)``, ``rig.to("cuda")``, ``rig.to("cuda", torch.float32)``).
+
+        Its index tensors move with it; :meth:`forward` then runs on ``device`` (parameters given elsewhere
+        are moved there). Building it from a glTF and exporting an animation stay on the CPU (numpy).
+        """
+        for a in args:
+            if isinstance(a, torch.dtype):
+                dtype = a
+            else:
+                device = a
+        if dtype is not None and not dtype.is_floating_point:
+            raise InputError(f"dtype: expected a floating dtype for the rig's tensors, got {dtype}")
+        device = None if device is None else torch.device(device)
+        for obj in (self, self.skeleton, *getattr(self, "_iks", [])):
+            for k, v in list(vars(obj).items()):
+                if k != "model":
+                    setattr(obj, k, _moved(v, device, dtype))
+        if dtype is not None:
+            self._dtype = dtype
         return self
 
     @property

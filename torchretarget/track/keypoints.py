@@ -215,11 +215,12 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
     step_gap = _contour_gaps(step.warped, contours[1:])
     step_laid = _laid_on(step.warped, contours[1:])
 
-    kps = torch.empty(F, K, 2, dtype=contours.dtype)
-    conf = torch.ones(F, K, dtype=contours.dtype)
-    sigma, gap, expected = (torch.zeros(F, K, dtype=contours.dtype) for _ in range(3))
+    like = dict(dtype=contours.dtype, device=contours.device)
+    kps = torch.empty(F, K, 2, **like)
+    conf = torch.ones(F, K, **like)
+    sigma, gap, expected = (torch.zeros(F, K, **like) for _ in range(3))
     kps[0] = keypoints
-    var = torch.zeros(F, K, dtype=contours.dtype)  # squared pixels; 0 at frame 0 (given)
+    var = torch.zeros(F, K, **like)  # squared pixels; 0 at frame 0 (given)
     failed: List[int] = []
     anchor_match = None
     if anchor == "first" and F > 1:
@@ -282,7 +283,7 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
             failed.append(f)
         if bones:
             estimate = _hold_bones(estimate, var_f, bones, bone_lengths, bone_tolerance)
-        out_dist = torch.zeros(K, dtype=contours.dtype)
+        out_dist = torch.zeros(K, **like)
         if keep_inside and not bool(inside(masks[f:f + 1], estimate[None]).all()):
             out_dist = distance_to_silhouette(masks[f:f + 1], estimate[None])[0].to(contours.dtype)
             estimate = project_inside(masks[f:f + 1], estimate[None])[0]

@@ -123,7 +123,7 @@ def refine_keypoints(capture, corrections: Mapping[int, Mapping[str, Sequence[fl
                 raise InputError(f"corrections[{f}].{name}: [{x:g}, {y:g}] is outside the {image_size[0]}x"
                                  f"{image_size[1]} image")
             k = names.index(name)
-            new[f, k] = torch.tensor([x, y], dtype=kp.dtype)
+            new[f, k] = torch.tensor([x, y], dtype=kp.dtype, device=kp.device)
             if new_conf is not None:
                 new_conf[f, k] = 1.0
             edited.add(f)
@@ -134,10 +134,10 @@ def refine_keypoints(capture, corrections: Mapping[int, Mapping[str, Sequence[fl
             raise InputError(f"previous_keyframes: frame {k!r} is out of range: the capture has {n_frames} frames")
         prev.add(int(k))
     keys = sorted(prev | edited | {0})
-    alpha = keyframe_alpha(n_frames, keys).to(kp.dtype)
+    alpha = keyframe_alpha(n_frames, keys, device=kp.device).to(kp.dtype)
     recomputed: List[int] = []
     for a, b in touched_spans(n_frames, keys, edited):
-        free = torch.arange(a + 1, min(b, n_frames))
+        free = torch.arange(a + 1, min(b, n_frames), device=kp.device)
         if b < n_frames:
             al, d_b = alpha[free][:, None, None], delta[b]
         else:  # after the last keyframe the correction fades out along the tracked motion

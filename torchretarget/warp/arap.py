@@ -24,6 +24,7 @@ those triangles stiffened and the rest of the mesh fixed, then lowers the energy
 """
 from __future__ import annotations
 
+import copy
 from typing import List, NamedTuple, Optional
 
 import numpy as np
@@ -286,7 +287,8 @@ class ARAPSolution(NamedTuple):
     energy ``sum_t w_t sum_edges |(v_j - v_i) - R_t (p_j - p_i)|^2`` (pixels squared) of the two-step result
     (row 0) and after each iteration (non-increasing); ``flipped`` ``(B,)`` inverted triangles per frame at
     the end, ``flipped_before_guard`` before the flip guard's extra iterations; ``guarded_frames`` the frames
-    the guard iterated on, ``unresolved_frames`` those still inverted after it.
+    the guard iterated on, ``unresolved_frames`` those still inverted after it. ``vertices`` are on the
+    input's device; the report's tensors on the CPU, where the solve ran.
     """
 
     vertices: torch.Tensor
@@ -355,6 +357,14 @@ def _check_components(faces: np.ndarray, V: int, hidx: np.ndarray, hw: np.ndarra
                              "connected part needs at least two, or its position is undetermined")
 
 
+def _on_cpu(t: torch.Tensor, name: str) -> torch.Tensor:
+    """``t`` on the CPU, where the deformer's scipy factors are; a meta tensor (no values) is refused."""
+    if t.device.type == "meta":
+        raise InputError(f"{name}: ARAPDeformer solves on the CPU (scipy factors its systems) and needs values, "
+                         "got a meta tensor")
+    return t.cpu()
+
+
 class ARAPDeformer:
     """Igarashi et al.'s two-step as-rigid-as-possible deformer, factored once, solved per frame.
 
@@ -387,10 +397,11 @@ class ARAPDeformer:
         import scipy.sparse as sp
         import scipy.sparse.linalg as spla
 
-        rest = as_tensor(rest_vertices, "rest_vertices", dtype=torch.float64)
+        # scipy factors the systems: the deformer's data lives on the CPU (solve's outputs follow the input)
+        rest = _on_cpu(as_tensor(rest_vertices, "rest_vertices", dtype=torch.float64), "rest_vertices")
         V = check_shape(rest, "rest_vertices", ("V", 2))["V"]
         check_finite(rest, "rest_vertices")
-        f = as_tensor(faces, "faces")
+        f = _on_cpu(as_tensor(faces, "faces"), "faces")
         if f.is_floating_point():
             raise InputError(f"faces: expected integer vertex indices, got {f.dtype}")
         f = f.to(torch.int64)
@@ -408,12 +419,13 @@ class ARAPDeformer:
         if weights is None:
             w = torch.ones(T, dtype=torch.float64)
         else:
-            w = as_tensor(weights, "weights", dtype=torch.float64)
+            w = _on_cpu(as_tensor(weights, "weights", dtype=torch.float64), "weights")
             check_shape(w, "weights", (T,))
             check_finite(w, "weights")
             if bool((w <= 0).any()):
                 raise InputError(f"weights: expected positive rigidity per triangle, got minimum {float(w.min())}")
         hidx, hw = as_barycentric(handles, f, V)
+        hidx, hw = hidx.cpu(), hw.cpu()
         K = hidx.shape[0]
         if K == 0:
             raise InputError("handles: expected at least one handle, got none")
@@ -432,6 +444,7 @@ class ARAPDeformer:
         self.n_handles, self.dtype = K, dtype
         self._hidx, self._hw = hidx, hw
         self.rest_handles = (rest[hidx] * hw[..., None]).sum(1)  # (K, 2)
+        self._cpu = (rest, f, self.rest_handles)  # what the solves read, wherever to() puts the exposed copies
         self._translation_only = False
         spread = float((self.rest_handles - self.rest_handles.mean(0)).norm(dim=-1).max()) if K > 1 else 0.0
         if spread <= 1e-9 * scale:
@@ -519,7 +532,7 @@ class ARAPDeformer:
                 Qc = np.linalg.solve(C @ Yc, Yc.T).T
             except (RuntimeError, np.linalg.LinAlgError, torch.linalg.LinAlgError) as exc:
                 raise ConvergenceError(f"ARAPDeformer: the area-weighted system is singular ({exc})") from None
-            R = _rotation_rhs_operator(self.rest_vertices, self.faces, we, self.n_vertices)
+            R = _rotation_rhs_operator(self._cpu[0], self._cpu[1], we, self.n_vertices)
             self._refine_cache = (R, lu_c, band_c, Qc, Hc.tocsr())
         return self._refine_cache
 
@@ -528,12 +541,35 @@ class ARAPDeformer:
         return self.rest_vertices.shape[0]
 
     def _check_positions(self, handle_positions) -> tuple:
+        """``(q on the CPU, unbatched, the input's device)``: the solves run on the CPU (scipy's factors)."""
         q = as_tensor(handle_positions, "handle_positions")
+        device = q.device
+        q = _on_cpu(q, "handle_positions")
         if not q.is_floating_point():
             q = q.to(torch.float64)
         q, _, unbatched = check_batched(q, "handle_positions", (self.n_handles, 2))
         check_finite(q, "handle_positions")
-        return q, unbatched
+        return q, unbatched, device
+
+    def to(self, device=None) -> "ARAPDeformer":
+        """This deformer with ``rest_vertices``, ``faces``, ``weights`` and ``rest_handles`` on ``device``.
+
+        pytorch3d's ``Meshes.to`` semantics: ``self`` when they are there already, else a shallow copy (the
+        factorisations are shared, not copied). The solves run on the CPU either way (scipy factors the
+        systems); :meth:`solve` returns on the device of its input, whatever this deformer's device.
+        """
+        device = torch.device(device) if device is not None else self.rest_vertices.device
+        if self.rest_vertices.device == device:
+            return self
+        other = copy.copy(self)
+        for name in ("rest_vertices", "faces", "weights", "rest_handles"):
+            setattr(other, name, getattr(self, name).to(device))
+        return other
+
+    @property
+    def device(self) -> torch.device:
+        """Where :attr:`rest_vertices` and the other exposed tensors live (the solves: the CPU)."""
+        return self.rest_vertices.device
 
     def solve_scale_free(self, handle_positions) -> torch.Tensor:
         """Step one only: the intermediate (rotation and uniform scale) mesh.
@@ -542,10 +578,10 @@ class ARAPDeformer:
             handle_positions: ``(K, 2)`` or ``(B, K, 2)``.
 
         Returns:
-            ``(V, 2)`` or ``(B, V, 2)`` in the input's float dtype.
+            ``(V, 2)`` or ``(B, V, 2)`` in the input's float dtype, on its device.
         """
-        q, unbatched = self._check_positions(handle_positions)
-        out = self._step_one(q.to(self.dtype)).to(q.dtype)
+        q, unbatched, device = self._check_positions(handle_positions)
+        out = self._step_one(q.to(self.dtype)).to(device=device, dtype=q.dtype)
         return out[0] if unbatched else out
 
     def _step_one(self, q: torch.Tensor) -> torch.Tensor:
@@ -556,8 +592,9 @@ class ARAPDeformer:
         return z.reshape(2, V, B).permute(2, 1, 0)
 
     def _translate(self, q: torch.Tensor) -> torch.Tensor:
-        shift = (q - self.rest_handles.to(q.dtype)).mean(1, keepdim=True)
-        return self.rest_vertices.to(q.dtype)[None] + shift
+        rest, _, rest_handles = self._cpu
+        shift = (q - rest_handles.to(q.dtype)).mean(1, keepdim=True)
+        return rest.to(q.dtype)[None] + shift
 
     def solve(self, handle_positions, return_intermediate: bool = False, iterations: Optional[int] = None):
         """Deform the mesh so that the handles reach ``handle_positions``.
@@ -570,15 +607,15 @@ class ARAPDeformer:
 
         Returns:
             ``(V, 2)`` or ``(B, V, 2)`` deformed vertices (and the intermediate mesh, same shape, when
-            ``return_intermediate``), in the input's float dtype.
+            ``return_intermediate``), in the input's float dtype, on its device (computed on the CPU).
 
         Convention: pixel coordinates, x right, y down.
         """
         sol = self.solve_report(handle_positions, iterations=iterations, _report=False)
         if not return_intermediate:
             return sol.vertices
-        q, unbatched = self._check_positions(handle_positions)
-        inter = self._step_one(q.to(self.dtype)).to(q.dtype)
+        q, unbatched, device = self._check_positions(handle_positions)
+        inter = self._step_one(q.to(self.dtype)).to(device=device, dtype=q.dtype)
         return sol.vertices, (inter[0] if unbatched else inter)
 
     def solve_report(self, handle_positions, iterations: Optional[int] = None,
@@ -602,13 +639,13 @@ class ARAPDeformer:
         Returns:
             :class:`ARAPSolution`.
         """
-        q, unbatched = self._check_positions(handle_positions)
+        q, unbatched, device = self._check_positions(handle_positions)
         n_it = self.iterations if iterations is None else _count(iterations, "iterations")
         n_flip = self.flip_rounds if flip_rounds is None else _count(flip_rounds, "flip_rounds")
         qd = q.to(self.dtype)
         B = q.shape[0]
         if self._translation_only:
-            out = self._translate(qd).to(q.dtype)
+            out = self._translate(qd).to(device=device, dtype=q.dtype)
             z = torch.zeros(1, B, dtype=torch.float64)
             return ARAPSolution(out[0] if unbatched else out, z, torch.zeros(B, dtype=torch.int64),
                                 torch.zeros(B, dtype=torch.int64), [], [])
@@ -634,7 +671,8 @@ class ARAPDeformer:
                 xb = self._guard_frame(np.stack([X[:, b], X[:, B + b]], 1), max(n_it, 1), n_flip)
                 X[:, b], X[:, B + b] = xb[:, 0], xb[:, 1]
             flips = self._flips(X)
-        out = torch.from_numpy(np.stack([X[:, :B], X[:, B:]], -1).transpose(1, 0, 2).copy()).to(q.dtype)
+        out = torch.from_numpy(np.stack([X[:, :B], X[:, B:]], -1).transpose(1, 0, 2).copy()).to(device=device,
+                                                                                             dtype=q.dtype)
         sol = ARAPSolution(out[0] if unbatched else out, torch.from_numpy(np.stack(energy)),
                            torch.from_numpy(flips), torch.from_numpy(flips_before), guarded,
                            [int(b) for b in np.nonzero(flips)[0]])

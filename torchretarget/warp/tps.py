@@ -13,7 +13,7 @@ from typing import NamedTuple, Optional
 
 import torch
 
-from ..core.checks import as_tensor, check_finite, check_shape
+from ..core.checks import as_tensor, check_finite, check_shape, has_values
 from ..core.errors import ConvergenceError, InputError
 
 __all__ = ["TPS", "fit_tps", "tps_transform", "bending_energy", "tps_kernel"]
@@ -222,7 +222,7 @@ def _solve_raw(pre: TPSPrecomputation, dst: torch.Tensor, regularization: float,
         sol = _lapack_tps(pre, dst, regularization, weights, active)
     else:
         sol = _torch_tps(pre, dst, regularization, weights, active)
-    if not bool(torch.isfinite(sol).all()):
+    if has_values(sol) and not bool(torch.isfinite(sol).all()):
         raise ConvergenceError("fit_tps: the thin-plate spline system gave non-finite coefficients "
                                "(are the weighted src points collinear or repeated?)")
     if active is not None:
@@ -303,7 +303,7 @@ def _torch_tps(pre: TPSPrecomputation, dst, regularization: float, weights, acti
             diag += regularization
         else:
             diag += regularization / torch.where(active, weights, torch.ones_like(weights))
-    rhs = torch.zeros(B, N + 3, 2, dtype=dt)
+    rhs = torch.zeros(B, N + 3, 2, dtype=dt, device=pre.src.device)
     if active is None:
         rhs[:, :N] = dst
     else:
@@ -349,7 +349,7 @@ def _batched_solve(A: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
         import numpy as np
 
         An, bn = A.detach().numpy(), b.detach().numpy()
-        out = torch.empty(B, n, b.shape[-1], dtype=A.dtype)
+        out = torch.empty(B, n, b.shape[-1], dtype=A.dtype, device=A.device)  # the CPU (the branch's test)
         on = out.numpy()
         workers = min(B // 2, torch.get_num_threads(), 4)
         if workers > 1:  # LAPACK releases the GIL: a few threads, each solving a share of the batch
