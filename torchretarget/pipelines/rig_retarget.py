@@ -50,7 +50,7 @@ from ..transfer.deformation_transfer import edge_length_distortion, jitter, temp
 from ..transfer.markers import bind_pose, shared_joint_markers
 
 PathLike = Union[str, pathlib.Path]
-# the API's defaults are the config's (one definition; tests/pipelines/test_options.py compares them)
+# the API's defaults are the config's (one definition; tests/config/test_options.py compares them)
 _SOURCE, _FIRST, _MARKERS, _DESIRED = RRSourceSection(), RRFirstFrameSection(), RRMarkersSection(), RRDesiredSection()
 _GLTF_SUFFIXES = (".glb", ".gltf")
 
