@@ -346,3 +346,28 @@ def test_muybridge_frames(shared_data):
     for kwargs in ({"method": "auto"}, {"method": "color_key", "color_key": (1.0, 1.0, 1.0)}):
         by_colour = foreground_masks(rgb, names=clip.names, **kwargs)
         assert min(_iou(a, b) for a, b in zip(by_colour, masks)) > 0.9, kwargs
+
+
+def test_gap_sealed_between_limbs_reopens_but_a_moving_inside_stays_filled():
+    # a fork: two arms on a bar; in frame 1 their tips bend in and come within 2 px (the closing bridges
+    # them and the background between the arms would be filled as a hole); a drawn ring moves 3 px
+    fork = torch.zeros(H, W, dtype=torch.bool)
+    fork[50:58, 20:76] = True
+    fork[14:58, 20:28] = True
+    fork[14:58, 68:76] = True
+    bent = fork.clone()
+    bent[14:20, 20:47] = True
+    bent[14:20, 49:76] = True
+    rgba = torch.zeros(2, 4, H, W)
+    rgba[0, 3], rgba[1, 3] = fork.float(), bent.float()
+    masks = foreground_masks(rgba, method="alpha")
+    assert not masks[1, 35, 48] and not masks[1, 17, 47] and not masks[1, 17, 48]  # inside and gap open again
+    assert masks[1, 17, 30] and masks[1, 17, 60] and masks[1, 40, 24]  # the arms are whole
+    # without the frame before (one frame) the same sealed gap is filled, as holes are
+    assert foreground_masks(rgba[1:], method="alpha")[0, 35, 48]
+    # an outline drawing's inside that moves on by a sliver is not a gap
+    ring = torch.zeros(2, 4, H, W)
+    for f, cx in enumerate((40, 43)):
+        ring[f, 3] = (_ellipse(cx, 34, 20, 16) & ~_ellipse(cx, 34, 17, 13)).float()
+    masks = foreground_masks(ring, method="alpha")
+    assert bool(masks[:, 34, 42].all()) and bool(masks[1, 34, 58])

@@ -42,6 +42,10 @@ _CANDIDATE_FRACTION = 0.25
 # gaps of a drawn outline up to 2 x this radius are sealed before its inside is filled
 _SEAL_RADIUS = 6
 _SPECK_PIXELS = 10
+# a sealed gap between limbs is reopened when this fraction of it is new (see _open_transient_gaps), through a
+# wall of at most this many pixels
+# and holds at least _GAP_AREA of the silhouette (the pale inside of a hand that moved by its width is smaller)
+_GAP_NEW, _GAP_WALL, _GAP_AREA = 0.7, 3, 0.015
 _INK_FRACTION = 0.5
 
 # 4-connectivity in the image plane only, for scipy's 3D calls over the (F, H, W) stack: frames
@@ -284,6 +288,46 @@ def _fill_holes(masks: torch.Tensor) -> torch.Tensor:
     return torch.from_numpy(~touches[labels])
 
 
+def _open_transient_gaps(filled: torch.Tensor, raw: torch.Tensor) -> torch.Tensor:
+    """``filled`` with the background gaps that closing and hole filling sealed in one frame, while they were
+    open background in the previous frame, opened again (frame after frame, so a gap stays open while it
+    stays closed).
+
+    Two limbs that come within a few pixels of each other (char5's neighbouring hands) are bridged, by the
+    closing or by their anti-aliased edges, and the background between them and the body becomes a hole
+    that is filled: the outer contour jumps across the gap and the tracker carries a hand across its arm
+    (harness, char5, frames 22-26: 650-970 pixels filled). Such a gap in frame f is a piece of the
+    silhouette's undetected pixels (not ``raw``: paper colour, or the closing's additions) that is almost
+    all new (>= ``_GAP_NEW`` of it outside frame f-1's silhouette: a drawing's pale inside moves on by a
+    sliver) and holds at least ``_GAP_AREA`` of the silhouette, at least 5 x 5 pixels thick somewhere. It is
+    removed, and with it the wall of at most ``_GAP_WALL`` pixels between it and the outside where that wall
+    is new too (the limbs' tips that just touched); a gap that this does not reopen stays filled. Frame 0
+    stays as filled."""
+    from scipy import ndimage
+    arr = filled.numpy().copy()
+    ink = raw.numpy()
+    for f in range(1, arr.shape[0]):
+        new = arr[f] & ~ink[f] & ~arr[f - 1]
+        if not ndimage.binary_erosion(new, iterations=2).any():
+            continue
+        pale, _ = ndimage.label(arr[f] & ~ink[f])
+        sizes = np.bincount(pale.ravel())
+        fresh = np.bincount(pale[new], minlength=len(sizes))
+        thick = ndimage.binary_erosion(new, iterations=2)
+        least = _GAP_AREA * np.count_nonzero(arr[f])
+        gaps = [lab for lab in np.unique(pale[thick])
+                if lab > 0 and fresh[lab] >= max(_GAP_NEW * sizes[lab], least)]
+        if not gaps:
+            continue
+        gap = np.isin(pale, gaps)
+        to_gap = ndimage.distance_transform_edt(~gap)
+        to_out = ndimage.distance_transform_edt(arr[f])
+        opened = arr[f] & ~(gap | ((to_gap + to_out <= _GAP_WALL + 1) & ~arr[f - 1]))
+        # a gap whose wall was not new or too thick to cut stays filled (no hole is left in the silhouette)
+        arr[f] = _fill_holes(torch.from_numpy(opened[None])).numpy()[0]
+    return torch.from_numpy(arr)
+
+
 def auto_threshold(dist: torch.Tensor) -> float:
     """Half of Otsu's threshold of a clip's colour distances (scikit-image, on at most 2^18 evenly
     strided pixels), kept within [_AUTO_MIN, _AUTO_MAX].
@@ -508,7 +552,7 @@ def foreground_masks(images, method: str = "auto", background=None, color_key=No
     closed = binary_closing(crop, int(close_radius))
     if fill_holes:
         # sealed from the raw mask: the opening breaks pencil lines one or two pixels thin
-        closed = _fill_holes(_seal_outlines(raw, closed))
+        closed = _open_transient_gaps(_fill_holes(_seal_outlines(raw, closed)), raw)
     crop = _largest_components(closed, float(blob_ambiguity), names, (x0, y0) if box is not None else (0, 0))
     if box is not None:
         masks = torch.zeros((f, h, w), dtype=torch.bool)
