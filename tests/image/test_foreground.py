@@ -323,7 +323,12 @@ def _check_real(clip, masks):
         lab, n = ndimage.label(m.numpy())
         assert n == 1, name
         assert 0.05 < m.float().mean().item() < 0.8, name
-        assert _iou(m, r) > 0.99, name
+        # the reference fills every hole; a gap between two legs that touch in this frame only (the horse's
+        # hind hooves on its last frame) is reopened: background (alpha <= 0.5) but for the cut where they touch
+        reopened = r & ~m
+        solid = reopened & (clip.images[list(clip.names).index(name), 3] > 0.5)
+        assert int(solid.sum()) <= 0.1 * int(reopened.sum()), name
+        assert _iou(m | reopened, r) > 0.99, name
         assert _iou(m, a) > 0.93, name  # the clean-up changes little of the half-coverage silhouette
 
 

@@ -301,8 +301,8 @@ def _open_transient_gaps(filled: torch.Tensor, raw: torch.Tensor) -> torch.Tenso
     all new (>= ``_GAP_NEW`` of it outside frame f-1's silhouette: a drawing's pale inside moves on by a
     sliver) and holds at least ``_GAP_AREA`` of the silhouette, at least 5 x 5 pixels thick somewhere. It is
     removed, and with it the wall of at most ``_GAP_WALL`` pixels between it and the outside where that wall
-    is new too (the limbs' tips that just touched); a gap that this does not reopen stays filled. Frame 0
-    stays as filled."""
+    is new too (the limbs' tips that just touched); a gap that this does not reopen stays filled, and a frame
+    that the cut would split into pieces is left as it was. Frame 0 stays as filled."""
     from scipy import ndimage
     arr = filled.numpy().copy()
     ink = raw.numpy()
@@ -324,7 +324,11 @@ def _open_transient_gaps(filled: torch.Tensor, raw: torch.Tensor) -> torch.Tenso
         to_out = ndimage.distance_transform_edt(arr[f])
         opened = arr[f] & ~(gap | ((to_gap + to_out <= _GAP_WALL + 1) & ~arr[f - 1]))
         # a gap whose wall was not new or too thick to cut stays filled (no hole is left in the silhouette)
-        arr[f] = _fill_holes(torch.from_numpy(opened[None])).numpy()[0]
+        opened = _fill_holes(torch.from_numpy(opened[None])).numpy()[0]
+        pieces, n = ndimage.label(opened)
+        if n > 1 and np.bincount(pieces.ravel())[1:].max() < opened.sum():
+            continue  # the cut would split the silhouette (a solid character's noisy inside): keep it whole
+        arr[f] = opened
     return torch.from_numpy(arr)
 
 
