@@ -46,6 +46,8 @@ _SPECK_PIXELS = 10
 # wall of at most this many pixels
 # and holds at least _GAP_AREA of the silhouette (the pale inside of a hand that moved by its width is smaller)
 _GAP_NEW, _GAP_WALL, _GAP_AREA = 0.7, 3, 0.015
+# a cut that leaves less than this fraction of the silhouette in one piece splits it and is not made
+_GAP_KEEP = 0.95
 _INK_FRACTION = 0.5
 
 # 4-connectivity in the image plane only, for scipy's 3D calls over the (F, H, W) stack: frames
@@ -302,7 +304,7 @@ def _open_transient_gaps(filled: torch.Tensor, raw: torch.Tensor) -> torch.Tenso
     sliver) and holds at least ``_GAP_AREA`` of the silhouette, at least 5 x 5 pixels thick somewhere. It is
     removed, and with it the wall of at most ``_GAP_WALL`` pixels between it and the outside where that wall
     is new too (the limbs' tips that just touched); a gap that this does not reopen stays filled, and a frame
-    that the cut would split into pieces is left as it was. Frame 0 stays as filled."""
+    that the cut would split (less than ``_GAP_KEEP`` left in one piece) is left as it was. Frame 0 stays as filled."""
     from scipy import ndimage
     arr = filled.numpy().copy()
     ink = raw.numpy()
@@ -326,9 +328,9 @@ def _open_transient_gaps(filled: torch.Tensor, raw: torch.Tensor) -> torch.Tenso
         # a gap whose wall was not new or too thick to cut stays filled (no hole is left in the silhouette)
         opened = _fill_holes(torch.from_numpy(opened[None])).numpy()[0]
         pieces, n = ndimage.label(opened)
-        if n > 1 and np.bincount(pieces.ravel())[1:].max() < opened.sum():
+        if n > 1 and np.bincount(pieces.ravel())[1:].max() < _GAP_KEEP * opened.sum():
             continue  # the cut would split the silhouette (a solid character's noisy inside): keep it whole
-        arr[f] = opened
+        arr[f] = opened  # (crumbs the cut leaves go with the largest-component step)
     return torch.from_numpy(arr)
 
 
