@@ -137,7 +137,7 @@ def test_bvh_clip_animates_the_drawing(tmp_path):
 
 def test_resampling_and_frame_range(tmp_path):
     from torchretarget.io.bvh import load_bvh
-    from torchretarget.pipelines.motion_to_drawing import resample
+    from torchretarget.mocap.clip import resample
 
     write_bvh(tmp_path / "clip.bvh", n_frames=9)
     bvh = load_bvh(tmp_path / "clip.bvh")
@@ -186,7 +186,7 @@ def test_projection_group_naming_an_unknown_joint_exits_2(tmp_path, capsys):
 
 
 def test_heading_pairs_follow_the_bvh_sides():
-    from torchretarget.pipelines.motion_to_drawing import heading_pairs
+    from torchretarget.mocap.clip import heading_pairs
 
     bvh = ["Hips", "LeftUpLeg", "RightUpLeg", "LeftArm", "RightArm"]
     # a quadruped's trot: the front legs take the other side's BVH legs; both pairs give one heading pair

@@ -105,6 +105,8 @@ CPU_STAGES = {
                "input's device) and rendering (numpy)",
     "deformation_transfer": "correspondence and deformation transfer (scipy sparse factorisations and solves, "
                             "numpy inside)",
+    "motion_to_drawing": "the BVH read, mapping and projection (numpy), the mesh, ARAP (scipy's sparse "
+                         "factorisations) and rendering (numpy)",
     "rig_recovery": "rig recovery (Rig.to and recover_rig_params allocate on the rig's device, but the pipeline "
                     "does not move the rig: it has not been run on a GPU)",
     "rig_retarget": "deformation transfer (scipy sparse factorisations and solves) and rig recovery (Rig.to and "

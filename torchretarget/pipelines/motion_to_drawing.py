@@ -15,74 +15,13 @@ from __future__ import annotations
 
 import time
 from types import SimpleNamespace
-from typing import Dict, List, Optional
+from typing import Dict, List
 
 import numpy as np
 import torch
 
-from ..core.errors import ConfigError, InputError, warn
+from ..core.errors import ConfigError, InputError
 from ..io.files import write_json
-
-
-def heading_pairs(names: List[str], source: List[int], bvh_names: List[str]) -> tuple:
-    """BVH ``(left, right)`` joint indices for the heading: the BVH joints of the character's left/right
-    joint pairs, each pair ordered by the BVH names' sides (a quadruped's front legs may take the other
-    side's BVH legs), each BVH pair once."""
-    from ..mocap.mapping import parse_joint_name
-
-    pairs = set()
-    for k, n in enumerate(names):
-        if "left" not in n.lower():
-            continue
-        i = n.lower().index("left")
-        o = n[:i] + ("Right" if n[i] == "L" else "right") + n[i + 4:]
-        if o not in names or source[k] < 0 or source[names.index(o)] < 0 or source[k] == source[names.index(o)]:
-            continue
-        a, b = source[k], source[names.index(o)]
-        sa, sb = parse_joint_name(bvh_names[a]).side, parse_joint_name(bvh_names[b]).side
-        if (sa, sb) == ("R", "L"):
-            a, b = b, a
-        pairs.add((a, b))
-    pairs = sorted(pairs)
-    return [a for a, _ in pairs], [b for _, b in pairs]
-
-
-def resample(bvh, start: int, stop: Optional[int], fps: Optional[float]) -> tuple:
-    """``(F, J, 3)`` world positions of frames ``start..stop`` of ``bvh``, resampled to ``fps`` (linear
-    interpolation between the clip's frames; None keeps them), and the output frame rate."""
-    n = bvh.num_frames
-    stop = n if stop is None else stop
-    if start >= n or stop > n:
-        key, value = ("motion.start", start) if start >= n else ("motion.stop", stop)
-        raise InputError(f"{key}: expected a frame of {bvh.path} (0..{n - 1}, {n} frames), got {value}")
-    P = bvh.world_positions(slice(start, stop))
-    if fps is None or abs(fps - bvh.fps) < 1e-9 * bvh.fps:
-        return P, float(bvh.fps)
-    t = np.arange(0.0, (P.shape[0] - 1) / bvh.fps + 1e-9, 1.0 / fps) * bvh.fps  # in source frames
-    i0 = np.minimum(np.floor(t).astype(np.int64), P.shape[0] - 1)
-    i1 = np.minimum(i0 + 1, P.shape[0] - 1)
-    w = (t - i0)[:, None, None]
-    return P[i0] * (1 - w) + P[i1] * w, float(fps)
-
-
-def skeleton_frames(points: torch.Tensor, parents, size: tuple, width: int, colours=None) -> torch.Tensor:
-    """``(F, 3, H, W)`` white frames with the 2D skeleton ``points`` ``(F, J, 2)`` (pixels) drawn as lines
-    between each joint and its parent (``parents`` ``(J,)``, -1 roots; NaN points skipped)."""
-    from PIL import Image, ImageDraw
-
-    H, W = size
-    pts = points.numpy()
-    out = np.empty((pts.shape[0], H, W, 3), dtype=np.uint8)
-    for f in range(pts.shape[0]):
-        img = Image.new("RGB", (W, H), (255, 255, 255))
-        draw = ImageDraw.Draw(img)
-        for j, p in enumerate(parents):
-            if p < 0 or not (np.isfinite(pts[f, j]).all() and np.isfinite(pts[f, p]).all()):
-                continue
-            colour = (40, 40, 40) if colours is None else colours[j]
-            draw.line([tuple(pts[f, p]), tuple(pts[f, j])], fill=colour, width=width)
-        out[f] = np.asarray(img)
-    return torch.from_numpy(out).permute(0, 3, 1, 2).to(torch.float32) / 255.0
 
 
 def drive(cfg, log) -> SimpleNamespace:
@@ -94,6 +33,7 @@ def drive(cfg, log) -> SimpleNamespace:
     from ..io.bvh import load_bvh
     from ..mocap.mapping import load_joint_overrides, map_joints
     from ..mocap.projection import axis_vector, detect_up, hip_height_scale, project_motion, project_points
+    from ..mocap.clip import heading_pairs, resample
     from .cartoon_retarget import load_target
 
     timings = {}
@@ -165,10 +105,9 @@ def drive(cfg, log) -> SimpleNamespace:
 
 
 def run(cfg, out_dir, log) -> Dict:
+    from ..render.overlay import skeleton_frames
     from .cartoon_retarget import deform_and_render
 
-    if cfg.run.device != "cpu":
-        warn(f"run.device={cfg.run.device!r} is not used by motion_to_drawing: its ARAP solves run on the CPU")
     d = drive(cfg, log)
     bvh, tg, names, par, rest, mapping, source = d.bvh, d.tg, d.names, d.par, d.rest, d.mapping, d.source
     proj, fps, scale, up_name, bvh_2d, timings = d.proj, d.fps, d.scale, d.up, d.bvh_2d, d.timings

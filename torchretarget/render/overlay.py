@@ -1,4 +1,5 @@
-"""Overlays that show what the capture did: contour, matches and tracked key-points on each frame."""
+"""Overlays that show what a run did: contour, matches and tracked key-points on each frame (capture), and a
+skeleton drawn as lines (the projected BVH of ``motion_to_drawing``)."""
 from __future__ import annotations
 
 from typing import Optional
@@ -89,3 +90,23 @@ def capture_overlay(images, contours: torch.Tensor, keypoints: torch.Tensor,
             _disk(img, p, r, (255, 255, 255))
             _disk(img, p, r - 1, PALETTE[k % len(PALETTE)])
     return out
+
+
+def skeleton_frames(points: torch.Tensor, parents, size: tuple, width: int, colours=None) -> torch.Tensor:
+    """``(F, 3, H, W)`` white frames with the 2D skeleton ``points`` ``(F, J, 2)`` (pixels) drawn as lines
+    between each joint and its parent (``parents`` ``(J,)``, -1 roots; NaN points skipped)."""
+    from PIL import Image, ImageDraw
+
+    H, W = size
+    pts = points.numpy()
+    out = np.empty((pts.shape[0], H, W, 3), dtype=np.uint8)
+    for f in range(pts.shape[0]):
+        img = Image.new("RGB", (W, H), (255, 255, 255))
+        draw = ImageDraw.Draw(img)
+        for j, p in enumerate(parents):
+            if p < 0 or not (np.isfinite(pts[f, j]).all() and np.isfinite(pts[f, p]).all()):
+                continue
+            colour = (40, 40, 40) if colours is None else colours[j]
+            draw.line([tuple(pts[f, p]), tuple(pts[f, j])], fill=colour, width=width)
+        out[f] = np.asarray(img)
+    return torch.from_numpy(out).permute(0, 3, 1, 2).to(torch.float32) / 255.0
