@@ -11,7 +11,7 @@ import yaml
 
 import torchretarget.pipelines as pipelines
 from torchretarget.cli import main
-from torchretarget.config import config_from_data
+from torchretarget.config import TASKS, config_from_data
 from torchretarget.config.common import check_device
 from torchretarget.core.errors import ConfigError
 
@@ -61,7 +61,7 @@ def test_a_run_on_another_device_records_which_stages_stay_on_the_cpu(tmp_path, 
     assert len(warnings) == 1 and "deformation transfer (scipy sparse" in warnings[0]
     assert "rig recovery" in warnings[0]
     # every task says where its stages run
-    assert set(pipelines.CPU_STAGES) == {"cartoon", "deformation_transfer", "rig_recovery", "rig_retarget"}
+    assert set(pipelines.CPU_STAGES) == set(TASKS)
 
 
 def test_cpu_runs_record_no_device_warning(tmp_path, monkeypatch):
