@@ -167,6 +167,17 @@ def test_bvh_that_does_not_parse_exits_2(tmp_path, capsys):
     assert not (tmp_path / "run").exists()
 
 
+def test_motion_lines_that_do_not_match_the_channels_exit_2(tmp_path, capsys):
+    cfg = _config(tmp_path)
+    lines = (tmp_path / "clip.bvh").read_text().splitlines()
+    n = len(lines) - 2  # the second-to-last frame loses its last value
+    lines[n] = lines[n].rsplit(" ", 1)[0]
+    (tmp_path / "clip.bvh").write_text("\n".join(lines) + "\n")
+    assert main(["run", str(cfg), "--out", str(tmp_path / "run")]) == 2
+    _one_error_line(capsys, "clip.bvh", f"line {n + 1}:", "expected 48 values", "got '47 values'")
+    assert not (tmp_path / "run").exists()
+
+
 def test_mapping_naming_an_unknown_joint_exits_2(tmp_path, capsys):
     cfg = _config(tmp_path, motion={"bvh": "clip.bvh", "fps": None, "mapping": "map.yaml"})
     (tmp_path / "map.yaml").write_text("left_elbow: LeftElbowThatIsNot\n")

@@ -54,3 +54,11 @@ def check_device(device: str, key: str = "run.device") -> None:
                               "use 'cpu'")
         return
     raise ConfigError(f"{key}: expected 'cpu', 'cuda', 'cuda:N' or 'mps', got {device!r}")
+
+
+def check_frame_range(key: str, start: int, stop) -> None:
+    """A section's ``start``/``stop`` frame range (``stop`` None: to the end); ``key`` names the section as the
+    error should (``"source"``, ``"refine.desired"``)."""
+    if stop is not None and stop <= start:
+        raise ConfigError(f"{key}.stop: expected a value > {key}.start ({start}), got {stop}")
+

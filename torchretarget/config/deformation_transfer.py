@@ -6,7 +6,7 @@ from dataclasses import dataclass
 from typing import List, Literal, Optional, Tuple, Union
 
 from ..core.errors import ConfigError
-from .common import RunSection
+from .common import RunSection, check_frame_range
 from .schema import option
 
 
@@ -116,6 +116,4 @@ class DeformationTransferConfig:
     run: RunSection = option(RunSection(), "execution settings")
 
     def validate(self, where: str) -> None:
-        if self.source.stop is not None and self.source.stop <= self.source.start:
-            raise ConfigError(f"source.stop: expected a value > source.start ({self.source.start}), "
-                              f"got {self.source.stop}")
+        check_frame_range("source", self.source.start, self.source.stop)

@@ -13,7 +13,7 @@ from typing import List, Literal, Optional
 
 from ..core.errors import ConfigError
 from .cartoon_target import TargetARAPSection, TargetMeshSection, TargetRenderSection
-from .common import RunSection
+from .common import RunSection, check_frame_range
 from .schema import option
 
 Plane = Literal["frontal", "sagittal", "pca"]
@@ -115,6 +115,4 @@ class MotionToDrawingConfig:
     run: RunSection = option(RunSection(), "execution settings")
 
     def validate(self, where: str) -> None:
-        if self.motion.stop is not None and self.motion.stop <= self.motion.start:
-            raise ConfigError(f"motion.stop: expected a value > motion.start ({self.motion.start}), "
-                              f"got {self.motion.stop}")
+        check_frame_range("motion", self.motion.start, self.motion.stop)

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 from typing import Dict, List, Literal, Optional, Union
 
 from ..core.errors import ConfigError
-from .common import RunSection
+from .common import RunSection, check_frame_range
 from .schema import option
 
 
@@ -112,6 +112,4 @@ class RigRecoveryConfig:
     def validate(self, where: str) -> None:
         if self.desired.meshes is not None and self.desired.animation_file is not None:
             raise ConfigError(f"{where + '.' if where else ''}desired: give meshes or animation_file, not both")
-        if self.desired.stop is not None and self.desired.stop <= self.desired.start:
-            raise ConfigError(f"{where + '.' if where else ''}desired.stop: expected a value > start "
-                              f"({self.desired.start}), got {self.desired.stop}")
+        check_frame_range(f"{where + '.' if where else ''}desired", self.desired.start, self.desired.stop)

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from typing import Dict, List, Literal, Optional, Union
 
 from ..core.errors import ConfigError
-from .common import RunSection
+from .common import RunSection, check_frame_range
 from .deformation_transfer import DTCorrespondenceSection, DTMarkersSection, DTSolveSection, DTWeightsSection
 from .rig_recovery import RecoverySection
 from .schema import option
@@ -187,8 +187,7 @@ class RigRetargetConfig:
         if s.path is not None and s.reference is not None:
             raise ConfigError(f"{pre}source.reference: only used with source.meshes (a glTF's rest pose is its "
                               f"bind pose), got {s.reference}")
-        if s.stop is not None and s.stop <= s.start:
-            raise ConfigError(f"{pre}source.stop: expected a value > source.start ({s.start}), got {s.stop}")
+        check_frame_range(f"{pre}source", s.start, s.stop)
         if s.meshes is not None and self.markers.file is None and not self.markers.pairs:
             raise ConfigError(f"{pre}markers: a mesh-sequence source needs markers.file or markers.pairs (markers "
                               "from shared joint names need a rigged glTF source)")
