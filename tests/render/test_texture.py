@@ -169,3 +169,98 @@ def test_overlapping_parts_follow_the_depth_order(antialias):
         assert img[3, y, x] == pytest.approx(1.0)
     with pytest.raises(InputError, match="priority"):
         render_textured(tex, rest, faces, moved, priority=torch.zeros(3))
+
+
+def _overlapping_scene():
+    """The test texture's mesh, its right half swung over its left half (parts overlap, some triangles
+    shrink to slivers), in three frames, with a depth order."""
+    tex, mask = _texture()
+    mesh = triangulate_silhouette(mask.numpy(), max_edge=5.0, tolerance=0.0)
+    v = mesh.vertices.to(torch.float64)
+    frames = []
+    for k, angle in enumerate((0.3, 1.9, 3.0)):
+        c, s = torch.cos(torch.tensor(angle, dtype=torch.float64)), torch.sin(torch.tensor(angle, dtype=torch.float64))
+        right = v[:, 0] > 40
+        rot = (v - torch.tensor([40.0, 32.0], dtype=torch.float64)) @ torch.stack([torch.stack([c, s]), torch.stack([-s, c])])
+        moved = torch.where(right[:, None], rot + torch.tensor([40.0, 32.0], dtype=torch.float64), v)
+        frames.append(moved + 0.37 * k + 0.05 * torch.randn_like(v))
+    centroids = v[mesh.faces].mean(1)
+    priority = (centroids[:, 0] > 40).to(torch.float64) + 0.5 * (centroids[:, 1] > 32)
+    return tex, mesh, torch.stack(frames), priority
+
+
+@pytest.mark.parametrize("supersample,antialias", [(1, "edges"), (2, "edges"), (3, "edges"), (2, "full")])
+def test_compiled_path_matches_the_torch_path_bit_for_bit(supersample, antialias):
+    """The numba kernels reproduce the torch path's float32 arithmetic (stencils, barycentric tests, the
+    bilinear sample, the sub-pixels' summation order, the compositing): every output value is equal."""
+    from torchretarget.render import kernels
+    if not kernels.available():
+        pytest.skip("numba is not importable")
+    tex, mesh, frames, priority = _overlapping_scene()
+    for background in (None, (0.2, 0.5, 0.9), torch.rand(3, 70, 90)):
+        for prio in (priority, None):
+            kw = dict(size=(70, 90), background=background, supersample=supersample, antialias=antialias,
+                      priority=prio)
+            ref = render_textured(tex, mesh.vertices, mesh.faces, frames, backend="torch", **kw)
+            out = render_textured(tex, mesh.vertices, mesh.faces, frames, backend="numba", **kw)
+            assert out.shape == ref.shape and out.dtype == ref.dtype
+            assert torch.equal(out, ref), float((out - ref).abs().max())
+            assert float((ref[:, :3] - ref[:, :3].mean()).abs().max()) > 0.1  # a real picture, not a blank
+    with pytest.raises(InputError, match="backend"):
+        render_textured(tex, mesh.vertices, mesh.faces, frames, backend="cuda")
+
+
+def test_compiled_bilinear_sample_is_grid_samples():
+    """The kernels' texture sample against ``grid_sample`` itself at random points: bit-equal (torch's
+    AVX2 kernels contract the corner sum into fused multiply-adds; the kernels find out which, once)."""
+    import numpy as np
+    from torchretarget.render import kernels
+    if not kernels.available():
+        pytest.skip("numba is not importable")
+    premul = torch.rand(4, 37, 53)
+    tab = torch.tensor([[0.0, 0.0, 52.0, 0.0, 0.0, 36.0]])
+    w = torch.rand(20000, 2)
+    w[:5] = torch.tensor([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [1.0, 1.0], [0.5, 0.5]])  # corners: the border rows
+    uv = tab[0, 0:2] + w[:, 0:1] * tab[0, 2:4] + w[:, 1:2] * tab[0, 4:6]
+    grid = torch.stack([2 * uv[:, 0] / 52 - 1, 2 * uv[:, 1] / 36 - 1], -1)
+    ref = torch.nn.functional.grid_sample(premul[None], grid.view(1, 1, -1, 2), mode="bilinear",
+                                          padding_mode="border", align_corners=True)[0, :, 0].numpy()
+    out = np.zeros((4, len(w)), dtype=np.float32)
+    kernels._probe(premul.numpy(), tab.numpy(), w.numpy(), kernels.fused_sampling(), out)
+    assert np.array_equal(out, ref)
+
+
+@pytest.mark.slow
+def test_compiled_path_matches_on_a_real_character(shared_data):
+    """AnimatedDrawings' char1, its arms swung across its body by ARAP, layered by its skeleton, on a
+    canvas larger than the drawing: the compiled frames equal the torch path's."""
+    from torchretarget.config.cartoon_target import TargetSection
+    from torchretarget.mesh2d.motion import skeleton_layers
+    from torchretarget.pipelines.cartoon_retarget import load_target
+    from torchretarget.render import kernels
+    from torchretarget.warp.arap import ARAPDeformer
+    if not kernels.available():
+        pytest.skip("numba is not importable")
+    tg = load_target(TargetSection(character=shared_data / "characters" / "animated-drawings" / "char1"))
+    names = list(tg.joints)
+    kp = torch.tensor([tg.joints[n] for n in names], dtype=torch.float64)
+    par = [names.index(tg.parents[n]) if tg.parents.get(n) is not None else -1 for n in names]
+    uniq, group = torch.unique(kp, dim=0, return_inverse=True)
+    mesh = triangulate_silhouette(tg.mask, points=uniq)
+    centre = kp.mean(0)
+    paths = []
+    for angle in (0.0, 1.2, 2.4):  # hands and elbows turn about the body's centre, across it
+        c, s = torch.cos(torch.tensor(angle, dtype=torch.float64)), torch.sin(torch.tensor(angle, dtype=torch.float64))
+        rot = (uniq - centre) @ torch.stack([torch.stack([c, s]), torch.stack([-s, c])]) + centre
+        arm = torch.tensor([any(("hand" in n or "elbow" in n) and group[i] == u for i, n in enumerate(names))
+                            for u in range(len(uniq))])
+        paths.append(torch.where(arm[:, None], rot, uniq))
+    verts = ARAPDeformer(mesh.vertices, mesh.faces, torch.arange(len(uniq)), iterations=0,
+                         flip_rounds=0).solve(torch.stack(paths)) + 40.0
+    priority = skeleton_layers(mesh.vertices, mesh.faces, kp, par)
+    H, W = tg.mask.shape
+    kw = dict(size=(H + 80, W + 80), background=None, priority=priority)
+    ref = render_textured(tg.image, mesh.vertices, mesh.faces, verts, backend="torch", **kw)
+    out = render_textured(tg.image, mesh.vertices, mesh.faces, verts, backend="numba", **kw)
+    assert torch.equal(out, ref)
+    assert float(ref[:, 3].sum()) > 0.5 * float(tg.mask.sum()) * 3  # the character is drawn in every frame

@@ -20,6 +20,7 @@ import torch.nn.functional as F
 
 from ..core.checks import as_tensor, batchify, check_finite, check_shape
 from ..core.errors import InputError
+from ..core.threads import torch_threads
 
 _CHUNK = 1_000_000  # stencil pixels tested at once (cache-sized temporaries)
 _PASS = 16_000_000  # sub-pixels of the frames rendered in one pass (bounds memory)
@@ -46,6 +47,41 @@ def _background(background, B: int, C: int, H: int, W: int, dtype) -> torch.Tens
 _SIZES = (2, 3, 4, 6, 8, 12, 16, 24, 32, 48, 64, 96, 128, 192, 256, 384, 512, 768, 1024, 1536, 2048, 3072, 4096)
 
 
+def stencils(vertices: torch.Tensor, faces: torch.Tensor, size: Tuple[int, int],
+             select: Optional[torch.Tensor] = None) -> tuple:
+    """The rasteriser's per-(frame, triangle) set-up, shared by :func:`rasterize` and the compiled path
+    (:mod:`.kernels`): ``lo`` ``(BT, 2)`` the pixel box's corner, ``wh`` its width and height (float32),
+    ``coef`` ``(BT, 8)``: barycentric ``l1 = coef0 + coef1 x + coef2 y``, ``l2 = coef3 + coef4 x + coef5 y``
+    from the corner (and ``wh``), ``live`` (non-empty, non-degenerate, selected), and the stencil order:
+    ``key`` (the box's size class, -1 not live) and ``order`` (``argsort(key)``: the claims' order)."""
+    H, W = size
+    tri = vertices[:, faces].reshape(-1, 3, 2).to(torch.float32)  # (BT, 3, 2)
+    lo = torch.ceil(tri.min(1).values - 1e-4)
+    hi = torch.floor(tri.max(1).values + 1e-4)
+    lo[:, 0].clamp_(min=0)
+    lo[:, 1].clamp_(min=0)
+    hi[:, 0].clamp_(max=W - 1)
+    hi[:, 1].clamp_(max=H - 1)
+    wh = hi - lo + 1  # (BT, 2) bounding-box width and height in pixels
+    a = tri[:, 0]
+    e1, e2 = tri[:, 1] - a, tri[:, 2] - a
+    det = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+    live = (wh.min(1).values >= 1) & (det.abs() > 1e-12)
+    if select is not None:
+        live &= select
+    inv = torch.stack([e2[:, 1], -e2[:, 0], -e1[:, 1], e1[:, 0]], 1) / torch.where(live, det, torch.ones_like(det))[:, None]
+    # barycentric l1, l2 are affine in (x, y): l = l_0 + cx x + cy y from the stencil's corner
+    dx, dy = lo[:, 0] - a[:, 0], lo[:, 1] - a[:, 1]
+    coef = torch.stack([inv[:, 0] * dx + inv[:, 1] * dy, inv[:, 0], inv[:, 1],
+                        inv[:, 2] * dx + inv[:, 3] * dy, inv[:, 2], inv[:, 3], wh[:, 0], wh[:, 1]], 1)
+    # stencil classes by width and height separately: little waste for long thin boxes
+    sizes = torch.tensor(_SIZES, dtype=torch.float32)
+    cw = torch.searchsorted(sizes, wh[:, 0].contiguous())
+    chh = torch.searchsorted(sizes, wh[:, 1].contiguous())
+    key = torch.where(live, cw * len(_SIZES) + chh, torch.full_like(cw, -1))
+    return lo, wh, coef, live, key, torch.argsort(key)
+
+
 def rasterize(vertices: torch.Tensor, faces: torch.Tensor, size: Tuple[int, int],
               select: Optional[torch.Tensor] = None, priority: Optional[torch.Tensor] = None) -> tuple:
     """Which triangle covers each pixel centre, with barycentric weights.
@@ -70,32 +106,8 @@ def rasterize(vertices: torch.Tensor, faces: torch.Tensor, size: Tuple[int, int]
     """
     H, W = size
     B, T = vertices.shape[0], faces.shape[0]
-    tri = vertices[:, faces].reshape(B * T, 3, 2).to(torch.float32)  # (BT, 3, 2)
-    lo = torch.ceil(tri.min(1).values - 1e-4)
-    hi = torch.floor(tri.max(1).values + 1e-4)
-    lo[:, 0].clamp_(min=0)
-    lo[:, 1].clamp_(min=0)
-    hi[:, 0].clamp_(max=W - 1)
-    hi[:, 1].clamp_(max=H - 1)
-    wh = hi - lo + 1  # (BT, 2) bounding-box width and height in pixels
-    a = tri[:, 0]
-    e1, e2 = tri[:, 1] - a, tri[:, 2] - a
-    det = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
-    live = (wh.min(1).values >= 1) & (det.abs() > 1e-12)
-    if select is not None:
-        live &= select
-    inv = torch.stack([e2[:, 1], -e2[:, 0], -e1[:, 1], e1[:, 0]], 1) / torch.where(live, det, torch.ones_like(det))[:, None]
-    # barycentric l1, l2 are affine in (x, y): l = l_0 + cx x + cy y from the stencil's corner
-    dx, dy = lo[:, 0] - a[:, 0], lo[:, 1] - a[:, 1]
-    coef = torch.stack([inv[:, 0] * dx + inv[:, 1] * dy, inv[:, 0], inv[:, 1],
-                        inv[:, 2] * dx + inv[:, 3] * dy, inv[:, 2], inv[:, 3], wh[:, 0], wh[:, 1]], 1)
+    lo, wh, coef, live, key, order = stencils(vertices, faces, size, select)
     base = (torch.arange(B * T) // T) * (H * W) + lo[:, 1].to(torch.int64) * W + lo[:, 0].to(torch.int64)
-    # stencil classes by width and height separately: little waste for long thin boxes
-    sizes = torch.tensor(_SIZES, dtype=torch.float32)
-    cw = torch.searchsorted(sizes, wh[:, 0].contiguous())
-    chh = torch.searchsorted(sizes, wh[:, 1].contiguous())
-    key = torch.where(live, cw * len(_SIZES) + chh, torch.full_like(cw, -1))
-    order = torch.argsort(key)
     keys, counts = torch.unique_consecutive(key[order], return_counts=True)
     idx_all, tri_all, l1_all, l2_all = [], [], [], []
     eps = 1e-5
@@ -217,18 +229,10 @@ def _edge_pixels(vp: torch.Tensor, edges: torch.Tensor, H: int, W: int, rho: flo
     return mark
 
 
-def _render_edges(premul, tab, f, boundary, vp, H, W, s, Wt, Ht, priority=None) -> torch.Tensor:
-    """``(nb * H * W, 4)``: colour at pixel centres; supersampled coverage where the outline passes."""
+def _near_edges(vp: torch.Tensor, f: torch.Tensor, edge: torch.Tensor, H: int, W: int) -> torch.Tensor:
+    """``(nb * T,)`` bool: the (frame, triangle) pairs whose box (+- half a pixel) meets an edge pixel: the
+    only ones that can cover sub-pixels of edge pixels."""
     nb, T = vp.shape[0], f.shape[0]
-    idx, tri, w = rasterize(vp, f, (H, W), priority=priority)
-    acc = torch.zeros(nb * H * W, 4)
-    acc[idx] = _sample(premul, tab, tri, w, Wt, Ht).T
-    # a pixel farther than rho from the outline has all its sub-pixels on one side of it
-    rho = (0.5 - 0.5 / s) * 2 ** 0.5 + 1e-4
-    edge = _edge_pixels(vp, boundary, H, W, rho)
-    if not bool(edge.any()):
-        return acc
-    # sub-pixels of edge pixels can only be covered by triangles whose box (+- half a pixel) meets one
     grid = edge.view(nb, H, W).to(torch.int32)
     integral = F.pad(grid.cumsum(1).cumsum(2), (1, 0, 1, 0))  # (nb, H + 1, W + 1)
     tri_xy = vp[:, f]  # (nb, T, 3, 2)
@@ -241,8 +245,22 @@ def _render_edges(premul, tab, f, boundary, vp, H, W, s, Wt, Ht, priority=None) 
     bi = torch.arange(nb)[:, None].expand(nb, T)
     count = (integral[bi, hi[..., 1] + 1, hi[..., 0] + 1] - integral[bi, lo[..., 1], hi[..., 0] + 1]
              - integral[bi, hi[..., 1] + 1, lo[..., 0]] + integral[bi, lo[..., 1], lo[..., 0]])
-    select = (ok & (count > 0)).reshape(-1)
-    sidx, stri, sw = rasterize((vp + 0.5) * s - 0.5, f, (H * s, W * s), select=select, priority=priority)
+    return (ok & (count > 0)).reshape(-1)
+
+
+def _render_edges(premul, tab, f, boundary, vp, H, W, s, Wt, Ht, priority=None) -> torch.Tensor:
+    """``(nb * H * W, 4)``: colour at pixel centres; supersampled coverage where the outline passes."""
+    nb = vp.shape[0]
+    idx, tri, w = rasterize(vp, f, (H, W), priority=priority)
+    acc = torch.zeros(nb * H * W, 4)
+    acc[idx] = _sample(premul, tab, tri, w, Wt, Ht).T
+    # a pixel farther than rho from the outline has all its sub-pixels on one side of it
+    rho = (0.5 - 0.5 / s) * 2 ** 0.5 + 1e-4
+    edge = _edge_pixels(vp, boundary, H, W, rho)
+    if not bool(edge.any()):
+        return acc
+    sidx, stri, sw = rasterize((vp + 0.5) * s - 0.5, f, (H * s, W * s), select=_near_edges(vp, f, edge, H, W),
+                               priority=priority)
     pix = _to_pixel(sidx, W * s, W, s)
     keep = edge[pix]
     pix, stri, sw = pix[keep], stri[keep], sw[keep]
@@ -252,9 +270,76 @@ def _render_edges(premul, tab, f, boundary, vp, H, W, s, Wt, Ht, priority=None) 
     return acc
 
 
+def _render_compiled(premul, tab, f, boundary, vp, H, W, s, priority, bg, out, workers: int) -> None:
+    """:func:`_render_edges` (``boundary`` given) or :func:`_render_supersampled` (None), then the
+    compositing over ``bg`` ``(nb, 3, H, W)`` (None: straight RGBA), into ``out`` ``(nb, 3 or 4, H, W)``, by
+    the compiled kernels (:mod:`.kernels`), frame by frame over the shared thread pool: the same pixels,
+    bit for bit (the per-triangle set-up, :func:`stencils`, is the torch path's own)."""
+    import numpy as np
+
+    from ..core.threads import shared_pool
+    from . import kernels
+
+    nb, T = vp.shape[0], f.shape[0]
+    full = boundary is None
+    workers = min(nb, workers)
+
+    def frames(fn) -> None:
+        if workers > 1:  # the kernels release the GIL
+            list(shared_pool().map(fn, range(nb)))
+        else:
+            for b in range(nb):
+                fn(b)
+
+    vnp = vp.contiguous().numpy()
+    fnp = f.contiguous().numpy()
+    if full:
+        edge = np.ones((1, H * W), dtype=bool)
+        select = None
+    else:
+        rho = (0.5 - 0.5 / s) * 2 ** 0.5 + 1e-4  # as _render_edges
+        edge = np.zeros((nb, H * W), dtype=bool)
+        sel = np.zeros((nb, T), dtype=bool)
+        bnp = boundary.contiguous().numpy()
+        frames(lambda b: kernels.edge_pixels(vnp[b], bnp, fnp, H, W, rho, edge[b], sel[b]))
+        select = torch.from_numpy(sel.reshape(-1))
+
+    def arrays(vertices, size, select=None):  # in the kernel's order: coef, lo, wh, live, (order)
+        lo, wh, coef, live, _, order = stencils(vertices, f, size, select)
+        return coef.contiguous().numpy(), lo.to(torch.int64).numpy(), wh.to(torch.int64).numpy(), live.numpy(), order
+
+    if full:
+        z = np.zeros((nb * T, 2), dtype=np.int64)
+        P = (np.zeros((nb * T, 8), dtype=np.float32), z, z, np.zeros(nb * T, dtype=bool))
+    else:
+        P = arrays(vp, (H, W))[:4]
+    *S, order = arrays((vp + 0.5) * s - 0.5, (H * s, W * s), select)
+    pos = torch.empty_like(order)
+    pos[order] = torch.arange(order.numel())  # where each (frame, triangle) comes in the torch path's claims
+    pos = pos.numpy()
+    if priority is None:
+        rank = np.zeros(T, dtype=np.int64)
+    else:
+        rank = torch.unique(priority.to(torch.float64), return_inverse=True)[1].numpy().astype(np.int64)
+    pm, tb = premul.contiguous().numpy(), tab.to(torch.float32).contiguous().numpy()
+    fused = kernels.fused_sampling()
+    bgnp = np.zeros((nb, 0, 0, 0), dtype=np.float32) if bg is None else bg.numpy()
+    res = out.numpy().reshape(nb, out.shape[1], H * W)
+
+    def run(b: int) -> None:
+        r = slice(b * T, (b + 1) * T)
+        acc = np.zeros((4, H * W), dtype=np.float32)
+        kernels.render_frame(pm, tb, rank, P[0][r], P[1][r], P[2][r], P[3][r], S[0][r], S[1][r], S[2][r], S[3][r],
+                             pos[r], edge[0 if full else b], H, W, s, full, fused, acc)
+        kernels.finish_frame(acc, bgnp[b], res[b])
+
+    frames(run)
+
+
 def render_textured(texture, rest_vertices, faces, vertices, size: Optional[Tuple[int, int]] = None,
                     background: Union[None, Sequence[float], torch.Tensor] = (1.0, 1.0, 1.0),
-                    supersample: int = 2, antialias: str = "edges", priority=None) -> torch.Tensor:
+                    supersample: int = 2, antialias: str = "edges", priority=None,
+                    backend: str = "auto") -> torch.Tensor:
     """Warp ``texture`` by the mesh: rest positions in the texture, deformed positions per frame.
 
     Args:
@@ -273,6 +358,9 @@ def render_textured(texture, rest_vertices, faces, vertices, size: Optional[Tupl
         priority: optional ``(T,)`` per-triangle depth order: where parts of the deformed mesh overlap,
             the triangle with the highest value is drawn (e.g. an arm in front of the body); default: the
             lowest triangle index.
+        backend: ``"numba"``: the compiled CPU kernels (:mod:`~torchretarget.render.kernels`, CPU tensors,
+            about 10x faster); ``"torch"``: torch ops (any device); ``"auto"``: numba for CPU tensors where
+            it imports, else torch. Both give the same pixels, bit for bit.
 
     Returns:
         ``(B, 3, H, W)`` (or ``(B, 4, H, W)`` with ``background=None``; unbatched input drops B).
@@ -308,13 +396,37 @@ def render_textured(texture, rest_vertices, faces, vertices, size: Optional[Tupl
     rgba = tex if C == 4 else torch.cat([tex, torch.ones(1, Ht, Wt, dtype=tex.dtype)], 0)
     rgba = rgba.to(torch.float32)
     premul = torch.cat([rgba[:3] * rgba[3:], rgba[3:]], 0)  # filter premultiplied colours (no dark fringes)
-    out = torch.zeros(B, 4, H, W)
     ra = rest[f[:, 0]]
     tab = torch.cat([ra, rest[f[:, 1]] - ra, rest[f[:, 2]] - ra], 1)  # per-triangle affine texture map
     if antialias not in ("edges", "full"):
         raise InputError(f"antialias: expected 'edges' or 'full', got {antialias!r}")
+    if backend not in ("auto", "torch", "numba"):
+        raise InputError(f"backend: expected 'auto', 'torch' or 'numba', got {backend!r}")
+    compiled = backend != "torch" and v.device.type == "cpu" and tex.device.type == "cpu"
+    if compiled:
+        from . import kernels  # numba loads here, not with the package
+        if not kernels.available():
+            if backend == "numba":
+                raise InputError("backend='numba': numba is not importable here (pip install numba), use 'auto' "
+                                 "or 'torch'")
+            compiled = False
+    elif backend == "numba":
+        raise InputError(f"backend='numba': the compiled path renders CPU tensors, got {v.device.type} tensors")
     per = max(1, int(_PASS // max(1, Hs * Ws)))  # frames per pass: bounded sub-pixel buffers
+    bg = _background(background, B, 3, H, W, torch.float32)
+    if compiled:
+        res = torch.empty(B, 4 if bg is None else 3, H, W)
+        workers = min(B, torch.get_num_threads(), 4)
+        # the set-up's small torch ops on one thread: on a loaded machine waiting for a second one costs more
+        with torch_threads(1):
+            boundary = _boundary_edges(f) if (s > 1 and antialias == "edges") else None
+            for b0 in range(0, B, per):
+                vp = v[b0:b0 + per]
+                _render_compiled(premul, tab, f, boundary, vp, H, W, s, priority,
+                                 None if bg is None else bg[b0:b0 + vp.shape[0]], res[b0:b0 + vp.shape[0]], workers)
+        return res[0] if unbatched else res
     boundary = _boundary_edges(f) if (s > 1 and antialias == "edges") else None
+    out = torch.zeros(B, 4, H, W)
     for b0 in range(0, B, per):
         vp = v[b0:b0 + per]
         nb = vp.shape[0]
@@ -323,7 +435,6 @@ def render_textured(texture, rest_vertices, faces, vertices, size: Optional[Tupl
         else:
             acc = _render_edges(premul, tab, f, boundary, vp, H, W, s, Wt, Ht, priority)
         out[b0:b0 + nb] = acc.view(nb, H, W, 4).permute(0, 3, 1, 2)
-    bg = _background(background, B, 3, H, W, torch.float32)
     if bg is None:
         a = out[:, 3:]
         rgb = torch.where(a > 0, out[:, :3] / a.clamp_min(1e-8), torch.zeros_like(out[:, :3]))
