@@ -384,11 +384,15 @@ def body_axes(bvh: BVHMotion, frame: Optional[int] = None) -> Tuple[np.ndarray, 
         return up, forward, np.cross(up, forward)
     if ("thigh", "L") not in body.parts or ("thigh", "R") not in body.parts:
         raise InputError(f"{bvh.path}: cannot tell the facing in frame {frame}: expected a left and a right thigh")
-    pos = bvh.world_positions(frame)[0]
-    left = pos[body.parts[("thigh", "L")]] - pos[body.parts[("thigh", "R")]]
-    left = left - (left @ up) * up
-    left /= np.linalg.norm(left) or 1.0
-    return up, np.cross(left, up), left
+    from .projection import body_frames  # the one facing rule (the projection's, for every frame)
+
+    try:
+        B = body_frames(bvh.world_positions(frame)[0][None], up, [body.parts[("thigh", "L")]],
+                        [body.parts[("thigh", "R")]])[0].numpy()  # rows left, up, forward
+    except InputError:
+        raise InputError(f"{bvh.path}: cannot tell the facing in frame {frame}: the thighs lie along the up "
+                         "axis") from None
+    return up, B[2], B[0]
 
 
 # -- the character ---------------------------------------------------------------------------------
