@@ -25,7 +25,7 @@ import torch
 from ..config.cartoon_target import TargetSection
 from ..core.checks import as_tensor, check_shape
 from ..core.errors import InputError, OutputError
-from ..io.animation import write_gif, write_mp4, write_png_frames
+from ..io.animation import to_uint8_frames, write_gif, write_mp4, write_png_frames
 from ..io.files import write_npz
 from ..io.images import load_image, load_mask
 
@@ -403,11 +403,12 @@ def deform_and_render(target, tg: Target, names: List[str], kp: torch.Tensor, pa
               handle_vertices=handle_vertices, handle_positions=paths + shift, keypoint_names=np.array(names),
               triangle_weights=weights, **({"baseline_vertices": base + shift} if base is not None else {}),
               **({"triangle_layers": priority} if priority is not None else {}), **(npz_extra or {}))
+    frames8 = to_uint8_frames(frames)  # once for the three writers below
     if target.render.png_frames:
-        write_png_frames(out_dir / "frames", frames)
-    write_gif(out_dir / "animation.gif", frames, fps=fps)
+        write_png_frames(out_dir / "frames", frames8)
+    write_gif(out_dir / "animation.gif", frames8, fps=fps)
     if target.render.mp4:
-        write_mp4(out_dir / "animation.mp4", frames, fps=fps)
+        write_mp4(out_dir / "animation.mp4", frames8, fps=fps)
     if target.render.side_by_side:
         write_gif(out_dir / "side_by_side.gif", _side_by_side(left_frames, frames), fps=fps)
     if target.render.debug_overlay:

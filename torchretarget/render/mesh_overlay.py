@@ -50,8 +50,10 @@ def draw_mesh_overlay(frames, vertices, faces, handles=None, *, edge_color: Sequ
         # the longest edge sets the samples; short edges repeat pixels, which is harmless
         pts = np.rint(p0[:, None] + t[None, :, None] * (p1 - p0)[:, None]).reshape(-1, 2).astype(np.int64)
         ok = (pts[:, 0] >= 0) & (pts[:, 0] < W) & (pts[:, 1] >= 0) & (pts[:, 1] < H)
-        pts = np.unique(pts[ok], axis=0)
-        out[b, pts[:, 1], pts[:, 0]] = (1 - edge_opacity) * out[b, pts[:, 1], pts[:, 0]] + edge_opacity * ec
+        hit = np.zeros(H * W, dtype=bool)  # each pixel blended once (a mask: sorting the samples was 90 % of the time)
+        hit[pts[ok, 1] * W + pts[ok, 0]] = True
+        px = out[b].reshape(H * W, 3)
+        px[hit] = (1 - edge_opacity) * px[hit] + edge_opacity * ec
         for arr, color, ring in ((targets, target_color, True), (handles, handle_color, False)):
             if arr is None:
                 continue

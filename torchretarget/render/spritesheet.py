@@ -16,7 +16,7 @@ from typing import Optional
 import numpy as np
 
 from ..core.errors import InputError
-from ..io.animation import to_uint8_frames
+from ..io.animation import PNG_COMPRESS_LEVEL, to_uint8_frames
 from ..io.files import atomic_path, write_json
 
 __all__ = ["sheet_layout", "write_spritesheet"]
@@ -63,7 +63,7 @@ def write_spritesheet(path, frames, fps: float = 12.0, columns: Optional[int] = 
                       "duration": round(1000.0 / fps, 3)})
     path = pathlib.Path(path)
     with atomic_path(path) as tmp:
-        iio.imwrite(tmp, sheet, extension=".png")
+        iio.imwrite(tmp, sheet, extension=".png", compress_level=PNG_COMPRESS_LEVEL)
     out = {"frames": table, "meta": {"image": path.name, "size": {"w": cols * W, "h": rows * H},
                                      "grid": {"rows": rows, "columns": cols}, "frame_size": {"w": W, "h": H},
                                      "fps": float(fps), "format": "RGBA8888" if C == 4 else "RGB888"}}

@@ -1,0 +1,69 @@
+"""The per-frame output path of a retargeting run: the float -> uint8 conversion done once, the mesh
+overlay's edge pixels, the PNG writers (faster zlib level, the same pixels), against naive references."""
+import numpy as np
+import torch
+
+from torchretarget.io.animation import to_uint8_frames, write_png_frames
+from torchretarget.mesh2d.triangulate import triangulate_silhouette
+from torchretarget.render.mesh_overlay import draw_mesh_overlay
+from torchretarget.render.spritesheet import write_spritesheet
+
+
+def _numpy_uint8(frames: torch.Tensor) -> np.ndarray:
+    """The conversion as numpy wrote it: (F, C, H, W) floats -> (F, H, W, 3) uint8."""
+    arr = frames.numpy().transpose(0, 2, 3, 1)
+    arr = (np.clip(arr, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
+    return np.repeat(arr, 3, axis=-1) if arr.shape[-1] == 1 else arr
+
+
+def test_uint8_frames_are_numpys_bytes():
+    x = torch.rand(3, 3, 20, 30) * 1.2 - 0.1
+    x[0, 0, 0, :7] = torch.tensor([0.5 / 255, 1.5 / 255, 2.5 / 255, 254.5 / 255, 0.99999, 1e-9, 0.0])  # half-way cases
+    for frames in (x, x.double(), x[:, :1], torch.cat([x, x[:, :1]], 1)):
+        out = to_uint8_frames(frames)
+        assert out.dtype == np.uint8 and out.flags["C_CONTIGUOUS"]
+        assert np.array_equal(out, _numpy_uint8(frames))
+    hwc = (torch.rand(2, 5, 6, 3) * 255).to(torch.uint8)  # uint8 frames pass through
+    assert np.array_equal(to_uint8_frames(hwc), hwc.numpy())
+
+
+def _naive_overlay(frames, vertices, faces, opacity=0.6, colour=(0.1, 0.3, 0.9)):
+    """Each mesh edge sampled as draw_mesh_overlay samples it, every distinct pixel blended once."""
+    out = frames.permute(0, 2, 3, 1).numpy().copy()
+    B, H, W, _ = out.shape
+    e = {tuple(sorted(p)) for f in faces.tolist() for p in ((f[0], f[1]), (f[1], f[2]), (f[2], f[0]))}
+    e = np.array(sorted(e))
+    for b in range(B):
+        v = vertices[b].numpy()
+        n = max(int(np.ceil(np.abs(v[e[:, 1]] - v[e[:, 0]]).max())) + 1, 2)
+        seen = set()
+        for i, j in e:
+            for t in np.linspace(0.0, 1.0, n):
+                x, y = np.rint(v[i] + t * (v[j] - v[i])).astype(int)
+                if 0 <= x < W and 0 <= y < H:
+                    seen.add((y, x))
+        for y, x in seen:
+            out[b, y, x] = (1 - opacity) * out[b, y, x] + opacity * np.asarray(colour, dtype=np.float32)
+    return out
+
+
+def test_mesh_overlay_blends_each_edge_pixel_once():
+    mask = torch.zeros(40, 50, dtype=torch.bool)
+    mask[6:34, 8:44] = True
+    mesh = triangulate_silhouette(mask.numpy(), max_edge=6.0)
+    verts = torch.stack([mesh.vertices, mesh.vertices * 0.9 + 3.0]).to(torch.float64)
+    verts[1, :4] += torch.tensor([-20.0, 0.0])  # some edges leave the frame
+    frames = torch.rand(2, 3, 40, 50)
+    out = draw_mesh_overlay(frames, verts, mesh.faces)
+    assert np.array_equal(out.permute(0, 2, 3, 1).numpy(), _naive_overlay(frames, verts, mesh.faces))
+
+
+def test_png_writers_keep_every_pixel(tmp_path):
+    import imageio.v3 as iio
+    frames = torch.rand(3, 4, 17, 23)
+    paths = write_png_frames(tmp_path / "frames", frames)
+    want = _numpy_uint8(frames)
+    assert all(np.array_equal(iio.imread(p), want[i]) for i, p in enumerate(paths))
+    write_spritesheet(tmp_path / "sheet.png", frames, columns=2)
+    sheet = iio.imread(tmp_path / "sheet.png")
+    assert np.array_equal(sheet[17:34, 0:23], want[2]) and np.array_equal(sheet[0:17, 23:46], want[1])
