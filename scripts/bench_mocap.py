@@ -7,7 +7,8 @@ Cholesky) while the deformer is built and while the frames are solved, with thei
 stay a back-substitution on the factors built once (the flip guard's small patch systems excepted, which
 are counted apart). The reference, in the same process: a per-frame ``spsolve`` of the same two-step
 system on ``--spsolve-frames`` frames (a new factorisation every frame, as AnimatedDrawings' ARAP does),
-against our two-step solve of the whole clip.
+against our two-step solve of the whole clip. The render (the compiled kernels, the default) is timed
+against the torch path (``backend="torch"``) on ``--render-ref-frames`` frames of the same run.
 
     python scripts/bench_mocap.py                  # the whole clip
     python scripts/bench_mocap.py --frames 200     # its first 200 frames
@@ -87,6 +88,8 @@ def main() -> int:
     ap.add_argument("--frames", type=int, default=None, help="BVH frames used (default: the whole clip)")
     ap.add_argument("--spsolve-frames", type=int, default=20, help="frames timed for the per-frame reference")
     ap.add_argument("--render-frames", type=int, default=None, help="frames rendered (default: all)")
+    ap.add_argument("--render-ref-frames", type=int, default=32,
+                    help="frames rendered by the torch path, the render's reference (default 32)")
     args = ap.parse_args()
 
     import logging
@@ -135,11 +138,20 @@ def main() -> int:
         counter.restore()
     priority = skeleton_layers(rest, faces, d.rest, d.par)
     R = min(F, args.render_frames or F)
-    t0 = time.perf_counter()
-    for s in range(0, R, 16):
-        render_textured(d.tg.image, rest, faces, sol.vertices[s:min(s + 16, R)], background=None,
-                        supersample=ch.render.supersample, priority=priority)
-    t_render = (time.perf_counter() - t0) * F / R  # for all F frames
+
+    def render(backend: str, n: int) -> float:
+        """Seconds per frame rendering the first n frames as the pipeline does (chunks of 16)."""
+        t0 = time.perf_counter()
+        for s in range(0, n, 16):
+            render_textured(d.tg.image, rest, faces, sol.vertices[s:min(s + 16, n)], background=None,
+                            supersample=ch.render.supersample, priority=priority, backend=backend)
+        return (time.perf_counter() - t0) / n
+
+    render("numba", 2)  # the compiled kernels load (or compile) once
+    n_ref = min(R, args.render_ref_frames)
+    per_ref = render("torch", n_ref)  # the reference: the torch path, on the first frames
+    per_frame = render("numba", R)
+    t_render = per_frame * F  # for all F frames
 
     print(f"load average {os.getloadavg()[0]:.1f} (1 min), torch threads {torch.get_num_threads()}")
     print(f"{cfg.motion.bvh.name} onto {ch.folder.name}: {F} frames at {d.fps:g} fps (every frame), {V} vertices, "
@@ -148,8 +160,9 @@ def main() -> int:
           f"{ch.arap.flip_rounds} rounds, {len(sol.guarded_frames)} frames guarded, {len(sol.unresolved_frames)} "
           f"left inverted): {t_solve:.2f} s = {F / t_solve:.1f} frames/s")
     print(f"render ({d.tg.image.shape[2]}x{d.tg.image.shape[1]}, supersample {ch.render.supersample}, {R} frames"
-          f"{'' if R == F else f' timed, scaled to {F}'}): {t_render:.2f} s = {F / t_render:.1f} frames/s; "
-          f"solve + render {F / (t_solve + t_render):.1f} frames/s")
+          f"{'' if R == F else f' timed, scaled to {F}'}): {t_render:.2f} s = {F / t_render:.1f} frames/s "
+          f"({per_frame * 1e3:.0f} ms/frame; the torch path, {n_ref} frames just before: {per_ref * 1e3:.0f} ms/frame, "
+          f"{per_ref / per_frame:.1f}x); solve + render {F / (t_solve + t_render):.1f} frames/s")
     counter.calls = {"setup": first.get("setup", []), "solve": first.get("solve", []), "again": again.get("solve", [])}
     print(f"factorisations building the deformer: {counter.summary('setup', V)}")
     print(f"factorisations solving the {F} frames: {counter.summary('solve', V)}")

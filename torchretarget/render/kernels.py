@@ -69,11 +69,11 @@ def _jit(fn):
 
 
 @_jit
-def _claim(coef, lo, wh, live, rank, W, slot, best, l1s, l2s, sub, W_sub):
+def _claim(coef, lo, wh, live, rank, W, slot, best, l1s, l2s, sub):
     """Rasterise every live triangle into ``best`` (winning triangle per slot, -1 none) with its
-    barycentric ``l1s, l2s``. ``slot[p]`` maps pixel ``p`` to its first slot (-1: not wanted); with
-    ``sub > 1`` coordinates are sub-pixels of a ``W_sub``-wide grid and each pixel owns ``sub * sub``
-    slots, row-major."""
+    barycentric ``l1s, l2s``. With ``sub == 1`` the slots are the pixels (``y * W + x``); with ``sub > 1``
+    coordinates are sub-pixels of a ``W * sub``-wide grid, and ``slot[p]`` is the first of pixel ``p``'s
+    ``sub * sub`` slots (row-major; -1: the pixel is not wanted)."""
     for t in range(coef.shape[0]):
         if not live[t]:
             continue
@@ -81,21 +81,28 @@ def _claim(coef, lo, wh, live, rank, W, slot, best, l1s, l2s, sub, W_sub):
         c3, c4, c5 = coef[t, 3], coef[t, 4], coef[t, 5]
         x0, y0 = lo[t, 0], lo[t, 1]
         rt = rank[t]
+        px0 = x0 // sub
+        rx0 = x0 - px0 * sub
         for iy in range(wh[t, 1]):
             fy = np.float32(iy)
             Y = y0 + iy
+            py = Y // sub
+            row = py * W
+            ry = (Y - py * sub) * sub
+            px, rx = px0, rx0  # the pixel and sub-column of X, stepped without divisions
             for ix in range(wh[t, 0]):
-                X = x0 + ix
                 if sub > 1:
-                    p = (Y // sub) * W + X // sub
-                    k = slot[p]
+                    k = slot[row + px]
+                    if k >= 0:
+                        k += ry + rx
+                    rx += 1
+                    if rx == sub:
+                        rx = 0
+                        px += 1
                     if k < 0:
                         continue
-                    k += (Y % sub) * sub + X % sub
                 else:
-                    k = slot[Y * W_sub + X]
-                    if k < 0:
-                        continue
+                    k = row + x0 + ix
                 fx = np.float32(ix)
                 l1 = (c0 + c1 * fx) + c2 * fy
                 l2 = (c3 + c4 * fx) + c5 * fy
@@ -168,11 +175,10 @@ def render_frame(premul, tab, rank, coef_p, lo_p, wh_p, live_p, coef_s, lo_s, wh
     """
     n = H * W
     if not full:
-        slot = np.arange(n)
         best = np.full(n, -1, np.int64)
         l1s = np.empty(n, np.float32)
         l2s = np.empty(n, np.float32)
-        _claim(coef_p, lo_p, wh_p, live_p, rank, W, slot, best, l1s, l2s, 1, W)
+        _claim(coef_p, lo_p, wh_p, live_p, rank, W, best, best, l1s, l2s, 1)
         for p in range(n):
             if best[p] >= 0 and not edge[p]:  # edge pixels are sub-sampled below
                 _sample(premul, tab, best[p], l1s[p], l2s[p], acc, p, np.float32(1.0), fused)
@@ -188,7 +194,7 @@ def render_frame(premul, tab, rank, coef_p, lo_p, wh_p, live_p, coef_s, lo_s, wh
     best = np.full(m * ss, -1, np.int64)
     l1s = np.empty(m * ss, np.float32)
     l2s = np.empty(m * ss, np.float32)
-    _claim(coef_s, lo_s, wh_s, live_s, rank, W, slot, best, l1s, l2s, s, W * s)
+    _claim(coef_s, lo_s, wh_s, live_s, rank, W, slot, best, l1s, l2s, s)
     scale = np.float32(1.0 / ss)
     order = np.empty(ss, np.int64)
     keys = np.empty(ss, np.int64)
