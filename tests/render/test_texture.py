@@ -264,3 +264,14 @@ def test_compiled_path_matches_on_a_real_character(shared_data):
     out = render_textured(tg.image, mesh.vertices, mesh.faces, verts, backend="numba", **kw)
     assert torch.equal(out, ref)
     assert float(ref[:, 3].sum()) > 0.5 * float(tg.mask.sum()) * 3  # the character is drawn in every frame
+
+
+def test_gradients_take_the_torch_path():
+    """The torch path differentiates in the vertices; backend 'auto' keeps it when gradients are needed."""
+    tex, mesh, frames, _ = _overlapping_scene()
+    v = frames[:1].clone().requires_grad_(True)
+    out = render_textured(tex, mesh.vertices, mesh.faces, v, size=(70, 90), supersample=2)
+    out.sum().backward()
+    assert v.grad is not None and float(v.grad.abs().sum()) > 0
+    with pytest.raises(InputError, match="gradients"):
+        render_textured(tex, mesh.vertices, mesh.faces, v, size=(70, 90), backend="numba")

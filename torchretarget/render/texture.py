@@ -359,8 +359,9 @@ def render_textured(texture, rest_vertices, faces, vertices, size: Optional[Tupl
             the triangle with the highest value is drawn (e.g. an arm in front of the body); default: the
             lowest triangle index.
         backend: ``"numba"``: the compiled CPU kernels (:mod:`~torchretarget.render.kernels`, CPU tensors,
-            about 10x faster); ``"torch"``: torch ops (any device); ``"auto"``: numba for CPU tensors where
-            it imports, else torch. Both give the same pixels, bit for bit.
+            about 8x faster); ``"torch"``: torch ops (any device, differentiable in the texture and the
+            vertices); ``"auto"``: numba for CPU tensors that need no gradients where it imports, else torch.
+            Both give the same values, bit for bit.
 
     Returns:
         ``(B, 3, H, W)`` (or ``(B, 4, H, W)`` with ``background=None``; unbatched input drops B).
@@ -402,7 +403,11 @@ def render_textured(texture, rest_vertices, faces, vertices, size: Optional[Tupl
         raise InputError(f"antialias: expected 'edges' or 'full', got {antialias!r}")
     if backend not in ("auto", "torch", "numba"):
         raise InputError(f"backend: expected 'auto', 'torch' or 'numba', got {backend!r}")
-    compiled = backend != "torch" and v.device.type == "cpu" and tex.device.type == "cpu"
+    grads = torch.is_grad_enabled() and (v.requires_grad or tex.requires_grad)  # the torch path differentiates
+    compiled = backend != "torch" and v.device.type == "cpu" and tex.device.type == "cpu" and not grads
+    if backend == "numba" and grads:
+        raise InputError("backend='numba': the compiled path does not differentiate; texture or vertices require "
+                         "gradients, use 'auto' or 'torch'")
     if compiled:
         from . import kernels  # numba loads here, not with the package
         if not kernels.available():
