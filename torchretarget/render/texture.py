@@ -331,7 +331,7 @@ def _render_compiled(premul, tab, f, boundary, vp, H, W, s, priority, bg, out, w
         acc = np.zeros((4, H * W), dtype=np.float32)
         kernels.render_frame(pm, tb, rank, P[0][r], P[1][r], P[2][r], P[3][r], S[0][r], S[1][r], S[2][r], S[3][r],
                              pos[r], edge[0 if full else b], H, W, s, full, fused, acc)
-        kernels.finish_frame(acc, bgnp[b], res[b])
+        kernels.finish_frame(acc, np.ascontiguousarray(bgnp[b]), res[b])  # one array layout: one compilation
 
     frames(run)
 
