@@ -285,11 +285,13 @@ def _render_compiled(premul, tab, f, boundary, vp, H, W, s, priority, bg, out, w
     workers = min(nb, workers)
 
     def frames(fn) -> None:
-        if workers > 1:  # the kernels release the GIL
-            list(shared_pool().map(fn, range(nb)))
-        else:
-            for b in range(nb):
+        def span(k: int) -> None:
+            for b in range(k * nb // workers, (k + 1) * nb // workers):
                 fn(b)
+        if workers > 1:  # the kernels release the GIL; one span of frames per worker
+            list(shared_pool().map(span, range(workers)))
+        else:
+            span(0)
 
     vnp = vp.contiguous().numpy()
     fnp = f.contiguous().numpy()
