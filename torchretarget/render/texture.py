@@ -6,7 +6,9 @@ coordinate that its barycentric weights give on the rest mesh; the texture is sa
 there (premultiplied by its alpha) and composited over the background. Anti-aliasing (default):
 pixels within reach of the silhouette's outline are split into ``supersample x supersample``
 sub-pixels, rasterised again at that resolution (only the triangles near them), and averaged, so
-edges get fractional coverage; ``antialias="full"`` supersamples every pixel.
+edges get fractional coverage; ``antialias="full"`` supersamples every pixel. On the CPU (no gradients
+needed) the same steps run as compiled kernels, one frame per call (:mod:`.kernels`; ``backend="torch"``
+keeps these torch ops, the reference and the GPU path): bit for bit the same values, about 8x faster.
 
 Convention: pixel coordinates, x right, y down, pixel ``(row i, column j)`` centred at ``(x=j, y=i)``
 in both the texture and the output.
