@@ -7,7 +7,8 @@ import torch
 from torchretarget.rig import load_rig
 from torchretarget.rig.rotations import axis_angle_to_matrix
 from torchretarget.synthetic.rig import rigged_cylinder_glb
-from torchretarget.transfer.skinned import SkinnedTransfer, skin_gradients
+from torchretarget.transfer.gradients import deformation_gradients
+from torchretarget.transfer.skinned import SkinnedTransfer, rigid_triangles, skin_gradients
 
 
 @pytest.fixture(scope="module")
@@ -64,3 +65,125 @@ def test_skinned_transfer_reproduces_a_rig_onto_itself(rig):
     # the swing is there: the tip moved as much as the rig's own
     tip = posed[-1, :, 1].argmax()
     assert float((out[-1, tip] - rest[tip]).norm()) > 0.5 * float((posed[-1, tip] - rest[tip]).norm())
+
+
+def _edge_stretch(rest, poses, faces):
+    f = faces.long()
+    e = torch.cat([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    return ((poses[..., e[:, 0], :] - poses[..., e[:, 1], :]).norm(dim=-1) /
+            (rest[e[:, 0]] - rest[e[:, 1]]).norm(dim=-1) - 1).abs()
+
+
+def _angle(a, b):
+    """Angle (rad) between the rotation part of ``a`` and rotation ``b`` (..., 3, 3)."""
+    u, _, vt = torch.linalg.svd(a)
+    a = u @ vt
+    c = ((a.transpose(-1, -2) @ b).diagonal(dim1=-2, dim2=-1).sum(-1) - 1) / 2
+    return torch.arccos(c.clamp(-1, 1))
+
+
+def test_rigid_triangles_are_the_one_joint_ones(rig):
+    rigid = rigid_triangles(rig)
+    w = rig._weights.double()[rig.faces.long()].mean(1)
+    # naive: a triangle is one segment's when its vertices' mean weight of some joint is 1
+    ref = torch.tensor([bool((w[t] >= 0.999).any()) for t in range(w.shape[0])])
+    assert torch.equal(rigid, ref)
+    assert 0 < int(rigid.sum()) < rigid.numel()  # the cylinder's two ends, not its bending middle
+
+
+def test_arap_rounds_keep_a_rigid_motion(rig):
+    # closed form: every triangle turned by one rotation is a mesh (the rest turned); the rounds keep it
+    with torch.no_grad():
+        rest = rig.forward(rig.default_params()).vertices[0].double()
+    r = axis_angle_to_matrix(torch.tensor([0.3, -0.5, 0.8], dtype=torch.float64))
+    turned = rest @ r.T
+    g = r.expand(1, rig.faces.shape[0], 3, 3).clone()
+    st = SkinnedTransfer(rest, rig.faces)
+    free = ~rigid_triangles(rig)
+    for pull in (0.0, 0.2):
+        out = st.solve(g, turned[None], free=free, pull=pull)[0]
+        assert float((out - turned).norm(dim=-1).max()) < 1e-8
+
+
+def test_arap_rounds_lower_the_stretch_and_keep_the_segments(rig):
+    p = _clip(rig)
+    with torch.no_grad():
+        posed = rig.forward(p).vertices.double()
+        rest = rig.forward(rig.default_params()).vertices[0].double()
+    g = skin_gradients(rig, p, rig)
+    st = SkinnedTransfer(rest, rig.faces)
+    rigid = rigid_triangles(rig)
+    blend = st.solve(g, posed)
+    stretch = {}
+    for pull in (0.0, 0.2, 1.0):
+        out = st.solve(g, posed, free=~rigid, pull=pull, iterations=200)
+        assert float((out[0] - rest).norm(dim=-1).max()) < 1e-8  # the rest is its own fixed point
+        stretch[pull] = float(torch.quantile(_edge_stretch(rest, out[-1], rig.faces), 0.95))
+        # the one-joint triangles keep their segment's rotation (up to what the least squares bends)
+        q = deformation_gradients(rest, out[-1], rig.faces)
+        turn = _angle(q[rigid], g[-1][rigid])
+        assert float(turn.mean()) < 0.02 and float(turn.max()) < 0.1  # measured 0.009-0.013, 0.04-0.06
+        # the bend is there: the tip segment turned as the source's does (0.9 rad)
+        tip = (rigid & (rest[rig.faces.long()][:, :, 1].mean(1) > 2.0))
+        assert abs(float(_angle(q[tip], torch.eye(3, dtype=torch.float64)).mean()) - 0.9) < 0.05
+    given = float(torch.quantile(_edge_stretch(rest, blend[-1], rig.faces), 0.95))
+    lbs = float(torch.quantile(_edge_stretch(rest, posed[-1], rig.faces), 0.95))
+    # the pull moves the result from as rigid as possible (0) towards the blend alone (large pull)
+    assert stretch[0.0] < stretch[0.2] < stretch[1.0] < given, (stretch, given)
+    # measured p95: 0.044 (pull 0), 0.110 (0.2), 0.118 (1); the blend alone 0.125, the rig's LBS 0.202
+    assert stretch[0.0] < 0.5 * given and stretch[0.0] < 0.5 * lbs, (stretch, given, lbs)
+
+
+@pytest.mark.slow
+def test_robot_running_onto_the_woman_stretches_no_more_than_the_robot(shared_data):
+    """Issue 13 item 5 on the real pair (the skin blend without the correspondence: the stretch does
+    not depend on where the pieces are placed): the desired meshes' edge stretch p95 within 1.5x
+    the robot's own, where the blend alone gave 2.8x (Running, whole clip)."""
+    import warnings
+
+    from torchretarget.core.errors import RetargetWarning
+    from torchretarget.transfer.deformation_transfer import edge_length_distortion
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RetargetWarning)
+        robot = load_rig(shared_data / "rigged" / "RobotExpressive.glb")
+        woman = load_rig(shared_data / "rigged" / "QuaterniusCasualFemale.glb")
+    frames = list(range(0, 29, 4))
+    with torch.no_grad():
+        exact, _ = robot.pose_from_animation("Running")
+        p = robot.params_from_animation("Running", warn=False)[frames]
+        robot_rest = robot.forward(robot.default_params()).vertices[0].double()
+        rest = woman.forward(woman.default_params()).vertices[0].double()
+    g = skin_gradients(robot, p, woman)
+    st = SkinnedTransfer(rest, woman.faces)
+    placed = rest.expand(len(frames), -1, -1)
+
+    def p95(ref, poses, faces):
+        return edge_length_distortion(ref, poses, faces, per_component=False)["p95"]
+
+    source = p95(robot_rest, exact.vertices[frames].double(), robot.faces)
+    blend = p95(rest, st.solve(g, placed), woman.faces)
+    arap = p95(rest, st.solve(g, placed, free=~rigid_triangles(woman)), woman.faces)
+    assert blend > 2.0 * source  # measured 0.16 against 0.056: what the issue saw
+    assert arap < 1.5 * source, (arap, source)
+
+
+def test_rotation_part_is_the_svd_polar_factor():
+    # naive reference: numpy's SVD, U V^T with the sign that makes the determinant +1
+    import numpy as np
+
+    from torchretarget.transfer.skinned import _rotation_part
+
+    rng = np.random.default_rng(0)
+    m = np.concatenate([rng.normal(size=(500, 3, 3)),                       # any (half with det < 0)
+                        np.eye(3) + 0.3 * rng.normal(size=(500, 3, 3)),     # near rotations, as ARAP gives
+                        np.zeros((1, 3, 3)), np.diag([1.0, 1.0, -1.0])[None]])  # singular, a reflection
+    u, _, vt = np.linalg.svd(m)
+    u[..., 2] *= np.sign(np.linalg.det(u @ vt))[:, None]
+    ref = u @ vt
+    out = _rotation_part(m)
+    assert np.abs(out[:-2] - ref[:-2]).max() < 1e-10
+    assert np.abs(out @ out.transpose(0, 2, 1) - np.eye(3)).max() < 1e-12
+    assert np.abs(np.linalg.det(out) - 1).max() < 1e-12
+    t = _rotation_part(torch.from_numpy(m[:4]).reshape(2, 2, 3, 3))  # a tensor in, a tensor out, any batch
+    assert isinstance(t, torch.Tensor) and t.shape == (2, 2, 3, 3)

@@ -684,9 +684,11 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
     if skin_blend and src.rig is not None:
         # across a joint the per-triangle transfer hands neighbouring triangles two segments' rotations
         # and the mesh stretches between them: the target's skin weights blend the source's joints
-        from ..transfer.skinned import SkinnedTransfer, skin_gradients
+        from ..transfer.skinned import SkinnedTransfer, rigid_triangles, skin_gradients
         grads = skin_gradients(src.rig, src_params, tgt, mt.correspondence.rotation, smooth=skin_smooth)
-        desired = SkinnedTransfer(target_ref, tgt.faces, topt.solve.weld_tolerance).solve(grads, desired.double()).float()
+        # the joint triangles (skinned to several joints) take the rotations their neighbours allow (ARAP)
+        desired = SkinnedTransfer(target_ref, tgt.faces, topt.solve.weld_tolerance).solve(
+            grads, desired.double(), free=~rigid_triangles(tgt)).float()
     seconds["transfer"] = time.perf_counter() - t0
     log.info("transfer: %d frames in %.2f s", desired.shape[0], seconds["transfer"])
     desired = desired.to(tgt.dtype)

@@ -12,6 +12,16 @@ blend is smooth across joints where the target's weights are. The meshes are the
 these gradients (deformation transfer's E1/E2 on the target onto itself) and each connected piece
 is placed where the correspondence-based transfer put it (its centroid), which keeps the root's
 travel and the pieces (eyes, hair) the skin does not join.
+
+Why the blend alone still stretched (issue 13 item 5): the polar blend hands each triangle a
+rotation, but rotations that change within one ring of triangles (Casual Female's weights switch
+joint there) fit no mesh without stretch, and the least-squares mesh stretches across the joint
+(p95 0.16 on Running, 2.8x the robot's). Only the triangles the target skins to several joints are
+in question: those skinned to one joint alone (``rigid_triangles``) are one rigid segment of the
+source's. With ``free`` given, ``SkinnedTransfer.solve`` keeps the segments' rotations and lets
+the joint triangles take whatever rotation their neighbours allow: as-rigid-as-possible
+(Sorkine and Alexa 2007) local/global iterations, each a polar decomposition per free triangle
+and a back-substitution of the factor the solve already has.
 """
 from __future__ import annotations
 
@@ -22,6 +32,12 @@ import torch
 
 from .correspondence import identity_correspondence
 from .deformation_transfer import DeformationTransfer, TransferWeights
+from .gradients import _frames, degenerate_faces, frames_np
+
+ARAP_ITERATIONS = 30  # most local/global rounds per frame
+ARAP_TOLERANCE = 1e-5  # ... stopping when no vertex moved more than this fraction of the diagonal
+ARAP_PULL = 0.2  # weight of the blend's rotation in the local step (0: as rigid as possible)
+RIGID_WEIGHT = 0.999  # a triangle whose main joint holds this share of its skin weights is one segment's
 
 
 def _smoothed_weights(rig, iterations: int) -> torch.Tensor:
@@ -82,10 +98,57 @@ def skin_gradients(source_rig, source_params: torch.Tensor, target_rig, rotation
         return g
     # a weighted mean of rotations shrinks (half of 0 and 90 degrees: cos 45 = 0.71, an edge 29 % short):
     # its rotation part (polar decomposition) turns the triangle without the candy-wrapper loss
-    u, _, vt = torch.linalg.svd(g)
-    d = torch.det(u @ vt)
-    u = torch.cat([u[..., :2], u[..., 2:] * d[..., None, None]], -1)
-    return u @ vt
+    return _rotation_part(g)
+
+
+def _rotation_part(m):
+    """The rotation closest to each ``(..., 3, 3)`` matrix (its polar factor, det +1), float64 numpy
+    (a tensor in, a tensor out). Newton's iteration ``X <- (z X + (z X)^-T) / 2``, ``z = det(X)^(-1/3)``
+    (Higham 1986) on the nine entries as arrays (a batched 3x3 SVD, torch's or numpy's, cost 20-50 ms
+    per ARAP round on Casual Female's 1,600 joint triangles); the SVD only where the determinant is not
+    positive or the iteration stalls."""
+    is_tensor = isinstance(m, torch.Tensor)
+    a = (m.detach().cpu().double().numpy() if is_tensor else np.asarray(m, dtype=np.float64))
+    shape = a.shape
+    flat = a.reshape(-1, 3, 3)
+    x = np.ascontiguousarray(flat.transpose(1, 2, 0))  # (3, 3, n): x[i, j] is one entry of every matrix
+    good = np.zeros(flat.shape[0], dtype=bool)
+    for _ in range(30):
+        c = np.empty_like(x)  # cofactors: det(X) X^-T
+        c[0, 0] = x[1, 1] * x[2, 2] - x[1, 2] * x[2, 1]
+        c[0, 1] = x[1, 2] * x[2, 0] - x[1, 0] * x[2, 2]
+        c[0, 2] = x[1, 0] * x[2, 1] - x[1, 1] * x[2, 0]
+        c[1, 0] = x[0, 2] * x[2, 1] - x[0, 1] * x[2, 2]
+        c[1, 1] = x[0, 0] * x[2, 2] - x[0, 2] * x[2, 0]
+        c[1, 2] = x[0, 1] * x[2, 0] - x[0, 0] * x[2, 1]
+        c[2, 0] = x[0, 1] * x[1, 2] - x[0, 2] * x[1, 1]
+        c[2, 1] = x[0, 2] * x[1, 0] - x[0, 0] * x[1, 2]
+        c[2, 2] = x[0, 0] * x[1, 1] - x[0, 1] * x[1, 0]
+        d = x[0, 0] * c[0, 0] + x[0, 1] * c[0, 1] + x[0, 2] * c[0, 2]
+        ok = d > 1e-300
+        d = np.where(ok, d, 1.0)
+        z = np.cbrt(1.0 / d)
+        new = 0.5 * (z * x + c / (d * z))
+        step = np.abs(new - x).max(axis=(0, 1))
+        x = np.where(ok, new, x)
+        good = ok & (step < 1e-13)
+        if good.all() or not (ok & ~good).any():
+            break
+    out = np.ascontiguousarray(x.transpose(2, 0, 1))
+    rest = ~good  # not positive determinant, or not converged: through the SVD
+    if rest.any():
+        u, _, vt = np.linalg.svd(flat[rest])
+        u[..., 2] *= np.sign(np.linalg.det(u @ vt))[:, None]
+        out[rest] = u @ vt
+    out = out.reshape(shape)
+    return torch.from_numpy(out) if is_tensor else out
+
+
+def rigid_triangles(rig, threshold: float = RIGID_WEIGHT) -> torch.Tensor:
+    """``(T,)`` bool: the triangles ``rig`` skins to one joint alone (their vertices' mean weight of
+    the main joint ``>= threshold``): one segment's, where a blend of rotations is that joint's."""
+    w = rig._weights.double()[rig.faces.long()].mean(1)
+    return w.max(1).values >= threshold
 
 
 class SkinnedTransfer:
@@ -94,16 +157,57 @@ class SkinnedTransfer:
 
     def __init__(self, target_reference, target_faces, weld_tolerance: float = 1e-6):
         ref = torch.as_tensor(target_reference).double()
-        self.dt = DeformationTransfer(ref, target_faces, ref, target_faces, identity_correspondence(ref, target_faces),
+        faces = torch.as_tensor(target_faces).long()
+        self.dt = DeformationTransfer(ref, faces, ref, faces, identity_correspondence(ref, faces),
                                       TransferWeights(w5=0.0), weld_tolerance=weld_tolerance, warn=False)
+        frames = _frames(ref, faces)
+        ok = torch.ones(faces.shape[0], dtype=torch.bool)
+        ok[degenerate_faces(ref, faces)] = False  # no frame to invert: such a triangle keeps its gradient
+        frames[~ok] = torch.eye(3, dtype=torch.float64)
+        self._ref_inv_np, self._ok = torch.linalg.inv(frames).numpy(), ok.numpy()
+        self._faces_np = faces.numpy()
+        self._diagonal = float((ref.max(0).values - ref.min(0).values).norm())
 
-    def solve(self, gradients: torch.Tensor, placed: torch.Tensor) -> torch.Tensor:
-        """``(F, Vt, 3)`` float64: per frame, the mesh of ``gradients (F, Tt, 3, 3)`` with each connected
-        piece's centroid at that of ``placed (F, Vt, 3)``."""
+    def _arap(self, gradients: torch.Tensor, free: np.ndarray, iterations: int, pull: float) -> np.ndarray:
+        """One frame: the free triangles' rotations re-fitted to the mesh up to ``iterations`` times,
+        each the rotation ``R`` minimising ``|Q - R|^2 + pull |R - G|^2`` (``Q`` the mesh's gradient,
+        ``G`` the given one): ``polar(Q + pull G)``."""
         dt = self.dt
+        g = gradients.double().numpy().copy()
+        g_t = torch.from_numpy(g)  # shares g's memory: the local step writes into what the solve reads
+        given, faces, ref_inv = g[free], self._faces_np[free], self._ref_inv_np[free]
+        y = dt.solve_frame(gradients=g_t).numpy()
+        for _ in range(iterations):
+            q = frames_np(y, faces) @ ref_inv
+            g[free] = _rotation_part(q + pull * given)  # local step
+            y_new = dt.solve_frame(gradients=g_t).numpy()  # global step: the same factor
+            moved = float(np.sqrt(((y_new - y) ** 2).sum(1).max()))
+            y = y_new
+            if moved < ARAP_TOLERANCE * self._diagonal:
+                break
+        return y
+
+    def solve(self, gradients: torch.Tensor, placed: torch.Tensor, free: Optional[torch.Tensor] = None,
+              iterations: Optional[int] = None, pull: Optional[float] = None) -> torch.Tensor:
+        """``(F, Vt, 3)`` float64: per frame, the mesh of ``gradients (F, Tt, 3, 3)`` with each connected
+        piece's centroid at that of ``placed (F, Vt, 3)``.
+
+        Args:
+            free: ``(Tt,)`` bool, the triangles whose rotation the mesh chooses (as-rigid-as-possible
+                rounds, see the module doc; e.g. ``~rigid_triangles(rig)``); None: every gradient as given.
+            iterations: local/global rounds with ``free`` (None: ``ARAP_ITERATIONS``).
+        """
+        dt = self.dt
+        iterations = ARAP_ITERATIONS if iterations is None else int(iterations)
+        pull = ARAP_PULL if pull is None else float(pull)
         out = np.empty(tuple(placed.shape))
+        if free is not None:
+            free = torch.as_tensor(free, dtype=torch.bool).numpy() & self._ok
         for f in range(gradients.shape[0]):
-            y = dt.solve_frame(gradients=gradients[f]).numpy()
+            if free is not None and iterations > 0 and free.any():
+                y = self._arap(gradients[f], free, iterations, pull)
+            else:
+                y = dt.solve_frame(gradients=gradients[f]).numpy()
             shift = dt._centroids(dt._welded(placed[f].double().numpy())) - dt._centroids(dt._welded(y))
             out[f] = y + shift[dt._group][dt._weld]
         return torch.from_numpy(out)
