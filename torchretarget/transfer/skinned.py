@@ -19,9 +19,9 @@ joint there) fit no mesh without stretch, and the least-squares mesh stretches a
 (p95 0.16 on Running, 2.8x the robot's). Only the triangles the target skins to several joints are
 in question: those skinned to one joint alone (``rigid_triangles``) are one rigid segment of the
 source's. With ``free`` given, ``SkinnedTransfer.solve`` keeps the segments' rotations and lets
-the joint triangles take whatever rotation their neighbours allow: as-rigid-as-possible
-(Sorkine and Alexa 2007) local/global iterations, each a polar decomposition per free triangle
-and a back-substitution of the factor the solve already has.
+the joint triangles take the rotations their neighbours allow, pulled towards the blend's:
+as-rigid-as-possible (Sorkine and Alexa 2007) local/global rounds, each a polar decomposition per
+free triangle and a back-substitution of the factor the solve already has (docs/transfer.md).
 """
 from __future__ import annotations
 
@@ -36,7 +36,9 @@ from .gradients import _frames, degenerate_faces, frames_np
 
 ARAP_ITERATIONS = 30  # most local/global rounds per frame
 ARAP_TOLERANCE = 1e-5  # ... stopping when no vertex moved more than this fraction of the diagonal
-ARAP_PULL = 0.2  # weight of the blend's rotation in the local step (0: as rigid as possible)
+# weight of the blend's rotation in the local step. 0 (as rigid as possible) stretches least but fits the
+# woman's LBS worse (Running worst vertex 3.6 %); 0.2 keeps Running's p95 at 1.5x the robot's, 0.3 does not
+ARAP_PULL = 0.2
 RIGID_WEIGHT = 0.999  # a triangle whose main joint holds this share of its skin weights is one segment's
 
 
