@@ -28,7 +28,7 @@ sys.path.insert(0, str(ROOT / "scripts"))
 
 
 class FactorCounter:
-    """Counts ``scipy.sparse.linalg.splu`` calls and banded Cholesky builds per phase, with matrix sizes."""
+    """Counts ``scipy.sparse.linalg.splu`` calls and sparse Cholesky builds per phase, with matrix sizes."""
 
     def __init__(self):
         import scipy.sparse.linalg as spla
@@ -36,7 +36,7 @@ class FactorCounter:
 
         self.phase, self.calls = "other", {}
         self._spla, self._arap = spla, arap
-        self._splu, self._band = spla.splu, arap._BandedCholesky.__init__
+        self._splu, self._band = spla.splu, arap._SparseCholesky.__init__
         self._init, self._solve = arap.ARAPDeformer.__init__, arap.ARAPDeformer.solve_report
         counter = self
 
@@ -45,7 +45,7 @@ class FactorCounter:
             return counter._splu(A, *a, **k)
 
         def band(obj, A, *a, **k):
-            counter.calls.setdefault(counter.phase, []).append(("banded Cholesky", A.shape[0]))
+            counter.calls.setdefault(counter.phase, []).append(("sparse Cholesky", A.shape[0]))
             return counter._band(obj, A, *a, **k)
 
         def init(obj, *a, **k):
@@ -62,11 +62,11 @@ class FactorCounter:
             finally:
                 counter.phase = "other"
 
-        spla.splu, arap._BandedCholesky.__init__ = splu, band
+        spla.splu, arap._SparseCholesky.__init__ = splu, band
         arap.ARAPDeformer.__init__, arap.ARAPDeformer.solve_report = init, solve
 
     def restore(self):
-        self._spla.splu, self._arap._BandedCholesky.__init__ = self._splu, self._band
+        self._spla.splu, self._arap._SparseCholesky.__init__ = self._splu, self._band
         self._arap.ARAPDeformer.__init__, self._arap.ARAPDeformer.solve_report = self._init, self._solve
 
     def summary(self, phase: str, n_vertices: int) -> str:

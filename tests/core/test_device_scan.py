@@ -24,8 +24,6 @@ ALLOC = {"zeros", "ones", "eye", "empty", "full", "arange", "tensor", "linspace"
 ALLOWED = {
     ("match/shape_context.py", "_chi2_counts"): "the compiled sparse chi-square: numpy in and out, used only for "
                                                 "CPU tensors (shape_match's sparse_chi2 test)",
-    ("warp/arap.py", "_BandedCholesky.__init__"): "a CPU factor: built from a scipy matrix",
-    ("warp/arap.py", "_BandedCholesky.solve"): "numpy in and out (the CPU solve of ARAPDeformer)",
     ("warp/arap.py", "ARAPDeformer.__init__"): "the deformer's data lives on the CPU (scipy factors it)",
     ("warp/arap.py", "ARAPDeformer.solve_report"): "the report's counters are on the CPU where the solve ran "
                                                    "(vertices go back to the input's device)",

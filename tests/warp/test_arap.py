@@ -317,12 +317,33 @@ def test_refinement_matches_naive_local_global_and_lowers_energy(grid, weighted,
     if energy == "area":  # the refinement's energy is the measured distortion, rigidity-weighted
         per = arap_energy(sol.vertices, v, f, per_triangle=True) * (torch.ones(f.shape[0], dtype=torch.float64) if w is None else w)[None]
         assert torch.allclose(sol.energy[-1], per.sum(-1), rtol=1e-9)
-    # long clips (the dense operator) and short ones (the sparse factor) give the same refinement
+    # a clip solved at once or in pieces: the same refinement (frames are independent columns of one solve)
     many = v[h][None] + torch.randn(24, len(h), 2, dtype=torch.float64) * 5
-    dense = arap.solve(many, iterations=3)
-    sparse = torch.cat([arap.solve(many[i:i + 4], iterations=3) for i in range(0, 24, 4)])
+    whole = arap.solve(many, iterations=3)
+    pieces = torch.cat([arap.solve(many[i:i + 4], iterations=3) for i in range(0, 24, 4)])
     size = float((v.max(0).values - v.min(0).values).norm())
-    assert (dense - sparse).abs().max() < 1e-5 * size  # the banded path's corrections are float32
+    assert (whole - pieces).abs().max() < 1e-10 * size
+
+
+@pytest.mark.parametrize("acceleration", ["none", "anderson"])
+def test_compiled_refinement_equals_the_numpy_path(grid, monkeypatch, acceleration):
+    # the numba kernels (local step + right-hand side in one pass, Anderson's dots and extrapolation, the
+    # handles' correction) against the scipy sparse products and einsums used where numba cannot load
+    from torchretarget.warp import _arap_kernels
+    if not _arap_kernels.available():
+        pytest.skip("numba is not importable: only the numpy path exists")
+    v, f, h = grid
+    gen = torch.Generator().manual_seed(3)
+    v = v + torch.randn(v.shape, dtype=torch.float64, generator=gen) * 1.5
+    w = torch.rand(f.shape[0], dtype=torch.float64, generator=gen) * 4 + 0.5
+    q = v[h][None] + torch.randn(7, len(h), 2, dtype=torch.float64, generator=gen) * 8
+    arap = ARAPDeformer(v, f, h, weights=w, flip_rounds=0, acceleration=acceleration)
+    fast = arap.solve_report(q, iterations=12)
+    monkeypatch.setattr(_arap_kernels, "available", lambda: False)
+    slow = arap.solve_report(q, iterations=12)
+    assert torch.allclose(fast.vertices, slow.vertices, atol=1e-9)
+    assert torch.allclose(fast.energy, slow.energy, rtol=1e-9)
+    assert bool((fast.energy[-1] < fast.energy[0]).all())
 
 
 def test_refinement_keeps_rigid_identity_and_single_triangle_exact(grid):

@@ -33,12 +33,12 @@ import torch
 from ..core.checks import as_tensor, batchify, check_batched, check_finite, check_shape
 from ..core.errors import ConvergenceError, InputError
 from ..mesh2d.handles import Handles, as_barycentric, constraint_matrix
+from . import _arap_kernels as _kernels
 from .flip_guard import FlipGuard
 
 DEFAULT_ITERATIONS = 10  # local/global refinement iterations after the two-step solution (see docs/retarget2d.md)
 DEFAULT_FLIP_ROUNDS = 12  # flip guard: stiffening rounds on a frame that still holds inverted triangles
 _AA_MEMORY = 5  # iterates remembered by the Anderson acceleration of the refinement
-_SPARSE_COLUMNS = 32  # up to this many right-hand sides (2 per frame), step two uses the sparse LU factor
 _EDGES = ((0, 1, 2), (1, 2, 0), (2, 0, 1))  # (i, j, k): corner k expressed in the frame of edge i -> j
 
 
@@ -227,57 +227,29 @@ def _rotation_rhs_operator(rest: torch.Tensor, faces: torch.Tensor, weights: np.
     return sp.coo_matrix((r_vals, (r_rows, r_cols)), shape=(2 * V, 2 * T)).tocsr()
 
 
-class _BandedCholesky:
-    """``A^-1 R`` for many right-hand sides: the Cholesky factor of ``A`` after a reverse Cuthill-McKee
-    ordering is banded (bandwidth b, about the mesh's width in vertices), so it splits into b x b blocks
-    with only the diagonal and the first sub-diagonal non-zero; each triangular solve is then 2 matrix
-    products per block row for all columns at once (O(V b) per column instead of the dense inverse's
-    O(V^2), and BLAS-3 unlike a sparse triangular solve).
+class _SparseCholesky:
+    """``A^-1 R`` for many right-hand sides: the supernodal Cholesky factor of the package
+    (:mod:`torchretarget.transfer._cholesky`, numba) after a minimum-degree ordering, whose factor holds
+    22k entries on char1 where the reverse Cuthill-McKee band it replaced held 574k; its solve takes all
+    frames' columns at once. Where numba cannot load, SuperLU (``splu``) solves instead.
     """
 
-    def __init__(self, A, dtype: torch.dtype = torch.float64):
+    def __init__(self, A):
         import scipy.sparse as sp
-        from scipy.sparse.csgraph import reverse_cuthill_mckee
+        from ..transfer import _cholesky
         A = sp.csr_matrix(A)
-        V = A.shape[0]
-        perm = reverse_cuthill_mckee(A, symmetric_mode=True)
-        Ap = A[perm][:, perm].tocoo()
-        nb = max(int(np.abs(Ap.row - Ap.col).max()) if Ap.nnz else 0, 16)
-        n = -(-V // nb)
-        dense = np.eye(n * nb)  # padded with the identity to whole blocks
-        dense[:V, :V] = Ap.toarray()
-        L = torch.linalg.cholesky(torch.from_numpy(dense)).reshape(n, nb, n, nb)
-        i = torch.arange(n)
-        eye = torch.eye(nb, dtype=torch.float64).expand(n, nb, nb)
-        dinv = torch.linalg.solve_triangular(L[i, :, i, :], eye, upper=False)  # (n, nb, nb)
-        sub = L[i[1:], :, i[:-1], :]  # L[k, k-1]
-        # y_k = L_kk^-1 r_k - (L_kk^-1 L_k,k-1) y_k-1: the first products for all blocks at once (batched), only
-        # the second in sequence; likewise for L^T
-        fwd = dinv[1:] @ sub  # (n - 1, nb, nb): L_kk^-1 L_k,k-1
-        bwd = dinv.transpose(1, 2)[:-1] @ sub.transpose(1, 2)  # L_kk^-T L_k+1,k^T
-        # the blocks in the solve's precision, and in float32 for corrections (solve(..., low_precision=True))
-        self._blocks = {d: (dinv.to(d).contiguous(), dinv.transpose(1, 2).to(d).contiguous(), fwd.to(d).contiguous(),
-                            bwd.to(d).contiguous()) for d in {dtype, torch.float32}}
-        self._perm = torch.from_numpy(perm.astype(np.int64))
-        self._iperm = torch.from_numpy(np.argsort(perm).astype(np.int64))
-        self._V, self._nb, self._n, self._dtype = V, nb, n, dtype
+        if _cholesky.available():
+            try:
+                self._factor = _cholesky.SymbolicCholesky(A, _cholesky.fill_reducing_ordering(A)).factor(A)
+            except ValueError as exc:  # not positive definite
+                raise RuntimeError(str(exc)) from None
+        else:  # pragma: no cover - only where numba is missing
+            import scipy.sparse.linalg as spla
+            self._factor = spla.splu(A.tocsc())
 
-    def solve(self, R: np.ndarray, low_precision: bool = False) -> np.ndarray:
-        """``A^-1 R`` for ``R (V, m)``, float64 out; ``low_precision``: in float32 (half the time; for
-        corrections, whose rounding error is then relative to the correction)."""
-        V, nb, n = self._V, self._nb, self._n
-        dtype = torch.float32 if low_precision else self._dtype
-        dinv, dinv_t, fwd, bwd = self._blocks[dtype]
-        r = torch.empty(n * nb, R.shape[1], dtype=dtype)
-        r[:V] = torch.from_numpy(R)[self._perm].to(dtype)
-        r[V:] = 0.0  # the identity padding
-        y = torch.bmm(dinv, r.view(n, nb, -1))
-        for k in range(1, n):  # L y = r
-            y[k].addmm_(fwd[k - 1], y[k - 1], alpha=-1)
-        x = torch.bmm(dinv_t, y)
-        for k in range(n - 2, -1, -1):  # L^T x = y
-            x[k].addmm_(bwd[k], x[k + 1], alpha=-1)
-        return x.reshape(n * nb, -1)[:V][self._iperm].to(torch.float64).numpy()
+    def solve(self, R: np.ndarray) -> np.ndarray:
+        """``A^-1 R`` for ``R (n,)`` or ``(n, m)``, float64."""
+        return self._factor.solve(R)
 
 
 class ARAPSolution(NamedTuple):
@@ -303,6 +275,24 @@ def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """``a @ b`` through torch: numpy's OpenBLAS threads busy-wait on a shared machine (10-20x slower there
     for these thin products), torch's honour ``OMP_WAIT_POLICY``."""
     return (torch.from_numpy(a) @ torch.from_numpy(np.ascontiguousarray(b))).numpy()
+
+
+def _dots(D: np.ndarray, used: int, f: np.ndarray) -> np.ndarray:
+    """``(B, used)``: per frame ``b``, the dots of the ring buffer's ``D[i, :, b]`` with ``f[:, b]``."""
+    if not _kernels.available():
+        return np.einsum("ivb,vb->bi", D[:used], f)
+    out = np.empty((f.shape[1], used))
+    _kernels.column_dots(D, used, np.ascontiguousarray(f), out)
+    return out
+
+
+def _combine(g: np.ndarray, D: np.ndarray, used: int, gamma: np.ndarray) -> np.ndarray:
+    """Anderson's extrapolation ``g - sum_i gamma[:, i] D[i]`` per frame column."""
+    if not _kernels.available():
+        return g - np.einsum("ivb,bi->vb", D[:used], gamma)
+    out = np.empty_like(g)
+    _kernels.combine(np.ascontiguousarray(g), D, used, np.ascontiguousarray(gamma), out)
+    return out
 
 
 def _count(value, name: str) -> int:
@@ -358,8 +348,8 @@ class ARAPDeformer:
         faces: ``(T, 3)`` int64 triangles (either orientation).
         handles: ``(K,)`` int64 vertex indices or :class:`~torchretarget.mesh2d.handles.BarycentricHandles`.
         weights: optional ``(T,)`` positive per-triangle rigidity (larger = stiffer), default 1.
-        dtype: precision of step one's dense operator and of the banded factor used for long clips (float64
-            by default; the local steps and the sparse solves of short clips run in float64).
+        dtype: precision of step one's dense operator (float64 by default; step two, the refinement and the
+            sparse factors run in float64).
         iterations: local/global refinement iterations after the two-step closed form (Sorkine and Alexa
             2007 on step two's factored system); 0 gives Igarashi et al.'s closed form alone.
         flip_rounds: flip-guard rounds (stiffen the inverted triangles and their neighbours, re-solve) on the
@@ -453,9 +443,8 @@ class ARAPDeformer:
             Y1 = lu1.solve(C2.T.toarray())  # (2V, 2K)
             S1 = C2 @ Y1
             Q1 = np.linalg.solve(S1.T, Y1.T).T  # Y1 S1^-1 (S1 symmetric)
-            self._lu2 = spla.splu(Hr)  # x = Hr^-1 b for a few frames
-            self._band = _BandedCholesky(Hr, dtype)  # the same solve for many frames (blocked, BLAS-3)
-            Y2 = self._lu2.solve(C.T.toarray())  # (V, K)
+            chol2 = _SparseCholesky(Hr)  # x = Hr^-1 b, all frames at once
+            Y2 = chol2.solve(C.T.toarray())  # (V, K)
             Q2 = np.linalg.solve(C @ Y2, Y2.T).T  # Y2 S2^-1 (S2 = C Y2 symmetric)
         except (RuntimeError, np.linalg.LinAlgError, torch.linalg.LinAlgError) as exc:
             raise ConvergenceError(f"ARAPDeformer: the constrained system is singular ({exc}); is the mesh "
@@ -476,7 +465,7 @@ class ARAPDeformer:
                             shape=(2 * T, 2 * V))
         self._Mq_np = Mcs @ Q1  # (2T, 2K)
         self._R_csr = _rotation_rhs_operator(rest, f, w.numpy(), V)
-        self._two_step_system = (self._R_csr, self._lu2, self._band, self._Q2_np, Hr.tocsr())
+        self._two_step_system = (self._R_csr, chol2, self._Q2_np)
         # the refinement's per-edge weights: the rigidity (edges), or the rigidity times half the cotangent of
         # the opposite angle (area), whose edge energy is exactly sum_t w_t area_t |J_t - R_t|^2
         _, _, rex, rey = (t.numpy() for t in _rest_frames(rest, f))
@@ -502,21 +491,19 @@ class ARAPDeformer:
 
     @property
     def _refine_system(self) -> tuple:
-        """``(R, lu, band, Q2, H)`` of the refinement's global step (the area system is factored on first use)."""
+        """``(R, factor, Q2)`` of the refinement's global step (the area system is factored on first use)."""
         if self._refine_cache is None:
             import scipy.sparse as sp
-            import scipy.sparse.linalg as spla
             D0, we, C = self._D0, self._we, self._C
-            Hc = (D0.T @ sp.diags(we) @ D0 + C.T @ C).tocsc()
+            Hc = (D0.T @ sp.diags(we) @ D0 + C.T @ C).tocsr()
             try:
-                lu_c = spla.splu(Hc)
-                band_c = _BandedCholesky(Hc, self.dtype)
-                Yc = lu_c.solve(C.T.toarray())
+                chol_c = _SparseCholesky(Hc)
+                Yc = chol_c.solve(C.T.toarray())
                 Qc = np.linalg.solve(C @ Yc, Yc.T).T
-            except (RuntimeError, np.linalg.LinAlgError, torch.linalg.LinAlgError) as exc:
+            except (RuntimeError, np.linalg.LinAlgError) as exc:
                 raise ConvergenceError(f"ARAPDeformer: the area-weighted system is singular ({exc})") from None
             R = _rotation_rhs_operator(self._cpu[0], self._cpu[1], we, self.n_vertices)
-            self._refine_cache = (R, lu_c, band_c, Qc, Hc.tocsr())
+            self._refine_cache = (R, chol_c, Qc)
         return self._refine_cache
 
     @property
@@ -635,17 +622,12 @@ class ARAPDeformer:
         V, K = self.n_vertices, self.n_handles
         qn = torch.cat([qd[..., 0].T, qd[..., 1].T], 0).to(torch.float64).numpy()  # (2K, B) [x; y] columns
         qk = np.concatenate([qn[:K], qn[K:]], 1)  # (K, 2B)
-        rot, two = self._rotations(_dot(self._Mq_np, qn)), self._two_step_system
-        if n_it > 0 and 2 * B > _SPARSE_COLUMNS:  # only the refinement's start: a float32 correction of step one
-            z = _dot(self._Q1_np, qn)  # (2V, B) [x; y]
-            X1 = np.concatenate([z[:V], z[V:]], 1)
-            X = self._global(*rot, qk, two, X=X1, HX=two[4] @ X1)
-        else:
-            X = self._global(*rot, qk, two)  # step two: (V, 2B)
+        two = self._two_step_system
+        X = self._global(self._rotation_rhs(*self._rotations(_dot(self._Mq_np, qn)), two[0]), qk, two)  # step two
         acc = self.acceleration if acceleration is None else acceleration
         if acc not in ("anderson", "none"):
             raise InputError(f"acceleration: expected 'anderson' or 'none', got {acc!r}")
-        X, energy = self._refine(X, qk, n_it, acc, _report)
+        X, energy = self._refine(X, qk, n_it, acc)
         flips = self._flips(X) if (_report or n_flip > 0) else np.zeros(B, dtype=np.int64)
         flips_before = flips.copy()
         guarded = [int(b) for b in np.nonzero(flips)[0]]
@@ -662,54 +644,52 @@ class ARAPDeformer:
                            [int(b) for b in np.nonzero(flips)[0]])
         return sol
 
-    def _local(self, X: np.ndarray, energy: bool = True) -> tuple:
-        """Local step: ``(energy (B,) or None, cos, sin, H X)`` of the best rotations for ``X (V, 2B)``.
+    def _local(self, X: np.ndarray, with_rhs: bool = True) -> tuple:
+        """Local step: ``(energy (B,), rhs (V, 2B) or None)`` of the best rotations for ``X (V, 2B)``.
 
         With ``(c, s) = sum_e w_e (d.e, e x d)`` the best rotation's ``sum_e w_e |d - R e|^2`` is
-        ``sum w |d|^2 + sum w |e|^2 - 2 |(c, s)|`` per triangle, and ``sum w |d|^2 = x^T L x`` (``L`` the
-        weighted Laplacian), so the energy needs no fitted edges; ``H X = L X + C^T C X`` is the global
-        step's residual term (it solves for corrections).
+        ``sum w |d|^2 + sum w |e|^2 - 2 |(c, s)|`` per triangle, so the energy needs no fitted edges; ``rhs``
+        is the global step's ``D^T W f`` for those rotations (compiled: :func:`._arap_kernels.local_pass`;
+        scipy sparse products where numba cannot load).
         """
         B = X.shape[1] // 2
-        cs = self._Mref @ _stack_xy(X)
-        cos, sin, norm = self._rotations(cs, with_norm=True)
-        LX = self._L @ X
-        HX = LX + self._C.T @ (self._C @ X)
-        if not energy:
-            return None, cos, sin, HX
-        d2 = np.einsum("vb,vb->b", X, LX)
-        e = d2[:B] + d2[B:] + self._rest_edge_energy - 2.0 * norm.sum(0)
-        return np.maximum(e, 0.0), cos, sin, HX
+        if _kernels.available():
+            d2, nrm = np.empty(B), np.empty(B)
+            rhs = np.empty(X.shape) if with_rhs else np.empty((0, 0))
+            _kernels.local_pass(np.ascontiguousarray(X), self._faces_np, self._we, self._rex, self._rey, with_rhs,
+                                rhs, d2, nrm)
+            e = d2 + self._rest_edge_energy - 2.0 * nrm
+        else:
+            cos, sin, norm = self._rotations(self._Mref @ _stack_xy(X), with_norm=True)
+            d2 = np.einsum("vb,vb->b", X, self._L @ X)
+            e = d2[:B] + d2[B:] + self._rest_edge_energy - 2.0 * norm.sum(0)
+            rhs = self._rotation_rhs(cos, sin, self._refine_system[0]) if with_rhs else None
+        return np.maximum(e, 0.0), (rhs if with_rhs else None)
 
-    def _refine(self, X: np.ndarray, qk: np.ndarray, iterations: int, acceleration: str,
-                report: bool = True) -> tuple:
+    def _refine(self, X: np.ndarray, qk: np.ndarray, iterations: int, acceleration: str) -> tuple:
         """Local/global iterations from ``X (V, 2B)``; returns ``(X, energies (iterations + 1) x (B,))``.
 
         ``acceleration="anderson"``: Anderson acceleration of the fixed-point map (memory ``_AA_MEMORY``,
         per frame), safeguarded as Peng et al. 2018 do: the extrapolated mesh is kept only where its
         energy is below the previous iterate's, else the plain local/global step is taken, so the energy
         still never rises. The handles stay exact (every extrapolation combines constrained solutions).
-        Plain iterations compute the energy only when it is reported (it is not needed to iterate).
         """
         V, B = X.shape[0], X.shape[1] // 2
-        zeros = np.zeros(B)
+        e, rhs = self._local(X, with_rhs=iterations > 0)
+        energy = [e]
         if iterations == 0:
-            return X, [self._local(X)[0] if report else zeros]
-        anderson = acceleration == "anderson"
-        e, cos, sin, HX = self._local(X, energy=report or anderson)
-        energy = [e if e is not None else zeros]
+            return X, energy
         flat = lambda A: A.reshape(V, 2, B).reshape(2 * V, B)  # per-frame column vectors
         unflat = lambda A: A.reshape(V, 2, B).reshape(V, 2 * B)
-        G = self._global(cos, sin, qk, X=X, HX=HX)
-        if not anderson:
+        G = self._global(rhs, qk)
+        if acceleration != "anderson":
             for n in range(iterations):
                 X = G
-                if n + 1 < iterations or report:
-                    e, cos, sin, HX = self._local(X, energy=report)
-                    energy.append(e if e is not None else zeros)
+                e, rhs = self._local(X, with_rhs=n + 1 < iterations)
+                energy.append(e)
                 if n + 1 < iterations:
-                    G = self._global(cos, sin, qk, X=X, HX=HX)
-            return X, energy if report else [zeros] * (iterations + 1)
+                    G = self._global(rhs, qk)
+            return X, energy
         x, g = flat(X), flat(G)
         f = g - x
         m = _AA_MEMORY
@@ -717,34 +697,35 @@ class ARAPDeformer:
         gram = np.zeros((B, m, m))  # per frame, kept up to date one row at a time
         used = 0
         for n in range(iterations):
+            last = n + 1 == iterations  # the last iterate is returned; its global step would only feed the next
             if used:
-                rhs = np.einsum("ivb,vb->bi", dF[:used], f)
                 sub = gram[:, :used, :used]
                 reg = 1e-10 * np.trace(sub, axis1=1, axis2=2)[:, None, None] + 1e-300
-                gamma = np.linalg.solve(sub + reg * np.eye(used)[None], rhs[..., None])[..., 0]  # (B, used)
-                x_new = g - np.einsum("ivb,bi->vb", dG[:used], gamma)
-                e_new, c_new, s_new, h_new = self._local(unflat(x_new))
+                gamma = np.linalg.solve(sub + reg * np.eye(used)[None], _dots(dF, used, f)[..., None])[..., 0]
+                x_new = _combine(g, dG, used, gamma)  # g - sum_i gamma_i dG_i, (2V, B)
+                e_new, r_new = self._local(unflat(x_new), with_rhs=not last)
                 bad = ~(e_new <= e)  # the safeguard: fall back to the plain step there
                 if bad.any():
                     gb = g[:, bad]
                     x_new[:, bad] = gb
-                    e_g, c_g, s_g, h_g = self._local(gb.reshape(V, 2 * int(bad.sum())))
-                    e_new[bad], c_new[:, bad], s_new[:, bad] = e_g, c_g, s_g
-                    h_new[:, np.concatenate([bad, bad])] = h_g
+                    e_g, r_g = self._local(gb.reshape(V, 2 * int(bad.sum())), with_rhs=not last)
+                    e_new[bad] = e_g
+                    if not last:
+                        r_new[:, np.concatenate([bad, bad])] = r_g
             else:
                 x_new = g
-                e_new, c_new, s_new, h_new = self._local(unflat(g))
-            if n + 1 == iterations:  # the last iterate is returned; its global step would only feed the next
+                e_new, r_new = self._local(unflat(g), with_rhs=not last)
+            if last:
                 x, e = x_new, e_new
                 energy.append(e)
                 break
-            g_new = flat(self._global(c_new, s_new, qk, X=unflat(x_new), HX=h_new))
+            g_new = flat(self._global(r_new, qk))
             f_new = g_new - x_new
             slot = n % m
             np.subtract(g_new, g, out=dG[slot])
             np.subtract(f_new, f, out=dF[slot])
             used = min(used + 1, m)
-            row = np.einsum("ivb,vb->bi", dF[:used], dF[slot])
+            row = _dots(dF, used, dF[slot])
             gram[:, slot, :used], gram[:, :used, slot] = row, row
             x, g, f, e = x_new, g_new, f_new, e_new
             energy.append(e)
@@ -767,27 +748,25 @@ class ARAPDeformer:
             cos[~ok] = 1.0  # collapsed: keep the rest angle
         return (cos, sin, n) if with_norm else (cos, sin)
 
-    def _global(self, cos: np.ndarray, sin: np.ndarray, qk: np.ndarray, system=None, X=None, HX=None) -> np.ndarray:
+    def _rotation_rhs(self, cos: np.ndarray, sin: np.ndarray, R) -> np.ndarray:
+        """``D^T W f`` ``(V, 2B)`` ``[x | y]`` for the rotations ``(cos, sin) (T, B)`` (``R`` precomputed: the
+        fitted edges are never formed)."""
+        V = self.n_vertices
+        r = R @ np.concatenate([cos, sin], 0)  # (2V, B) = [D^T W fx; D^T W fy]
+        return np.concatenate([r[:V], r[V:]], 1)
+
+    def _global(self, rhs: np.ndarray, qk: np.ndarray, system=None) -> np.ndarray:
         """The constrained least-squares fit of the mesh to the rotated rest edges: ``(V, 2B)`` ``[x | y]``.
 
-        ``D^T W f`` is linear in the rotations' ``(cos, sin)`` (``R``, precomputed), so the fitted edges are
-        never formed. Few frames: the sparse LU factor (beats streaming a dense operator and torch's
-        threading of tiny operations); more: the banded factor for all frames at once. Given the current
-        mesh ``X`` (handles in place) and ``H X``, the banded factor solves for the correction
-        ``H^-1 (b - H X)`` only: its rounding error is then relative to the step, not to the mesh, which
-        lets the refinement's factor run in float32 (half the time) with float64 results.
+        One solve of the factored ``H`` for all frames' columns (``rhs`` = ``D^T W f``), then the handles'
+        correction ``Q2 (C x - q)``.
         """
-        R, lu, band, Q2, _ = self._refine_system if system is None else system
-        V, B = self.n_vertices, cos.shape[1]
-        r = R @ np.concatenate([cos, sin], 0)  # (2V, B) = [D^T W fx; D^T W fy]
-        rhs = np.ascontiguousarray(np.concatenate([r[:V], r[V:]], 1))  # (V, 2B)
-        if 2 * B <= _SPARSE_COLUMNS:
-            x = lu.solve(rhs)
-        elif X is None:
-            x = band.solve(rhs)
-        else:
-            x = X + band.solve(rhs - HX, low_precision=True)
-        return x - _dot(Q2, self._C @ x - qk)
+        _, chol, Q2 = self._refine_system if system is None else system
+        x = chol.solve(rhs)
+        if not _kernels.available():
+            return x - _dot(Q2, self._C @ x - qk)
+        _kernels.sub_product(x, Q2, self._C @ x - qk)
+        return x
 
     def _flips(self, X: np.ndarray, per_triangle: bool = False) -> np.ndarray:
         """``(B,)`` int64 inverted (or collapsed) triangles per frame, relative to the rest orientation

@@ -1,0 +1,118 @@
+"""Compiled CPU kernels (numba) of the ARAP refinement's iterations (:mod:`.arap`).
+
+Every array is ``(rows, columns)`` with one column per frame and coordinate (``[x | y]``, or the
+per-frame vectors ``(2V, B)`` of the Anderson acceleration), and every kernel loops over the columns
+innermost, so LLVM vectorises across frames. They replace scipy's scalar sparse products and their
+temporaries (the local step), ``np.einsum`` (Anderson's bookkeeping) and a thin BLAS product whose
+threads busy-wait on a shared machine (the handles' correction); single-threaded and GIL-free.
+:class:`~.arap.ARAPDeformer` keeps its numpy path (sparse products, einsum) where numba cannot load,
+and the tests check that both agree.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+try:  # numba is a dependency, but keep the package importable (numpy path) where it cannot load
+    import numba as _nb
+except Exception:  # pragma: no cover - exercised only where numba is missing or broken
+    _nb = None
+
+
+def available() -> bool:
+    """Whether the compiled kernels can be used (numba imports)."""
+    return _nb is not None
+
+
+def _jit(fn):
+    if _nb is None:
+        return fn
+    # fastmath: lets LLVM reorder the sums across frames (round-off only; no NaN or inf reaches these loops)
+    return _nb.njit(cache=True, nogil=True, error_model="numpy", fastmath=True)(fn)
+
+
+@_jit
+def local_pass(X, faces, we, rex, rey, with_rhs, rhs, d2, nrm):
+    """The local step and the global step's right-hand side, in one pass over the triangles.
+
+    For ``X (V, 2B)``: every triangle's best rotation (``(c, s) = sum_e w_e (d.e, e x d)`` normalised:
+    the 2 x 2 polar decomposition), ``d2 (B,)`` = ``sum_e w_e |d|^2`` and ``nrm (B,)`` =
+    ``sum_t |(c, s)|`` (the energy is ``d2 + sum w |e|^2 - 2 nrm``) and, with ``with_rhs``,
+    ``rhs (V, 2B)`` = ``D^T W f`` for the rotated rest edges ``f``. ``d`` is the current edge ``v_j - v_i``
+    from corner ``n`` to ``n + 1`` of each face, ``(rex, rey)`` its rest edge and ``we`` its weight (per edge,
+    ``3 t + n``).
+    """
+    B = X.shape[1] // 2
+    c = np.empty(B)
+    s = np.empty(B)
+    d2[:] = 0.0
+    nrm[:] = 0.0
+    if with_rhs:
+        rhs[:, :] = 0.0
+    for t in range(faces.shape[0]):
+        c[:] = 0.0
+        s[:] = 0.0
+        for n in range(3):
+            i, j, e = faces[t, n], faces[t, (n + 1) % 3], 3 * t + n
+            w = we[e]
+            wx, wy = w * rex[e], w * rey[e]
+            for b in range(B):
+                dx = X[j, b] - X[i, b]
+                dy = X[j, B + b] - X[i, B + b]
+                c[b] += wx * dx + wy * dy
+                s[b] += wx * dy - wy * dx
+                d2[b] += w * (dx * dx + dy * dy)
+        for b in range(B):
+            r = math.sqrt(c[b] * c[b] + s[b] * s[b])
+            nrm[b] += r
+            ok = r > 0.0
+            inv = 1.0 / r if ok else 0.0
+            c[b] = c[b] * inv if ok else 1.0  # a collapsed triangle keeps its rest angle
+            s[b] = s[b] * inv
+        if with_rhs:
+            for n in range(3):
+                i, j, e = faces[t, n], faces[t, (n + 1) % 3], 3 * t + n
+                wx, wy = we[e] * rex[e], we[e] * rey[e]
+                for b in range(B):
+                    fx = c[b] * wx - s[b] * wy
+                    fy = s[b] * wx + c[b] * wy
+                    rhs[j, b] += fx
+                    rhs[i, b] -= fx
+                    rhs[j, B + b] += fy
+                    rhs[i, B + b] -= fy
+
+
+@_jit
+def sub_product(x, Q, r):
+    """``x -= Q @ r`` in place, ``Q (V, K)`` thin (the handles' correction), ``r (K, m)``."""
+    for v in range(x.shape[0]):
+        for k in range(Q.shape[1]):
+            q = Q[v, k]
+            for b in range(x.shape[1]):
+                x[v, b] -= q * r[k, b]
+
+
+@_jit
+def column_dots(D, used, f, out):
+    """``out[b, i] = D[i, :, b] . f[:, b]`` for ``i < used``: ``D (m, n, B)``, ``f (n, B)``, ``out (B, >= used)``."""
+    B = f.shape[1]
+    acc = np.empty(B)
+    for i in range(used):
+        acc[:] = 0.0
+        for v in range(f.shape[0]):
+            for b in range(B):
+                acc[b] += D[i, v, b] * f[v, b]
+        for b in range(B):
+            out[b, i] = acc[b]
+
+
+@_jit
+def combine(g, D, used, gamma, out):
+    """``out[:, b] = g[:, b] - sum_{i < used} gamma[b, i] D[i, :, b]`` (Anderson's extrapolation)."""
+    for v in range(g.shape[0]):
+        for b in range(g.shape[1]):
+            out[v, b] = g[v, b]
+        for i in range(used):
+            for b in range(g.shape[1]):
+                out[v, b] -= gamma[b, i] * D[i, v, b]
