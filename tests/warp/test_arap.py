@@ -325,10 +325,12 @@ def test_refinement_matches_naive_local_global_and_lowers_energy(grid, weighted,
     assert (whole - pieces).abs().max() < 1e-10 * size
 
 
+@pytest.mark.parametrize("threads", [1, 2])
 @pytest.mark.parametrize("acceleration", ["none", "anderson"])
-def test_compiled_refinement_equals_the_numpy_path(grid, monkeypatch, acceleration):
+def test_compiled_refinement_equals_the_numpy_path(grid, monkeypatch, acceleration, threads):
     # the numba kernels (local step + right-hand side in one pass, Anderson's dots and extrapolation, the
-    # handles' correction) against the scipy sparse products and einsums used where numba cannot load
+    # handles' correction; 20 frames: with 2 threads every kernel and the solve split the frames) against the
+    # scipy sparse products and einsums used where numba cannot load
     from torchretarget.warp import _arap_kernels
     if not _arap_kernels.available():
         pytest.skip("numba is not importable: only the numpy path exists")
@@ -336,9 +338,15 @@ def test_compiled_refinement_equals_the_numpy_path(grid, monkeypatch, accelerati
     gen = torch.Generator().manual_seed(3)
     v = v + torch.randn(v.shape, dtype=torch.float64, generator=gen) * 1.5
     w = torch.rand(f.shape[0], dtype=torch.float64, generator=gen) * 4 + 0.5
-    q = v[h][None] + torch.randn(7, len(h), 2, dtype=torch.float64, generator=gen) * 8
+    q = v[h][None] + torch.randn(20, len(h), 2, dtype=torch.float64, generator=gen) * 8
     arap = ARAPDeformer(v, f, h, weights=w, flip_rounds=0, acceleration=acceleration)
-    fast = arap.solve_report(q, iterations=12)
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        assert _arap_kernels.split_count(20) == threads
+        fast = arap.solve_report(q, iterations=12)
+    finally:
+        torch.set_num_threads(before)
     monkeypatch.setattr(_arap_kernels, "available", lambda: False)
     slow = arap.solve_report(q, iterations=12)
     assert torch.allclose(fast.vertices, slow.vertices, atol=1e-9)

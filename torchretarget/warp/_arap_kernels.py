@@ -33,7 +33,7 @@ def _jit(fn):
 
 
 @_jit
-def local_pass(X, faces, we, rex, rey, with_rhs, rhs, d2, nrm):
+def local_pass(X, faces, we, rex, rey, with_rhs, rhs, d2, nrm, b0, b1):
     """The local step and the global step's right-hand side, in one pass over the triangles.
 
     For ``X (V, 2B)``: every triangle's best rotation (``(c, s) = sum_e w_e (d.e, e x d)`` normalised:
@@ -41,29 +41,35 @@ def local_pass(X, faces, we, rex, rey, with_rhs, rhs, d2, nrm):
     ``sum_t |(c, s)|`` (the energy is ``d2 + sum w |e|^2 - 2 nrm``) and, with ``with_rhs``,
     ``rhs (V, 2B)`` = ``D^T W f`` for the rotated rest edges ``f``. ``d`` is the current edge ``v_j - v_i``
     from corner ``n`` to ``n + 1`` of each face, ``(rex, rey)`` its rest edge and ``we`` its weight (per edge,
-    ``3 t + n``).
+    ``3 t + n``). Only frames ``b0 <= b < b1`` (columns ``b`` and ``B + b``): threads share the frames.
     """
-    B = X.shape[1] // 2
-    c = np.empty(B)
-    s = np.empty(B)
-    d2[:] = 0.0
-    nrm[:] = 0.0
+    B = np.uint64(X.shape[1] // 2)
+    b0, b1 = np.uint64(b0), np.uint64(b1)  # unsigned indices: no negative-index wraparound, so the loops vectorise
+    c = np.empty(X.shape[1] // 2)
+    s = np.empty(X.shape[1] // 2)
+    for b in range(b0, b1):
+        d2[b] = 0.0
+        nrm[b] = 0.0
     if with_rhs:
-        rhs[:, :] = 0.0
+        for v in range(rhs.shape[0]):
+            for b in range(b0, b1):
+                rhs[v, b] = 0.0
+                rhs[v, B + b] = 0.0
     for t in range(faces.shape[0]):
-        c[:] = 0.0
-        s[:] = 0.0
+        for b in range(b0, b1):
+            c[b] = 0.0
+            s[b] = 0.0
         for n in range(3):
             i, j, e = faces[t, n], faces[t, (n + 1) % 3], 3 * t + n
             w = we[e]
             wx, wy = w * rex[e], w * rey[e]
-            for b in range(B):
+            for b in range(b0, b1):
                 dx = X[j, b] - X[i, b]
                 dy = X[j, B + b] - X[i, B + b]
                 c[b] += wx * dx + wy * dy
                 s[b] += wx * dy - wy * dx
                 d2[b] += w * (dx * dx + dy * dy)
-        for b in range(B):
+        for b in range(b0, b1):
             r = math.sqrt(c[b] * c[b] + s[b] * s[b])
             nrm[b] += r
             ok = r > 0.0
@@ -74,7 +80,7 @@ def local_pass(X, faces, we, rex, rey, with_rhs, rhs, d2, nrm):
             for n in range(3):
                 i, j, e = faces[t, n], faces[t, (n + 1) % 3], 3 * t + n
                 wx, wy = we[e] * rex[e], we[e] * rey[e]
-                for b in range(B):
+                for b in range(b0, b1):
                     fx = c[b] * wx - s[b] * wy
                     fy = s[b] * wx + c[b] * wy
                     rhs[j, b] += fx
@@ -84,35 +90,68 @@ def local_pass(X, faces, we, rex, rey, with_rhs, rhs, d2, nrm):
 
 
 @_jit
-def sub_product(x, Q, r):
-    """``x -= Q @ r`` in place, ``Q (V, K)`` thin (the handles' correction), ``r (K, m)``."""
+def sub_product(x, Q, r, b0, b1):
+    """``x[:, b0:b1] -= Q @ r[:, b0:b1]`` in place, ``Q (V, K)`` thin (the handles' correction), ``r (K, m)``."""
+    b0, b1 = np.uint64(b0), np.uint64(b1)
     for v in range(x.shape[0]):
         for k in range(Q.shape[1]):
             q = Q[v, k]
-            for b in range(x.shape[1]):
+            for b in range(b0, b1):
                 x[v, b] -= q * r[k, b]
 
 
 @_jit
-def column_dots(D, used, f, out):
-    """``out[b, i] = D[i, :, b] . f[:, b]`` for ``i < used``: ``D (m, n, B)``, ``f (n, B)``, ``out (B, >= used)``."""
-    B = f.shape[1]
-    acc = np.empty(B)
+def column_dots(D, used, f, out, b0, b1):
+    """``out[b, i] = D[i, :, b] . f[:, b]`` for ``i < used``, ``b0 <= b < b1``: ``D (m, n, B)``, ``f (n, B)``,
+    ``out (B, >= used)``."""
+    b0, b1 = np.uint64(b0), np.uint64(b1)
+    acc = np.empty(f.shape[1])
     for i in range(used):
-        acc[:] = 0.0
+        for b in range(b0, b1):
+            acc[b] = 0.0
         for v in range(f.shape[0]):
-            for b in range(B):
+            for b in range(b0, b1):
                 acc[b] += D[i, v, b] * f[v, b]
-        for b in range(B):
+        for b in range(b0, b1):
             out[b, i] = acc[b]
 
 
 @_jit
-def combine(g, D, used, gamma, out):
-    """``out[:, b] = g[:, b] - sum_{i < used} gamma[b, i] D[i, :, b]`` (Anderson's extrapolation)."""
+def combine(g, D, used, gamma, out, b0, b1):
+    """``out[:, b] = g[:, b] - sum_{i < used} gamma[b, i] D[i, :, b]`` for ``b0 <= b < b1`` (Anderson's
+    extrapolation)."""
+    b0, b1 = np.uint64(b0), np.uint64(b1)
     for v in range(g.shape[0]):
-        for b in range(g.shape[1]):
+        for b in range(b0, b1):
             out[v, b] = g[v, b]
         for i in range(used):
-            for b in range(g.shape[1]):
+            for b in range(b0, b1):
                 out[v, b] -= gamma[b, i] * D[i, v, b]
+
+
+_POOL = None  # the worker threads (created on first use)
+
+
+def split_count(n_columns: int) -> int:
+    """Threads :func:`run_split` uses for ``n_columns``: ``torch.get_num_threads()`` (so ``run.threads``
+    applies), ranges of at least 8 columns."""
+    import torch
+    return max(1, min(torch.get_num_threads(), n_columns // 8))
+
+
+def run_split(kernel, n_columns: int, *args) -> None:
+    """``kernel(*args, b0, b1)`` over ``[0, n_columns)`` cut into one range per thread (:func:`split_count`), the
+    kernels releasing the GIL."""
+    global _POOL
+    n = split_count(n_columns)
+    if n == 1:
+        kernel(*args, 0, n_columns)
+        return
+    if _POOL is None or _POOL._max_workers < n:
+        from concurrent.futures import ThreadPoolExecutor
+        _POOL = ThreadPoolExecutor(n, thread_name_prefix="arap")
+    cuts = [n_columns * k // n for k in range(n + 1)]
+    jobs = [_POOL.submit(kernel, *args, cuts[k], cuts[k + 1]) for k in range(1, n)]
+    kernel(*args, cuts[0], cuts[1])  # this thread takes the first range
+    for job in jobs:
+        job.result()

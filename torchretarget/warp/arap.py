@@ -248,8 +248,15 @@ class _SparseCholesky:
             self._factor = spla.splu(A.tocsc())
 
     def solve(self, R: np.ndarray) -> np.ndarray:
-        """``A^-1 R`` for ``R (n,)`` or ``(n, m)``, float64."""
-        return self._factor.solve(R)
+        """``A^-1 R`` for ``R (n, m)``, float64; the columns shared by the threads (the solve releases the GIL)."""
+        if not _kernels.available() or _kernels.split_count(R.shape[1]) == 1:
+            return self._factor.solve(R)
+        out = np.empty(R.shape)
+        _kernels.run_split(self._solve_columns, R.shape[1], R, out)
+        return out
+
+    def _solve_columns(self, R: np.ndarray, out: np.ndarray, b0: int, b1: int) -> None:
+        out[:, b0:b1] = self._factor.solve(R[:, b0:b1])
 
 
 class ARAPSolution(NamedTuple):
@@ -282,7 +289,7 @@ def _dots(D: np.ndarray, used: int, f: np.ndarray) -> np.ndarray:
     if not _kernels.available():
         return np.einsum("ivb,vb->bi", D[:used], f)
     out = np.empty((f.shape[1], used))
-    _kernels.column_dots(D, used, np.ascontiguousarray(f), out)
+    _kernels.run_split(_kernels.column_dots, f.shape[1], D, used, np.ascontiguousarray(f), out)
     return out
 
 
@@ -291,7 +298,7 @@ def _combine(g: np.ndarray, D: np.ndarray, used: int, gamma: np.ndarray) -> np.n
     if not _kernels.available():
         return g - np.einsum("ivb,bi->vb", D[:used], gamma)
     out = np.empty_like(g)
-    _kernels.combine(np.ascontiguousarray(g), D, used, np.ascontiguousarray(gamma), out)
+    _kernels.run_split(_kernels.combine, g.shape[1], np.ascontiguousarray(g), D, used, np.ascontiguousarray(gamma), out)
     return out
 
 
@@ -656,8 +663,8 @@ class ARAPDeformer:
         if _kernels.available():
             d2, nrm = np.empty(B), np.empty(B)
             rhs = np.empty(X.shape) if with_rhs else np.empty((0, 0))
-            _kernels.local_pass(np.ascontiguousarray(X), self._faces_np, self._we, self._rex, self._rey, with_rhs,
-                                rhs, d2, nrm)
+            _kernels.run_split(_kernels.local_pass, B, np.ascontiguousarray(X), self._faces_np, self._we, self._rex,
+                               self._rey, with_rhs, rhs, d2, nrm)
             e = d2 + self._rest_edge_energy - 2.0 * nrm
         else:
             cos, sin, norm = self._rotations(self._Mref @ _stack_xy(X), with_norm=True)
@@ -695,13 +702,14 @@ class ARAPDeformer:
         m = _AA_MEMORY
         dF, dG = np.empty((m, 2 * V, B)), np.empty((m, 2 * V, B))  # ring buffers of the differences
         gram = np.zeros((B, m, m))  # per frame, kept up to date one row at a time
+        dots = np.zeros((B, m))  # per frame, dF[i] . f: the least-squares right-hand side, and the Gram rows' source
         used = 0
         for n in range(iterations):
             last = n + 1 == iterations  # the last iterate is returned; its global step would only feed the next
             if used:
                 sub = gram[:, :used, :used]
                 reg = 1e-10 * np.trace(sub, axis1=1, axis2=2)[:, None, None] + 1e-300
-                gamma = np.linalg.solve(sub + reg * np.eye(used)[None], _dots(dF, used, f)[..., None])[..., 0]
+                gamma = np.linalg.solve(sub + reg * np.eye(used)[None], dots[:, :used, None])[..., 0]
                 x_new = _combine(g, dG, used, gamma)  # g - sum_i gamma_i dG_i, (2V, B)
                 e_new, r_new = self._local(unflat(x_new), with_rhs=not last)
                 bad = ~(e_new <= e)  # the safeguard: fall back to the plain step there
@@ -725,8 +733,12 @@ class ARAPDeformer:
             np.subtract(g_new, g, out=dG[slot])
             np.subtract(f_new, f, out=dF[slot])
             used = min(used + 1, m)
-            row = _dots(dF, used, dF[slot])
+            # one pass over the ring per iteration: dF[i] . dF[slot] = dF[i] . f_new - dF[i] . f (i != slot)
+            new = _dots(dF, used, f_new)
+            row = new - dots[:, :used]
+            row[:, slot] = _dots(dF[slot:slot + 1], 1, dF[slot])[:, 0]
             gram[:, slot, :used], gram[:, :used, slot] = row, row
+            dots[:, :used] = new
             x, g, f, e = x_new, g_new, f_new, e_new
             energy.append(e)
         return unflat(x), energy
@@ -765,7 +777,7 @@ class ARAPDeformer:
         x = chol.solve(rhs)
         if not _kernels.available():
             return x - _dot(Q2, self._C @ x - qk)
-        _kernels.sub_product(x, Q2, self._C @ x - qk)
+        _kernels.run_split(_kernels.sub_product, x.shape[1], x, Q2, self._C @ x - qk)
         return x
 
     def _flips(self, X: np.ndarray, per_triangle: bool = False) -> np.ndarray:
