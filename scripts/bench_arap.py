@@ -3,8 +3,9 @@
 Same mesh (an AnimatedDrawings character's silhouette, ~1,800 vertices, its joints as handles) and the
 same handle paths for all three. Ours is timed twice: the two-step closed form (``iterations=0``) and
 the default refinement (``DEFAULT_ITERATIONS`` local/global iterations, Anderson-accelerated; the flip
-guard off, as its work depends on the motion). Prints per-frame times and ratios measured in this run;
-the machine may be shared, so numbers are noisy. Also times 1,000 frames of a ~2,000-vertex mesh
+guard off, as its work depends on the motion), with torch's threads and with one thread (the refinement's
+kernels split the frames over ``torch.get_num_threads()``), in rounds alternating with libigl's. Prints
+per-frame times and ratios measured in this run; the machine may be shared, so numbers are noisy. Also times 1,000 frames of a ~2,000-vertex mesh
 solved at once, both ways, with the defaults (flip guard on: this motion, each handle circling its rest
 place by 4-14 px, inverts no triangle, so the guard only counts them).
 
@@ -123,6 +124,7 @@ def main() -> int:
     args = ap.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
+    import scipy.sparse as sp
     from torchretarget.warp.arap import DEFAULT_ITERATIONS, ARAPDeformer
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads; load average {os.getloadavg()[0]:.1f}")
     mesh, pts, names = character(args.char)
@@ -187,53 +189,51 @@ def main() -> int:
             igl.arap_precomputation(V2, F2, 2, b, data)
             precomp = time.perf_counter() - t0
             rounds = []
-            for _ in range(3):  # alternate rounds (ours refined, libigl) so that both see the same load
-                t0 = time.perf_counter()
-                arap.solve(q[:nref], iterations=DEFAULT_ITERATIONS)
-                t_ours = (time.perf_counter() - t0) / nref
+            threads = torch.get_num_threads()
+            for _ in range(3):  # alternate rounds (ours refined with each thread count, libigl): the same load
+                row = []
+                for nt in sorted({threads, 1}, reverse=True):
+                    torch.set_num_threads(nt)
+                    t0 = time.perf_counter()
+                    arap.solve(q[:nref], iterations=DEFAULT_ITERATIONS)
+                    row.append((time.perf_counter() - t0) / nref)
+                torch.set_num_threads(threads)
                 U = V2.copy()
                 t0 = time.perf_counter()
                 for f in range(n):
                     U = igl.arap_solve(q[f].numpy(), data, U)
-                rounds.append((t_ours, (time.perf_counter() - t0) / n))
-            per_ref = min(per_ref, min(r[0] for r in rounds))
+                rounds.append((row, (time.perf_counter() - t0) / n))
+            per_ref = min(per_ref, min(r[0][0] for r in rounds))
             per_igl = min(r[1] for r in rounds)
             print(f"libigl arap_solve, 10 iterations: precomputation "
                   f"{precomp * 1e3:.1f} ms, {per_igl * 1e3:.2f} ms/frame (best of 3 rounds)")
             print(f"  ratio libigl / ours two-step (clip at once): {per_igl / per_ours:.0f}x; "
                   f"libigl / ours two-step (one frame per call): {per_igl / per_single:.1f}x; "
                   f"libigl / ours refined (clip at once, best of the alternate rounds): {per_igl / per_ref:.1f}x "
-                  f"(target >= 10x); per round: "
-                  + ", ".join(f"{a * 1e3:.2f} vs {b * 1e3:.2f} ms/frame = {b / a:.1f}x" for a, b in rounds))
+                  f"(target >= 10x)")
+            label = f"{threads} threads" + (", 1 thread" if threads > 1 else "")
+            print(f"  per round, ours refined ({label}) vs libigl: "
+                  + "; ".join(", ".join(f"{a * 1e3:.2f}" for a in r) + f" vs {b * 1e3:.2f} ms/frame = "
+                              + ", ".join(f"{b / a:.1f}x" for a in r) for r, b in rounds))
         except Exception as exc:  # the binding's API changes between releases
             print(f"libigl present but its ARAP API could not be driven ({type(exc).__name__}: {exc}); skipped")
 
-    # one back-substitution for all frames: the banded factor vs the dense inverse it replaced
-    import scipy.sparse as sp
-    from torchretarget.warp.arap import edge_operator
-    D = edge_operator(faces, None, rest.shape[0])
-    Hr = (D.T @ D + arap._C.T @ arap._C).toarray()
-    rhs = np.random.default_rng(0).standard_normal((rest.shape[0], 2 * args.frames))
-    Hinv = torch.linalg.inv(torch.from_numpy(Hr))
-    r = torch.from_numpy(rhs)
-    Hinv @ r[:, :64]
-    t0 = time.perf_counter()
-    dense = (Hinv @ r).numpy()
-    t_dense = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    band = arap._band.solve(rhs)
-    t_band = time.perf_counter() - t0
-    print(f"one back-substitution, {args.frames} frames: banded Cholesky {t_band * 1e3:.1f} ms, dense inverse "
-          f"{t_dense * 1e3:.1f} ms ({t_dense / t_band:.1f}x; max difference {np.abs(band - dense).max():.1e})")
-    Hinv32, r32 = Hinv.to(torch.float32), r.to(torch.float32)
-    t0 = time.perf_counter()
-    Hinv32 @ r32
-    t_dense32 = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    arap._band.solve(rhs, low_precision=True)
-    t_band32 = time.perf_counter() - t0
-    print(f"  in float32 (the refinement's corrections): banded {t_band32 * 1e3:.1f} ms, dense inverse "
-          f"{t_dense32 * 1e3:.1f} ms")
+    # one solve for all frames: the refinement's supernodal Cholesky factor vs SuperLU's and the dense inverse
+    import scipy.sparse.linalg as spla
+    _, chol, _ = arap._refine_system
+    Hc = (arap._D0.T @ sp.diags(arap._we) @ arap._D0 + arap._C.T @ arap._C).tocsc()
+    rhs = np.random.default_rng(0).standard_normal((rest.shape[0], 2 * nref))
+    lu = spla.splu(Hc)
+    Hinv = torch.linalg.inv(torch.from_numpy(Hc.toarray()))
+    times = {}
+    for name, fn in (("supernodal Cholesky", lambda: chol.solve(rhs)), ("splu", lambda: lu.solve(rhs)),
+                     ("dense inverse", lambda: (Hinv @ torch.from_numpy(rhs)).numpy())):
+        fn()
+        t0 = time.perf_counter()
+        fn()
+        times[name] = time.perf_counter() - t0
+    print(f"one solve of the refinement's system for {nref} frames ({2 * nref} columns): "
+          + ", ".join(f"{k} {v * 1e3:.2f} ms" for k, v in times.items()))
 
     # 1,000 frames of a ~2,000-vertex mesh
     mesh2, pts2, _ = character(args.char, max_edge=None)

@@ -317,10 +317,10 @@ def test_refinement_matches_naive_local_global_and_lowers_energy(grid, weighted,
     if energy == "area":  # the refinement's energy is the measured distortion, rigidity-weighted
         per = arap_energy(sol.vertices, v, f, per_triangle=True) * (torch.ones(f.shape[0], dtype=torch.float64) if w is None else w)[None]
         assert torch.allclose(sol.energy[-1], per.sum(-1), rtol=1e-9)
-    # a clip solved at once or in pieces: the same refinement (frames are independent columns of one solve)
-    many = v[h][None] + torch.randn(24, len(h), 2, dtype=torch.float64) * 5
+    # a clip solved at once (in chunks of 64 frames) or in pieces: the same refinement (frames are independent)
+    many = v[h][None] + torch.randn(70, len(h), 2, dtype=torch.float64) * 5
     whole = arap.solve(many, iterations=3)
-    pieces = torch.cat([arap.solve(many[i:i + 4], iterations=3) for i in range(0, 24, 4)])
+    pieces = torch.cat([arap.solve(many[i:i + 7], iterations=3) for i in range(0, 70, 7)])
     size = float((v.max(0).values - v.min(0).values).norm())
     assert (whole - pieces).abs().max() < 1e-10 * size
 
@@ -345,10 +345,19 @@ def test_compiled_refinement_equals_the_numpy_path(grid, monkeypatch, accelerati
     try:
         assert _arap_kernels.split_count(20) == threads
         fast = arap.solve_report(q, iterations=12)
+        # inverted-triangle counts: the rest mesh (none), mirrored (all), one vertex pushed across its neighbours
+        X = v.numpy()[:, None, :].repeat(20, 1)  # (V, B, 2)
+        X[:, 1, 0] *= -1
+        X[14, 2] = v[21].numpy() + 3.0
+        X = np.concatenate([X[..., 0], X[..., 1]], 1)
+        counts = arap._flips(X)
     finally:
         torch.set_num_threads(before)
+    assert counts[0] == 0 and counts[1] == f.shape[0] and 0 < counts[2] < f.shape[0]
     monkeypatch.setattr(_arap_kernels, "available", lambda: False)
     slow = arap.solve_report(q, iterations=12)
+    assert np.array_equal(counts, arap._flips(X))
+    assert torch.equal(fast.flipped, slow.flipped)
     assert torch.allclose(fast.vertices, slow.vertices, atol=1e-9)
     assert torch.allclose(fast.energy, slow.energy, rtol=1e-9)
     assert bool((fast.energy[-1] < fast.energy[0]).all())

@@ -33,20 +33,23 @@ def _jit(fn):
 
 
 @_jit
-def local_pass(X, faces, we, rex, rey, with_rhs, rhs, d2, nrm, b0, b1):
+def local_pass(X, faces, corner, we, with_rhs, rhs, d2, nrm, b0, b1):
     """The local step and the global step's right-hand side, in one pass over the triangles.
 
     For ``X (V, 2B)``: every triangle's best rotation (``(c, s) = sum_e w_e (d.e, e x d)`` normalised:
     the 2 x 2 polar decomposition), ``d2 (B,)`` = ``sum_e w_e |d|^2`` and ``nrm (B,)`` =
     ``sum_t |(c, s)|`` (the energy is ``d2 + sum w |e|^2 - 2 nrm``) and, with ``with_rhs``,
-    ``rhs (V, 2B)`` = ``D^T W f`` for the rotated rest edges ``f``. ``d`` is the current edge ``v_j - v_i``
-    from corner ``n`` to ``n + 1`` of each face, ``(rex, rey)`` its rest edge and ``we`` its weight (per edge,
-    ``3 t + n``). Only frames ``b0 <= b < b1`` (columns ``b`` and ``B + b``): threads share the frames.
+    ``rhs (V, 2B)`` = ``D^T W f`` for the rotated rest edges ``f = R e``. ``d`` is the current edge
+    ``v_j - v_i`` from corner ``n`` to ``n + 1`` of each face, ``e`` its rest edge, ``we`` its weight
+    (``3 t + n``). Both sums are linear in the corners: with ``a_n = w_{n-1} e_{n-1} - w_n e_n``
+    (``corner (T, 3, 2)``), ``c + i s = sum_n conj(a_n) z_n`` and corner ``n`` receives ``R a_n``, so each
+    triangle and frame reads its three corners once and writes them once. Only frames ``b0 <= b < b1``
+    (columns ``b`` and ``B + b``): threads share the frames.
     """
     B = np.uint64(X.shape[1] // 2)
     b0, b1 = np.uint64(b0), np.uint64(b1)  # unsigned indices: no negative-index wraparound, so the loops vectorise
-    c = np.empty(X.shape[1] // 2)
-    s = np.empty(X.shape[1] // 2)
+    cos = np.empty(X.shape[1] // 2)
+    sin = np.empty(X.shape[1] // 2)
     for b in range(b0, b1):
         d2[b] = 0.0
         nrm[b] = 0.0
@@ -56,37 +59,32 @@ def local_pass(X, faces, we, rex, rey, with_rhs, rhs, d2, nrm, b0, b1):
                 rhs[v, b] = 0.0
                 rhs[v, B + b] = 0.0
     for t in range(faces.shape[0]):
+        i0, i1, i2 = faces[t, 0], faces[t, 1], faces[t, 2]
+        a0x, a0y, a1x, a1y, a2x, a2y = (corner[t, 0, 0], corner[t, 0, 1], corner[t, 1, 0], corner[t, 1, 1],
+                                        corner[t, 2, 0], corner[t, 2, 1])
+        w0, w1, w2 = we[3 * t], we[3 * t + 1], we[3 * t + 2]
         for b in range(b0, b1):
-            c[b] = 0.0
-            s[b] = 0.0
-        for n in range(3):
-            i, j, e = faces[t, n], faces[t, (n + 1) % 3], 3 * t + n
-            w = we[e]
-            wx, wy = w * rex[e], w * rey[e]
-            for b in range(b0, b1):
-                dx = X[j, b] - X[i, b]
-                dy = X[j, B + b] - X[i, B + b]
-                c[b] += wx * dx + wy * dy
-                s[b] += wx * dy - wy * dx
-                d2[b] += w * (dx * dx + dy * dy)
-        for b in range(b0, b1):
-            r = math.sqrt(c[b] * c[b] + s[b] * s[b])
+            x0, x1, x2 = X[i0, b], X[i1, b], X[i2, b]
+            y0, y1, y2 = X[i0, B + b], X[i1, B + b], X[i2, B + b]
+            c = a0x * x0 + a0y * y0 + a1x * x1 + a1y * y1 + a2x * x2 + a2y * y2
+            s = a0x * y0 - a0y * x0 + a1x * y1 - a1y * x1 + a2x * y2 - a2y * x2
+            ex0, ey0, ex1, ey1, ex2, ey2 = x1 - x0, y1 - y0, x2 - x1, y2 - y1, x0 - x2, y0 - y2
+            d2[b] += w0 * (ex0 * ex0 + ey0 * ey0) + w1 * (ex1 * ex1 + ey1 * ey1) + w2 * (ex2 * ex2 + ey2 * ey2)
+            r = math.sqrt(c * c + s * s)
             nrm[b] += r
             ok = r > 0.0
             inv = 1.0 / r if ok else 0.0
-            c[b] = c[b] * inv if ok else 1.0  # a collapsed triangle keeps its rest angle
-            s[b] = s[b] * inv
-        if with_rhs:
-            for n in range(3):
-                i, j, e = faces[t, n], faces[t, (n + 1) % 3], 3 * t + n
-                wx, wy = we[e] * rex[e], we[e] * rey[e]
-                for b in range(b0, b1):
-                    fx = c[b] * wx - s[b] * wy
-                    fy = s[b] * wx + c[b] * wy
-                    rhs[j, b] += fx
-                    rhs[i, b] -= fx
-                    rhs[j, B + b] += fy
-                    rhs[i, B + b] -= fy
+            cos[b] = c * inv if ok else 1.0  # a collapsed triangle keeps its rest angle
+            sin[b] = s * inv
+        if with_rhs:  # a second loop: the scatter's stores would keep the first from vectorising
+            for b in range(b0, b1):
+                co, si = cos[b], sin[b]
+                rhs[i0, b] += co * a0x - si * a0y
+                rhs[i0, B + b] += si * a0x + co * a0y
+                rhs[i1, b] += co * a1x - si * a1y
+                rhs[i1, B + b] += si * a1x + co * a1y
+                rhs[i2, b] += co * a2x - si * a2y
+                rhs[i2, B + b] += si * a2x + co * a2y
 
 
 @_jit
@@ -127,6 +125,22 @@ def combine(g, D, used, gamma, out, b0, b1):
         for i in range(used):
             for b in range(b0, b1):
                 out[v, b] -= gamma[b, i] * D[i, v, b]
+
+
+@_jit
+def count_flips(X, faces, sign, out, b0, b1):
+    """``out[b]``: triangles whose signed area in ``X (V, 2B)`` is not of the rest sign (``sign (T,)``), inverted or
+    collapsed, for ``b0 <= b < b1``."""
+    B = np.uint64(X.shape[1] // 2)
+    b0, b1 = np.uint64(b0), np.uint64(b1)
+    for b in range(b0, b1):
+        out[b] = 0
+    for t in range(faces.shape[0]):
+        i0, i1, i2, sg = faces[t, 0], faces[t, 1], faces[t, 2], sign[t]
+        for b in range(b0, b1):
+            ax, ay = X[i0, b], X[i0, B + b]
+            det = (X[i1, b] - ax) * (X[i2, B + b] - ay) - (X[i2, b] - ax) * (X[i1, B + b] - ay)
+            out[b] += 1 if det * sg <= 0.0 else 0
 
 
 _POOL = None  # the worker threads (created on first use)

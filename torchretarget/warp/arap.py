@@ -39,6 +39,7 @@ from .flip_guard import FlipGuard
 DEFAULT_ITERATIONS = 10  # local/global refinement iterations after the two-step solution (see docs/retarget2d.md)
 DEFAULT_FLIP_ROUNDS = 12  # flip guard: stiffening rounds on a frame that still holds inverted triangles
 _AA_MEMORY = 5  # iterates remembered by the Anderson acceleration of the refinement
+_CHUNK_FRAMES = 64  # frames refined together (more: the ring buffers, 10 V x frames doubles, leave the cache)
 _EDGES = ((0, 1, 2), (1, 2, 0), (2, 0, 1))  # (i, j, k): corner k expressed in the frame of edge i -> j
 
 
@@ -494,6 +495,9 @@ class ARAPDeformer:
         self._guard = FlipGuard(fn, self._rest_sign, we, rex, rey, self._handle_vertex, area2.numpy())
         self._L = (D0.T @ sp.diags(we) @ D0).tocsr()  # the refinement's weighted Laplacian (its energy)
         self._rest_edge_energy = float((we * (rex * rex + rey * rey)).sum())
+        # the local step's corner vectors w_{n-1} e_{n-1} - w_n e_n (T, 3, 2): (c, s) and D^T W f are linear in them
+        wex = np.stack([we * rex, we * rey], -1).reshape(T, 3, 2)
+        self._corner = np.ascontiguousarray(wex[:, [2, 0, 1]] - wex)
         self._refine_cache = None if energy == "area" else self._two_step_system  # built on first use
 
     @property
@@ -626,30 +630,39 @@ class ARAPDeformer:
             z = torch.zeros(1, B, dtype=torch.float64)
             return ARAPSolution(out[0] if unbatched else out, z, torch.zeros(B, dtype=torch.int64),
                                 torch.zeros(B, dtype=torch.int64), [], [])
-        V, K = self.n_vertices, self.n_handles
-        qn = torch.cat([qd[..., 0].T, qd[..., 1].T], 0).to(torch.float64).numpy()  # (2K, B) [x; y] columns
-        qk = np.concatenate([qn[:K], qn[K:]], 1)  # (K, 2B)
-        two = self._two_step_system
-        X = self._global(self._rotation_rhs(*self._rotations(_dot(self._Mq_np, qn)), two[0]), qk, two)  # step two
         acc = self.acceleration if acceleration is None else acceleration
         if acc not in ("anderson", "none"):
             raise InputError(f"acceleration: expected 'anderson' or 'none', got {acc!r}")
-        X, energy = self._refine(X, qk, n_it, acc)
+        qn = torch.cat([qd[..., 0].T, qd[..., 1].T], 0).to(torch.float64).numpy()  # (2K, B) [x; y] columns
+        X, energy = np.empty((self.n_vertices, 2 * B)), np.empty((n_it + 1, B))
+        for b0 in range(0, B, _CHUNK_FRAMES):  # frames are independent: chunks keep the iterations' data in cache
+            b1 = min(B, b0 + _CHUNK_FRAMES)
+            Xc, energy[:, b0:b1] = self._two_step_and_refine(qn[:, b0:b1], n_it, acc)
+            X[:, b0:b1], X[:, B + b0:B + b1] = Xc[:, :b1 - b0], Xc[:, b1 - b0:]
         flips = self._flips(X) if (_report or n_flip > 0) else np.zeros(B, dtype=np.int64)
         flips_before = flips.copy()
         guarded = [int(b) for b in np.nonzero(flips)[0]]
-        if n_flip > 0:
-            if guarded:  # all guarded frames at once: (G, V, 2)
-                xg = self._guard.guard(np.stack([X[:, guarded], X[:, [B + b for b in guarded]]], -1).transpose(1, 0, 2),
-                                       max(n_it, 1), n_flip)
-                X[:, guarded], X[:, [B + b for b in guarded]] = xg[..., 0].T, xg[..., 1].T
-            flips = self._flips(X)
+        if n_flip > 0 and guarded:  # all guarded frames at once: (G, V, 2)
+            cols = guarded + [B + b for b in guarded]
+            xg = self._guard.guard(np.stack([X[:, guarded], X[:, [B + b for b in guarded]]], -1).transpose(1, 0, 2),
+                                   max(n_it, 1), n_flip)
+            X[:, cols] = np.concatenate([xg[..., 0].T, xg[..., 1].T], 1)
+            flips[guarded] = self._flips(X[:, cols])  # the other frames are unchanged
         out = torch.from_numpy(np.stack([X[:, :B], X[:, B:]], -1).transpose(1, 0, 2).copy()).to(device=device,
                                                                                              dtype=q.dtype)
-        sol = ARAPSolution(out[0] if unbatched else out, torch.from_numpy(np.stack(energy)),
+        sol = ARAPSolution(out[0] if unbatched else out, torch.from_numpy(energy),
                            torch.from_numpy(flips), torch.from_numpy(flips_before), guarded,
                            [int(b) for b in np.nonzero(flips)[0]])
         return sol
+
+    def _two_step_and_refine(self, qn: np.ndarray, iterations: int, acceleration: str) -> tuple:
+        """Step two's closed form for handle targets ``qn (2K, B)`` (``[x; y]`` columns), then the refinement:
+        ``(X (V, 2B), energy (iterations + 1, B))``."""
+        K, two = self.n_handles, self._two_step_system
+        qk = np.concatenate([qn[:K], qn[K:]], 1)  # (K, 2B)
+        X = self._global(self._rotation_rhs(*self._rotations(_dot(self._Mq_np, qn)), two[0]), qk, two)
+        X, energy = self._refine(X, qk, iterations, acceleration)
+        return X, np.stack(energy)
 
     def _local(self, X: np.ndarray, with_rhs: bool = True) -> tuple:
         """Local step: ``(energy (B,), rhs (V, 2B) or None)`` of the best rotations for ``X (V, 2B)``.
@@ -663,8 +676,8 @@ class ARAPDeformer:
         if _kernels.available():
             d2, nrm = np.empty(B), np.empty(B)
             rhs = np.empty(X.shape) if with_rhs else np.empty((0, 0))
-            _kernels.run_split(_kernels.local_pass, B, np.ascontiguousarray(X), self._faces_np, self._we, self._rex,
-                               self._rey, with_rhs, rhs, d2, nrm)
+            _kernels.run_split(_kernels.local_pass, B, np.ascontiguousarray(X), self._faces_np, self._corner, self._we,
+                               with_rhs, rhs, d2, nrm)
             e = d2 + self._rest_edge_energy - 2.0 * nrm
         else:
             cos, sin, norm = self._rotations(self._Mref @ _stack_xy(X), with_norm=True)
@@ -780,15 +793,17 @@ class ARAPDeformer:
         _kernels.run_split(_kernels.sub_product, x.shape[1], x, Q2, self._C @ x - qk)
         return x
 
-    def _flips(self, X: np.ndarray, per_triangle: bool = False) -> np.ndarray:
-        """``(B,)`` int64 inverted (or collapsed) triangles per frame, relative to the rest orientation
-        (``(T, B)`` bool with ``per_triangle``)."""
+    def _flips(self, X: np.ndarray) -> np.ndarray:
+        """``(B,)`` int64 inverted (or collapsed) triangles per frame, relative to the rest orientation."""
         B = X.shape[1] // 2
+        if _kernels.available():
+            out = np.empty(B, dtype=np.int64)
+            _kernels.run_split(_kernels.count_flips, B, np.ascontiguousarray(X), self._faces_np, self._rest_sign, out)
+            return out
         f = self._faces_np
         ax, ay = X[f[:, 0], :B], X[f[:, 0], B:]
         det = (X[f[:, 1], :B] - ax) * (X[f[:, 2], B:] - ay) - (X[f[:, 2], :B] - ax) * (X[f[:, 1], B:] - ay)
-        bad = (det * self._rest_sign[:, None]) <= 0
-        return bad if per_triangle else bad.sum(0).astype(np.int64)
+        return ((det * self._rest_sign[:, None]) <= 0).sum(0).astype(np.int64)
 
     def energies(self, vertices, intermediate) -> tuple:
         """``(E1 of intermediate, E2 of vertices)`` per frame, with this deformer's weights.
