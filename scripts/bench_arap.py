@@ -152,7 +152,7 @@ def main() -> int:
     t0 = time.perf_counter()
     arap.solve(q[:2], iterations=DEFAULT_ITERATIONS)  # factors the refinement's system (first use)
     print(f"ours, refinement setup (area-weighted system, first use): {(time.perf_counter() - t0) * 1e3:.1f} ms")
-    arap.solve(q[:nref], iterations=1)  # warm-up of the banded path
+    arap.solve(q[:nref], iterations=1)  # warm-up (numba's kernels load from their cache)
     t0 = time.perf_counter()
     arap.solve(q[:nref], iterations=DEFAULT_ITERATIONS)
     per_ref = (time.perf_counter() - t0) / nref

@@ -2,8 +2,8 @@
 
 Runs the stages of ``task: motion_to_drawing`` (configs/motion_to_drawing_cmu_walk_char1.yaml) on every
 frame of the clip (``motion.fps: null``), without writing files, and prints frames per second for the ARAP
-solve alone, for the rendering, and for both. It counts the sparse factorisations (scipy ``splu`` and the banded
-Cholesky) while the deformer is built and while the frames are solved, with their sizes: the solve must
+solve alone, for the rendering, and for both. It counts the sparse factorisations (scipy ``splu`` and the supernodal
+Cholesky of warp/arap.py) while the deformer is built and while the frames are solved, with their sizes: the solve must
 stay a back-substitution on the factors built once (the flip guard's small patch systems excepted, which
 are counted apart). The reference, in the same process: a per-frame ``spsolve`` of the same two-step
 system on ``--spsolve-frames`` frames (a new factorisation every frame, as AnimatedDrawings' ARAP does),

@@ -62,14 +62,13 @@ def test_zero_motion_is_identity_and_batched_matches_single(grid):
         assert torch.allclose(batched[b], arap.solve(q[b]), atol=1e-9)
     # handles are hard constraints
     assert torch.allclose(batched[:, h], q, atol=1e-8)
-    # a long clip takes the banded factor, a short one the sparse factor: the same result, to the float32
-    # rounding of the refinement's corrections (relative to the step, so far below a pixel)
+    # a long clip (one solve for all its frames, threads sharing them) and short pieces: the same result
     many = v[h][None] + torch.randn(40, len(h), 2, dtype=torch.float64) * 5
     dense = arap.solve(many)
     sparse = torch.cat([arap.solve(many[i:i + 4]) for i in range(0, 40, 4)])
     size = float((v.max(0).values - v.min(0).values).norm())
-    assert (dense - sparse).abs().max() < 1e-5 * size
-    assert torch.allclose(dense[:, h], many, atol=1e-8)  # handles exact on both paths
+    assert (dense - sparse).abs().max() < 1e-10 * size
+    assert torch.allclose(dense[:, h], many, atol=1e-8)  # handles exact
     two_step = ARAPDeformer(v, f, h, iterations=0)  # the closed form: float64 on both paths
     assert torch.allclose(two_step.solve(many), torch.cat([two_step.solve(many[i:i + 4]) for i in range(0, 40, 4)]),
                           atol=1e-8)

@@ -12,14 +12,14 @@ to the rest size (a rotated copy), and ``E2 = sum_t w_t sum_edges |(v_j'' - v_i'
 Both energies are quadratic; the handles are hard linear constraints ``C v = q``. Everything that
 does not depend on the frame is precomputed once: with ``Gr = G + C^T C`` (same constrained minimiser,
 but positive definite), the step-one solution is ``v' = Q1 q`` (``Q1`` is ``2V x 2K``), and the step-two
-solution is ``x - Q2 (C x - q)`` with ``x = Hr^-1 D^T W f`` (``Hr = D^T W D + C^T C``, ``Q2`` ``V x K``): a sparse
-LU solve for a few frames, a banded block Cholesky solve (reverse Cuthill-McKee ordering) for all frames of a
-clip at once.
+solution is ``x - Q2 (C x - q)`` with ``x = Hr^-1 D^T W f`` (``Hr = D^T W D + C^T C``, ``Q2`` ``V x K``): one solve
+of a supernodal Cholesky factor (minimum-degree ordering) for all frames of a clip at once.
 
 Refinement (Sorkine and Alexa 2007): after the two-step result, local/global iterations on step two's
 factored system, the local step a closed-form 2 x 2 polar decomposition per triangle and frame, the global
 step one back-substitution for all frames; optionally Anderson-accelerated (safeguarded, so the energy never
-rises). A flip guard re-solves a patch around the inverted triangles of the frames that keep some, with
+rises). The iterations run as numba kernels over the frames (:mod:`._arap_kernels`), numpy where numba cannot
+load. A flip guard re-solves a patch around the inverted triangles of the frames that keep some, with
 those triangles stiffened and the rest of the mesh fixed, then lowers the energy again without inverting any.
 """
 from __future__ import annotations
