@@ -62,14 +62,13 @@ def test_zero_motion_is_identity_and_batched_matches_single(grid):
         assert torch.allclose(batched[b], arap.solve(q[b]), atol=1e-9)
     # handles are hard constraints
     assert torch.allclose(batched[:, h], q, atol=1e-8)
-    # a long clip takes the banded factor, a short one the sparse factor: the same result, to the float32
-    # rounding of the refinement's corrections (relative to the step, so far below a pixel)
+    # a long clip (one solve for all its frames, threads sharing them) and short pieces: the same result
     many = v[h][None] + torch.randn(40, len(h), 2, dtype=torch.float64) * 5
     dense = arap.solve(many)
     sparse = torch.cat([arap.solve(many[i:i + 4]) for i in range(0, 40, 4)])
     size = float((v.max(0).values - v.min(0).values).norm())
-    assert (dense - sparse).abs().max() < 1e-5 * size
-    assert torch.allclose(dense[:, h], many, atol=1e-8)  # handles exact on both paths
+    assert (dense - sparse).abs().max() < 1e-10 * size
+    assert torch.allclose(dense[:, h], many, atol=1e-8)  # handles exact
     two_step = ARAPDeformer(v, f, h, iterations=0)  # the closed form: float64 on both paths
     assert torch.allclose(two_step.solve(many), torch.cat([two_step.solve(many[i:i + 4]) for i in range(0, 40, 4)]),
                           atol=1e-8)
@@ -317,12 +316,50 @@ def test_refinement_matches_naive_local_global_and_lowers_energy(grid, weighted,
     if energy == "area":  # the refinement's energy is the measured distortion, rigidity-weighted
         per = arap_energy(sol.vertices, v, f, per_triangle=True) * (torch.ones(f.shape[0], dtype=torch.float64) if w is None else w)[None]
         assert torch.allclose(sol.energy[-1], per.sum(-1), rtol=1e-9)
-    # long clips (the dense operator) and short ones (the sparse factor) give the same refinement
-    many = v[h][None] + torch.randn(24, len(h), 2, dtype=torch.float64) * 5
-    dense = arap.solve(many, iterations=3)
-    sparse = torch.cat([arap.solve(many[i:i + 4], iterations=3) for i in range(0, 24, 4)])
+    # a clip solved at once (in chunks of 64 frames) or in pieces: the same refinement (frames are independent)
+    many = v[h][None] + torch.randn(70, len(h), 2, dtype=torch.float64) * 5
+    whole = arap.solve(many, iterations=3)
+    pieces = torch.cat([arap.solve(many[i:i + 7], iterations=3) for i in range(0, 70, 7)])
     size = float((v.max(0).values - v.min(0).values).norm())
-    assert (dense - sparse).abs().max() < 1e-5 * size  # the banded path's corrections are float32
+    assert (whole - pieces).abs().max() < 1e-10 * size
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+@pytest.mark.parametrize("acceleration", ["none", "anderson"])
+def test_compiled_refinement_equals_the_numpy_path(grid, monkeypatch, acceleration, threads):
+    # the numba kernels (local step + right-hand side in one pass, Anderson's dots and extrapolation, the
+    # handles' correction; 20 frames: with 2 threads every kernel and the solve split the frames) against the
+    # scipy sparse products and einsums used where numba cannot load
+    from torchretarget.warp import _arap_kernels
+    if not _arap_kernels.available():
+        pytest.skip("numba is not importable: only the numpy path exists")
+    v, f, h = grid
+    gen = torch.Generator().manual_seed(3)
+    v = v + torch.randn(v.shape, dtype=torch.float64, generator=gen) * 1.5
+    w = torch.rand(f.shape[0], dtype=torch.float64, generator=gen) * 4 + 0.5
+    q = v[h][None] + torch.randn(20, len(h), 2, dtype=torch.float64, generator=gen) * 8
+    arap = ARAPDeformer(v, f, h, weights=w, flip_rounds=0, acceleration=acceleration)
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        assert _arap_kernels.split_count(20) == threads
+        fast = arap.solve_report(q, iterations=12)
+        # inverted-triangle counts: the rest mesh (none), mirrored (all), one vertex pushed across its neighbours
+        X = v.numpy()[:, None, :].repeat(20, 1)  # (V, B, 2)
+        X[:, 1, 0] *= -1
+        X[14, 2] = v[21].numpy() + 3.0
+        X = np.concatenate([X[..., 0], X[..., 1]], 1)
+        counts = arap._flips(X)
+    finally:
+        torch.set_num_threads(before)
+    assert counts[0] == 0 and counts[1] == f.shape[0] and 0 < counts[2] < f.shape[0]
+    monkeypatch.setattr(_arap_kernels, "available", lambda: False)
+    slow = arap.solve_report(q, iterations=12)
+    assert np.array_equal(counts, arap._flips(X))
+    assert torch.equal(fast.flipped, slow.flipped)
+    assert torch.allclose(fast.vertices, slow.vertices, atol=1e-9)
+    assert torch.allclose(fast.energy, slow.energy, rtol=1e-9)
+    assert bool((fast.energy[-1] < fast.energy[0]).all())
 
 
 def test_refinement_keeps_rigid_identity_and_single_triangle_exact(grid):
