@@ -9,7 +9,13 @@ worst vertex (% of the diagonal; target <= 2 %), the desired meshes' edge-stretc
 source's (target <= 1.5x), and foot skate of source and target (% of leg length per planted frame;
 target <= source + 1). Writes one JSON with everything to ``--out``.
 
-    python scripts/eval_rig_retarget.py [--clips Walking Running ...] [--set source.stop=12] [--out eval.json]
+``--reach K`` also bounds, on the K frames with the worst recovered vertex, what the rig can reach with
+every parameter free (``torchretarget.recover.reach.rig_reach``): the worst vertex of the least-squares
+fit and the range ``[minimax_lower, minimax_upper]`` in which the rig's best worst vertex lies; the
+part of the recovered error below ``minimax_lower`` is the desired meshes' (a shape the skinning cannot
+make), the rest the recovery's energy's (least squares, bone lengths, smoothing, the prior).
+
+    python scripts/eval_rig_retarget.py [--clips Walking Running ...] [--set source.stop=12] [--reach 1] [--out eval.json]
 
 Re-run it after a rig change: the measurement is the script, not the numbers in the README.
 """
@@ -28,7 +34,7 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 CLIPS = ["Walking", "Running", "Dance", "Jump", "Wave", "Punch"]
 
 
-def evaluate(clip: str, sets: list, config: pathlib.Path) -> dict:
+def evaluate(clip: str, sets: list, config: pathlib.Path, reach: int = 0) -> dict:
     from torchretarget.config.loader import load_config
     from torchretarget.core.errors import RetargetWarning
     from torchretarget.pipelines import rig_retarget
@@ -42,7 +48,27 @@ def evaluate(clip: str, sets: list, config: pathlib.Path) -> dict:
         rig_retarget.run(cfg, pathlib.Path(tmp), logging.getLogger("eval"))
         m = json.loads((pathlib.Path(tmp) / "metrics.json").read_text())
         m["seconds_wall"] = time.perf_counter() - t0
+        if reach:
+            m["reach"] = rig_reach_worst(cfg, pathlib.Path(tmp) / "transfer.npz", reach)
     return m
+
+
+def rig_reach_worst(cfg, npz: pathlib.Path, k: int) -> list:
+    """``rig_reach`` on the ``k`` frames whose recovered worst vertex is largest, each with its frame index."""
+    import numpy as np
+    import torch
+
+    from torchretarget.recover.reach import rig_reach
+    from torchretarget.rig import load_rig
+
+    rig = load_rig(cfg.target.path, cfg.target.controllers).to(torch.float64)
+    z = np.load(npz)
+    desired, params = torch.from_numpy(z["desired"]).double(), torch.from_numpy(z["params"]).double()
+    with torch.no_grad():
+        worst = torch.stack([(rig.forward(params[f:f + 1]).vertices[0] - desired[f]).norm(dim=-1).max()
+                             for f in range(params.shape[0])])
+    frames = torch.argsort(worst, descending=True)[:k].tolist()
+    return [{"frame": f, **r} for f, r in zip(frames, rig_reach(rig, desired[frames], params[frames]))]
 
 
 def row(clip: str, m: dict) -> dict:
@@ -71,6 +97,8 @@ def main() -> None:
     ap.add_argument("--set", action="append", default=["source.stop=null"], dest="sets",
                     help="config override KEY=VALUE (repeatable; default source.stop=null: whole clips)")
     ap.add_argument("--out", default=None, help="write every clip's metrics and the table rows as JSON")
+    ap.add_argument("--reach", type=int, default=0, metavar="K",
+                    help="bound what the rig reaches on the K worst frames of each clip (slow: about 20 s a frame)")
     args = ap.parse_args()
     rows, full = [], {}
     fmt = lambda x, f: "-" if x is None else format(x, f)  # noqa: E731
@@ -79,7 +107,7 @@ def main() -> None:
           "(x)   skate src/tgt %   s")
     for clip in args.clips:
         try:
-            m = evaluate(clip, args.sets, pathlib.Path(args.config))
+            m = evaluate(clip, args.sets, pathlib.Path(args.config), args.reach)
         except Exception as exc:  # report and go on: "all clips run without error" is one of the figures
             print(f"{clip:9s} ERROR {type(exc).__name__}: {exc}")
             rows.append({"clip": clip, "error": f"{type(exc).__name__}: {exc}"})
@@ -93,6 +121,10 @@ def main() -> None:
               f"  {r['worst_vertex_pct']:6.2f}  {r['mean_vertex_pct']:6.2f}  {r['desired_stretch_p95']:6.3f}/"
               f"{r['source_stretch_p95']:6.3f} ({r['stretch_ratio']:4.1f})  {fmt(r['skate_source_pct'], '5.2f')}/"
               f"{fmt(r['skate_target_pct'], '5.2f')}  {r['seconds']:5.1f}", flush=True)
+        for q in m.get("reach", []):
+            print(f"{'':9s} reach, frame {q['frame']:3d}: recovered {100 * q['start']:.2f} %, least squares "
+                  f"{100 * q['least_squares']:.2f} %, best worst vertex in [{100 * q['minimax_lower']:.2f}, "
+                  f"{100 * q['minimax_upper']:.2f}] % (its mean {100 * q['minimax_mean']:.2f} %)", flush=True)
     if args.out:
         pathlib.Path(args.out).write_text(json.dumps({"rows": rows, "metrics": full, "sets": args.sets}, indent=1))
     sys.exit(1 if any("error" in r for r in rows) else 0)

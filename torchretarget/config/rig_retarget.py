@@ -93,11 +93,15 @@ class RRRecoverySection(RecoverySection):
                                         "vertex and whose children have all six channels of their own (the root "
                                         "above the feet and the body): other parameters redo any pose of them, an "
                                         "exact null space the curves would wander in")
-    prior_to: Literal["source", "first"] = option(
-        "first", "where the prior pulls: first (the first frame's parameters) or source (per frame, the source's "
+    prior_to: Literal["source", "first", "motion"] = option(
+        "first", "where the prior pulls: first (the first frame's parameters), source (per frame, the source's "
                  "rotations of the joints both rigs name alike, in the target joint's axes; other parameters: the "
-                 "first frame's values; on RobotExpressive -> Casual Female it left larger spans than first, see "
-                 "docs/rig_retarget.md)")
+                 "first frame's values; on RobotExpressive -> Casual Female it left larger spans than first) or "
+                 "motion (per frame, the first frame's rotations turned by the source's motion since its frame 0: "
+                 "the offset frame 0 was solved with kept; with parameters: auto the rotations the source moves "
+                 "are pulled with recovery.motion_weight); see docs/rig_retarget.md")
+    motion_weight: float = option(0.03, "with prior_to: motion and parameters: auto, the prior's weight on the "
+                                        "rotations the source moves (squared radians, as recovery.prior)", min=0)
     periodic: Optional[bool] = option(None, "the clip loops: the last frame is pulled towards the first frame's "
                                             "parameters so that the recovered loop closes; null: when the source's "
                                             "last pose is its first (within 1 % of the diagonal)")

@@ -619,19 +619,20 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
         target_ref = tgt.forward(tgt.default_params()).vertices[0].double()
     if rc.parameters not in ("auto", "all"):
         raise InputError(f"recovery.parameters: expected 'auto' or 'all', got {rc.parameters!r}")
-    if rc.prior_to not in ("source", "first"):
-        raise InputError(f"recovery.prior_to: expected 'source' or 'first', got {rc.prior_to!r}")
+    if rc.prior_to not in ("source", "first", "motion"):
+        raise InputError(f"recovery.prior_to: expected 'source', 'first' or 'motion', got {rc.prior_to!r}")
     from ..recover.chooser import choose_parameters, redundant_parameters, source_prior_targets
     from ..recover.unwrap import unwrap_rotations
     src_params = None  # the source's clip as its rig's parameters (chooser, skin blend, prior, figures)
     if src.rig is not None:
         with torch.no_grad():
             src_params = src.rig.params_from_animation(src.animation, fps=src.fps, warn=False)[src.frames]
-    follow = rc.prior_to == "source" and src_params is not None
+    follow = rc.prior_to in ("source", "motion") and src_params is not None
 
     def prior_targets(base):
         """``(F, P)`` where the prior pulls each frame (None: ``first``, recover_rig_params's default)."""
-        return source_prior_targets(tgt, src.rig, src_params, base).to(tgt.dtype) if follow else None
+        return source_prior_targets(tgt, src.rig, src_params, base, relative=rc.prior_to == "motion").to(tgt.dtype) \
+            if follow else None
 
     solve, prior, hold, max_iter = rc.solve or None, rc.prior, rc.hold, rc.max_iter
     choice, solve_first, prior_first, user_solve = None, solve, prior, solve
@@ -642,7 +643,9 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
         else:
             names = list(tgt.param_names)
             prior_first = choice.prior_weights(names, prior, hold, first_frame=True)
-            prior = choice.prior_weights(names, prior, hold)
+            # prior_to: motion pulls the rotations the source moves towards its motion, a little harder
+            prior = choice.prior_weights(names, prior, hold,
+                                         moving=rc.motion_weight if rc.prior_to == "motion" and follow else None)
         log.info("parameters: %d solved, %d more on the first frame, %d held (from what the source moves)",
                  len(choice.solve), len(choice.solve_first) - len(choice.solve), len(choice.held))
     held_redundant = []
@@ -761,7 +764,7 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
         "recovery": {**metrics, "iterations_mean": float(res.iterations[1:].float().mean())
                      if res.params.shape[0] > 1 else 0.0, "evaluations": int(res.evaluations.sum()),
                      "weights": {"wu": rc.wu, "ws": rc.ws, "prior": rec_kw["prior"] if isinstance(rec_kw["prior"], float)
-                                 else "per parameter", "hold": hold, "prior_to": "source" if follow else "first"},
+                                 else "per parameter", "hold": hold, "prior_to": rc.prior_to if follow else "first"},
                      "mode": rc.mode, "loop": loop_fig,
                      "parameters": {**(choice.summary() if choice is not None else
                                      {"solved": int(len(res.solved)), "mode": "given" if user_solve is not None

@@ -50,11 +50,16 @@ class ParameterChoice:
     source_span: Dict[str, float]
     reason: Dict[str, str]
 
-    def prior_weights(self, names: List[str], prior: float, hold: float, first_frame: bool = False) -> torch.Tensor:
+    def prior_weights(self, names: List[str], prior: float, hold: float, first_frame: bool = False,
+                      moving: Optional[float] = None) -> torch.Tensor:
         """``(P,)`` per-parameter prior weights for a soft hold: ``hold`` for the held parameters (on
-        the first frame: the still ones only), ``prior`` for the others."""
+        the first frame: the still ones only), ``prior`` for the others; ``moving`` (None: ``prior``)
+        for the rotations the source moves (``recovery.prior_to: motion``'s pull towards its motion)."""
         held = set(self.held) if not first_frame else {n for n in self.held if self.reason[n] == "still"}
-        return torch.tensor([hold if n in held else prior for n in names], dtype=torch.float64)
+        moving = prior if moving is None else moving
+        return torch.tensor([hold if n in held else moving if self.reason.get(n) == "moving" and
+                             n.rsplit(".", 1)[-1] in ("rx", "ry", "rz") else prior for n in names],
+                            dtype=torch.float64)
 
     def summary(self) -> dict:
         counts: Dict[str, int] = {}
@@ -150,7 +155,8 @@ def redundant_parameters(rig) -> List[str]:
     return out
 
 
-def source_prior_targets(target_rig, source_rig, source_params: torch.Tensor, base: torch.Tensor) -> torch.Tensor:
+def source_prior_targets(target_rig, source_rig, source_params: torch.Tensor, base: torch.Tensor, *,
+                         relative: bool = False) -> torch.Tensor:
     """``(F, P)`` where the recovery's prior pulls each frame: the source's rotation of a joint both rigs
     name alike, turned into the target joint's axes (as the chooser reads it), on the target's rest
     value; ``base (P,)`` (the first frame's values) for every other parameter.
@@ -159,15 +165,33 @@ def source_prior_targets(target_rig, source_rig, source_params: torch.Tensor, ba
     sets that fit a frame (a root yaw undone by the body's), the prior then picks the one that moves
     as the source does, rather than the one that moves least. Translations and morph weights keep
     ``base``: two rigs' lengths need not share units (RobotExpressive's nodes carry a scale of 100).
+
+    ``relative``: the source's motion since its frame 0 on top of ``base`` instead (``recovery.prior_to:
+    motion``): per joint ``R_f = exp(m_f) exp(m_0)^T exp(b)``, composed as rotations (whole turns of the
+    source's vectors are no motion) and unwrapped near ``base``, so the constant offset frame 0 was
+    solved with is kept and only the motion away from it is pulled towards the source's.
     """
     sp = source_params.double()
     s_index = {n: i for i, n in enumerate(source_rig.param_names)}
     mapped = _in_target_axes(target_rig, source_rig, sp - source_rig.default_params().double(), s_index)
     rest = target_rig.default_params().double()
     out = base.double().expand(sp.shape[0], -1).clone()
+    index = {n: k for k, n in enumerate(target_rig.param_names)}
     for k, n in enumerate(target_rig.param_names):
-        if n in mapped and n.rsplit(".", 1)[-1] in ("rx", "ry", "rz"):
+        if n in mapped and n.rsplit(".", 1)[-1] in ("rx", "ry", "rz") and not relative:
             out[:, k] = rest[k] + mapped[n]
+    if relative:
+        from ..core.rotations import axis_angle_to_matrix, matrix_to_axis_angle
+        from .unwrap import unwrap_rotations
+        for joint in target_rig.skeleton.names:
+            names = [f"{joint}.{a}" for a in ("rx", "ry", "rz")]
+            if not all(n in mapped and n in index for n in names):
+                continue
+            cols = [index[n] for n in names]
+            m = axis_angle_to_matrix(torch.stack([rest[c] + mapped[n] for c, n in zip(cols, names)], -1))
+            b = axis_angle_to_matrix(base.double()[cols])
+            out[:, cols] = matrix_to_axis_angle(m @ m[:1].transpose(-1, -2) @ b)
+        out = unwrap_rotations(target_rig, out.to(target_rig.default_params().dtype), base).double()
     lo, hi = target_rig.lower.double(), target_rig.upper.double()
     return torch.maximum(torch.minimum(out, hi), lo)
 
