@@ -53,6 +53,19 @@ def test_anchor_reduces_drift_against_chain_only():
     assert errs["first"] <= errs["none"] * 1.05
 
 
+def test_anchor_share_says_how_much_the_anchor_was_used():
+    clip = synthetic_cartoon(n_frames=16, width=160, height=160, motion="walk")
+    first = track_keypoints(clip.masks, clip.joints[0], anchor="first")
+    none = track_keypoints(clip.masks, clip.joints[0], anchor="none")
+    assert first.anchor_share.shape == first.confidence.shape
+    assert float(first.anchor_share[0].abs().max()) == 0.0  # frame 0 is given
+    assert float(none.anchor_share.abs().max()) == 0.0  # no anchored estimate
+    share = first.anchor_share[1:]
+    assert bool(((share >= 0) & (share <= 1)).all()) and float(share.max()) > 0.0
+    # on frame 1 the chain is the same match as the anchor (frame 0 -> 1): the two agree (float32 round-off)
+    assert float(first.spread[1].max()) < 0.01
+
+
 def test_keypoints_stay_inside_the_silhouette():
     from torchretarget.contour.geometry import distance_to_silhouette
     clip = synthetic_cartoon(n_frames=24, width=160, height=160)

@@ -43,20 +43,6 @@ def _local_weights(points: torch.Tensor, src: torch.Tensor, scale: float, sigma:
     return w / w.sum(1, keepdim=True).clamp_min(1e-12)
 
 
-def _bending(tps) -> torch.Tensor:
-    """``(B,)`` Bookstein bending energies ``sum_d w_d^T K w_d``, in numpy float64 (a fifth of the torch
-    path's time here, where it runs once per clip on small matrices)."""
-    c = tps.control.detach().double().numpy()
-    w = tps.kernel.detach().double().numpy()
-    if c.shape[0] > 1 and bool((tps.control[0] == tps.control).all()):  # anchored on one frame: one kernel
-        c = c[:1]
-    sq = (c ** 2).sum(-1)
-    d2 = np.maximum(sq[:, :, None] + sq[:, None, :] - 2.0 * (c @ c.transpose(0, 2, 1)), 0.0)
-    K = d2 * np.log(np.maximum(d2, 1e-300))  # d2 log d2 -> 0 at 0 (the diagonal, up to round-off)
-    e = (w * (K @ w)).sum((1, 2))
-    return torch.from_numpy(np.maximum(e, 0.0))
-
-
 def _laid_on(warped: torch.Tensor, dst: torch.Tensor) -> torch.Tensor:
     """``(B, N, 2)``: how far each warped src contour point is from the dst contour, as a displacement onto
     its nearest point there.
@@ -65,9 +51,13 @@ def _laid_on(warped: torch.Tensor, dst: torch.Tensor) -> torch.Tensor:
     contour only on average; an interior key-point then follows the motion of the whole shape, not of the
     part around it (char6's torso stayed 16 px low while the head lifted). Carried key-points are therefore
     moved by these displacements too, averaged with Gaussian weights (sigma ``_CARRY_SIGMA`` of the
-    diagonal) of the contour points around each (``_local_weights``)."""
+    diagonal) of the contour points around each (``_local_weights``). A displacement longer than
+    ``_LAID_ON_LIMIT`` of the diagonal is left out (0): that warped point has no counterpart near it (a limb
+    crossed the body, the outline there vanished), and its nearest point belongs to another part."""
     from ..contour.geometry import nearest_on_contour
-    return nearest_on_contour(warped, dst) - warped
+    laid = nearest_on_contour(warped, dst) - warped
+    far = laid.norm(dim=-1, keepdim=True) > _LAID_ON_LIMIT * _bbox_diagonal(dst)[:, None, None]
+    return torch.where(far, torch.zeros_like(laid), laid)
 
 
 def check_parents(parents: Mapping[str, Optional[str]], names: Sequence[str], where: str = "parents") -> None:
@@ -123,13 +113,6 @@ def _hold_bones(points: torch.Tensor, var: torch.Tensor, pairs, lengths, toleran
     return torch.from_numpy(x).to(points.dtype)
 
 
-def _apply_tps(control: torch.Tensor, kernel: torch.Tensor, affine: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
-    """One spline at ``(K, 2)`` points (``tps_transform`` without its checks, for the per-frame loop)."""
-    d2 = torch.cdist(pts.to(kernel.dtype), control).square()
-    u = torch.where(d2 > 0, d2 * torch.log(d2.clamp_min(1e-300)), torch.zeros_like(d2))
-    return affine[0] + pts.to(kernel.dtype) @ affine[1:] + u @ kernel
-
-
 def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch.Tensor, *,
                    keypoint_names: Optional[Sequence[str]] = None, frame_names: Optional[Sequence[str]] = None,
                    anchor: str = "first", anchor_weight: float = 0.5, keep_inside: bool = True,
@@ -183,7 +166,7 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
     """
     from ..contour.geometry import distance_to_silhouette, inside, project_inside
     from ..match.shape_match import match_shapes
-    from ..warp.tps import tps_transform
+    from ..warp.tps import TPS, bending_energy, tps_transform
 
     unknown = set(match_options) - set(_MATCH_KEYS)
     if unknown:
@@ -211,14 +194,14 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
     # All consecutive pairs in one batched match: frame f -> f+1.
     step = match_shapes(contours[:-1], contours[1:], **match_options)
     step_q = _match_quality(step.cost, step.inlier_fraction)
-    step_bend = _bending(step.tps)
+    step_bend = bending_energy(step.tps)
     step_gap = _contour_gaps(step.warped, contours[1:])
     step_laid = _laid_on(step.warped, contours[1:])
 
     like = dict(dtype=contours.dtype, device=contours.device)
     kps = torch.empty(F, K, 2, **like)
     conf = torch.ones(F, K, **like)
-    sigma, gap, expected = (torch.zeros(F, K, **like) for _ in range(3))
+    sigma, gap, expected, share = (torch.zeros(F, K, **like) for _ in range(4))
     kps[0] = keypoints
     var = torch.zeros(F, K, **like)  # squared pixels; 0 at frame 0 (given)
     failed: List[int] = []
@@ -226,7 +209,7 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
     if anchor == "first" and F > 1:
         anchor_match = match_shapes(contours[:1].expand(F - 1, -1, -1), contours[1:], **match_options)
         anchor_q = _match_quality(anchor_match.cost, anchor_match.inlier_fraction)
-        anchor_bend = _bending(anchor_match.tps)
+        anchor_bend = bending_energy(anchor_match.tps)
         # everything of the frame-0 anchor at once: its estimates and their local residuals
         anchored_all = tps_transform(anchor_match.tps, kps[:1].expand(F - 1, -1, -1)) + \
             _local_weights(kps[0], contours[0], float(diag[0]), _CARRY_SIGMA) @ _laid_on(anchor_match.warped, contours[1:])
@@ -240,7 +223,7 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
         from tqdm.auto import tqdm
         iterator = tqdm(iterator, desc="tracking", unit="frame", leave=False)
     for f in iterator:
-        chain = _apply_tps(contours[f - 1], step.tps.kernel[f - 1], step.tps.affine[f - 1], kps[f - 1]) + \
+        chain = tps_transform(TPS(*(t[f - 1:f] for t in step.tps)), kps[f - 1:f])[0] + \
             _local_weights(kps[f - 1], contours[f - 1], float(diag[f]), _CARRY_SIGMA) @ step_laid[f - 1]
         scale = float(diag[f])
         res_c = _local_weights(kps[f - 1], contours[f - 1], scale) @ step_gap[f - 1]
@@ -255,7 +238,7 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
             anchored, res_a = anchored_all[f - 1], res_a_all[f - 1]
         elif anchor == "keyframes" and key_index < f - 1:
             m_a = match_shapes(contours[key_index:key_index + 1], contours[f:f + 1], **match_options)
-            q_anchor, bend_a = float(_match_quality(m_a.cost, m_a.inlier_fraction)[0]), float(_bending(m_a.tps)[0])
+            q_anchor, bend_a = float(_match_quality(m_a.cost, m_a.inlier_fraction)[0]), float(bending_energy(m_a.tps)[0])
             anchored = tps_transform(m_a.tps, kps[key_index][None])[0] + \
                 _local_weights(kps[key_index], contours[key_index], scale, _CARRY_SIGMA) @ \
                 _laid_on(m_a.warped, contours[f:f + 1])[0]
@@ -269,6 +252,7 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
             w_a = torch.where(spread.square() > 9.0 * (var_a + var_c), torch.zeros_like(w_a), w_a)
             w_c = 1.0 / var_c
             w = w_a / (w_a + w_c)
+            share[f] = w
             estimate = (1 - w)[:, None] * chain + w[:, None] * anchored
             var_f = 1.0 / (w_a + w_c)
         else:
@@ -308,7 +292,8 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
     return CaptureResult(keypoints=kps, confidence=conf, keypoint_names=names,
                          frames=list(frame_names) if frame_names is not None else [str(i) for i in range(F)],
                          contours=contours, masks=masks, matches=step.indices, match_cost=step.cost,
-                         failed=sorted(set(failed) | set(low)), sigma=sigma, spread=gap, expected_error=expected)
+                         failed=sorted(set(failed) | set(low)), sigma=sigma, spread=gap, expected_error=expected,
+                         anchor_share=share)
 
 
 # The TPS regulariser of tracking, constant over the rounds (in units of the mean squared point
@@ -331,6 +316,11 @@ _ANCHOR_INFLATION = 16.0
 # 0.2 0.92 / 3.62; char5 0.93 / 4.12, 0.78 / 3.79, 0.84 / 3.83, 0.89 / 3.94. (A second, softer spline
 # through the laid-on contour, regulariser 0.1, did as well, 0.85 / 3.37 on char6, at four times the cost.)
 _CARRY_SIGMA = 0.05
+# Laid-on displacements longer than this (fraction of the diagonal) are left out of the carried shift. On the
+# large harness motion (limbs crossing the body) char1's hip followed a vanished outline 18 % off (max
+# 17.98 -> 11.99 % with the limit, mean 3.59 -> 3.24; plain 14.34); the moderate clips are unchanged to 0.01 %
+# at 3 % or 4 %, the other large clips within 0.06 %.
+_LAID_ON_LIMIT = 0.04
 # (score, expected error in % of the diagonal) knots of the isotonic fit, from
 # ``python scripts/eval_capture.py --calibrate`` (see docs/matching.md for the clips and the figures).
 _CALIBRATION = ((0.063, 0.04), (0.208, 0.205), (0.33, 0.28), (0.435, 0.382), (0.537, 0.466), (0.643, 0.533),

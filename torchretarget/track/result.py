@@ -30,6 +30,8 @@ class CaptureResult(NamedTuple):
         expected_error: ``(F, K)`` the error to expect, in % of the frame's bounding-box diagonal: a
             monotone map of ``sigma`` and ``spread`` fitted on the drawn-clip harness
             (``scripts/eval_capture.py --calibrate``; docs/matching.md).
+        anchor_share: ``(F, K)`` the weight the fused estimate gave the anchored one (0 where it was rejected
+            or there was none; 0 at frame 0).
     """
 
     keypoints: torch.Tensor
@@ -44,3 +46,4 @@ class CaptureResult(NamedTuple):
     sigma: Optional[torch.Tensor] = None
     spread: Optional[torch.Tensor] = None
     expected_error: Optional[torch.Tensor] = None
+    anchor_share: Optional[torch.Tensor] = None
