@@ -132,6 +132,33 @@ def test_bone_prior_moves_the_less_certain_end():
     assert abs(float((edge[1] - edge[0]).norm()) - 11.0) < 1e-12
 
 
+def test_bone_prior_leaves_a_lost_bone_alone():
+    from torchretarget.track.keypoints import _BONE_LOST, _hold_bones
+    # a bone at 1.5 times its length (past the limit): one end is lost, neither end is dragged
+    pts = torch.tensor([[0.0, 0.0], [15.0, 0.0]], dtype=torch.float64)
+    assert _BONE_LOST < 0.5
+    assert torch.equal(_hold_bones(pts, torch.ones(2, dtype=torch.float64), [(1, 0)], [10.0], tolerance=0.0), pts)
+    # a chain: the lost bone (a-b) is skipped, the held one (b-c, 12 for 10) is still corrected
+    chain = torch.tensor([[0.0, 0.0], [15.0, 0.0], [27.0, 0.0]], dtype=torch.float64)
+    out = _hold_bones(chain, torch.ones(3, dtype=torch.float64), [(1, 0), (2, 1)], [10.0, 10.0], tolerance=0.0)
+    assert torch.allclose(out[0], chain[0]) and abs(float((out[2] - out[1]).norm()) - 10.0) < 1e-9
+
+
+def test_laid_on_displacements_past_the_limit_are_left_out():
+    from torchretarget.track.keypoints import _LAID_ON_LIMIT, _laid_on
+    # dst: a 100 x 100 square outline (diagonal 141.4); warped points 1 px inside its left edge and one far
+    # outside (no counterpart near it): the first lie on by 1 px, the far one is left at 0
+    t = torch.linspace(0, 1, 41, dtype=torch.float64)[:-1]
+    side = [torch.stack([100 * t, torch.zeros_like(t)], 1), torch.stack([torch.full_like(t, 100.0), 100 * t], 1),
+            torch.stack([100 - 100 * t, torch.full_like(t, 100.0)], 1), torch.stack([torch.zeros_like(t), 100 - 100 * t], 1)]
+    dst = torch.cat(side)[None]
+    far = 100 * 2 ** 0.5 * _LAID_ON_LIMIT + 2.0
+    warped = torch.tensor([[[1.0, 50.0], [1.0, 30.0], [-far, 50.0]]], dtype=torch.float64)
+    laid = _laid_on(warped, dst)[0]
+    assert torch.allclose(laid[:2], torch.tensor([[-1.0, 0.0], [-1.0, 0.0]], dtype=torch.float64), atol=1e-9)
+    assert torch.equal(laid[2], torch.zeros(2, dtype=torch.float64))
+
+
 def test_parents_must_name_every_keypoint():
     masks = torch.zeros(3, 40, 40, dtype=torch.bool)
     masks[:, 10:30, 10:30] = True

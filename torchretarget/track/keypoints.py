@@ -94,7 +94,8 @@ def _hold_bones(points: torch.Tensor, var: torch.Tensor, pairs, lengths, toleran
                 iterations: int = 3) -> torch.Tensor:
     """Key-points moved so that each bone's length stays within ``tolerance`` (a fraction) of its frame-0
     length; each bone's correction is shared by its two ends in proportion to their variances (the less
-    certain end moves more). A few Gauss-Seidel sweeps of position-based constraint projection, in plain
+    certain end moves more); a bone off its length by more than ``_BONE_LOST`` is left alone (one end was
+    lost, and holding the bone would drag the other end after it). A few Gauss-Seidel sweeps of position-based constraint projection, in plain
     Python floats (16 joints: far cheaper than tensor ops)."""
     x = points.detach().double().numpy().copy()
     v = var.detach().double().numpy()
@@ -103,7 +104,7 @@ def _hold_bones(points: torch.Tensor, var: torch.Tensor, pairs, lengths, toleran
             d = x[k] - x[p]
             n = float(np.hypot(d[0], d[1]))
             lo, hi = length * (1 - tolerance), length * (1 + tolerance)
-            if n < 1e-9 or lo <= n <= hi:
+            if n < 1e-9 or lo <= n <= hi or abs(n - length) > _BONE_LOST * length:
                 continue
             c = (n - (hi if n > hi else lo)) / n * d
             total = v[k] + v[p]
@@ -321,6 +322,12 @@ _CARRY_SIGMA = 0.05
 # 17.98 -> 11.99 % with the limit, mean 3.59 -> 3.24; plain 14.34); the moderate clips are unchanged to 0.01 %
 # at 3 % or 4 %, the other large clips within 0.06 %.
 _LAID_ON_LIMIT = 0.04
+# A bone whose tracked length is off its frame-0 length by more than this fraction is not held: one of its
+# ends is lost (limbs crossing), and the prior would drag the other after it. Large harness motion (mean / max
+# %, without -> with): char3 3.10 / 21.54 -> 2.65 / 13.60 (its hip had followed a lost knee down the leg),
+# char4 3.84 / 29.20 -> 3.57 / 23.59, char2 4.28 / 30.02 -> 4.61 / 30.02, char5 4.65 / 24.99 -> 4.58 / 25.68;
+# moderate clips unchanged (at 0.10 char5's max rose 3.62 -> 3.83).
+_BONE_LOST = 0.25
 # (score, expected error in % of the diagonal) knots of the isotonic fit, from
 # ``python scripts/eval_capture.py --calibrate`` (see docs/matching.md for the clips and the figures).
 _CALIBRATION = ((0.063, 0.04), (0.208, 0.205), (0.33, 0.28), (0.435, 0.382), (0.537, 0.466), (0.643, 0.533),
