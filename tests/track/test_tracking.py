@@ -62,8 +62,9 @@ def test_anchor_share_says_how_much_the_anchor_was_used():
     assert float(none.anchor_share.abs().max()) == 0.0  # no anchored estimate
     share = first.anchor_share[1:]
     assert bool(((share >= 0) & (share <= 1)).all()) and float(share.max()) > 0.0
-    # on frame 1 the chain is the same match as the anchor (frame 0 -> 1): the two agree (float32 round-off)
-    assert float(first.spread[1].max()) < 0.01
+    # on frame 1 the chain is the same match as the anchor (frame 0 -> 1): their agreement is no evidence,
+    # the spread is reported as unknown (the deviation), as without an anchor
+    assert torch.equal(first.spread[1], first.sigma[1]) and torch.equal(none.spread[1], none.sigma[1])
 
 
 def test_keypoints_stay_inside_the_silhouette():

@@ -273,6 +273,10 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
             out_dist = distance_to_silhouette(masks[f:f + 1], estimate[None])[0].to(contours.dtype)
             estimate = project_inside(masks[f:f + 1], estimate[None])[0]
         sigma[f] = var_f.sqrt()
+        if f == key_index + 1:
+            # the anchor's match is the chain's own (frame 0 -> 1): their agreement is round-off, no evidence
+            # (the gallop's belly, ~30 px off on frame 1, had confidence 0.85 from a 0.04 px spread)
+            spread = None
         gap[f] = spread if spread is not None else sigma[f]  # no second estimate: its spread is unknown
         expected[f] = expected_error(100 * sigma[f] / scale, 100 * gap[f] / scale)
         c = torch.exp(-expected[f] / _CONFIDENCE_SCALE) * torch.exp(-out_dist / (0.02 * scale))
