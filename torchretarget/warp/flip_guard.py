@@ -83,14 +83,15 @@ class FlipGuard:
 
     def guard(self, X: np.ndarray, iterations: int, rounds: int) -> np.ndarray:
         """``X (G, V, 2)``, frames with inverted triangles -> each frame's mesh with the fewest found."""
-        G, T = X.shape[0], self.faces.shape[0]
+        G, T, V = X.shape[0], self.faces.shape[0], X.shape[1]
         stiff = np.ones((G, T))
         region = np.zeros((G, T), dtype=bool)
-        best, best_n = X.copy(), self.inverted(X).sum(1)
+        inv = self.inverted(X)
+        best, best_n = X.copy(), inv.sum(1)
         a = np.arange(G)  # the frames still inverted
         for _ in range(rounds):
-            bad = self.inverted(X[a])
-            a, bad = a[bad.any(1)], bad[bad.any(1)]
+            keep = inv.any(1)
+            a, bad = a[keep], inv[keep]
             if not a.size:
                 break
             near = (self.adjacency @ bad.T.astype(np.float64)).T > 0
@@ -99,8 +100,13 @@ class FlipGuard:
             for _ in range(GUARD_RINGS):
                 grow = self.adjacency @ grow
             region[a] |= grow.T > 0
-            X[a] = self._patch_solver(region[a], stiff[a])(X[a], iterations, until_unfolded=True)
-            n = self.inverted(X[a]).sum(1)
+            p = _Patches(self, region[a])
+            if p.n:
+                w = p.weights(stiff[a][p.gt, p.tri])
+                X[a] = p.iterate(X[a].reshape(-1, 2), w, p.factor(w).solve, iterations,
+                                 until_unfolded=True).reshape(-1, V, 2)
+            inv = self.inverted(X[a])
+            n = inv.sum(1)
             better = a[n < best_n[a]]
             best[better], best_n[better] = X[better], n[n < best_n[a]]
         done = np.nonzero((best_n == 0) & region.any(1))[0]
@@ -120,95 +126,150 @@ class FlipGuard:
         below 1e-6 stops. So the energy never rises and no triangle inverts. With ``barrier=0`` and nothing
         folding this is the plain local/global iteration.
         """
-        G = X.shape[0]
-        g, t = np.nonzero(region)
-        f, sign, rest2 = self.faces[t], self.rest_sign[t], self.rest_area2[t]
-        moving, scale, e_x = np.ones(G, dtype=bool), np.ones(G), self.energy(X)
-        X = X.copy()
+        G, V = X.shape[:2]
+        p = _Patches(self, region)
+        x = X.reshape(G * V, 2).copy()
+        if not p.n:
+            return x.reshape(G, V, 2)
+        c0, c1, c2 = p.corners
+        fi, ff = p.free_idx, p.free_frame
+        moving, scale, e_x = np.ones(G, dtype=bool), np.ones(G), p.energy(x)
         for _ in range(steps):
-            a1, a2 = X[g, f[:, 1]] - X[g, f[:, 0]], X[g, f[:, 2]] - X[g, f[:, 0]]
-            stiff = np.ones(region.shape)
+            a1, a2 = x[c1] - x[c0], x[c2] - x[c0]
+            stiff = np.ones(p.gt.size)
             if barrier > 0:
-                r = sign * _cross(a1, a2) / rest2
-                stiff[g, t] = 1.0 + barrier * np.maximum(0.0, 1.0 / np.maximum(r, 1e-12) - 1.0) ** 2
-            D = self._patch_solver(region, stiff)(X, 1) - X
-            b1, b2 = D[g, f[:, 1]] - D[g, f[:, 0]], D[g, f[:, 2]] - D[g, f[:, 0]]
-            tr = _first_root(sign * _cross(b1, b2), sign * (_cross(a1, b2) + _cross(b1, a2)), sign * _cross(a1, a2))
+                r = p.sign * _cross(a1, a2) / p.rest2
+                stiff = 1.0 + barrier * np.maximum(0.0, 1.0 / np.maximum(r, 1e-12) - 1.0) ** 2
+            w = p.weights(stiff)
+            D = np.zeros_like(x)
+            D[fi] = p.factor(w).solve(p.rhs(x, w)) - x[fi]
+            b1, b2 = D[c1] - D[c0], D[c2] - D[c0]
+            tr = _first_root(p.sign * _cross(b1, b2), p.sign * (_cross(a1, b2) + _cross(b1, a2)), p.sign * _cross(a1, a2))
             t_max = np.full(G, np.inf)
-            np.minimum.at(t_max, g, tr)
+            np.minimum.at(t_max, p.gt, tr)
             tau = np.minimum(1.0, 0.8 * t_max) * scale
             moving &= tau > 1e-6
             if not moving.any():
                 break
-            Xn = X + np.where(moving, tau, 0.0)[:, None, None] * D
-            e_n = self.energy(Xn)
+            xn = x.copy()
+            xn[fi] += np.where(moving, tau, 0.0)[ff, None] * D[fi]
+            e_n = p.energy(xn)
             ok = moving & (e_n < e_x)
-            X[ok], e_x[ok] = Xn[ok], e_n[ok]
+            take = fi[ok[ff]]
+            x[take], e_x[ok] = xn[take], e_n[ok]
             scale[moving & ~ok] *= 0.5
-        return X
+        return x.reshape(G, V, 2)
 
-    def _patch_solver(self, region: np.ndarray, stiff: np.ndarray):
-        """Local/global iterations of the refinement's energy, rigidities times ``stiff (G, T)``, on each frame's
-        triangles ``region (G, T)``: their vertices move, except handles and vertices that also belong to a
-        triangle outside the region (so the energy outside is unchanged). Returns
-        ``step(X (G, V, 2), iterations, until_unfolded) -> (G, V, 2)``; the patches' block-diagonal system is
-        factored once here. ``until_unfolded``: a frame stops moving once its patch holds no inverted triangle.
-        """
+
+class _Patches:
+    """The patches ``region (G, T)`` of G frames as one block-diagonal system: the vertices of each frame's
+    region move, except handles and vertices that also belong to a triangle outside it (so the energy outside
+    is unchanged). Everything but the weights is built once here: the reweighted descent only reassembles and
+    refactors (:meth:`factor`), and every local step, energy and fold test runs on the patches' edges alone.
+    """
+
+    def __init__(self, guard: "FlipGuard", region: np.ndarray):
         import scipy.sparse as sp
-        import scipy.sparse.linalg as spla
-        G, V = region.shape[0], self.handle_vertex.shape[0]
-        f = self.faces
-        inside = (self.incidence.T @ region.T.astype(np.float64)).T > 0  # (G, V) vertices of the patch
-        pinned = ((self.incidence.T @ (~region).T.astype(np.float64)).T > 0) | self.handle_vertex[None]
+        G, V = region.shape[0], guard.handle_vertex.shape[0]
+        f = guard.faces
+        inside = (guard.incidence.T @ region.T.astype(np.float64)).T > 0  # (G, V) vertices of the patch
+        pinned = ((guard.incidence.T @ (~region).T.astype(np.float64)).T > 0) | guard.handle_vertex[None]
         free = (inside & ~pinned).ravel()  # over the G x V stacked vertices
-        gt, tri = np.nonzero(region)  # the patches' triangles: frame, triangle
-        if not free.any():
-            return lambda X, iterations, until_unfolded=False: X
+        self.G, self.V = G, V
+        self.gt, self.tri = np.nonzero(region)  # the patches' triangles: frame, triangle
+        self.n = n = int(free.sum())
+        self.free_idx = np.nonzero(free)[0]
+        self.free_frame = self.free_idx // V
         loc = np.full(G * V, -1)
-        loc[free] = np.arange(int(free.sum()))
-        e = (3 * tri[:, None] + np.arange(3)).ravel()  # edge rows (edge n: corner n -> n + 1)
-        off = np.repeat(gt * V, 3)
-        ei, ej = f[tri][:, [0, 1, 2]].ravel() + off, f[tri][:, [1, 2, 0]].ravel() + off  # stacked vertex ids
-        w = self.we[e] * np.repeat(stiff[gt, tri], 3)
-        ex, ey = self.ex[e], self.ey[e]
+        loc[free] = np.arange(n)
+        e = (3 * self.tri[:, None] + np.arange(3)).ravel()  # edge rows (edge n: corner n -> n + 1)
+        off = np.repeat(self.gt * V, 3)
+        self.ei, self.ej = f[self.tri].ravel() + off, f[self.tri][:, [1, 2, 0]].ravel() + off  # stacked vertex ids
+        self.corners = (self.ei[0::3], self.ei[1::3], self.ei[2::3])  # the patch triangles' corners, stacked ids
+        self.we, self.ex, self.ey = guard.we[e], guard.ex[e], guard.ey[e]
+        self.rest_edge = np.bincount(self.gt, weights=(self.we * (self.ex ** 2 + self.ey ** 2)).reshape(-1, 3).sum(1),
+                                     minlength=G)
+        self.sign, self.rest2 = guard.rest_sign[self.tri], guard.rest_area2[self.tri]
+        self.ei_fixed, self.ej_fixed = (loc[self.ei] < 0)[:, None], (loc[self.ej] < 0)[:, None]
+        if not n:
+            return
+        li, lj = loc[self.ei], loc[self.ej]
         rows = np.arange(e.size)
-        fi, fj = loc[ei] >= 0, loc[ej] >= 0
-        Df = sp.csr_matrix((np.concatenate([np.ones(fj.sum()), -np.ones(fi.sum())]),
-                            (np.concatenate([rows[fj], rows[fi]]), np.concatenate([loc[ej[fj]], loc[ei[fi]]]))),
-                           shape=(e.size, loc.max() + 1))
-        DtW = (Df.T @ sp.diags(w)).tocsr()
-        lu = spla.splu((DtW @ Df).tocsc())
-        free_idx = np.nonzero(free)[0]
-        free_frame = free_idx // V
-        ft = np.stack([ei[0::3], ei[1::3], ei[2::3]], 1)  # the patch triangles' corners, stacked ids
-        sign = self.rest_sign[tri]
+        fi, fj = li >= 0, lj >= 0
+        # D^T for the free ends (edge row: +1 at its end j, -1 at its start i)
+        self.DT = sp.csr_matrix((np.concatenate([np.ones(fj.sum()), -np.ones(fi.sum())]),
+                                 (np.concatenate([lj[fj], li[fi]]), np.concatenate([rows[fj], rows[fi]]))),
+                                shape=(n, e.size))
 
-        def step(X: np.ndarray, iterations: int, until_unfolded: bool = False) -> np.ndarray:
-            x = X.reshape(G * V, 2).copy()
-            fixed = x.copy()
-            fixed[free] = 0.0
-            d_fixed = fixed[ej] - fixed[ei]  # the pinned vertices' part of every edge
-            moving = np.ones(G, dtype=bool)
-            for _ in range(iterations):
-                d = x[ej] - x[ei]
-                c = (w * (ex * d[:, 0] + ey * d[:, 1])).reshape(-1, 3).sum(1)
-                s = (w * (ex * d[:, 1] - ey * d[:, 0])).reshape(-1, 3).sum(1)
-                n = np.sqrt(c * c + s * s)
-                ok = n > 0
-                cos = np.repeat(np.where(ok, c / np.where(ok, n, 1.0), 1.0), 3)
-                sin = np.repeat(np.where(ok, s / np.where(ok, n, 1.0), 0.0), 3)
-                target = np.stack([cos * ex - sin * ey, sin * ex + cos * ey], 1)
-                sol = lu.solve(np.ascontiguousarray(DtW @ (target - d_fixed)))
-                if until_unfolded and not moving.all():
-                    m = moving[free_frame]
-                    x[free_idx[m]] = sol[m]
-                else:
-                    x[free_idx] = sol
-                if until_unfolded:
-                    a1, a2 = x[ft[:, 1]] - x[ft[:, 0]], x[ft[:, 2]] - x[ft[:, 0]]
-                    folded = np.bincount(gt, weights=(_cross(a1, a2) * sign <= 0), minlength=G) > 0
-                    moving &= folded
-                    if not moving.any():
-                        break
-            return x.reshape(G, V, 2)
-        return step
+    def weights(self, stiff: np.ndarray) -> np.ndarray:
+        """The per-edge weights for rigidities times ``stiff``, one entry per patch triangle (``(gt, tri)`` order)."""
+        return self.we * np.repeat(stiff, 3)
+
+    def matrix(self, w: np.ndarray):
+        """The patches' system ``D^T W D`` (CSC) for the edge weights ``w``."""
+        return (self.DT.multiply(w[None]) @ self.DT.T).tocsc()
+
+    def factor(self, w: np.ndarray):
+        import scipy.sparse.linalg as spla
+        return spla.splu(self.matrix(w))
+
+    def folded(self, x: np.ndarray) -> np.ndarray:
+        """``(G,)`` bool: the frame's patch holds an inverted triangle (``x (G V, 2)`` stacked)."""
+        c0, c1, c2 = self.corners
+        a1, a2 = x[c1] - x[c0], x[c2] - x[c0]
+        return np.bincount(self.gt, weights=(_cross(a1, a2) * self.sign <= 0), minlength=self.G) > 0
+
+    def energy(self, x: np.ndarray) -> np.ndarray:
+        """``(G,)`` the unstiffened energy of each frame's patch triangles (``x (G V, 2)`` stacked)."""
+        d = x[self.ej] - x[self.ei]
+        w = self.we
+        c = (w * (self.ex * d[:, 0] + self.ey * d[:, 1])).reshape(-1, 3).sum(1)
+        s = (w * (self.ex * d[:, 1] - self.ey * d[:, 0])).reshape(-1, 3).sum(1)
+        per = (w * (d * d).sum(1)).reshape(-1, 3).sum(1) - 2 * np.sqrt(c * c + s * s)
+        return np.bincount(self.gt, weights=per, minlength=self.G) + self.rest_edge
+
+    def iterate(self, x: np.ndarray, w: np.ndarray, solve, iterations: int, until_unfolded: bool = False) -> np.ndarray:
+        """Local/global iterations of the energy with edge weights ``w`` on the patches, from ``x (G V, 2)``
+        (stacked; changed in place and returned); ``solve(rhs (n, 2))`` solves the patches' system for these
+        weights. ``until_unfolded``: a frame stops moving once its patch holds no inverted triangle."""
+        if not self.n:
+            return x
+        wex, wey, wd = self._weighted(x, w)
+        moving = np.ones(self.G, dtype=bool)
+        for it in range(iterations):
+            d = (x[self.ej] - x[self.ei]).reshape(-1, 3, 2)
+            if until_unfolded and it:  # corner 1 - corner 0 = edge 0, corner 2 - corner 0 = -edge 2
+                moving &= np.bincount(self.gt, weights=(_cross(d[:, 2], d[:, 0]) * self.sign <= 0), minlength=self.G) > 0
+                if not moving.any():
+                    break
+            sol = solve(self._local(d, wex, wey, wd))
+            if until_unfolded and not moving.all():
+                m = moving[self.free_frame]
+                x[self.free_idx[m]] = sol[m]
+            else:
+                x[self.free_idx] = sol
+        return x
+
+    def rhs(self, x: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """``(n, 2)`` the global step's right-hand side after one local step from ``x (G V, 2)``, weights ``w``."""
+        return self._local((x[self.ej] - x[self.ei]).reshape(-1, 3, 2), *self._weighted(x, w))
+
+    def _weighted(self, x: np.ndarray, w: np.ndarray):
+        """The weighted rest edges and the pinned vertices' weighted part of every edge."""
+        wd = w[:, None] * (x[self.ej] * self.ej_fixed - x[self.ei] * self.ei_fixed)
+        return (w * self.ex).reshape(-1, 3), (w * self.ey).reshape(-1, 3), wd
+
+    def _local(self, d: np.ndarray, wex: np.ndarray, wey: np.ndarray, wd: np.ndarray) -> np.ndarray:
+        """The local step (each triangle's best rotation for its edges ``d (T_p, 3, 2)``, 2 x 2 polar
+        decomposition in closed form) and the global step's right-hand side ``D^T W (R e - d_pinned)``."""
+        c = (wex * d[..., 0] + wey * d[..., 1]).sum(1)
+        s = (wex * d[..., 1] - wey * d[..., 0]).sum(1)
+        nrm = np.sqrt(c * c + s * s)
+        zero = nrm == 0
+        nrm[zero] = 1.0
+        cos, sin = (c / nrm)[:, None], (s / nrm)[:, None]
+        cos[zero] = 1.0  # a collapsed triangle: the identity
+        r = np.empty((wd.shape[0], 2))
+        r[:, 0] = (cos * wex - sin * wey).ravel()
+        r[:, 1] = (sin * wex + cos * wey).ravel()
+        return self.DT @ (r - wd)
