@@ -101,11 +101,13 @@ class FlipGuard:
                 grow = self.adjacency @ grow
             region[a] |= grow.T > 0
             p = _Patches(self, region[a])
+            x = X[a].reshape(-1, 2)
             if p.n:
                 w = p.weights(stiff[a][p.gt, p.tri])
-                X[a] = p.iterate(X[a].reshape(-1, 2), w, p.factor(w).solve, iterations,
-                                 until_unfolded=True).reshape(-1, V, 2)
-            inv = self.inverted(X[a])
+                X[a] = p.iterate(x, w, p.factor(w).solve, iterations, until_unfolded=True).reshape(-1, V, 2)
+            # every inverted triangle lies in its frame's region, and nothing outside it moves
+            inv = np.zeros((a.size, T), dtype=bool)
+            inv[p.gt, p.tri] = p.inverted(x)
             n = inv.sum(1)
             better = a[n < best_n[a]]
             best[better], best_n[better] = X[better], n[n < best_n[a]]
@@ -142,7 +144,7 @@ class FlipGuard:
                 stiff = 1.0 + barrier * np.maximum(0.0, 1.0 / np.maximum(r, 1e-12) - 1.0) ** 2
             w = p.weights(stiff)
             D = np.zeros_like(x)
-            D[fi] = p.factor(w).solve(p.rhs(x, w)) - x[fi]
+            D[fi] = p.banded_factor(w).solve(p.rhs(x, w)) - x[fi]
             b1, b2 = D[c1] - D[c0], D[c2] - D[c0]
             tr = _first_root(p.sign * _cross(b1, b2), p.sign * (_cross(a1, b2) + _cross(b1, a2)), p.sign * _cross(a1, a2))
             t_max = np.full(G, np.inf)
@@ -191,6 +193,8 @@ class _Patches:
                                      minlength=G)
         self.sign, self.rest2 = guard.rest_sign[self.tri], guard.rest_area2[self.tri]
         self.ei_fixed, self.ej_fixed = (loc[self.ei] < 0)[:, None], (loc[self.ej] < 0)[:, None]
+        self.pinned_edges = np.nonzero(self.ei_fixed[:, 0] | self.ej_fixed[:, 0])[0]
+        self._band = None
         if not n:
             return
         li, lj = loc[self.ei], loc[self.ej]
@@ -213,11 +217,45 @@ class _Patches:
         import scipy.sparse.linalg as spla
         return spla.splu(self.matrix(w))
 
-    def folded(self, x: np.ndarray) -> np.ndarray:
-        """``(G,)`` bool: the frame's patch holds an inverted triangle (``x (G V, 2)`` stacked)."""
+    def banded_factor(self, w: np.ndarray):
+        """The factor of the system for ``w`` as a banded Cholesky in a reverse Cuthill-McKee order (the order
+        and the band's layout found once per patches): for the descent, which refactors every step and solves
+        once, 2-3x faster to factor than ``splu`` on these patches (slower to solve). ``splu`` where the
+        system is not positive definite (negative cotangent weights)."""
+        from scipy.linalg import lapack
+        if self._band is None:
+            from scipy.sparse.csgraph import reverse_cuthill_mckee
+            import scipy.sparse as sp
+            perm = reverse_cuthill_mckee(sp.csr_matrix(self.matrix(np.ones_like(w))), symmetric_mode=True)
+            iperm = np.argsort(perm)
+            coo = self.DT.tocoo()  # entry (vertex, edge, +-1); K[a, b] = sum over edges of s_a s_b w_e
+            by_edge = np.argsort(coo.col, kind="stable")
+            v, e, sgn = iperm[coo.row[by_edge]], coo.col[by_edge], coo.data[by_edge]
+            first = np.r_[True, e[1:] != e[:-1]]
+            pair = ~first  # an edge with both ends free: its two entries are consecutive
+            ends = np.concatenate([v, v[1:][pair[1:]]]), np.concatenate([v, v[:-1][pair[1:]]])
+            src = np.concatenate([e, e[1:][pair[1:]]])
+            sg = np.concatenate([sgn * sgn, (sgn[1:] * sgn[:-1])[pair[1:]]])
+            lo, hi = np.minimum(*ends), np.maximum(*ends)
+            bw = int((hi - lo).max())
+            self._band = (perm, iperm, bw, (hi - lo) * self.n + lo, src, sg)
+        perm, iperm, bw, flat, src, sg = self._band
+        ab = np.bincount(flat, weights=sg * w[src], minlength=(bw + 1) * self.n).reshape(bw + 1, self.n)
+        c, info = lapack.dpbtrf(ab, lower=1)
+        if info != 0:
+            return self.factor(w)
+
+        class _Solve:
+            @staticmethod
+            def solve(b):
+                x, _ = lapack.dpbtrs(c, b[perm], lower=1)
+                return x[iperm]
+        return _Solve
+
+    def inverted(self, x: np.ndarray) -> np.ndarray:
+        """Per patch triangle (``(gt, tri)`` order): inverted or collapsed in ``x (G V, 2)`` (stacked)."""
         c0, c1, c2 = self.corners
-        a1, a2 = x[c1] - x[c0], x[c2] - x[c0]
-        return np.bincount(self.gt, weights=(_cross(a1, a2) * self.sign <= 0), minlength=self.G) > 0
+        return _cross(x[c1] - x[c0], x[c2] - x[c0]) * self.sign <= 0
 
     def energy(self, x: np.ndarray) -> np.ndarray:
         """``(G,)`` the unstiffened energy of each frame's patch triangles (``x (G V, 2)`` stacked)."""
@@ -234,7 +272,7 @@ class _Patches:
         weights. ``until_unfolded``: a frame stops moving once its patch holds no inverted triangle."""
         if not self.n:
             return x
-        wex, wey, wd = self._weighted(x, w)
+        wex, wey, b_pin = self._weighted(x, w)
         moving = np.ones(self.G, dtype=bool)
         for it in range(iterations):
             d = (x[self.ej] - x[self.ei]).reshape(-1, 3, 2)
@@ -242,7 +280,7 @@ class _Patches:
                 moving &= np.bincount(self.gt, weights=(_cross(d[:, 2], d[:, 0]) * self.sign <= 0), minlength=self.G) > 0
                 if not moving.any():
                     break
-            sol = solve(self._local(d, wex, wey, wd))
+            sol = solve(self._local(d, wex, wey, b_pin))
             if until_unfolded and not moving.all():
                 m = moving[self.free_frame]
                 x[self.free_idx[m]] = sol[m]
@@ -255,11 +293,12 @@ class _Patches:
         return self._local((x[self.ej] - x[self.ei]).reshape(-1, 3, 2), *self._weighted(x, w))
 
     def _weighted(self, x: np.ndarray, w: np.ndarray):
-        """The weighted rest edges and the pinned vertices' weighted part of every edge."""
-        wd = w[:, None] * (x[self.ej] * self.ej_fixed - x[self.ei] * self.ei_fixed)
-        return (w * self.ex).reshape(-1, 3), (w * self.ey).reshape(-1, 3), wd
+        """The weighted rest edges, and the pinned vertices' part of the right-hand side, ``D^T W d_pinned``."""
+        k = self.pinned_edges
+        wd = w[k, None] * (x[self.ej[k]] * self.ej_fixed[k] - x[self.ei[k]] * self.ei_fixed[k])
+        return (w * self.ex).reshape(-1, 3), (w * self.ey).reshape(-1, 3), self.DT[:, k] @ wd
 
-    def _local(self, d: np.ndarray, wex: np.ndarray, wey: np.ndarray, wd: np.ndarray) -> np.ndarray:
+    def _local(self, d: np.ndarray, wex: np.ndarray, wey: np.ndarray, b_pin: np.ndarray) -> np.ndarray:
         """The local step (each triangle's best rotation for its edges ``d (T_p, 3, 2)``, 2 x 2 polar
         decomposition in closed form) and the global step's right-hand side ``D^T W (R e - d_pinned)``."""
         c = (wex * d[..., 0] + wey * d[..., 1]).sum(1)
@@ -269,7 +308,7 @@ class _Patches:
         nrm[zero] = 1.0
         cos, sin = (c / nrm)[:, None], (s / nrm)[:, None]
         cos[zero] = 1.0  # a collapsed triangle: the identity
-        r = np.empty((wd.shape[0], 2))
+        r = np.empty((wex.size, 2))
         r[:, 0] = (cos * wex - sin * wey).ravel()
         r[:, 1] = (sin * wex + cos * wey).ravel()
-        return self.DT @ (r - wd)
+        return self.DT @ r - b_pin
