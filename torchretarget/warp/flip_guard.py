@@ -20,6 +20,8 @@ from __future__ import annotations
 import numpy as np
 
 FLIP_STIFFENING = 2.0  # factor applied per round to the rigidity of inverted triangles and their neighbours
+RETRY_STIFFENING = 1.5  # the frames still inverted after the rounds: again from the start, this factor per round,
+RETRY_ROUND_FACTOR = 2  # and this many times the rounds
 GUARD_DESCENT_STEPS = 10  # flip-free descent steps after the guard's stiffened solve
 GUARD_RINGS = 6  # the flip guard's patch: vertex rings around the inverted triangles of each round
 DESCENT_BARRIER = 0.1  # the descent's reweighting: rigidity 1 + mu (1/r - 1)^2 where a triangle's area ratio r < 1
@@ -82,7 +84,28 @@ class FlipGuard:
         return _cross(X[:, f[:, 1]] - X[:, f[:, 0]], X[:, f[:, 2]] - X[:, f[:, 0]]) * self.rest_sign <= 0
 
     def guard(self, X: np.ndarray, iterations: int, rounds: int) -> np.ndarray:
-        """``X (G, V, 2)``, frames with inverted triangles -> each frame's mesh with the fewest found."""
+        """``X (G, V, 2)``, frames with inverted triangles -> each frame's mesh with the fewest found.
+
+        Frames still inverted after ``rounds`` rounds start again from ``X`` with the gentler stiffening
+        ``RETRY_STIFFENING`` and ``RETRY_ROUND_FACTOR`` times the rounds (finer steps of the stiffness: the
+        folds that doubling leaves, at a handle or between two limbs, clear; issue 12); a frame keeps the
+        attempt with fewer inverted triangles. The flip-free descent then runs on every cleared frame."""
+        X0 = X.copy()
+        best, best_n, region = self._rounds(X, iterations, rounds, FLIP_STIFFENING)
+        left = np.nonzero(best_n > 0)[0]
+        if left.size and rounds > 0:
+            again, again_n, again_region = self._rounds(X0[left], iterations, RETRY_ROUND_FACTOR * rounds,
+                                                        RETRY_STIFFENING)
+            ok = again_n < best_n[left]
+            best[left[ok]], best_n[left[ok]], region[left[ok]] = again[ok], again_n[ok], again_region[ok]
+        done = np.nonzero((best_n == 0) & region.any(1))[0]
+        if done.size:
+            best[done] = self.descent(best[done], region[done], GUARD_DESCENT_STEPS)
+        return best
+
+    def _rounds(self, X: np.ndarray, iterations: int, rounds: int, stiffening: float):
+        """The stiffening rounds on ``X (G, V, 2)`` (changed): each frame's mesh with the fewest inverted
+        triangles found, their number ``(G,)``, and the patches ``(G, T)``."""
         G, T, V = X.shape[0], self.faces.shape[0], X.shape[1]
         stiff = np.ones((G, T))
         region = np.zeros((G, T), dtype=bool)
@@ -95,7 +118,7 @@ class FlipGuard:
             if not a.size:
                 break
             near = (self.adjacency @ bad.T.astype(np.float64)).T > 0
-            stiff[a] = np.where(near, stiff[a] * FLIP_STIFFENING, stiff[a])
+            stiff[a] = np.where(near, stiff[a] * stiffening, stiff[a])
             grow = bad.T.astype(np.float64)
             for _ in range(GUARD_RINGS):
                 grow = self.adjacency @ grow
@@ -111,10 +134,7 @@ class FlipGuard:
             n = inv.sum(1)
             better = a[n < best_n[a]]
             best[better], best_n[better] = X[better], n[n < best_n[a]]
-        done = np.nonzero((best_n == 0) & region.any(1))[0]
-        if done.size:
-            best[done] = self.descent(best[done], region[done], GUARD_DESCENT_STEPS)
-        return best
+        return best, best_n, region
 
     def descent(self, X: np.ndarray, region: np.ndarray, steps: int, barrier: float = DESCENT_BARRIER) -> np.ndarray:
         """Flip-free descent of the unstiffened energy on each frame's patch ``region (G, T)`` from a flip-free

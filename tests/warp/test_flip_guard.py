@@ -1,0 +1,112 @@
+"""The flip guard's pieces (torchretarget/warp/flip_guard.py) against naive references, and its results on
+the AnimatedDrawings pig (char6), whose large motion the guard used to leave inverted on 4 frames."""
+import numpy as np
+import pytest
+import torch
+
+from torchretarget.mesh2d.triangulate import triangulate_silhouette
+from torchretarget.warp.arap import ARAPDeformer
+from torchretarget.warp.flip_guard import _Patches
+from conftest import shared_file
+
+
+def _grid(n=7, size=60.0):
+    xs = np.linspace(0, size, n)
+    gy, gx = np.meshgrid(xs, xs, indexing="ij")
+    v = np.stack([gx.ravel(), gy.ravel()], 1)
+    faces = []
+    for i in range(n - 1):
+        for j in range(n - 1):
+            a, b, c, d = i * n + j, i * n + j + 1, (i + 1) * n + j, (i + 1) * n + j + 1
+            faces += [[a, c, b], [b, c, d]]
+    return torch.from_numpy(v), torch.tensor(faces)
+
+
+@pytest.fixture
+def guard_on_grid():
+    """A 7 x 7 grid's deformer (corner and centre handles), its guard and two randomly moved copies (G = 2)."""
+    v, f = _grid()
+    arap = ARAPDeformer(v, f, torch.tensor([0, 6, 42, 48, 24]))
+    rng = np.random.default_rng(0)
+    X = v.numpy()[None] + rng.standard_normal((2,) + tuple(v.shape)) * 2.0
+    return arap._guard, X, f.numpy()
+
+
+def test_patch_energy_is_the_energy_of_the_patch_triangles(guard_on_grid):
+    """The guard compares energies on the patches only: with the whole mesh as the patch that is the whole
+    energy; with a part, moving only its free vertices changes the whole energy by what it changes the part's."""
+    g, X, f = guard_on_grid
+    T = f.shape[0]
+    whole = _Patches(g, np.ones((2, T), dtype=bool))
+    assert np.allclose(whole.energy(X.reshape(-1, 2)), g.energy(X), rtol=1e-12)
+    region = np.zeros((2, T), dtype=bool)
+    region[0, :30], region[1, 20:60] = True, True
+    p = _Patches(g, region)
+    Y = X.reshape(-1, 2).copy()
+    Y[p.free_idx] += np.random.default_rng(1).standard_normal((p.n, 2))
+    assert np.allclose(p.energy(Y) - p.energy(X.reshape(-1, 2)), g.energy(Y.reshape(X.shape)) - g.energy(X),
+                       rtol=1e-9, atol=1e-9)
+
+
+def test_banded_factor_solves_the_patch_system(guard_on_grid):
+    """The descent's banded Cholesky (RCM order) gives the solution of the patches' system, checked with a
+    dense solve of D^T W D assembled here from the patch edges, for two weightings on the same patches."""
+    g, X, f = guard_on_grid
+    region = np.zeros((2, f.shape[0]), dtype=bool)
+    region[0, 10:50], region[1, 30:72] = True, True
+    p = _Patches(g, region)
+    rng = np.random.default_rng(2)
+    b = rng.standard_normal((p.n, 2))
+    loc = np.full(2 * g.handle_vertex.size, -1)
+    loc[p.free_idx] = np.arange(p.n)
+    for stiff in (np.ones(p.gt.size), 1.0 + rng.random(p.gt.size) * 50):
+        w = p.weights(stiff)
+        K = np.zeros((p.n, p.n))
+        for a, c, we in zip(loc[p.ei], loc[p.ej], w):  # edge a -> c: w (x_c - x_a)^2 over the free ends
+            for i, si in ((a, -1.0), (c, 1.0)):
+                for j, sj in ((a, -1.0), (c, 1.0)):
+                    if i >= 0 and j >= 0:
+                        K[i, j] += si * sj * we
+        assert np.allclose(p.matrix(w).toarray(), K, atol=1e-12)
+        assert np.allclose(p.banded_factor(w).solve(b), np.linalg.solve(K, b), atol=1e-9)
+
+
+def _on_harness(name, motion):
+    """An AnimatedDrawings character's mesh (joints as handle vertices, coincident ones merged), 48 frames of
+    the harness motion and its deformer, as scripts/eval_arap.py builds them."""
+    import imageio.v3 as iio
+    from torchretarget.io.characters import read_animated_drawing
+    from torchretarget.synthetic.joint_motion import swing_skeleton
+    ch = read_animated_drawing(shared_file("characters", "animated-drawings", name))
+    mask = iio.imread(ch.mask)
+    mask = (mask[..., :3].mean(-1) if mask.ndim == 3 else mask) > 127
+    kp = torch.tensor(list(ch.joints.values()), dtype=torch.float64)
+    uniq, group = torch.unique(kp, dim=0, return_inverse=True)
+    mesh = triangulate_silhouette(mask, points=uniq)
+    paths = swing_skeleton(ch.joints, ch.parents, n_frames=48, motion=motion, seed=0)
+    q = torch.zeros(48, len(uniq), 2, dtype=torch.float64).index_add_(1, group, paths)
+    q /= torch.bincount(group).to(torch.float64)[None, :, None]
+    return mesh, q, ARAPDeformer(mesh.vertices, mesh.faces, torch.arange(len(uniq)))
+
+
+def test_pig_large_motion_is_cleared_and_batched_equals_per_frame(shared_data, monkeypatch):
+    """char6 on the large motion: the mirrored handle triangle (torso / front hips, frames 4-16) left 1-5
+    inverted triangles on frames 7, 11, 12 and 13 after the doubling rounds; the retry with the gentler
+    stiffening clears them. Frames the rounds cleared are not retried (the same meshes as without the
+    retry, up to the rounding of a different block-diagonal system), and guarding the frames together equals guarding them one by one."""
+    import torchretarget.warp.flip_guard as fg
+    mesh, q, arap = _on_harness("char6", "large")
+    plain = arap.solve_report(q[4:16], flip_rounds=0)
+    X = plain.vertices.numpy()[plain.flipped.numpy() > 0]
+    g = arap._guard
+    both = g.guard(X.copy(), 10, 12)
+    assert not g.inverted(both).any()
+    monkeypatch.setattr(fg, "RETRY_ROUND_FACTOR", 0)  # no retry: what the rounds alone leave
+    first = g.guard(X.copy(), 10, 12)
+    left = g.inverted(first).any(1)
+    assert 2 <= left.sum() <= 6
+    assert np.allclose(both[~left], first[~left], atol=1e-8)  # (their descent ran beside other frames)
+    monkeypatch.undo()
+    alone = np.concatenate([g.guard(X[i:i + 1].copy(), 10, 12) for i in range(X.shape[0])])
+    assert np.allclose(both, alone, atol=1e-8)
+    assert np.allclose(both[:, :q.shape[1]], X[:, :q.shape[1]], atol=1e-12)  # the handles stay put
