@@ -7,10 +7,14 @@ Cholesky) while the deformer is built and while the frames are solved, with thei
 stay a back-substitution on the factors built once (the flip guard's small patch systems excepted, which
 are counted apart). The reference, in the same process: a per-frame ``spsolve`` of the same two-step
 system on ``--spsolve-frames`` frames (a new factorisation every frame, as AnimatedDrawings' ARAP does),
-against our two-step solve of the whole clip.
+against our two-step solve of the whole clip. The flip guard: its time (the same solve without it, timed
+too) per guarded frame, the frames it leaves inverted and its energy over the unguarded refinement's; with
+``--reference-guard`` an earlier ``flip_guard.py`` is timed on the same frames, alternating with ours.
 
     python scripts/bench_mocap.py                  # the whole clip
     python scripts/bench_mocap.py --frames 200     # its first 200 frames
+    git show ff70bc0:torchretarget/warp/flip_guard.py > /tmp/guard_ff70bc0.py
+    python scripts/bench_mocap.py --reference-guard /tmp/guard_ff70bc0.py   # against the guard before issue 12's speed-up
 """
 from __future__ import annotations
 
@@ -32,21 +36,33 @@ class FactorCounter:
 
     def __init__(self):
         import scipy.sparse.linalg as spla
-        from torchretarget.warp import arap
+        from torchretarget.warp import arap, flip_guard
 
-        self.phase, self.calls = "other", {}
-        self._spla, self._arap = spla, arap
+        self.phase, self.calls, self.in_guard = "other", {}, False
+        self._spla, self._arap, self._fg = spla, arap, flip_guard
         self._splu, self._band = spla.splu, arap._BandedCholesky.__init__
+        self._patch_band, self._guard = flip_guard._Patches.banded_factor, flip_guard.FlipGuard.guard
         self._init, self._solve = arap.ARAPDeformer.__init__, arap.ARAPDeformer.solve_report
         counter = self
 
         def splu(A, *a, **k):
-            counter.calls.setdefault(counter.phase, []).append(("splu", A.shape[0]))
+            counter.calls.setdefault(counter.phase, []).append(("splu", A.shape[0], counter.in_guard))
             return counter._splu(A, *a, **k)
 
         def band(obj, A, *a, **k):
-            counter.calls.setdefault(counter.phase, []).append(("banded Cholesky", A.shape[0]))
+            counter.calls.setdefault(counter.phase, []).append(("banded Cholesky", A.shape[0], counter.in_guard))
             return counter._band(obj, A, *a, **k)
+
+        def patch_band(obj, *a, **k):  # the guard's descent: a banded Cholesky of its patches (LAPACK)
+            counter.calls.setdefault(counter.phase, []).append(("banded Cholesky", obj.n, True))
+            return counter._patch_band(obj, *a, **k)
+
+        def guard(obj, *a, **k):
+            counter.in_guard = True
+            try:
+                return counter._guard(obj, *a, **k)
+            finally:
+                counter.in_guard = False
 
         def init(obj, *a, **k):
             counter.phase = "setup"
@@ -63,22 +79,65 @@ class FactorCounter:
                 counter.phase = "other"
 
         spla.splu, arap._BandedCholesky.__init__ = splu, band
+        flip_guard._Patches.banded_factor, flip_guard.FlipGuard.guard = patch_band, guard
         arap.ARAPDeformer.__init__, arap.ARAPDeformer.solve_report = init, solve
 
     def restore(self):
         self._spla.splu, self._arap._BandedCholesky.__init__ = self._splu, self._band
+        self._fg._Patches.banded_factor, self._fg.FlipGuard.guard = self._patch_band, self._guard
         self._arap.ARAPDeformer.__init__, self._arap.ARAPDeformer.solve_report = self._init, self._solve
 
-    def summary(self, phase: str, n_vertices: int) -> str:
+    def summary(self, phase: str) -> str:
         calls = self.calls.get(phase, [])
-        whole = [c for c in calls if c[1] >= n_vertices]
-        patch = [c for c in calls if c[1] < n_vertices]
+        whole = [c[:2] for c in calls if not c[2]]
+        patch = [c[:2] for c in calls if c[2]]
         text = f"{len(whole)} of the whole mesh's systems"
         if whole:
             text += " (" + ", ".join(f"{k} {n}x{n}" for k, n in whole) + ")"
         if patch:
-            text += f"; {len(patch)} flip-guard patch systems (largest {max(n for _, n in patch)} unknowns)"
+            text += (f"; {len(patch)} flip-guard patch systems ({sum(k == 'splu' for k, _ in patch)} splu, the rest "
+                     f"banded; largest {max(n for _, n in patch)} unknowns: all guarded frames' patches together)")
         return text
+
+
+def guard_report(arap, rest: torch.Tensor, faces: torch.Tensor, q: torch.Tensor, sol, reference) -> None:
+    """The flip guard on the frames it guarded: its time per guarded frame (timed alone, on the unguarded
+    refinement's meshes) against the refinement's (the same solve without the guard), the frames it leaves
+    inverted and its energy over the unguarded refinement's (folded); with ``reference`` an earlier guard's on
+    the same frames (best of two rounds, alternating)."""
+    import importlib.util
+
+    G = len(sol.guarded_frames)
+    if not G:
+        print("flip guard: no frame to guard")
+        return
+    t0 = time.perf_counter()
+    plain = arap.solve_report(q, flip_rounds=0)
+    t_plain = time.perf_counter() - t0
+    X = plain.vertices.numpy()[sol.guarded_frames]
+    g = arap._guard
+    guards = {"ours": g}
+    if reference:
+        spec = importlib.util.spec_from_file_location("reference_guard", reference)
+        mod = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mod)
+        guards["reference"] = mod.FlipGuard(g.faces, g.rest_sign, g.we, g.ex, g.ey, g.handle_vertex, g.rest_area2)
+    times, out = {k: [] for k in guards}, {}
+    for _ in range(2 if reference else 1):
+        for name in sorted(guards, reverse=True):  # the reference first
+            t0 = time.perf_counter()
+            out[name] = guards[name].guard(X.copy(), max(arap.iterations, 1), arap.flip_rounds)
+            times[name].append(time.perf_counter() - t0)
+    t_ours = min(times["ours"])
+    print(f"flip guard on its {G} frames: {t_ours:.2f} s = {t_ours / G * 1e3:.1f} ms per guarded frame; the solve "
+          f"without it {t_plain:.2f} s (the guard {100 * t_ours / (t_ours + t_plain):.0f} % of both)")
+    for name in sorted(guards, reverse=True):
+        inv = g.inverted(out[name])
+        print(f"  guard {name}: {min(times[name]) / G * 1e3:.1f} ms per guarded frame, {int(inv.any(1).sum())} frames "
+              f"left inverted (most {int(inv.sum(1).max())}), energy {float(g.energy(out[name]).sum() / g.energy(X).sum()):.4f}x "
+              f"the unguarded")
+    if reference:
+        print(f"  guard speed-up over the reference: {min(times['reference']) / t_ours:.2f}x")
 
 
 def main() -> int:
@@ -87,6 +146,9 @@ def main() -> int:
     ap.add_argument("--frames", type=int, default=None, help="BVH frames used (default: the whole clip)")
     ap.add_argument("--spsolve-frames", type=int, default=20, help="frames timed for the per-frame reference")
     ap.add_argument("--render-frames", type=int, default=None, help="frames rendered (default: all)")
+    ap.add_argument("--reference-guard", default=None,
+                    help="an earlier flip_guard.py (e.g. `git show REV:torchretarget/warp/flip_guard.py > old.py`): "
+                         "its guard is timed on the same frames, alternating with ours")
     args = ap.parse_args()
 
     import logging
@@ -151,10 +213,11 @@ def main() -> int:
           f"{'' if R == F else f' timed, scaled to {F}'}): {t_render:.2f} s = {F / t_render:.1f} frames/s; "
           f"solve + render {F / (t_solve + t_render):.1f} frames/s")
     counter.calls = {"setup": first.get("setup", []), "solve": first.get("solve", []), "again": again.get("solve", [])}
-    print(f"factorisations building the deformer: {counter.summary('setup', V)}")
-    print(f"factorisations solving the {F} frames: {counter.summary('solve', V)}")
+    print(f"factorisations building the deformer: {counter.summary('setup')}")
+    print(f"factorisations solving the {F} frames: {counter.summary('solve')}")
     print(f"factorisations solving 50 frames again on the same deformer ({t_again:.2f} s): "
-          f"{counter.summary('again', V)}")
+          f"{counter.summary('again')}")
+    guard_report(arap, rest, faces, q, sol, args.reference_guard)
 
     # the reference: a new factorisation per frame (same two-step system, uniform weights), against ours
     two = ARAPDeformer(rest, faces, torch.arange(len(uniq)), iterations=0, flip_rounds=0)
