@@ -5,13 +5,15 @@ the inverted triangles and of those sharing a vertex with them by ``FLIP_STIFFEN
 then costs more than a squashed one, so the stiffened region shrinks instead of folding) and iterates the
 refinement's energy on a patch around them (``GUARD_RINGS`` vertex rings, the patches of earlier rounds
 kept), the handles and every vertex that also belongs to a triangle outside the patch fixed where they are,
-until the patch holds no inverted triangle. From a flip-free result a flip-free descent lowers the
+until the patch holds no inverted triangle. Frames the rounds leave inverted are retried with a gentler
+stiffening (``RETRY_STIFFENING``) and more rounds. From a flip-free result a flip-free descent lowers the
 unstiffened energy again (reweighted local/global steps cut before any triangle inverts, kept where the
 energy falls).
 
 Every frame has its own patch and stiffening, but the frames do not interact: the patches of all frames of
-a round form one block-diagonal system, assembled and factored once per round (and once for the descent),
-and every local step runs on all of them at once. Per frame this is the same computation as guarding the
+a round form one block-diagonal system, assembled and factored once per round (the descent refactors its
+patches every step, as a banded Cholesky), and every local step runs on all of them at once, on the
+patches' edges only. Per frame this is the same computation as guarding the
 frames one by one (the per-frame assembly, factorisation and Python loop it replaced cost 96 % of a folding
 clip's time).
 """
@@ -21,7 +23,8 @@ import numpy as np
 
 FLIP_STIFFENING = 2.0  # factor applied per round to the rigidity of inverted triangles and their neighbours
 RETRY_STIFFENING = 1.5  # the frames still inverted after the rounds: again from the start, this factor per round,
-RETRY_ROUND_FACTOR = 2  # and this many times the rounds
+RETRY_ROUND_FACTOR = 2  # this many times the rounds,
+RETRY_RINGS = 10  # and patches of this many rings (wider: lower energy, and clears the wave onto char4)
 GUARD_DESCENT_STEPS = 10  # flip-free descent steps after the guard's stiffened solve
 GUARD_RINGS = 6  # the flip guard's patch: vertex rings around the inverted triangles of each round
 DESCENT_BARRIER = 0.1  # the descent's reweighting: rigidity 1 + mu (1/r - 1)^2 where a triangle's area ratio r < 1
@@ -91,11 +94,11 @@ class FlipGuard:
         folds that doubling leaves, at a handle or between two limbs, clear; issue 12); a frame keeps the
         attempt with fewer inverted triangles. The flip-free descent then runs on every cleared frame."""
         X0 = X.copy()
-        best, best_n, region = self._rounds(X, iterations, rounds, FLIP_STIFFENING)
+        best, best_n, region = self._rounds(X, iterations, rounds, FLIP_STIFFENING, GUARD_RINGS)
         left = np.nonzero(best_n > 0)[0]
         if left.size and rounds > 0:
             again, again_n, again_region = self._rounds(X0[left], iterations, RETRY_ROUND_FACTOR * rounds,
-                                                        RETRY_STIFFENING)
+                                                        RETRY_STIFFENING, RETRY_RINGS)
             ok = again_n < best_n[left]
             best[left[ok]], best_n[left[ok]], region[left[ok]] = again[ok], again_n[ok], again_region[ok]
         done = np.nonzero((best_n == 0) & region.any(1))[0]
@@ -103,7 +106,7 @@ class FlipGuard:
             best[done] = self.descent(best[done], region[done], GUARD_DESCENT_STEPS)
         return best
 
-    def _rounds(self, X: np.ndarray, iterations: int, rounds: int, stiffening: float):
+    def _rounds(self, X: np.ndarray, iterations: int, rounds: int, stiffening: float, rings: int):
         """The stiffening rounds on ``X (G, V, 2)`` (changed): each frame's mesh with the fewest inverted
         triangles found, their number ``(G,)``, and the patches ``(G, T)``."""
         G, T, V = X.shape[0], self.faces.shape[0], X.shape[1]
@@ -120,7 +123,7 @@ class FlipGuard:
             near = (self.adjacency @ bad.T.astype(np.float64)).T > 0
             stiff[a] = np.where(near, stiff[a] * stiffening, stiff[a])
             grow = bad.T.astype(np.float64)
-            for _ in range(GUARD_RINGS):
+            for _ in range(rings):
                 grow = self.adjacency @ grow
             region[a] |= grow.T > 0
             p = _Patches(self, region[a])
