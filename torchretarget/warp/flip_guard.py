@@ -24,7 +24,8 @@ import numpy as np
 FLIP_STIFFENING = 2.0  # factor applied per round to the rigidity of inverted triangles and their neighbours
 RETRY_STIFFENING = 1.5  # the frames still inverted after the rounds: again from the start, this factor per round,
 RETRY_ROUND_FACTOR = 2  # this many times the rounds,
-RETRY_RINGS = 10  # and patches of this many rings (wider: lower energy, and clears the wave onto char4)
+RETRY_RINGS = (10, 6)  # and patches of these many rings, in turn (10 clears the wave onto char4 and costs less
+# energy; 6 what 10 leaves on the zombie walk onto char2)
 GUARD_DESCENT_STEPS = 10  # flip-free descent steps after the guard's stiffened solve
 GUARD_RINGS = 6  # the flip guard's patch: vertex rings around the inverted triangles of each round
 DESCENT_BARRIER = 0.1  # the descent's reweighting: rigidity 1 + mu (1/r - 1)^2 where a triangle's area ratio r < 1
@@ -90,15 +91,17 @@ class FlipGuard:
         """``X (G, V, 2)``, frames with inverted triangles -> each frame's mesh with the fewest found.
 
         Frames still inverted after ``rounds`` rounds start again from ``X`` with the gentler stiffening
-        ``RETRY_STIFFENING`` and ``RETRY_ROUND_FACTOR`` times the rounds (finer steps of the stiffness: the
-        folds that doubling leaves, at a handle or between two limbs, clear; issue 12); a frame keeps the
-        attempt with fewer inverted triangles. The flip-free descent then runs on every cleared frame."""
+        ``RETRY_STIFFENING``, ``RETRY_ROUND_FACTOR`` times the rounds and the patch sizes ``RETRY_RINGS`` in
+        turn (finer steps of the stiffness: the folds that doubling leaves, at a handle or between two limbs,
+        clear; issue 12); a frame keeps the attempt with fewer inverted triangles. The flip-free descent then runs on every cleared frame."""
         X0 = X.copy()
         best, best_n, region = self._rounds(X, iterations, rounds, FLIP_STIFFENING, GUARD_RINGS)
-        left = np.nonzero(best_n > 0)[0]
-        if left.size and rounds > 0:
+        for rings in RETRY_RINGS:
+            left = np.nonzero(best_n > 0)[0]
+            if not left.size or rounds <= 0:
+                break
             again, again_n, again_region = self._rounds(X0[left], iterations, RETRY_ROUND_FACTOR * rounds,
-                                                        RETRY_STIFFENING, RETRY_RINGS)
+                                                        RETRY_STIFFENING, rings)
             ok = again_n < best_n[left]
             best[left[ok]], best_n[left[ok]], region[left[ok]] = again[ok], again_n[ok], again_region[ok]
         done = np.nonzero((best_n == 0) & region.any(1))[0]
