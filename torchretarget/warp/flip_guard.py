@@ -5,13 +5,15 @@ the inverted triangles and of those sharing a vertex with them by ``FLIP_STIFFEN
 then costs more than a squashed one, so the stiffened region shrinks instead of folding) and iterates the
 refinement's energy on a patch around them (``GUARD_RINGS`` vertex rings, the patches of earlier rounds
 kept), the handles and every vertex that also belongs to a triangle outside the patch fixed where they are,
-until the patch holds no inverted triangle. From a flip-free result a flip-free descent lowers the
+until the patch holds no inverted triangle. Frames the rounds leave inverted are retried with a gentler
+stiffening (``RETRY_STIFFENING``) and more rounds. From a flip-free result a flip-free descent lowers the
 unstiffened energy again (reweighted local/global steps cut before any triangle inverts, kept where the
 energy falls).
 
 Every frame has its own patch and stiffening, but the frames do not interact: the patches of all frames of
-a round form one block-diagonal system, assembled and factored once per round (and once for the descent),
-and every local step runs on all of them at once. Per frame this is the same computation as guarding the
+a round form one block-diagonal system, assembled and factored once per round (the descent refactors its
+patches every step, as a banded Cholesky), and every local step runs on all of them at once, on the
+patches' edges only. Per frame this is the same computation as guarding the
 frames one by one (the per-frame assembly, factorisation and Python loop it replaced cost 96 % of a folding
 clip's time).
 """
@@ -20,6 +22,10 @@ from __future__ import annotations
 import numpy as np
 
 FLIP_STIFFENING = 2.0  # factor applied per round to the rigidity of inverted triangles and their neighbours
+RETRY_STIFFENING = 1.5  # the frames still inverted after the rounds: again from the start, this factor per round,
+RETRY_ROUND_FACTOR = 2  # this many times the rounds,
+RETRY_RINGS = (10, 6)  # and patches of these many rings, in turn (10 clears the wave onto char4 and costs less
+# energy; 6 what 10 leaves on the zombie walk onto char2)
 GUARD_DESCENT_STEPS = 10  # flip-free descent steps after the guard's stiffened solve
 GUARD_RINGS = 6  # the flip guard's patch: vertex rings around the inverted triangles of each round
 DESCENT_BARRIER = 0.1  # the descent's reweighting: rigidity 1 + mu (1/r - 1)^2 where a triangle's area ratio r < 1
@@ -82,31 +88,59 @@ class FlipGuard:
         return _cross(X[:, f[:, 1]] - X[:, f[:, 0]], X[:, f[:, 2]] - X[:, f[:, 0]]) * self.rest_sign <= 0
 
     def guard(self, X: np.ndarray, iterations: int, rounds: int) -> np.ndarray:
-        """``X (G, V, 2)``, frames with inverted triangles -> each frame's mesh with the fewest found."""
-        G, T = X.shape[0], self.faces.shape[0]
-        stiff = np.ones((G, T))
-        region = np.zeros((G, T), dtype=bool)
-        best, best_n = X.copy(), self.inverted(X).sum(1)
-        a = np.arange(G)  # the frames still inverted
-        for _ in range(rounds):
-            bad = self.inverted(X[a])
-            a, bad = a[bad.any(1)], bad[bad.any(1)]
-            if not a.size:
+        """``X (G, V, 2)``, frames with inverted triangles -> each frame's mesh with the fewest found.
+
+        Frames still inverted after ``rounds`` rounds start again from ``X`` with the gentler stiffening
+        ``RETRY_STIFFENING``, ``RETRY_ROUND_FACTOR`` times the rounds and the patch sizes ``RETRY_RINGS`` in
+        turn (finer steps of the stiffness: the folds that doubling leaves, at a handle or between two limbs,
+        clear; issue 12); a frame keeps the attempt with fewer inverted triangles. The flip-free descent then runs on every cleared frame."""
+        X0 = X.copy()
+        best, best_n, region = self._rounds(X, iterations, rounds, FLIP_STIFFENING, GUARD_RINGS)
+        for rings in RETRY_RINGS:
+            left = np.nonzero(best_n > 0)[0]
+            if not left.size or rounds <= 0:
                 break
-            near = (self.adjacency @ bad.T.astype(np.float64)).T > 0
-            stiff[a] = np.where(near, stiff[a] * FLIP_STIFFENING, stiff[a])
-            grow = bad.T.astype(np.float64)
-            for _ in range(GUARD_RINGS):
-                grow = self.adjacency @ grow
-            region[a] |= grow.T > 0
-            X[a] = self._patch_solver(region[a], stiff[a])(X[a], iterations, until_unfolded=True)
-            n = self.inverted(X[a]).sum(1)
-            better = a[n < best_n[a]]
-            best[better], best_n[better] = X[better], n[n < best_n[a]]
+            again, again_n, again_region = self._rounds(X0[left], iterations, RETRY_ROUND_FACTOR * rounds,
+                                                        RETRY_STIFFENING, rings)
+            ok = again_n < best_n[left]
+            best[left[ok]], best_n[left[ok]], region[left[ok]] = again[ok], again_n[ok], again_region[ok]
         done = np.nonzero((best_n == 0) & region.any(1))[0]
         if done.size:
             best[done] = self.descent(best[done], region[done], GUARD_DESCENT_STEPS)
         return best
+
+    def _rounds(self, X: np.ndarray, iterations: int, rounds: int, stiffening: float, rings: int):
+        """The stiffening rounds on ``X (G, V, 2)`` (changed): each frame's mesh with the fewest inverted
+        triangles found, their number ``(G,)``, and the patches ``(G, T)``."""
+        G, T, V = X.shape[0], self.faces.shape[0], X.shape[1]
+        stiff = np.ones((G, T))
+        region = np.zeros((G, T), dtype=bool)
+        inv = self.inverted(X)
+        best, best_n = X.copy(), inv.sum(1)
+        a = np.arange(G)  # the frames still inverted
+        for _ in range(rounds):
+            keep = inv.any(1)
+            a, bad = a[keep], inv[keep]
+            if not a.size:
+                break
+            near = (self.adjacency @ bad.T.astype(np.float64)).T > 0
+            stiff[a] = np.where(near, stiff[a] * stiffening, stiff[a])
+            grow = bad.T.astype(np.float64)
+            for _ in range(rings):
+                grow = self.adjacency @ grow
+            region[a] |= grow.T > 0
+            p = _Patches(self, region[a])
+            x = X[a].reshape(-1, 2)
+            if p.n:
+                w = p.weights(stiff[a][p.gt, p.tri])
+                X[a] = p.iterate(x, w, p.factor(w).solve, iterations, until_unfolded=True).reshape(-1, V, 2)
+            # every inverted triangle lies in its frame's region, and nothing outside it moves
+            inv = np.zeros((a.size, T), dtype=bool)
+            inv[p.gt, p.tri] = p.inverted(x)
+            n = inv.sum(1)
+            better = a[n < best_n[a]]
+            best[better], best_n[better] = X[better], n[n < best_n[a]]
+        return best, best_n, region
 
     def descent(self, X: np.ndarray, region: np.ndarray, steps: int, barrier: float = DESCENT_BARRIER) -> np.ndarray:
         """Flip-free descent of the unstiffened energy on each frame's patch ``region (G, T)`` from a flip-free
@@ -120,95 +154,187 @@ class FlipGuard:
         below 1e-6 stops. So the energy never rises and no triangle inverts. With ``barrier=0`` and nothing
         folding this is the plain local/global iteration.
         """
-        G = X.shape[0]
-        g, t = np.nonzero(region)
-        f, sign, rest2 = self.faces[t], self.rest_sign[t], self.rest_area2[t]
-        moving, scale, e_x = np.ones(G, dtype=bool), np.ones(G), self.energy(X)
-        X = X.copy()
+        G, V = X.shape[:2]
+        p = _Patches(self, region)
+        x = X.reshape(G * V, 2).copy()
+        if not p.n:
+            return x.reshape(G, V, 2)
+        c0, c1, c2 = p.corners
+        fi, ff = p.free_idx, p.free_frame
+        moving, scale, e_x = np.ones(G, dtype=bool), np.ones(G), p.energy(x)
         for _ in range(steps):
-            a1, a2 = X[g, f[:, 1]] - X[g, f[:, 0]], X[g, f[:, 2]] - X[g, f[:, 0]]
-            stiff = np.ones(region.shape)
+            a1, a2 = x[c1] - x[c0], x[c2] - x[c0]
+            stiff = np.ones(p.gt.size)
             if barrier > 0:
-                r = sign * _cross(a1, a2) / rest2
-                stiff[g, t] = 1.0 + barrier * np.maximum(0.0, 1.0 / np.maximum(r, 1e-12) - 1.0) ** 2
-            D = self._patch_solver(region, stiff)(X, 1) - X
-            b1, b2 = D[g, f[:, 1]] - D[g, f[:, 0]], D[g, f[:, 2]] - D[g, f[:, 0]]
-            tr = _first_root(sign * _cross(b1, b2), sign * (_cross(a1, b2) + _cross(b1, a2)), sign * _cross(a1, a2))
+                r = p.sign * _cross(a1, a2) / p.rest2
+                stiff = 1.0 + barrier * np.maximum(0.0, 1.0 / np.maximum(r, 1e-12) - 1.0) ** 2
+            w = p.weights(stiff)
+            D = np.zeros_like(x)
+            D[fi] = p.banded_factor(w).solve(p.rhs(x, w)) - x[fi]
+            b1, b2 = D[c1] - D[c0], D[c2] - D[c0]
+            tr = _first_root(p.sign * _cross(b1, b2), p.sign * (_cross(a1, b2) + _cross(b1, a2)), p.sign * _cross(a1, a2))
             t_max = np.full(G, np.inf)
-            np.minimum.at(t_max, g, tr)
+            np.minimum.at(t_max, p.gt, tr)
             tau = np.minimum(1.0, 0.8 * t_max) * scale
             moving &= tau > 1e-6
             if not moving.any():
                 break
-            Xn = X + np.where(moving, tau, 0.0)[:, None, None] * D
-            e_n = self.energy(Xn)
+            xn = x.copy()
+            xn[fi] += np.where(moving, tau, 0.0)[ff, None] * D[fi]
+            e_n = p.energy(xn)
             ok = moving & (e_n < e_x)
-            X[ok], e_x[ok] = Xn[ok], e_n[ok]
+            take = fi[ok[ff]]
+            x[take], e_x[ok] = xn[take], e_n[ok]
             scale[moving & ~ok] *= 0.5
-        return X
+        return x.reshape(G, V, 2)
 
-    def _patch_solver(self, region: np.ndarray, stiff: np.ndarray):
-        """Local/global iterations of the refinement's energy, rigidities times ``stiff (G, T)``, on each frame's
-        triangles ``region (G, T)``: their vertices move, except handles and vertices that also belong to a
-        triangle outside the region (so the energy outside is unchanged). Returns
-        ``step(X (G, V, 2), iterations, until_unfolded) -> (G, V, 2)``; the patches' block-diagonal system is
-        factored once here. ``until_unfolded``: a frame stops moving once its patch holds no inverted triangle.
-        """
+
+class _Patches:
+    """The patches ``region (G, T)`` of G frames as one block-diagonal system: the vertices of each frame's
+    region move, except handles and vertices that also belong to a triangle outside it (so the energy outside
+    is unchanged). Everything but the weights is built once here: the reweighted descent only reassembles and
+    refactors (:meth:`factor`), and every local step, energy and fold test runs on the patches' edges alone.
+    """
+
+    def __init__(self, guard: "FlipGuard", region: np.ndarray):
         import scipy.sparse as sp
-        import scipy.sparse.linalg as spla
-        G, V = region.shape[0], self.handle_vertex.shape[0]
-        f = self.faces
-        inside = (self.incidence.T @ region.T.astype(np.float64)).T > 0  # (G, V) vertices of the patch
-        pinned = ((self.incidence.T @ (~region).T.astype(np.float64)).T > 0) | self.handle_vertex[None]
+        G, V = region.shape[0], guard.handle_vertex.shape[0]
+        f = guard.faces
+        inside = (guard.incidence.T @ region.T.astype(np.float64)).T > 0  # (G, V) vertices of the patch
+        pinned = ((guard.incidence.T @ (~region).T.astype(np.float64)).T > 0) | guard.handle_vertex[None]
         free = (inside & ~pinned).ravel()  # over the G x V stacked vertices
-        gt, tri = np.nonzero(region)  # the patches' triangles: frame, triangle
-        if not free.any():
-            return lambda X, iterations, until_unfolded=False: X
+        self.G, self.V = G, V
+        self.gt, self.tri = np.nonzero(region)  # the patches' triangles: frame, triangle
+        self.n = n = int(free.sum())
+        self.free_idx = np.nonzero(free)[0]
+        self.free_frame = self.free_idx // V
         loc = np.full(G * V, -1)
-        loc[free] = np.arange(int(free.sum()))
-        e = (3 * tri[:, None] + np.arange(3)).ravel()  # edge rows (edge n: corner n -> n + 1)
-        off = np.repeat(gt * V, 3)
-        ei, ej = f[tri][:, [0, 1, 2]].ravel() + off, f[tri][:, [1, 2, 0]].ravel() + off  # stacked vertex ids
-        w = self.we[e] * np.repeat(stiff[gt, tri], 3)
-        ex, ey = self.ex[e], self.ey[e]
+        loc[free] = np.arange(n)
+        e = (3 * self.tri[:, None] + np.arange(3)).ravel()  # edge rows (edge n: corner n -> n + 1)
+        off = np.repeat(self.gt * V, 3)
+        self.ei, self.ej = f[self.tri].ravel() + off, f[self.tri][:, [1, 2, 0]].ravel() + off  # stacked vertex ids
+        self.corners = (self.ei[0::3], self.ei[1::3], self.ei[2::3])  # the patch triangles' corners, stacked ids
+        self.we, self.ex, self.ey = guard.we[e], guard.ex[e], guard.ey[e]
+        self.rest_edge = np.bincount(self.gt, weights=(self.we * (self.ex ** 2 + self.ey ** 2)).reshape(-1, 3).sum(1),
+                                     minlength=G)
+        self.sign, self.rest2 = guard.rest_sign[self.tri], guard.rest_area2[self.tri]
+        self.ei_fixed, self.ej_fixed = (loc[self.ei] < 0)[:, None], (loc[self.ej] < 0)[:, None]
+        self.pinned_edges = np.nonzero(self.ei_fixed[:, 0] | self.ej_fixed[:, 0])[0]
+        self._band = None
+        if not n:
+            return
+        li, lj = loc[self.ei], loc[self.ej]
         rows = np.arange(e.size)
-        fi, fj = loc[ei] >= 0, loc[ej] >= 0
-        Df = sp.csr_matrix((np.concatenate([np.ones(fj.sum()), -np.ones(fi.sum())]),
-                            (np.concatenate([rows[fj], rows[fi]]), np.concatenate([loc[ej[fj]], loc[ei[fi]]]))),
-                           shape=(e.size, loc.max() + 1))
-        DtW = (Df.T @ sp.diags(w)).tocsr()
-        lu = spla.splu((DtW @ Df).tocsc())
-        free_idx = np.nonzero(free)[0]
-        free_frame = free_idx // V
-        ft = np.stack([ei[0::3], ei[1::3], ei[2::3]], 1)  # the patch triangles' corners, stacked ids
-        sign = self.rest_sign[tri]
+        fi, fj = li >= 0, lj >= 0
+        # D^T for the free ends (edge row: +1 at its end j, -1 at its start i)
+        self.DT = sp.csr_matrix((np.concatenate([np.ones(fj.sum()), -np.ones(fi.sum())]),
+                                 (np.concatenate([lj[fj], li[fi]]), np.concatenate([rows[fj], rows[fi]]))),
+                                shape=(n, e.size))
 
-        def step(X: np.ndarray, iterations: int, until_unfolded: bool = False) -> np.ndarray:
-            x = X.reshape(G * V, 2).copy()
-            fixed = x.copy()
-            fixed[free] = 0.0
-            d_fixed = fixed[ej] - fixed[ei]  # the pinned vertices' part of every edge
-            moving = np.ones(G, dtype=bool)
-            for _ in range(iterations):
-                d = x[ej] - x[ei]
-                c = (w * (ex * d[:, 0] + ey * d[:, 1])).reshape(-1, 3).sum(1)
-                s = (w * (ex * d[:, 1] - ey * d[:, 0])).reshape(-1, 3).sum(1)
-                n = np.sqrt(c * c + s * s)
-                ok = n > 0
-                cos = np.repeat(np.where(ok, c / np.where(ok, n, 1.0), 1.0), 3)
-                sin = np.repeat(np.where(ok, s / np.where(ok, n, 1.0), 0.0), 3)
-                target = np.stack([cos * ex - sin * ey, sin * ex + cos * ey], 1)
-                sol = lu.solve(np.ascontiguousarray(DtW @ (target - d_fixed)))
-                if until_unfolded and not moving.all():
-                    m = moving[free_frame]
-                    x[free_idx[m]] = sol[m]
-                else:
-                    x[free_idx] = sol
-                if until_unfolded:
-                    a1, a2 = x[ft[:, 1]] - x[ft[:, 0]], x[ft[:, 2]] - x[ft[:, 0]]
-                    folded = np.bincount(gt, weights=(_cross(a1, a2) * sign <= 0), minlength=G) > 0
-                    moving &= folded
-                    if not moving.any():
-                        break
-            return x.reshape(G, V, 2)
-        return step
+    def weights(self, stiff: np.ndarray) -> np.ndarray:
+        """The per-edge weights for rigidities times ``stiff``, one entry per patch triangle (``(gt, tri)`` order)."""
+        return self.we * np.repeat(stiff, 3)
+
+    def matrix(self, w: np.ndarray):
+        """The patches' system ``D^T W D`` (CSC) for the edge weights ``w``."""
+        return (self.DT.multiply(w[None]) @ self.DT.T).tocsc()
+
+    def factor(self, w: np.ndarray):
+        import scipy.sparse.linalg as spla
+        return spla.splu(self.matrix(w))
+
+    def banded_factor(self, w: np.ndarray):
+        """The factor of the system for ``w`` as a banded Cholesky in a reverse Cuthill-McKee order (the order
+        and the band's layout found once per patches): for the descent, which refactors every step and solves
+        once, 2-3x faster to factor than ``splu`` on these patches (slower to solve). ``splu`` where the
+        system is not positive definite (negative cotangent weights)."""
+        from scipy.linalg import lapack
+        if self._band is None:
+            from scipy.sparse.csgraph import reverse_cuthill_mckee
+            import scipy.sparse as sp
+            perm = reverse_cuthill_mckee(sp.csr_matrix(self.matrix(np.ones_like(w))), symmetric_mode=True)
+            iperm = np.argsort(perm)
+            coo = self.DT.tocoo()  # entry (vertex, edge, +-1); K[a, b] = sum over edges of s_a s_b w_e
+            by_edge = np.argsort(coo.col, kind="stable")
+            v, e, sgn = iperm[coo.row[by_edge]], coo.col[by_edge], coo.data[by_edge]
+            first = np.r_[True, e[1:] != e[:-1]]
+            pair = ~first  # an edge with both ends free: its two entries are consecutive
+            ends = np.concatenate([v, v[1:][pair[1:]]]), np.concatenate([v, v[:-1][pair[1:]]])
+            src = np.concatenate([e, e[1:][pair[1:]]])
+            sg = np.concatenate([sgn * sgn, (sgn[1:] * sgn[:-1])[pair[1:]]])
+            lo, hi = np.minimum(*ends), np.maximum(*ends)
+            bw = int((hi - lo).max())
+            self._band = (perm, iperm, bw, (hi - lo) * self.n + lo, src, sg)
+        perm, iperm, bw, flat, src, sg = self._band
+        ab = np.bincount(flat, weights=sg * w[src], minlength=(bw + 1) * self.n).reshape(bw + 1, self.n)
+        c, info = lapack.dpbtrf(ab, lower=1)
+        if info != 0:
+            return self.factor(w)
+
+        class _Solve:
+            @staticmethod
+            def solve(b):
+                x, _ = lapack.dpbtrs(c, b[perm], lower=1)
+                return x[iperm]
+        return _Solve
+
+    def inverted(self, x: np.ndarray) -> np.ndarray:
+        """Per patch triangle (``(gt, tri)`` order): inverted or collapsed in ``x (G V, 2)`` (stacked)."""
+        c0, c1, c2 = self.corners
+        return _cross(x[c1] - x[c0], x[c2] - x[c0]) * self.sign <= 0
+
+    def energy(self, x: np.ndarray) -> np.ndarray:
+        """``(G,)`` the unstiffened energy of each frame's patch triangles (``x (G V, 2)`` stacked)."""
+        d = x[self.ej] - x[self.ei]
+        w = self.we
+        c = (w * (self.ex * d[:, 0] + self.ey * d[:, 1])).reshape(-1, 3).sum(1)
+        s = (w * (self.ex * d[:, 1] - self.ey * d[:, 0])).reshape(-1, 3).sum(1)
+        per = (w * (d * d).sum(1)).reshape(-1, 3).sum(1) - 2 * np.sqrt(c * c + s * s)
+        return np.bincount(self.gt, weights=per, minlength=self.G) + self.rest_edge
+
+    def iterate(self, x: np.ndarray, w: np.ndarray, solve, iterations: int, until_unfolded: bool = False) -> np.ndarray:
+        """Local/global iterations of the energy with edge weights ``w`` on the patches, from ``x (G V, 2)``
+        (stacked; changed in place and returned); ``solve(rhs (n, 2))`` solves the patches' system for these
+        weights. ``until_unfolded``: a frame stops moving once its patch holds no inverted triangle."""
+        if not self.n:
+            return x
+        wex, wey, b_pin = self._weighted(x, w)
+        moving = np.ones(self.G, dtype=bool)
+        for it in range(iterations):
+            d = (x[self.ej] - x[self.ei]).reshape(-1, 3, 2)
+            if until_unfolded and it:  # corner 1 - corner 0 = edge 0, corner 2 - corner 0 = -edge 2
+                moving &= np.bincount(self.gt, weights=(_cross(d[:, 2], d[:, 0]) * self.sign <= 0), minlength=self.G) > 0
+                if not moving.any():
+                    break
+            sol = solve(self._local(d, wex, wey, b_pin))
+            if until_unfolded and not moving.all():
+                m = moving[self.free_frame]
+                x[self.free_idx[m]] = sol[m]
+            else:
+                x[self.free_idx] = sol
+        return x
+
+    def rhs(self, x: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """``(n, 2)`` the global step's right-hand side after one local step from ``x (G V, 2)``, weights ``w``."""
+        return self._local((x[self.ej] - x[self.ei]).reshape(-1, 3, 2), *self._weighted(x, w))
+
+    def _weighted(self, x: np.ndarray, w: np.ndarray):
+        """The weighted rest edges, and the pinned vertices' part of the right-hand side, ``D^T W d_pinned``."""
+        k = self.pinned_edges
+        wd = w[k, None] * (x[self.ej[k]] * self.ej_fixed[k] - x[self.ei[k]] * self.ei_fixed[k])
+        return (w * self.ex).reshape(-1, 3), (w * self.ey).reshape(-1, 3), self.DT[:, k] @ wd
+
+    def _local(self, d: np.ndarray, wex: np.ndarray, wey: np.ndarray, b_pin: np.ndarray) -> np.ndarray:
+        """The local step (each triangle's best rotation for its edges ``d (T_p, 3, 2)``, 2 x 2 polar
+        decomposition in closed form) and the global step's right-hand side ``D^T W (R e - d_pinned)``."""
+        c = (wex * d[..., 0] + wey * d[..., 1]).sum(1)
+        s = (wex * d[..., 1] - wey * d[..., 0]).sum(1)
+        nrm = np.sqrt(c * c + s * s)
+        zero = nrm == 0
+        nrm[zero] = 1.0
+        cos, sin = (c / nrm)[:, None], (s / nrm)[:, None]
+        cos[zero] = 1.0  # a collapsed triangle: the identity
+        r = np.empty((wex.size, 2))
+        r[:, 0] = (cos * wex - sin * wey).ravel()
+        r[:, 1] = (sin * wex + cos * wey).ravel()
+        return self.DT @ r - b_pin
