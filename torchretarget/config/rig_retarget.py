@@ -94,12 +94,12 @@ class RRRecoverySection(RecoverySection):
                                         "above the feet and the body): other parameters redo any pose of them, an "
                                         "exact null space the curves would wander in")
     prior_to: Literal["source", "first", "motion"] = option(
-        "first", "where the prior pulls: first (the first frame's parameters), source (per frame, the source's "
-                 "rotations of the joints both rigs name alike, in the target joint's axes; other parameters: the "
-                 "first frame's values; on RobotExpressive -> Casual Female it left larger spans than first) or "
-                 "motion (per frame, the first frame's rotations turned by the source's motion since its frame 0: "
-                 "the offset frame 0 was solved with kept; with parameters: auto the rotations the source moves "
-                 "are pulled with recovery.motion_weight); see docs/rig_retarget.md")
+        "motion", "where the prior pulls: motion (per frame, the first frame's rotations turned by the source's "
+                  "motion since its frame 0: the offset frame 0 was solved with kept; with parameters: auto the "
+                  "rotations the source moves are pulled with recovery.motion_weight; on RobotExpressive -> Casual "
+                  "Female the smallest spans at the same fidelity), first (the first frame's parameters) or source "
+                  "(per frame, the source's rotations of the joints both rigs name alike, in the target joint's "
+                  "axes; other parameters: the first frame's values); see docs/rig_retarget.md")
     motion_weight: float = option(0.03, "with prior_to: motion and parameters: auto, the prior's weight on the "
                                         "rotations the source moves (squared radians, as recovery.prior)", min=0)
     periodic: Optional[bool] = option(None, "the clip loops: the last frame is pulled towards the first frame's "
