@@ -10,19 +10,11 @@ from torchretarget.core.errors import InputError
 from torchretarget.mesh2d.handles import BarycentricHandles, handle_positions
 from torchretarget.mesh2d.triangulate import signed_areas, triangulate_silhouette
 from torchretarget.warp.arap import ARAPDeformer, fitted_edges, scale_adjust_energy, scale_free_energy
-from conftest import shared_file
+from conftest import character_on_harness, grid_mesh, shared_file
 
 
 def _grid_mesh(n=6, size=50.0):
-    xs = torch.linspace(0, size, n, dtype=torch.float64)
-    gy, gx = torch.meshgrid(xs, xs, indexing="ij")
-    v = torch.stack([gx.ravel(), gy.ravel()], 1)
-    faces = []
-    for i in range(n - 1):
-        for j in range(n - 1):
-            a, b, c, d = i * n + j, i * n + j + 1, (i + 1) * n + j, (i + 1) * n + j + 1
-            faces += [[a, c, b], [b, c, d]]
-    return v, torch.tensor(faces)
+    return grid_mesh(n, size)
 
 
 def _rot(th):
@@ -390,21 +382,7 @@ def test_iteration_arguments_are_checked(grid):
 
 
 def _char1_on_harness(motion):
-    """AnimatedDrawings char1's mesh (its joints as handle vertices), 48 frames of the harness's joint motion
-    as handle targets (joints at one place averaged), and its deformer."""
-    import imageio.v3 as iio
-    from torchretarget.io.characters import read_animated_drawing
-    from torchretarget.synthetic.joint_motion import swing_skeleton
-    folder = shared_file("characters", "animated-drawings", "char1")
-    ch = read_animated_drawing(folder)
-    mask = iio.imread(folder / "mask.png") > 127
-    kp = torch.tensor(list(ch.joints.values()), dtype=torch.float64)
-    uniq, group = torch.unique(kp, dim=0, return_inverse=True)
-    mesh = triangulate_silhouette(mask, points=uniq)
-    paths = swing_skeleton(ch.joints, ch.parents, n_frames=48, motion=motion, seed=0)
-    q = torch.zeros(48, len(uniq), 2, dtype=torch.float64).index_add_(1, group, paths)
-    q /= torch.bincount(group).to(torch.float64)[None, :, None]
-    return mesh, q, ARAPDeformer(mesh.vertices, mesh.faces, torch.arange(len(uniq)))
+    return character_on_harness("char1", motion)
 
 
 def test_fold_of_the_closed_form_is_removed(shared_data):

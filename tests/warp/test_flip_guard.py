@@ -4,22 +4,13 @@ import numpy as np
 import pytest
 import torch
 
-from torchretarget.mesh2d.triangulate import triangulate_silhouette
 from torchretarget.warp.arap import ARAPDeformer
 from torchretarget.warp.flip_guard import _Patches
-from conftest import shared_file
+from conftest import character_on_harness, grid_mesh, shared_file
 
 
 def _grid(n=7, size=60.0):
-    xs = np.linspace(0, size, n)
-    gy, gx = np.meshgrid(xs, xs, indexing="ij")
-    v = np.stack([gx.ravel(), gy.ravel()], 1)
-    faces = []
-    for i in range(n - 1):
-        for j in range(n - 1):
-            a, b, c, d = i * n + j, i * n + j + 1, (i + 1) * n + j, (i + 1) * n + j + 1
-            faces += [[a, c, b], [b, c, d]]
-    return torch.from_numpy(v), torch.tensor(faces)
+    return grid_mesh(n, size)
 
 
 @pytest.fixture
@@ -72,21 +63,7 @@ def test_banded_factor_solves_the_patch_system(guard_on_grid):
 
 
 def _on_harness(name, motion):
-    """An AnimatedDrawings character's mesh (joints as handle vertices, coincident ones merged), 48 frames of
-    the harness motion and its deformer, as scripts/eval_arap.py builds them."""
-    import imageio.v3 as iio
-    from torchretarget.io.characters import read_animated_drawing
-    from torchretarget.synthetic.joint_motion import swing_skeleton
-    ch = read_animated_drawing(shared_file("characters", "animated-drawings", name))
-    mask = iio.imread(ch.mask)
-    mask = (mask[..., :3].mean(-1) if mask.ndim == 3 else mask) > 127
-    kp = torch.tensor(list(ch.joints.values()), dtype=torch.float64)
-    uniq, group = torch.unique(kp, dim=0, return_inverse=True)
-    mesh = triangulate_silhouette(mask, points=uniq)
-    paths = swing_skeleton(ch.joints, ch.parents, n_frames=48, motion=motion, seed=0)
-    q = torch.zeros(48, len(uniq), 2, dtype=torch.float64).index_add_(1, group, paths)
-    q /= torch.bincount(group).to(torch.float64)[None, :, None]
-    return mesh, q, ARAPDeformer(mesh.vertices, mesh.faces, torch.arange(len(uniq)))
+    return character_on_harness(name, motion)
 
 
 def test_pig_large_motion_is_cleared_and_batched_equals_per_frame(shared_data, monkeypatch):

@@ -25,22 +25,14 @@ import os
 
 import numpy as np
 
-try:  # numba is a dependency, but keep the package importable (torch path) where it cannot load
-    import numba as _nb
-except Exception:  # pragma: no cover - exercised only where numba is missing or broken
-    _nb = None
+from ..core.jit import available, njit
 
 __all__ = ["available", "match_pair"]
 
 
-def available() -> bool:
-    """Whether the compiled kernels can be used (numba imports)."""
-    return _nb is not None
-
-
 def will_compile() -> bool:
     """Whether the next :func:`match_pair` call compiles (no up-to-date cache on disk): a guess for messages."""
-    if _nb is None or match_pair.signatures:
+    if not available() or match_pair.signatures:
         return False
     try:  # numba's cache index; stale when older than this file
         index = match_pair._cache._cache_file._index_path
@@ -50,14 +42,9 @@ def will_compile() -> bool:
 
 
 def _jit(fn=None, *, reassoc=False):
-    """numba's njit (cached, GIL released, numpy's float semantics); ``reassoc`` lets LLVM
-    reorder a float reduction so it vectorises (results differ in round-off only)."""
-    if fn is None:
-        return lambda f: _jit(f, reassoc=reassoc)
-    if _nb is None:
-        return fn
-    return _nb.njit(cache=True, nogil=True, error_model="numpy",
-                    fastmath={"reassoc"} if reassoc else False)(fn)
+    """``core.jit.njit``; ``reassoc`` lets LLVM reorder a float reduction so it vectorises (results differ
+    in round-off only)."""
+    return njit(fn, fastmath={"reassoc"} if reassoc else False)
 
 
 @_jit(reassoc=True)

@@ -25,20 +25,12 @@ import functools
 
 import numpy as np
 
-try:  # numba is a dependency, but keep the package importable (torch path) where it cannot load
-    import numba as _nb
-except Exception:  # pragma: no cover - exercised only where numba is missing or broken
-    _nb = None
+from ..core.jit import available, njit as _jit  # bit-exact (no fastmath): the kernels equal the torch path
 
 __all__ = ["available", "edge_pixels", "finish_frame", "fused_sampling", "render_frame"]
 
 _EPS = np.float32(1e-5)  # the torch path's barycentric tolerance, as float32 (as torch compares)
 _ONE_EPS = np.float32(1 + 1e-5)
-
-
-def available() -> bool:
-    """Whether the compiled kernels can be used (numba imports)."""
-    return _nb is not None
 
 
 @functools.lru_cache(maxsize=1)
@@ -60,12 +52,6 @@ def fused_sampling() -> bool:
     out = np.zeros((4, 512), dtype=np.float32)
     _probe(premul.numpy(), tab.numpy(), w.numpy(), True, out)
     return bool(np.array_equal(out, ref))
-
-
-def _jit(fn):
-    if _nb is None:
-        return fn
-    return _nb.njit(cache=True, nogil=True, error_model="numpy", fastmath=False)(fn)
 
 
 @_jit

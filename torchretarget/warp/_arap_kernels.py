@@ -14,22 +14,10 @@ import math
 
 import numpy as np
 
-try:  # numba is a dependency, but keep the package importable (numpy path) where it cannot load
-    import numba as _nb
-except Exception:  # pragma: no cover - exercised only where numba is missing or broken
-    _nb = None
+from ..core.jit import available, njit
 
-
-def available() -> bool:
-    """Whether the compiled kernels can be used (numba imports)."""
-    return _nb is not None
-
-
-def _jit(fn):
-    if _nb is None:
-        return fn
-    # fastmath: lets LLVM reorder the sums across frames (round-off only; no NaN or inf reaches these loops)
-    return _nb.njit(cache=True, nogil=True, error_model="numpy", fastmath=True)(fn)
+# fastmath: lets LLVM reorder the sums across frames (round-off only; no NaN or inf reaches these loops)
+_jit = njit(fastmath=True)
 
 
 @_jit
