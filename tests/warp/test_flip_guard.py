@@ -6,7 +6,7 @@ import torch
 
 from torchretarget.warp.arap import ARAPDeformer
 from torchretarget.warp.flip_guard import _Patches
-from conftest import character_on_harness, grid_mesh, shared_file
+from conftest import character_on_harness, grid_mesh
 
 
 def _grid(n=7, size=60.0):

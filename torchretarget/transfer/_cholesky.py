@@ -18,7 +18,7 @@ import math
 import numpy as np
 import scipy.sparse as sp
 
-from ..core.jit import available, njit
+from ..core.jit import available, njit  # noqa: F401 (available: callers ask this module)
 
 # fastmath: lets LLVM reorder the updates (round-off only; no NaN or inf reaches these loops)
 _jit = njit(fastmath=True)

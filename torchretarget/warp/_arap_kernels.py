@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 
-from ..core.jit import available, njit
+from ..core.jit import available, njit  # noqa: F401 (available: callers ask this module)
 
 # fastmath: lets LLVM reorder the sums across frames (round-off only; no NaN or inf reaches these loops)
 _jit = njit(fastmath=True)
