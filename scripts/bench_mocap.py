@@ -66,19 +66,16 @@ class FactorCounter:
             finally:
                 counter.in_guard = False
 
-        def init(obj, *a, **k):
-            counter.phase = "setup"
-            try:
-                return counter._init(obj, *a, **k)
-            finally:
-                counter.phase = "other"
+        def in_phase(phase, fn):  # counts what fn factorises under phase
+            def wrapped(obj, *a, **k):
+                counter.phase = phase
+                try:
+                    return fn(obj, *a, **k)
+                finally:
+                    counter.phase = "other"
+            return wrapped
 
-        def solve(obj, *a, **k):
-            counter.phase = "solve"
-            try:
-                return counter._solve(obj, *a, **k)
-            finally:
-                counter.phase = "other"
+        init, solve = in_phase("setup", self._init), in_phase("solve", self._solve)
 
         spla.splu, arap._SparseCholesky.__init__ = splu, band
         flip_guard._Patches.banded_factor, flip_guard.FlipGuard.guard = patch_band, guard
