@@ -47,6 +47,7 @@ class ShotResult:
     run_dir: Optional[pathlib.Path] = None
     error: Optional[str] = None
     task: Optional[str] = None
+    metrics: Optional[dict] = None  # key metrics of its metrics.json, read once (batch.json is rewritten per shot)
 
 
 @dataclasses.dataclass
@@ -222,7 +223,14 @@ def ray_available() -> bool:
 
 
 def metrics_of(result: ShotResult) -> dict:
-    """The key metrics (report.KEY_METRICS) of a finished or skipped shot's ``metrics.json``."""
+    """The key metrics (report.KEY_METRICS) of a finished or skipped shot's ``metrics.json``, read on first
+    use and kept on the result (a finished run's metrics.json is never rewritten)."""
+    if result.metrics is None and result.run_dir is not None:
+        result.metrics = _read_metrics(result)
+    return result.metrics or {}
+
+
+def _read_metrics(result: ShotResult) -> dict:
     from ..report import key_metric_values
 
     path = result.run_dir / "metrics.json" if result.run_dir is not None else None

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..match.kernels import _jit, available
+from ..core.jit import available, njit
 
 __all__ = ["available", "single_component", "trace_outer"]
 
@@ -21,7 +21,7 @@ _DR = np.array([0, 1, 0, -1], dtype=np.int64)
 _DC = np.array([1, 0, -1, 0], dtype=np.int64)
 
 
-@_jit
+@njit
 def _trace(fg, r0, c0, dr, dc, out, seen):
     """Trace the boundary through pixel (r0, c0), the top-most then left-most pixel of its component.
 
@@ -71,7 +71,7 @@ def _trace(fg, r0, c0, dr, dc, out, seen):
             return n, nb
 
 
-@_jit
+@njit
 def _component_size(fg, r0, c0, stack):
     """Pixels of the 4-connected component of padded ``fg`` through (r0, c0) (a flood fill; clears it)."""
     top = 0

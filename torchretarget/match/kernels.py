@@ -41,13 +41,7 @@ def will_compile() -> bool:
         return False
 
 
-def _jit(fn=None, *, reassoc=False):
-    """``core.jit.njit``; ``reassoc`` lets LLVM reorder a float reduction so it vectorises (results differ
-    in round-off only)."""
-    return njit(fn, fastmath={"reassoc"} if reassoc else False)
-
-
-@_jit(reassoc=True)
+@njit(fastmath={"reassoc"})  # a float reduction reordered so it vectorises (round-off only)
 def _min_of(a, n):
     """``min(a[:n])`` of finite values (reordered: it vectorises)."""
     lo = np.inf
@@ -56,7 +50,7 @@ def _min_of(a, n):
     return lo
 
 
-@_jit(reassoc=True)
+@njit(fastmath={"reassoc"})  # a float reduction reordered so it vectorises (round-off only)
 def _sum_of_roots(a):
     """``sum(sqrt(a))``."""
     t = 0.0
@@ -69,7 +63,7 @@ def _sum_of_roots(a):
 # Shape context
 # --------------------------------------------------------------------------------------------
 
-@_jit
+@njit
 def _pseudo_angle(dx, dy):
     """A number in [0, 4) increasing with atan2(dy, dx) taken in [0, 2 pi); (0, 0) gives 0."""
     s = abs(dx) + abs(dy)
@@ -80,7 +74,7 @@ def _pseudo_angle(dx, dy):
     return 3.0 + dx / s  # (2, 4)
 
 
-@_jit
+@njit
 def _sector_bounds(n_angular):
     """Pseudo-angles of the sector boundaries ``2 pi k / n_angular``, k = 1..n_angular-1.
 
@@ -100,7 +94,7 @@ def _sector_bounds(n_angular):
     return bounds
 
 
-@_jit
+@njit
 def _tangents(p, out):
     """Unit tangents of the closed contour ``p`` (n, 2) into ``out``, as ``contour_tangents``."""
     n = p.shape[0]
@@ -123,7 +117,7 @@ def _tangents(p, out):
             out[i, 0], out[i, 1] = sign, 0.0
 
 
-@_jit
+@njit
 def _histograms(p, n_radial, n_angular, r_inner, r_outer, rotation_invariant, bounds, out, totals):
     """Shape context bin counts of ``p`` (n, 2) into ``out`` (n, n_radial * n_angular), row sums into ``totals``.
 
@@ -222,7 +216,7 @@ def _histograms(p, n_radial, n_angular, r_inner, r_outer, rotation_invariant, bo
 # Cost and assignment
 # --------------------------------------------------------------------------------------------
 
-@_jit
+@njit
 def _cost(counts, totals, hb_t, sb, ax, ay, bx, by, loc_scale, threshold, acc, ptr, cols, vals):
     """Matching costs ``chi2 + loc_scale * |(ax_i, ay_i) - (bx_j, by_j)|`` below ``threshold``, as row lists.
 
@@ -294,14 +288,14 @@ def _cost(counts, totals, hb_t, sb, ax, ay, bx, by, loc_scale, threshold, acc, p
     ptr[n] = e
 
 
-@_jit
+@njit
 def _chi2_of(acc, sa, sb):
     """Chi-square from ``acc = sum_k a_k b_k / (a_k + b_k)`` and the histogram sums, clamped to [0, top]."""
     top = 0.5 * (sa + sb)
     return min(max(top - 2.0 * acc, 0.0), top)
 
 
-@_jit
+@njit
 def _assign_with_dummies(ptr, cols, vals, M, col4row):
     """Optimal matching of rows to columns or to a dummy each, over the pairs cheaper than ``threshold``.
 
@@ -431,7 +425,7 @@ def _assign_with_dummies(ptr, cols, vals, M, col4row):
 # Thin-plate spline
 # --------------------------------------------------------------------------------------------
 
-@_jit
+@njit
 def _tps_kernel_matrix(q, K):
     """``K[i, j] = U(|q_i - q_j|^2)``, ``U(d2) = d2 log d2`` (0 at 0), of normalised points ``q``."""
     n = q.shape[0]
@@ -445,7 +439,7 @@ def _tps_kernel_matrix(q, K):
             K[j, i] = val
 
 
-@_jit
+@njit
 def _tps_fit(K, q, targets, active, lam, sol):
     """Regularised TPS on the active points; ``sol`` (n + 3, 2) = [w; a] in normalised units.
 
@@ -486,7 +480,7 @@ def _tps_fit(K, q, targets, active, lam, sol):
     return True
 
 
-@_jit
+@njit
 def _tps_warp(K, q, sol, out):
     """The spline at its own control points (``P a + K w``, in dst units) into ``out`` (n, 2)."""
     n = q.shape[0]
@@ -496,7 +490,7 @@ def _tps_warp(K, q, sol, out):
         out[i, 1] = _dot(K[i], wy) + sol[n, 1] + q[i, 0] * sol[n + 1, 1] + q[i, 1] * sol[n + 2, 1]
 
 
-@_jit(reassoc=True)
+@njit(fastmath={"reassoc"})  # a float reduction reordered so it vectorises (round-off only)
 def _dot(a, b):
     t = 0.0
     for k in range(a.shape[0]):
@@ -508,7 +502,7 @@ def _dot(a, b):
 # One pair, every round
 # --------------------------------------------------------------------------------------------
 
-@_jit
+@njit
 def match_pair(src, dst, n_radial, n_angular, r_inner, r_outer, rotation_invariant, outlier_cost, locality, regs,
                indices, warped, kernel, affine, chi_out):
     """The rounds of :func:`~torchretarget.match.match_shapes` (Hungarian) for one pair, in float64.

@@ -274,7 +274,7 @@ def retarget_capture(target: TargetSection, capture, source_images, out_dir, log
 
 
 def deform_and_render(target, tg: Target, names: List[str], kp: torch.Tensor, paths: torch.Tensor,
-                      bone_parents: Optional[List[int]], left_frames: torch.Tensor, out_dir: pathlib.Path,
+                      bone_parents: Optional[List[int]], left_frames: Optional[torch.Tensor], out_dir: pathlib.Path,
                       log: logging.Logger, fps: float, progress: bool = False, canvas: Optional[tuple] = None,
                       npz_extra: Optional[dict] = None) -> dict:
     """The character's half of a retargeting, shared by ``task: cartoon`` and ``task: motion_to_drawing``:
@@ -285,7 +285,8 @@ def deform_and_render(target, tg: Target, names: List[str], kp: torch.Tensor, pa
         target: a section with ``mesh``, ``arap``, ``render`` and ``baseline`` (:class:`TargetSection`'s).
         tg: the loaded character; names, kp ``(K, 2)``: its key-points; paths ``(F, K, 2)`` their targets
             (image pixels); bone_parents: ``(K,)`` parent indices or None (layering, metrics).
-        left_frames: ``(F, 3, h, w)`` the left half of ``side_by_side.gif`` (scaled to the canvas height).
+        left_frames: ``(F, 3, h, w)`` the left half of ``side_by_side.gif`` (scaled to the canvas height); None
+            when ``render.side_by_side`` is off.
         canvas: optional ``(origin (x, y), (H, W))``: the drawn window in image pixels; default the image
             with ``render.margin`` on every side.
         npz_extra: more arrays for ``retarget.npz``.

@@ -129,7 +129,9 @@ def run(cfg, out_dir, log) -> Dict:
     else:
         canvas = ((-m, -m), (H + 2 * m, W + 2 * m))
     origin = torch.tensor(canvas[0], dtype=torch.float64)
-    left_frames = skeleton_frames(bvh_2d - origin, [int(p) for p in bvh.parents], canvas[1], ch.skeleton_width)
+    # the skeleton panel of side_by_side.gif only (F canvas-sized frames: not drawn when that GIF is off)
+    left_frames = (skeleton_frames(bvh_2d - origin, [int(p) for p in bvh.parents], canvas[1], ch.skeleton_width)
+                   if ch.render.side_by_side else None)
     npz_extra = {"mapping_character": np.array(names),
                  "mapping_bvh": np.array([mapping.joints.get(n) or "" for n in names]),
                  "bvh_skeleton": bvh_2d - origin, "bvh_parents": np.asarray(bvh.parents),

@@ -150,7 +150,10 @@ def run_split(kernel, n_columns: int, *args) -> None:
         kernel(*args, 0, n_columns)
         return
     if _POOL is None or _POOL._max_workers < n:
+        # its own pool, not core.threads' shared one: a solve called from a shared-pool task must not wait on it
         from concurrent.futures import ThreadPoolExecutor
+        if _POOL is not None:
+            _POOL.shutdown(wait=False)  # more threads were asked for (run.threads): the smaller pool goes
         _POOL = ThreadPoolExecutor(n, thread_name_prefix="arap")
     cuts = [n_columns * k // n for k in range(n + 1)]
     jobs = [_POOL.submit(kernel, *args, cuts[k], cuts[k + 1]) for k in range(1, n)]

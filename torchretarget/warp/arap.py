@@ -232,21 +232,14 @@ class _SparseCholesky:
     """``A^-1 R`` for many right-hand sides: the supernodal Cholesky factor of the package
     (:mod:`torchretarget.transfer._cholesky`, numba) after a minimum-degree ordering, whose factor holds
     22k entries on char1 where the reverse Cuthill-McKee band it replaced held 574k; its solve takes all
-    frames' columns at once. Where numba cannot load, SuperLU (``splu``) solves instead.
+    frames' columns at once (:class:`~torchretarget.transfer._sparse.SPDFactor`: SuperLU where numba cannot
+    load or the matrix is numerically not positive definite).
     """
 
-    def __init__(self, A):
+    def __init__(self, A, what: str):
         import scipy.sparse as sp
-        from ..transfer import _cholesky
-        A = sp.csr_matrix(A)
-        if _cholesky.available():
-            try:
-                self._factor = _cholesky.SymbolicCholesky(A, _cholesky.fill_reducing_ordering(A)).factor(A)
-            except ValueError as exc:  # not positive definite
-                raise RuntimeError(str(exc)) from None
-        else:  # pragma: no cover - only where numba is missing
-            import scipy.sparse.linalg as spla
-            self._factor = spla.splu(A.tocsc())
+        from ..transfer._sparse import SPDFactor
+        self._factor = SPDFactor(sp.csr_matrix(A), what=what)
 
     def solve(self, R: np.ndarray) -> np.ndarray:
         """``A^-1 R`` for ``R (n, m)``, float64; the columns shared by the threads (the solve releases the GIL)."""
@@ -451,10 +444,10 @@ class ARAPDeformer:
             Y1 = lu1.solve(C2.T.toarray())  # (2V, 2K)
             S1 = C2 @ Y1
             Q1 = np.linalg.solve(S1.T, Y1.T).T  # Y1 S1^-1 (S1 symmetric)
-            chol2 = _SparseCholesky(Hr)  # x = Hr^-1 b, all frames at once
+            chol2 = _SparseCholesky(Hr, "ARAPDeformer: the constrained system")  # x = Hr^-1 b, all frames at once
             Y2 = chol2.solve(C.T.toarray())  # (V, K)
             Q2 = np.linalg.solve(C @ Y2, Y2.T).T  # Y2 S2^-1 (S2 = C Y2 symmetric)
-        except (RuntimeError, np.linalg.LinAlgError, torch.linalg.LinAlgError) as exc:
+        except (RuntimeError, ConvergenceError, np.linalg.LinAlgError, torch.linalg.LinAlgError) as exc:
             raise ConvergenceError(f"ARAPDeformer: the constrained system is singular ({exc}); is the mesh "
                                    "connected, with a handle on every connected part?") from None
         self._C = C
@@ -508,10 +501,10 @@ class ARAPDeformer:
             D0, we, C = self._D0, self._we, self._C
             Hc = (D0.T @ sp.diags(we) @ D0 + C.T @ C).tocsr()
             try:
-                chol_c = _SparseCholesky(Hc)
+                chol_c = _SparseCholesky(Hc, "ARAPDeformer: the area-weighted system")
                 Yc = chol_c.solve(C.T.toarray())
                 Qc = np.linalg.solve(C @ Yc, Yc.T).T
-            except (RuntimeError, np.linalg.LinAlgError) as exc:
+            except (RuntimeError, ConvergenceError, np.linalg.LinAlgError) as exc:
                 raise ConvergenceError(f"ARAPDeformer: the area-weighted system is singular ({exc})") from None
             R = _rotation_rhs_operator(self._cpu[0], self._cpu[1], we, self.n_vertices)
             self._refine_cache = (R, chol_c, Qc)

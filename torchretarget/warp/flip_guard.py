@@ -230,6 +230,7 @@ class _Patches:
         self.DT = sp.csr_matrix((np.concatenate([np.ones(fj.sum()), -np.ones(fi.sum())]),
                                  (np.concatenate([lj[fj], li[fi]]), np.concatenate([rows[fj], rows[fi]]))),
                                 shape=(n, e.size))
+        self.DT_pin = self.DT[:, self.pinned_edges]  # its pinned edges' columns, used by every local step
 
     def weights(self, stiff: np.ndarray) -> np.ndarray:
         """The per-edge weights for rigidities times ``stiff``, one entry per patch triangle (``(gt, tri)`` order)."""
@@ -322,7 +323,7 @@ class _Patches:
         """The weighted rest edges, and the pinned vertices' part of the right-hand side, ``D^T W d_pinned``."""
         k = self.pinned_edges
         wd = w[k, None] * (x[self.ej[k]] * self.ej_fixed[k] - x[self.ei[k]] * self.ei_fixed[k])
-        return (w * self.ex).reshape(-1, 3), (w * self.ey).reshape(-1, 3), self.DT[:, k] @ wd
+        return (w * self.ex).reshape(-1, 3), (w * self.ey).reshape(-1, 3), self.DT_pin @ wd
 
     def _local(self, d: np.ndarray, wex: np.ndarray, wey: np.ndarray, b_pin: np.ndarray) -> np.ndarray:
         """The local step (each triangle's best rotation for its edges ``d (T_p, 3, 2)``, 2 x 2 polar
