@@ -32,7 +32,7 @@ import torch
 
 from .correspondence import identity_correspondence
 from .deformation_transfer import DeformationTransfer, TransferWeights
-from .gradients import _frames, degenerate_faces, frames_np
+from .gradients import frames_np
 
 ARAP_ITERATIONS = 30  # most local/global rounds per frame
 ARAP_TOLERANCE = 1e-5  # ... stopping when no vertex moved more than this fraction of the diagonal
@@ -162,12 +162,10 @@ class SkinnedTransfer:
         faces = torch.as_tensor(target_faces).long()
         self.dt = DeformationTransfer(ref, faces, ref, faces, identity_correspondence(ref, faces),
                                       TransferWeights(w5=0.0), weld_tolerance=weld_tolerance, warn=False)
-        frames = _frames(ref, faces)
-        ok = torch.ones(faces.shape[0], dtype=torch.bool)
-        ok[degenerate_faces(ref, faces)] = False  # no frame to invert: such a triangle keeps its gradient
-        frames[~ok] = torch.eye(3, dtype=torch.float64)
-        self._ref_inv_np, self._ok = torch.linalg.inv(frames).numpy(), ok.numpy()
-        self._faces_np = faces.numpy()
+        # the transfer's source is this very mesh: its rest frames' inverses and degenerate-triangle mask
+        # (such a triangle has no frame to invert and keeps its gradient) are the ones needed here
+        self._ref_inv_np, self._ok = self.dt._src_frames_inv_np, self.dt._source_ok.numpy()
+        self._faces_np = self.dt._source_faces_np
         self._diagonal = float((ref.max(0).values - ref.min(0).values).norm())
 
     def _arap(self, gradients: torch.Tensor, free: np.ndarray, iterations: int, pull: float) -> np.ndarray:
