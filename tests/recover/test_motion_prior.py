@@ -60,3 +60,25 @@ def test_moving_rotations_take_their_own_weight(rig):
     assert [float(w[k]) for k in cols] == [0.03, 0.03, 0.03]
     assert float(w[names.index("Tip.rx")]) == 0.1                          # still: the soft hold
     assert torch.equal(c.prior_weights(names, 0.01, 0.1), c.prior_weights(names, 0.01, 0.1, moving=0.01))
+
+
+def test_nearly_still_rotations_are_held_along_the_source_motion(rig):
+    src, cols = _source(rig)
+    small = rig.default_params().double().expand(src.shape[0], -1).clone()
+    tip = [rig.param_names.index(f"Tip.{a}") for a in ("rx", "ry", "rz")]
+    small[:, cols] = src[:, cols]
+    small[:, tip[0]] = 0.05 * torch.sin(torch.linspace(0, math.pi, src.shape[0], dtype=torch.float64))  # 0.05 rad
+    c = choose_parameters(rig, rig, small)
+    names = rig.param_names
+    assert c.reason["Tip.rx"] == "moving" and c.source_span["Tip.rx"] == pytest.approx(0.05, abs=1e-3)
+    w = c.prior_weights(names, 0.01, 0.1, moving=0.03, slow_below=0.1)
+    assert float(w[tip[0]]) == 0.1                                         # under slow_below: the hold's weight
+    assert [float(w[k]) for k in cols] == [0.03, 0.03, 0.03]              # 1.2 rad: the motion weight
+    w = c.prior_weights(names, 0.01, 0.1, moving=0.03, slow_below=0.04)
+    assert float(w[tip[0]]) == 0.03
+    # the cylinder's three FK triples map one by one to their J.rx/ry/rz parameters (the helper's order)
+    from torchretarget.recover.unwrap import rotation_triples
+    for row, node in zip(rotation_triples(rig).tolist(), rig._fk_nodes.tolist()):
+        joint = rig.skeleton.names[node]
+        assert [rig.param_names[k] for k in row if k >= 0] == [f"{joint}.{a}" for a in ("rx", "ry", "rz")
+                                                            if f"{joint}.{a}" in rig.param_names]

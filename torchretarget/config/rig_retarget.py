@@ -102,6 +102,10 @@ class RRRecoverySection(RecoverySection):
                   "axes; other parameters: the first frame's values); see docs/rig_retarget.md")
     motion_weight: float = option(0.03, "with prior_to: motion and parameters: auto, the prior's weight on the "
                                         "rotations the source moves (squared radians, as recovery.prior)", min=0)
+    slow_below: float = option(0.1, "with prior_to: motion and parameters: auto, rotations the source moves by less "
+                                    "than this (radians over the clip) are pulled towards its motion with "
+                                    "recovery.hold instead of motion_weight: nearly still, held as firmly as the "
+                                    "still ones (0: off)", min=0)
     periodic: Optional[bool] = option(None, "the clip loops: the last frame is pulled towards the first frame's "
                                             "parameters so that the recovered loop closes; null: when the source's "
                                             "last pose is its first (within 1 % of the diagonal)")

@@ -43,6 +43,7 @@ from ..core.checks import as_tensor, check_finite, check_shape
 from ..core.errors import InputError
 # the first-frame solve under another name: retarget_rig takes a flag named solve_first_frame
 from ..recover import first_frame_params, recover_rig_params
+from ..recover import settle_first_frame as _settle_first
 from ..recover import solve_first_frame as _solve_first
 from ..rig import Rig, load_rig
 from ..transfer import DeformationTransfer, TransferWeights, correspond, load_markers, validate_markers
@@ -629,9 +630,11 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
             src_params = src.rig.params_from_animation(src.animation, fps=src.fps, warn=False)[src.frames]
     follow = rc.prior_to in ("source", "motion") and src_params is not None
 
-    def prior_targets(base):
-        """``(F, P)`` where the prior pulls each frame (None: ``first``, recover_rig_params's default)."""
-        return source_prior_targets(tgt, src.rig, src_params, base, relative=rc.prior_to == "motion").to(tgt.dtype) \
+    def prior_targets(base, frames=None):
+        """``(F, P)`` where the prior pulls each frame (None: ``first``, recover_rig_params's default);
+        ``frames``: those source frames only, in that order, ``base`` at the first of them."""
+        sp = src_params if frames is None else src_params[frames]
+        return source_prior_targets(tgt, src.rig, sp, base, relative=rc.prior_to == "motion").to(tgt.dtype) \
             if follow else None
 
     solve, prior, hold, max_iter = rc.solve or None, rc.prior, rc.hold, rc.max_iter
@@ -644,8 +647,9 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
             names = list(tgt.param_names)
             prior_first = choice.prior_weights(names, prior, hold, first_frame=True)
             # prior_to: motion pulls the rotations the source moves towards its motion, a little harder
-            prior = choice.prior_weights(names, prior, hold,
-                                         moving=rc.motion_weight if rc.prior_to == "motion" and follow else None)
+            motion = rc.prior_to == "motion" and follow
+            prior = choice.prior_weights(names, prior, hold, moving=rc.motion_weight if motion else None,
+                                         slow_below=rc.slow_below if motion else 0.0)
         log.info("parameters: %d solved, %d more on the first frame, %d held (from what the source moves)",
                  len(choice.solve), len(choice.solve_first) - len(choice.solve), len(choice.held))
     held_redundant = []
@@ -697,25 +701,29 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
     desired = desired.to(tgt.dtype)
     if solve_first_frame and desired.shape[0] > 1 and settle_first_frame:
         # frame 0 came from a solve of its own, started at the rest pose: it may sit in another basin
-        # than frame 1 (a twist frame 1 then undoes in one step, a kink in every curve). Frame 1 alone
-        # from it (what the clip's sequential pass gives frame 1), then frame 0 again against its desired
-        # mesh, started from frame 1 and pulled towards it (Es), as any frame is; the clip once from there.
+        # than frame 1 (a twist frame 1 then undoes in one step, a kink in every curve)
         t0 = time.perf_counter()
-        at = prior_targets(first)
-        pre = recover_rig_params(tgt, desired[:2], first, progress=False,
-                                 prior_params=None if at is None else at[:2], **rec_kw)
-        with torch.no_grad():
-            m1 = tgt.forward(pre.params[1]).vertices
-        kw0 = dict(rec_kw, max_iter=max(max_iter, 300))
-        at0 = prior_targets(pre.params[1])
-        if at0 is not None:
-            kw0["prior_params"] = at0[:2]
-        r1 = recover_rig_params(tgt, torch.cat([m1, desired[:1]]), pre.params[1], progress=False, **kw0)
-        first = r1.params[1].clone()
+        first = _settle_first(tgt, first, desired, max_iter=max_iter, prior_targets=prior_targets if follow else None,
+                              **{k: v for k, v in rec_kw.items() if k != "max_iter"})
         seconds["first_frame_settled"] = time.perf_counter() - t0
     res = recover_rig_params(tgt, desired, first, mode=rc.mode, progress=progress, periodic=loop,
                              periodic_weight=rc.periodic_weight, prior_params=prior_targets(first), **rec_kw)
     seconds["recovery"] = res.seconds
+    if solve_first_frame and desired.shape[0] > 1 and settle_first_frame:
+        # the clip's frame 1 moved on from frame 0 along the near null spaces (Running's Neck.rx -0.79
+        # -> -0.74): frame 0 once more from the clip's own frame 1, so the curves start without a step
+        t0 = time.perf_counter()
+        first = _settle_first(tgt, first, desired, second=res.params[1], max_iter=max_iter,
+                              prior_targets=prior_targets if follow else None,
+                              **{k: v for k, v in rec_kw.items() if k != "max_iter"})
+        params = res.params.clone()
+        params[0] = first
+        if loop and params.shape[0] > 2:  # the ends meet again: the loop's gap spread as recover_rig_params does
+            from ..recover.recovery import close_loop
+            i = res.solved
+            params[:, i] = torch.maximum(torch.minimum(close_loop(params[:, i]), tgt.upper[i]), tgt.lower[i])
+        res = res._replace(params=params)
+        seconds["first_frame_settled"] += time.perf_counter() - t0
     if rc.unwrap:
         # whole turns of a rotation vector are no motion: measure spans and loop closure on the same
         # rotations made continuous, frame 0 near the source's frame 0 (joints of one name) or the first

@@ -51,15 +51,22 @@ class ParameterChoice:
     reason: Dict[str, str]
 
     def prior_weights(self, names: List[str], prior: float, hold: float, first_frame: bool = False,
-                      moving: Optional[float] = None) -> torch.Tensor:
+                      moving: Optional[float] = None, slow_below: float = 0.0) -> torch.Tensor:
         """``(P,)`` per-parameter prior weights for a soft hold: ``hold`` for the held parameters (on
         the first frame: the still ones only), ``prior`` for the others; ``moving`` (None: ``prior``)
-        for the rotations the source moves (``recovery.prior_to: motion``'s pull towards its motion)."""
+        for the rotations the source moves (``recovery.prior_to: motion``'s pull towards its motion),
+        ``hold`` for those it moves by less than ``slow_below`` (scale units): nearly still, they are
+        held as firmly as the still ones, along the source's small motion."""
         held = set(self.held) if not first_frame else {n for n in self.held if self.reason[n] == "still"}
         moving = prior if moving is None else moving
-        return torch.tensor([hold if n in held else moving if self.reason.get(n) == "moving" and
-                             n.rsplit(".", 1)[-1] in ("rx", "ry", "rz") else prior for n in names],
-                            dtype=torch.float64)
+
+        def weight(n):
+            if n in held:
+                return hold
+            if self.reason.get(n) != "moving" or n.rsplit(".", 1)[-1] not in ("rx", "ry", "rz"):
+                return prior
+            return hold if self.source_span[n] < slow_below else moving
+        return torch.tensor([weight(n) for n in names], dtype=torch.float64)
 
     def summary(self) -> dict:
         counts: Dict[str, int] = {}
@@ -176,18 +183,16 @@ def source_prior_targets(target_rig, source_rig, source_params: torch.Tensor, ba
     mapped = _in_target_axes(target_rig, source_rig, sp - source_rig.default_params().double(), s_index)
     rest = target_rig.default_params().double()
     out = base.double().expand(sp.shape[0], -1).clone()
-    index = {n: k for k, n in enumerate(target_rig.param_names)}
     for k, n in enumerate(target_rig.param_names):
         if n in mapped and n.rsplit(".", 1)[-1] in ("rx", "ry", "rz") and not relative:
             out[:, k] = rest[k] + mapped[n]
     if relative:
         from ..core.rotations import axis_angle_to_matrix, matrix_to_axis_angle
-        from .unwrap import unwrap_rotations
-        for joint in target_rig.skeleton.names:
-            names = [f"{joint}.{a}" for a in ("rx", "ry", "rz")]
-            if not all(n in mapped and n in index for n in names):
+        from .unwrap import rotation_triples, unwrap_rotations
+        for cols in rotation_triples(target_rig).tolist():  # each FK rotation vector's three parameters
+            names = [target_rig.param_names[c] if c >= 0 else None for c in cols]
+            if not all(n in mapped for n in names):
                 continue
-            cols = [index[n] for n in names]
             m = axis_angle_to_matrix(torch.stack([rest[c] + mapped[n] for c, n in zip(cols, names)], -1))
             b = axis_angle_to_matrix(base.double()[cols])
             out[:, cols] = matrix_to_axis_angle(m @ m[:1].transpose(-1, -2) @ b)
