@@ -10,11 +10,17 @@ each timing is the best of --repeat runs, and CPU time is printed next to wall t
 
     python scripts/bench_rig_recovery.py [--frames 61] [--bb-frames 8] [--repeat 3] [--threads 1]
     python scripts/bench_rig_recovery.py --clips [--fps 30]   # also: every clip of every file in rigged/
+    python scripts/bench_rig_recovery.py --first-frame Running [Walking ...] [--repeat 2]
 
 ``--clips`` recovers every animation of every file in ``../shared/data/rigged/`` with the file's
 default rig (the meshes are the clip as glTF plays it, frame 0 given) and prints, per clip, the worst
 frame's and the mean per-frame max vertex error relative to the diagonal (issue 11: <= 0.5 % and
 < 0.1 %) and the frames per second.
+
+``--first-frame CLIP...`` times RobotExpressive -> Casual Female's first-frame solve (the example
+config, whole clip) in alternate rounds: the rule before issue 13's session 7 (both preconditioners,
+300 iterations each, the better kept) against ``solve_first_frame`` now (the diagonal probed 50
+iterations first); prints the best wall time of each, their ratio and both kept errors.
 """
 from __future__ import annotations
 
@@ -53,7 +59,11 @@ def main() -> None:
     ap.add_argument("--ws", type=float, default=None, 
                     help="temporal weight for --clips (default: recover_rig_params's)")
     ap.add_argument("--files", nargs="*", default=None, help="file names in rigged/ for --clips (default: all)")
+    ap.add_argument("--first-frame", nargs="+", default=None, metavar="CLIP",
+                    help="only time the first-frame solve of these RobotExpressive clips, old rule vs now")
     args = ap.parse_args()
+    if args.first_frame:
+        return first_frame(args)
     if args.only_clips:
         return every_clip(args)
 
@@ -138,6 +148,62 @@ def every_clip(args) -> None:
                   f"{mean * 100:8.4f} {(len(params) - 1) / max(w, 1e-9):8.1f}", flush=True)
     print(f"worst frame of all clips: {worst_all * 100:.3f} %; clips off target (worst > 0.5 % or mean >= 0.1 %): "
           f"{', '.join(failed) or 'none'}")
+
+
+def first_frame(args) -> None:
+    import logging
+    import tempfile
+
+    from torchretarget.config.loader import load_config
+    from torchretarget.core.errors import RetargetWarning
+    from torchretarget.pipelines import rig_retarget
+    from torchretarget.recover import first_frame as ff
+
+    class Captured(Exception):
+        pass
+
+    def both_full(rig, start, desired, *, max_iter, precondition, **options):  # the rule before
+        with torch.no_grad():
+            frames = torch.cat([rig.forward(start).vertices, desired.reshape(1, *desired.shape[-2:])])
+        options = dict(options, max_iter=max(max_iter, ff.FIRST_FRAME_MIN_ITER), progress=False)
+        rs = [ff.recover_rig_params(rig, frames, start, precondition=p, **options)
+              for p in dict.fromkeys((precondition, "diagonal"))]
+        return min(rs, key=lambda r: float(r.relative_error[1]))
+
+    print(f"first-frame solve, RobotExpressive -> Casual Female (whole clip), best of {args.repeat} alternate rounds")
+    for clip in args.first_frame:
+        cfg = load_config(ROOT / "configs" / "rig_retarget_robot_to_female.yaml",
+                          [f"source.animation={clip}", "source.stop=null", "output.gif=false", "output.glb=false",
+                           "output.curves=false", "run.progress=false"])
+        got = {}
+
+        def capture(rig, start, desired, **kw):
+            got.update(rig=rig, start=start, desired=desired, kw=kw)
+            raise Captured
+
+        real, rig_retarget._solve_first = rig_retarget._solve_first, capture
+        try:
+            with tempfile.TemporaryDirectory() as tmp, warnings.catch_warnings():
+                warnings.simplefilter("ignore", RetargetWarning)
+                rig_retarget.run(cfg, pathlib.Path(tmp), logging.getLogger("bench"))
+        except Captured:
+            pass
+        finally:
+            rig_retarget._solve_first = real
+        kw = dict(got["kw"], max_iter=got["kw"].get("max_iter", 100),
+                  precondition=got["kw"].get("precondition", "gauss_newton"))
+        best = {"before": (None, float("inf")), "now": (None, float("inf"))}
+        for _ in range(args.repeat):
+            for name, fn in (("before", both_full), ("now", ff.solve_first_frame)):
+                w = time.perf_counter()
+                r = fn(got["rig"], got["start"], got["desired"], **kw)
+                w = time.perf_counter() - w
+                if w < best[name][1]:
+                    best[name] = (r, w)
+        (rb, wb), (rn, wn) = best["before"], best["now"]
+        same = bool(torch.equal(rb.params[1], rn.params[1]))
+        print(f"  {clip:10s} before {wb:6.2f} s ({100 * float(rb.relative_error[1]):.3f} %)  now {wn:6.2f} s "
+              f"({100 * float(rn.relative_error[1]):.3f} %)  ratio {wb / wn:.2f}x  same parameters: {same}", flush=True)
 
 
 if __name__ == "__main__":
