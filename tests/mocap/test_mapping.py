@@ -373,8 +373,10 @@ def test_bad_character_input(tmp_path):
         map_joints(bvh, ["root", "hip"], {"root": None, "hip": "ghost"})
     with pytest.raises(InputError, match="char_parents: expected 2 parents"):
         map_joints(bvh, ["root", "hip"], [None])
-    with pytest.raises(InputError, match="loop"):
+    with pytest.raises(InputError, match="char_parents: expected a root"):
         map_joints(bvh, ["a", "b"], {"a": "b", "b": "a"})
+    with pytest.raises(InputError, match="char_parents: expected a tree of parents, got a cycle among joints b, c"):
+        map_joints(bvh, ["a", "b", "c"], {"a": None, "b": "c", "c": "b"})
     with pytest.raises(InputError, match=r"char_positions: expected shape \(2, 2\)"):
         map_joints(bvh, ["root", "hip"], [-1, 0], char_positions=[[0, 0]])
     with pytest.raises(InputError, match=r"char_positions: expected \(x, y\) pixels"):

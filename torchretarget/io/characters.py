@@ -11,6 +11,7 @@ import pathlib
 from typing import Dict, NamedTuple, Optional, Tuple
 
 from ..core.errors import InputError
+from ..core.skeleton import skeleton_order
 
 __all__ = ["DrawnCharacter", "read_animated_drawing"]
 
@@ -67,8 +68,5 @@ def read_animated_drawing(folder) -> DrawnCharacter:
         if parent is not None and not isinstance(parent, str):
             raise InputError(f"{cfg_path}: skeleton[{i}] ({name}): parent: expected a joint name or null, got {parent!r}")
         parents[name] = parent
-    for name, parent in parents.items():
-        if parent is not None and parent not in joints:
-            raise InputError(f"{cfg_path}: joint {name!r}: parent {parent!r} is not a joint of the skeleton "
-                             f"(joints: {', '.join(joints)})")
+    skeleton_order(parents, f"{cfg_path}: skeleton")
     return DrawnCharacter(files["texture.png"], files["mask.png"], joints, parents)

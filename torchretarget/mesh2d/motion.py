@@ -7,6 +7,7 @@ import torch
 
 from ..core.checks import as_tensor, check_finite, check_shape
 from ..core.errors import InputError
+from ..core.skeleton import index_order
 
 
 COMPOSITE_MIN_RATIO = 0.7  # a bone spanning an unmarked bend shortens at most to 70 % (a knee bent about 90 degrees)
@@ -181,14 +182,7 @@ def map_skeleton_motion(source_keypoints, target_keypoints, parents: Sequence[in
             raise InputError(f"stretch: expected (lo, hi) with 0 < lo <= 1 <= hi, got {tuple(stretch)}")
     displaced = map_motion(src, target_keypoints, scale=scale, pose=pose)  # validates the rest; roots use it
     start = displaced[0]
-    order, placed = [], set()
-    while len(order) < K:  # parents before children
-        ready = [i for i in range(K) if i not in placed and (par[i] < 0 or par[i] in placed)]
-        if not ready:
-            raise InputError(f"parents: the skeleton has a cycle among key-points "
-                             f"{[i for i in range(K) if i not in placed]}")
-        order += ready
-        placed.update(ready)
+    order = index_order(par, "parents", what="key-point")
     out = displaced.clone()
     turn = torch.zeros(F, K, dtype=src.dtype, device=src.device)  # each bone's rotation since frame 0
     eps = 1e-9 * max(1.0, float(src[0].abs().max()))

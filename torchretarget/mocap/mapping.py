@@ -31,6 +31,7 @@ from typing import Dict, List, Mapping, NamedTuple, Optional, Tuple
 import numpy as np
 
 from ..core.errors import InputError
+from ..core.skeleton import skeleton_order
 from ..io.bvh import BVHMotion
 from ..io.files import read_text
 
@@ -425,25 +426,7 @@ def _check_character(char_names, char_parents, char_positions):
                     raise InputError(f"char_parents: joint {n!r}: parent index {p} outside [-1, {len(names)})")
                 p = None if p < 0 else names[p]
             parents[n] = p
-    for n, p in parents.items():
-        if p is not None and p not in parents:
-            raise InputError(f"char_parents: joint {n!r}: parent {p!r} is not a character joint ({', '.join(names)})")
-    order: List[str] = []  # parents first
-    state: Dict[str, int] = {}
-
-    def visit(n: str) -> None:
-        if state.get(n) == 2:
-            return
-        if state.get(n) == 1:
-            raise InputError(f"char_parents: the skeleton has a loop through {n!r}")
-        state[n] = 1
-        if parents[n] is not None:
-            visit(parents[n])
-        state[n] = 2
-        order.append(n)
-
-    for n in names:
-        visit(n)
+    order = skeleton_order(parents, "char_parents")
     positions = None
     if char_positions is not None:
         if isinstance(char_positions, Mapping):

@@ -35,6 +35,7 @@ import torch
 
 from ..core.checks import as_tensor, check_finite, check_shape
 from ..core.errors import InputError
+from ..core.skeleton import index_order
 
 __all__ = ["METHODS", "REFERENCES", "Projection", "axis_vector", "body_frames", "choose_plane", "detect_up",
            "hip_height_scale", "project_motion", "project_points"]
@@ -237,9 +238,7 @@ def project_motion(positions, char_rest, char_parents: Sequence[int], source: Se
     if len(par) != K or len(src) != K or len(planes) != K:
         raise InputError(f"char_parents, source, planes: expected {K} entries each (one per character joint), got "
                          f"{len(par)}, {len(src)}, {len(planes)}")
-    roots = [k for k in range(K) if par[k] < 0]
-    if len(roots) != 1:
-        raise InputError(f"char_parents: expected exactly one root (-1), got {len(roots)}")
+    order = index_order(par, "char_parents", one_root=True)  # parents first
     bad = [s for s in src if not -1 <= s < J]
     if bad:
         raise InputError(f"source: expected BVH joint indices in [-1, {J}), got {bad[0]}")
@@ -250,7 +249,7 @@ def project_motion(positions, char_rest, char_parents: Sequence[int], source: Se
         raise InputError(f"reference: expected one of {', '.join(REFERENCES)}, got {reference!r}")
     if reference == "rest" and rest_positions is None:
         raise InputError("rest_positions: required with reference 'rest', got None")
-    root = roots[0]
+    root = order[0]
     u = as_tensor(up, "up", dtype=torch.float64)
     u = u / u.norm()
     B = body_frames(P, u, left, right, facing)  # (F, 3, 3)
@@ -275,19 +274,6 @@ def project_motion(positions, char_rest, char_parents: Sequence[int], source: Se
         ref_local = torch.einsum("fij,fkj->fki", Br, R[None] - (R[src[root]] if src[root] >= 0 else R[0]))[0]
     elif reference == "first_frame":
         ref_local = local[0]
-
-    order, seen = [], set()
-
-    def visit(k):
-        if k in seen:
-            return
-        if par[k] >= 0:
-            visit(par[k])
-        seen.add(k)
-        order.append(k)
-
-    for k in range(K):
-        visit(k)
 
     def anchor(k):  # the BVH joint a bone ending at k starts from: the nearest mapped ancestor's
         p = par[k]

@@ -16,6 +16,7 @@ import numpy as np
 import torch
 
 from ..core.errors import InputError
+from ..core.skeleton import skeleton_order as core_skeleton_order
 
 __all__ = ["MOTION_PRESETS", "skeleton_order", "swing_skeleton"]
 
@@ -35,20 +36,7 @@ def skeleton_order(parents: Mapping[str, Optional[str]]) -> List[str]:
     Raises:
         InputError: a parent that is not a joint, no root, or a cycle.
     """
-    names = list(parents)
-    for name, parent in parents.items():
-        if parent is not None and parent not in parents:
-            raise InputError(f"joint {name!r}: parent {parent!r} is not a joint (joints: {', '.join(names)})")
-    order: List[str] = []
-    placed = set()
-    while len(order) < len(names):
-        ready = [n for n in names if n not in placed and (parents[n] is None or parents[n] in placed)]
-        if not ready:
-            left = [n for n in names if n not in placed]
-            raise InputError(f"the skeleton has a cycle or no root among joints {', '.join(left)}")
-        order.extend(ready)
-        placed.update(ready)
-    return order
+    return core_skeleton_order(parents, "parents")
 
 
 def swing_skeleton(joints: Mapping[str, Sequence[float]], parents: Mapping[str, Optional[str]],

@@ -63,13 +63,9 @@ def _laid_on(warped: torch.Tensor, dst: torch.Tensor) -> torch.Tensor:
 def check_parents(parents: Mapping[str, Optional[str]], names: Sequence[str], where: str = "parents") -> None:
     """A skeleton over the key-points ``names``: a parent (or None) for each, parents among them, no other
     names (the one check of the tracker and of a config's ``source.skeleton``, whose key ``where`` names)."""
-    missing = [n for n in names if n not in parents]
-    unknown = sorted({p for p in parents.values() if p is not None} - set(names))
-    extra = sorted(set(parents) - set(names))
-    if missing or unknown or extra:
-        problem = (f"missing {', '.join(missing)}" if missing else f"unknown parents {', '.join(unknown)}"
-                   if unknown else f"unknown key-points {', '.join(extra)}")
-        raise InputError(f"{where}: expected a parent (or None) for every key-point ({', '.join(names)}); {problem}")
+    from ..core.skeleton import skeleton_order
+
+    skeleton_order(parents, where, names=names, what="key-point")
 
 
 def _bone_pairs(parents: Optional[Mapping[str, Optional[str]]], names: List[str], keypoints: torch.Tensor):
