@@ -13,16 +13,22 @@ from .mapping import parse_joint_name
 def heading_pairs(names: List[str], source: List[int], bvh_names: List[str]) -> tuple:
     """BVH ``(left, right)`` joint indices for the heading: the BVH joints of the character's left/right
     joint pairs, each pair ordered by the BVH names' sides (a quadruped's front legs may take the other
-    side's BVH legs), each BVH pair once."""
+    side's BVH legs), each BVH pair once.
+
+    Two character joints pair when :func:`~torchretarget.mocap.mapping.parse_joint_name` reads them as the
+    same name (key and variant) on the two sides: ``left_hip``/``right_hip``, ``l_hip``/``r_hip``,
+    ``hip.L``/``hip.R``, ``LeftHip``/``RightHip``, ``LHipJoint``/``RHipJoint``, ``lhand``/``rhand``."""
+    read = [parse_joint_name(n) for n in names]
+    right = {}
+    for k, r in enumerate(read):
+        if r.side == "R":
+            right.setdefault((r.key, r.variant), k)
     pairs = set()
-    for k, n in enumerate(names):
-        if "left" not in n.lower():
+    for k, r in enumerate(read):
+        o = right.get((r.key, r.variant)) if r.side == "L" else None
+        if o is None or source[k] < 0 or source[o] < 0 or source[k] == source[o]:
             continue
-        i = n.lower().index("left")
-        o = n[:i] + ("Right" if n[i] == "L" else "right") + n[i + 4:]
-        if o not in names or source[k] < 0 or source[names.index(o)] < 0 or source[k] == source[names.index(o)]:
-            continue
-        a, b = source[k], source[names.index(o)]
+        a, b = source[k], source[o]
         sa, sb = parse_joint_name(bvh_names[a]).side, parse_joint_name(bvh_names[b]).side
         if (sa, sb) == ("R", "L"):
             a, b = b, a
