@@ -5,7 +5,7 @@ import torch
 from torchretarget.core.errors import InputError
 from torchretarget.mesh2d.triangulate import triangulate_silhouette
 from torchretarget.render.mesh_overlay import draw_mesh_overlay
-from torchretarget.render.texture import rasterize, render_textured
+from torchretarget.render.texture import TextureRenderer, rasterize, render_textured
 
 
 def _texture(H=64, W=80):
@@ -208,6 +208,27 @@ def test_compiled_path_matches_the_torch_path_bit_for_bit(supersample, antialias
             assert float((ref[:, :3] - ref[:, :3].mean()).abs().max()) > 0.1  # a real picture, not a blank
     with pytest.raises(InputError, match="backend"):
         render_textured(tex, mesh.vertices, mesh.faces, frames, backend="cuda")
+
+
+@pytest.mark.parametrize("backend", ["torch", "auto"])
+def test_one_renderer_drawing_chunks_equals_one_call(backend):
+    """Chunks of a clip drawn on one set-up (texture premultiplied, ranks, numpy views made once) are the
+    same frames, bit for bit, as a render_textured call per chunk; the set-up is reused, not remade."""
+    tex, mesh, frames, priority = _overlapping_scene()
+    kw = dict(size=(70, 90), background=None)
+    renderer = TextureRenderer(tex, mesh.vertices, mesh.faces, priority=priority, backend=backend)
+    for chunk in (frames[:2], frames[2:], frames):
+        ref = render_textured(tex, mesh.vertices, mesh.faces, chunk, priority=priority, backend=backend, **kw)
+        assert torch.equal(renderer.render(chunk, **kw), ref)
+    ref = render_textured(tex, mesh.vertices, mesh.faces, frames[1], priority=priority, backend=backend, **kw)
+    assert torch.equal(renderer.render(frames[1], **kw), ref)  # unbatched
+    premul = renderer.premul
+    renderer.render(frames[:1], **kw)
+    assert renderer.premul is premul
+    with pytest.raises(InputError, match="vertices"):
+        renderer.render(frames[:, :3], **kw)
+    with pytest.raises(InputError, match="supersample"):
+        TextureRenderer(tex, mesh.vertices, mesh.faces, supersample=0)
 
 
 def test_compiled_bilinear_sample_is_grid_samples():

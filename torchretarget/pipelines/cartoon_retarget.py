@@ -298,7 +298,7 @@ def deform_and_render(target, tg: Target, names: List[str], kp: torch.Tensor, pa
     from ..mesh2d.motion import skeleton_layers
     from ..mesh2d.triangulate import triangulate_silhouette
     from ..render.mesh_overlay import draw_mesh_overlay
-    from ..render.texture import render_textured
+    from ..render.texture import TextureRenderer
     from ..warp.arap import ARAPDeformer
     from ..warp.baseline import tps_baseline
     from ..warp.distortion import distortion_report
@@ -375,13 +375,13 @@ def deform_and_render(target, tg: Target, names: List[str], kp: torch.Tensor, pa
         bg = Fn.interpolate(t[None], size=canvas, mode="bilinear", align_corners=False, antialias=True)[0]
 
     def render(v: torch.Tensor) -> torch.Tensor:
-        """``(F, 4, H, W)`` RGBA frames (transparent background)."""
+        """``(F, 4, H, W)`` RGBA frames (transparent background), in chunks (the progress bar's steps) drawn by
+        one renderer: the texture's set-up is paid once per clip."""
         out = []
         from tqdm import tqdm
         chunks = range(0, F_, 16)
         for s in tqdm(chunks, desc="render", disable=not progress, leave=False):
-            out.append(render_textured(tg.image, rest, faces, v[s:s + 16] + shift, size=canvas, background=None,
-                                       supersample=target.render.supersample, priority=priority))
+            out.append(renderer.render(v[s:s + 16] + shift, size=canvas, background=None))
         return torch.cat(out)
 
     def over_background(rgba: torch.Tensor) -> torch.Tensor:
@@ -397,6 +397,7 @@ def deform_and_render(target, tg: Target, names: List[str], kp: torch.Tensor, pa
         priority = skeleton_layers(rest, faces, kp, bone_parents if bone_parents is not None else [-1] * K,
                                    {names.index(n): v for n, v in target.render.depth.items()})
     t0 = time.perf_counter()
+    renderer = TextureRenderer(tg.image, rest, faces, supersample=target.render.supersample, priority=priority)
     rgba = render(verts)
     timings["render_s"] = time.perf_counter() - t0
     frames = over_background(rgba)

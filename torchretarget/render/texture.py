@@ -272,8 +272,8 @@ def _render_edges(premul, tab, f, boundary, vp, H, W, s, Wt, Ht, priority=None) 
     return acc
 
 
-def _render_compiled(premul, tab, f, boundary, vp, H, W, s, priority, bg, out, workers: int) -> None:
-    """:func:`_render_edges` (``boundary`` given) or :func:`_render_supersampled` (None), then the
+def _render_compiled(prep: "TextureRenderer", vp, H, W, bg, out, workers: int) -> None:
+    """:func:`_render_edges` (``prep.boundary`` given) or :func:`_render_supersampled` (None), then the
     compositing over ``bg`` ``(nb, 3, H, W)`` (None: straight RGBA), into ``out`` ``(nb, 3 or 4, H, W)``, by
     the compiled kernels (:mod:`.kernels`), frame by frame over the shared thread pool: the same pixels,
     bit for bit (the per-triangle set-up, :func:`stencils`, is the torch path's own)."""
@@ -282,6 +282,8 @@ def _render_compiled(premul, tab, f, boundary, vp, H, W, s, priority, bg, out, w
     from ..core.threads import shared_pool
     from . import kernels
 
+    f, boundary, s = prep.faces, prep.boundary, prep.supersample
+    fnp, bnp, rank, pm, tb = prep.arrays()
     nb, T = vp.shape[0], f.shape[0]
     full = boundary is None
     workers = min(nb, workers)
@@ -296,7 +298,6 @@ def _render_compiled(premul, tab, f, boundary, vp, H, W, s, priority, bg, out, w
             span(0)
 
     vnp = vp.contiguous().numpy()
-    fnp = f.contiguous().numpy()
     if full:
         edge = np.ones((1, H * W), dtype=bool)
         select = None
@@ -304,7 +305,6 @@ def _render_compiled(premul, tab, f, boundary, vp, H, W, s, priority, bg, out, w
         rho = (0.5 - 0.5 / s) * 2 ** 0.5 + 1e-4  # as _render_edges
         edge = np.zeros((nb, H * W), dtype=bool)
         sel = np.zeros((nb, T), dtype=bool)
-        bnp = boundary.contiguous().numpy()
         frames(lambda b: kernels.edge_pixels(vnp[b], bnp, fnp, H, W, rho, edge[b], sel[b]))
         select = torch.from_numpy(sel.reshape(-1))
 
@@ -321,11 +321,6 @@ def _render_compiled(premul, tab, f, boundary, vp, H, W, s, priority, bg, out, w
     pos = torch.empty_like(order)
     pos[order] = torch.arange(order.numel())  # where each (frame, triangle) comes in the torch path's claims
     pos = pos.numpy()
-    if priority is None:
-        rank = np.zeros(T, dtype=np.int64)
-    else:
-        rank = torch.unique(priority.to(torch.float64), return_inverse=True)[1].numpy().astype(np.int64)
-    pm, tb = premul.contiguous().numpy(), tab.to(torch.float32).contiguous().numpy()
     fused = kernels.fused_sampling()
     bgnp = np.zeros((nb, 0, 0, 0), dtype=np.float32) if bg is None else bg.numpy()
     res = out.numpy().reshape(nb, out.shape[1], H * W)
@@ -338,6 +333,126 @@ def _render_compiled(premul, tab, f, boundary, vp, H, W, s, priority, bg, out, w
         kernels.finish_frame(acc, np.ascontiguousarray(bgnp[b]), res[b])  # one array layout: one compilation
 
     frames(run)
+
+
+class TextureRenderer:
+    """:func:`render_textured`'s set-up, paid once for any number of calls (a clip rendered in chunks):
+    the texture checked and premultiplied, the per-triangle texture map, the outline's edges, the
+    layers' ranks and the compiled kernels' numpy views of them. :meth:`render` draws frames; the
+    arguments are :func:`render_textured`'s.
+
+    Raises:
+        InputError: as :func:`render_textured`, for the arguments given here.
+    """
+
+    def __init__(self, texture, rest_vertices, faces, supersample: int = 2, antialias: str = "edges",
+                 priority=None, backend: str = "auto"):
+        tex = as_tensor(texture, "texture")
+        if not tex.is_floating_point():
+            tex = tex.to(torch.float32) / 255.0
+        C, Ht, Wt = check_shape(tex, "texture", ("C", "H", "W")).values()
+        if C not in (3, 4):
+            raise InputError(f"texture: expected 3 (RGB) or 4 (RGBA) channels first, got shape {tuple(tex.shape)}")
+        check_finite(tex, "texture")
+        rest = as_tensor(rest_vertices, "rest_vertices", dtype=torch.float32)
+        check_shape(rest, "rest_vertices", ("V", 2))
+        f = as_tensor(faces, "faces").to(torch.int64)
+        check_shape(f, "faces", ("T", 3))
+        if not isinstance(supersample, int) or supersample < 1:
+            raise InputError(f"supersample: expected an integer >= 1, got {supersample!r}")
+        if priority is not None:
+            priority = as_tensor(priority, "priority", dtype=torch.float64)
+            check_shape(priority, "priority", (f.shape[0],))
+            check_finite(priority, "priority")
+        if antialias not in ("edges", "full"):
+            raise InputError(f"antialias: expected 'edges' or 'full', got {antialias!r}")
+        if backend not in ("auto", "torch", "numba"):
+            raise InputError(f"backend: expected 'auto', 'torch' or 'numba', got {backend!r}")
+        rgba = tex if C == 4 else torch.cat([tex, torch.ones(1, Ht, Wt, dtype=tex.dtype)], 0)
+        rgba = rgba.to(torch.float32)
+        self.texture, self.rest, self.faces, self.priority = tex, rest, f, priority
+        self.supersample, self.antialias, self.backend = supersample, antialias, backend
+        self.premul = torch.cat([rgba[:3] * rgba[3:], rgba[3:]], 0)  # filter premultiplied colours (no dark fringes)
+        ra = rest[f[:, 0]]
+        self.tab = torch.cat([ra, rest[f[:, 1]] - ra, rest[f[:, 2]] - ra], 1)  # per-triangle affine texture map
+        self.boundary = _boundary_edges(f) if (supersample > 1 and antialias == "edges") else None
+        self._arrays = None
+
+    def arrays(self) -> tuple:
+        """The compiled kernels' inputs, made once: faces, outline edges (None), layer ranks, premultiplied
+        texture and texture map as numpy arrays."""
+        if self._arrays is None:
+            import numpy as np
+
+            T = self.faces.shape[0]
+            rank = (np.zeros(T, dtype=np.int64) if self.priority is None else
+                    torch.unique(self.priority, return_inverse=True)[1].numpy().astype(np.int64))
+            self._arrays = (self.faces.contiguous().numpy(),
+                            None if self.boundary is None else self.boundary.contiguous().numpy(), rank,
+                            self.premul.detach().contiguous().numpy(),
+                            self.tab.detach().to(torch.float32).contiguous().numpy())
+        return self._arrays
+
+    def render(self, vertices, size: Optional[Tuple[int, int]] = None,
+               background: Union[None, Sequence[float], torch.Tensor] = (1.0, 1.0, 1.0)) -> torch.Tensor:
+        """``(B, 3, H, W)`` frames (``(B, 4, H, W)`` with ``background=None``; unbatched input drops B) of the
+        mesh at ``vertices`` ``(V, 2)`` or ``(B, V, 2)``: see :func:`render_textured`."""
+        tex, f, s, priority = self.texture, self.faces, self.supersample, self.priority
+        Ht, Wt = tex.shape[1:]
+        V = self.rest.shape[0]
+        v = as_tensor(vertices, "vertices", dtype=torch.float32)
+        v, unbatched = batchify(v, 2)
+        B = check_shape(v, "vertices", ("B", V, 2))["B"]
+        check_finite(v, "vertices")
+        H, W = (Ht, Wt) if size is None else (int(size[0]), int(size[1]))
+        if H < 1 or W < 1:
+            raise InputError(f"size: expected positive (H, W), got {size!r}")
+        Hs, Ws = H * s, W * s
+        backend = self.backend
+        grads = torch.is_grad_enabled() and (v.requires_grad or tex.requires_grad)  # the torch path differentiates
+        compiled = backend != "torch" and v.device.type == "cpu" and tex.device.type == "cpu" and not grads
+        if backend == "numba" and grads:
+            raise InputError("backend='numba': the compiled path does not differentiate; texture or vertices require "
+                             "gradients, use 'auto' or 'torch'")
+        if compiled:
+            from . import kernels  # numba loads here, not with the package
+            if not kernels.available():
+                if backend == "numba":
+                    raise InputError("backend='numba': numba is not importable here (pip install numba), use "
+                                     "'auto' or 'torch'")
+                compiled = False
+        elif backend == "numba":
+            raise InputError(f"backend='numba': the compiled path renders CPU tensors, got {v.device.type} tensors")
+        per = max(1, int(_PASS // max(1, Hs * Ws)))  # frames per pass: bounded sub-pixel buffers
+        bg = _background(background, B, 3, H, W, torch.float32)
+        if compiled:
+            res = torch.empty(B, 4 if bg is None else 3, H, W)
+            workers = min(B, torch.get_num_threads(), 4)
+            # the set-up's small torch ops on one thread: on a loaded machine waiting for a second one costs more
+            with torch_threads(1):
+                self.arrays()
+                for b0 in range(0, B, per):
+                    vp = v[b0:b0 + per]
+                    _render_compiled(self, vp, H, W, None if bg is None else bg[b0:b0 + vp.shape[0]],
+                                     res[b0:b0 + vp.shape[0]], workers)
+            return res[0] if unbatched else res
+        premul, tab, boundary = self.premul, self.tab, self.boundary
+        out = torch.zeros(B, 4, H, W)
+        for b0 in range(0, B, per):
+            vp = v[b0:b0 + per]
+            nb = vp.shape[0]
+            if boundary is None:
+                acc = _render_supersampled(premul, tab, f, vp, H, W, s, Wt, Ht, priority)
+            else:
+                acc = _render_edges(premul, tab, f, boundary, vp, H, W, s, Wt, Ht, priority)
+            out[b0:b0 + nb] = acc.view(nb, H, W, 4).permute(0, 3, 1, 2)
+        if bg is None:
+            a = out[:, 3:]
+            rgb = torch.where(a > 0, out[:, :3] / a.clamp_min(1e-8), torch.zeros_like(out[:, :3]))
+            res = torch.cat([rgb, a], 1).clamp(0, 1)
+        else:
+            res = (out[:, :3] + (1 - out[:, 3:]) * bg).clamp(0, 1)
+        return res[0] if unbatched else res
 
 
 def render_textured(texture, rest_vertices, faces, vertices, size: Optional[Tuple[int, int]] = None,
@@ -372,82 +487,5 @@ def render_textured(texture, rest_vertices, faces, vertices, size: Optional[Tupl
 
     Convention: pixel coordinates, x right, y down, pixel ``(row i, column j)`` centred at ``(x=j, y=i)``.
     """
-    tex = as_tensor(texture, "texture")
-    if not tex.is_floating_point():
-        tex = tex.to(torch.float32) / 255.0
-    C, Ht, Wt = check_shape(tex, "texture", ("C", "H", "W")).values()
-    if C not in (3, 4):
-        raise InputError(f"texture: expected 3 (RGB) or 4 (RGBA) channels first, got shape {tuple(tex.shape)}")
-    check_finite(tex, "texture")
-    rest = as_tensor(rest_vertices, "rest_vertices", dtype=torch.float32)
-    V = check_shape(rest, "rest_vertices", ("V", 2))["V"]
-    f = as_tensor(faces, "faces").to(torch.int64)
-    check_shape(f, "faces", ("T", 3))
-    v = as_tensor(vertices, "vertices", dtype=torch.float32)
-    v, unbatched = batchify(v, 2)
-    B = check_shape(v, "vertices", ("B", V, 2))["B"]
-    check_finite(v, "vertices")
-    if not isinstance(supersample, int) or supersample < 1:
-        raise InputError(f"supersample: expected an integer >= 1, got {supersample!r}")
-    if priority is not None:
-        priority = as_tensor(priority, "priority", dtype=torch.float64)
-        check_shape(priority, "priority", (f.shape[0],))
-        check_finite(priority, "priority")
-    H, W = (Ht, Wt) if size is None else (int(size[0]), int(size[1]))
-    if H < 1 or W < 1:
-        raise InputError(f"size: expected positive (H, W), got {size!r}")
-    s = supersample
-    Hs, Ws = H * s, W * s
-    rgba = tex if C == 4 else torch.cat([tex, torch.ones(1, Ht, Wt, dtype=tex.dtype)], 0)
-    rgba = rgba.to(torch.float32)
-    premul = torch.cat([rgba[:3] * rgba[3:], rgba[3:]], 0)  # filter premultiplied colours (no dark fringes)
-    ra = rest[f[:, 0]]
-    tab = torch.cat([ra, rest[f[:, 1]] - ra, rest[f[:, 2]] - ra], 1)  # per-triangle affine texture map
-    if antialias not in ("edges", "full"):
-        raise InputError(f"antialias: expected 'edges' or 'full', got {antialias!r}")
-    if backend not in ("auto", "torch", "numba"):
-        raise InputError(f"backend: expected 'auto', 'torch' or 'numba', got {backend!r}")
-    grads = torch.is_grad_enabled() and (v.requires_grad or tex.requires_grad)  # the torch path differentiates
-    compiled = backend != "torch" and v.device.type == "cpu" and tex.device.type == "cpu" and not grads
-    if backend == "numba" and grads:
-        raise InputError("backend='numba': the compiled path does not differentiate; texture or vertices require "
-                         "gradients, use 'auto' or 'torch'")
-    if compiled:
-        from . import kernels  # numba loads here, not with the package
-        if not kernels.available():
-            if backend == "numba":
-                raise InputError("backend='numba': numba is not importable here (pip install numba), use 'auto' "
-                                 "or 'torch'")
-            compiled = False
-    elif backend == "numba":
-        raise InputError(f"backend='numba': the compiled path renders CPU tensors, got {v.device.type} tensors")
-    per = max(1, int(_PASS // max(1, Hs * Ws)))  # frames per pass: bounded sub-pixel buffers
-    bg = _background(background, B, 3, H, W, torch.float32)
-    if compiled:
-        res = torch.empty(B, 4 if bg is None else 3, H, W)
-        workers = min(B, torch.get_num_threads(), 4)
-        # the set-up's small torch ops on one thread: on a loaded machine waiting for a second one costs more
-        with torch_threads(1):
-            boundary = _boundary_edges(f) if (s > 1 and antialias == "edges") else None
-            for b0 in range(0, B, per):
-                vp = v[b0:b0 + per]
-                _render_compiled(premul, tab, f, boundary, vp, H, W, s, priority,
-                                 None if bg is None else bg[b0:b0 + vp.shape[0]], res[b0:b0 + vp.shape[0]], workers)
-        return res[0] if unbatched else res
-    boundary = _boundary_edges(f) if (s > 1 and antialias == "edges") else None
-    out = torch.zeros(B, 4, H, W)
-    for b0 in range(0, B, per):
-        vp = v[b0:b0 + per]
-        nb = vp.shape[0]
-        if boundary is None:
-            acc = _render_supersampled(premul, tab, f, vp, H, W, s, Wt, Ht, priority)
-        else:
-            acc = _render_edges(premul, tab, f, boundary, vp, H, W, s, Wt, Ht, priority)
-        out[b0:b0 + nb] = acc.view(nb, H, W, 4).permute(0, 3, 1, 2)
-    if bg is None:
-        a = out[:, 3:]
-        rgb = torch.where(a > 0, out[:, :3] / a.clamp_min(1e-8), torch.zeros_like(out[:, :3]))
-        res = torch.cat([rgb, a], 1).clamp(0, 1)
-    else:
-        res = (out[:, :3] + (1 - out[:, 3:]) * bg).clamp(0, 1)
-    return res[0] if unbatched else res
+    return TextureRenderer(texture, rest_vertices, faces, supersample=supersample, antialias=antialias,
+                           priority=priority, backend=backend).render(vertices, size=size, background=background)
