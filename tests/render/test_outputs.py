@@ -27,6 +27,24 @@ def test_uint8_frames_are_numpys_bytes():
     assert np.array_equal(to_uint8_frames(hwc), hwc.numpy())
 
 
+def test_tensors_and_arrays_take_one_conversion():
+    # the same frames as a tensor, a numpy array (channels first or last), a non-contiguous view: the same
+    # bytes, and the input left as it was
+    torch.manual_seed(0)
+    x = torch.rand(2, 4, 9, 11) * 1.4 - 0.2
+    before = x.clone()
+    ref = _numpy_uint8(x)
+    for frames in (x, x.numpy(), x.numpy().transpose(0, 2, 3, 1), x.permute(0, 2, 3, 1),
+                   x.permute(0, 1, 3, 2).transpose(2, 3)):
+        assert np.array_equal(to_uint8_frames(frames), ref)
+    assert torch.equal(x, before)
+    assert np.array_equal(to_uint8_frames(x[:, 0].numpy()), np.repeat(ref[..., :1], 3, -1))  # (F, H, W) grey
+    assert np.array_equal(to_uint8_frames(torch.ones(1, 3, 4, 5, dtype=torch.bfloat16)), np.full((1, 4, 5, 3), 255))
+    for half in (x.half(), x.bfloat16()):  # scaled in float32 (bfloat16 cannot hold 255.5)
+        assert np.array_equal(to_uint8_frames(half), _numpy_uint8(half.float()))
+    assert np.array_equal(to_uint8_frames(np.ones((1, 1, 2, 2), dtype=np.int64)), np.full((1, 2, 2, 3), 255))
+
+
 def _naive_overlay(frames, vertices, faces, opacity=0.6, colour=(0.1, 0.3, 0.9)):
     """Each mesh edge sampled as draw_mesh_overlay samples it, every distinct pixel blended once."""
     out = frames.permute(0, 2, 3, 1).numpy().copy()

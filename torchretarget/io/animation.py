@@ -11,32 +11,33 @@ from .files import atomic_path
 
 
 def to_uint8_frames(frames) -> np.ndarray:
-    """``(F, H, W, C)`` uint8 from a tensor/array: ``(F, C, H, W)`` floats in [0, 1] or ``(F, H, W, C)`` uint8."""
-    if hasattr(frames, "detach"):
-        import torch
-        frames = frames.detach().cpu()
-        if (frames.dim() == 4 and frames.is_floating_point() and frames.shape[1] in (1, 3, 4)
-                and frames.shape[-1] not in (1, 3, 4)):
-            # numpy's steps below in torch, in place (fewer passes over the frames): the same bytes
-            with torch.no_grad():
-                arr = (frames.clamp(0.0, 1.0).mul_(255.0).add_(0.5).to(torch.uint8).permute(0, 2, 3, 1).contiguous()
-                       .numpy())
-            return np.ascontiguousarray(np.repeat(arr, 3, axis=-1)) if arr.shape[-1] == 1 else arr
-        frames = frames.numpy()
-    arr = np.asarray(frames)
-    if arr.ndim == 3:
-        arr = arr[..., None]
-    if arr.ndim != 4:
-        raise ValueError(f"frames: expected FxHxWxC or FxCxHxW, got shape {arr.shape}")
-    if arr.dtype != np.uint8:
-        if arr.shape[1] in (1, 3, 4) and arr.shape[-1] not in (1, 3, 4):
-            arr = arr.transpose(0, 2, 3, 1)
-        arr = (np.clip(arr, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
-    elif arr.shape[1] in (1, 3, 4) and arr.shape[-1] not in (1, 3, 4):
-        arr = arr.transpose(0, 2, 3, 1)
-    if arr.shape[-1] == 1:
-        arr = np.repeat(arr, 3, axis=-1)
-    return np.ascontiguousarray(arr)
+    """``(F, H, W, C)`` uint8 from a tensor/array: ``(F, C, H, W)`` floats in [0, 1] or ``(F, H, W, C)`` uint8.
+
+    One conversion, in torch, for tensors and arrays alike (an array is viewed as a tensor, not copied):
+    floats are scaled in their own layout (one new tensor, then in place; float32 or float64 as they come,
+    half floats in float32), and only the uint8 result is moved to channels last (a quarter of the bytes)."""
+    import torch
+
+    if isinstance(frames, torch.Tensor):
+        t = frames.detach().cpu()
+    else:
+        arr = np.asarray(frames)
+        t = torch.from_numpy(arr if arr.flags.writeable and all(st >= 0 for st in arr.strides)
+                             else np.ascontiguousarray(arr))  # torch views neither read-only nor reversed arrays
+    if t.dim() == 3:
+        t = t[..., None]
+    if t.dim() != 4:
+        raise ValueError(f"frames: expected FxHxWxC or FxCxHxW, got shape {tuple(t.shape)}")
+    channels_first = t.shape[1] in (1, 3, 4) and t.shape[-1] not in (1, 3, 4)
+    if t.dtype != torch.uint8:
+        with torch.no_grad():
+            # at least float32: in bfloat16 255.5 rounds to 256, which wraps to 0
+            t = t if t.dtype in (torch.float32, torch.float64) else t.double() if not t.is_floating_point() else t.float()
+            t = t.clamp(0.0, 1.0).mul_(255.0).add_(0.5).to(torch.uint8)
+    if channels_first:
+        t = t.permute(0, 2, 3, 1)
+    out = t.contiguous().numpy()
+    return np.ascontiguousarray(np.repeat(out, 3, axis=-1)) if out.shape[-1] == 1 else out
 
 
 def write_gif(path, frames, fps: float = 12.0, loop: int = 0) -> pathlib.Path:
