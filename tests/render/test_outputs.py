@@ -3,7 +3,7 @@ overlay's edge pixels, the PNG writers (faster zlib level, the same pixels), aga
 import numpy as np
 import torch
 
-from torchretarget.io.animation import to_uint8_frames, write_png_frames
+from torchretarget.io.animation import to_uint8_frames, write_gif, write_png_frames
 from torchretarget.mesh2d.triangulate import triangulate_silhouette
 from torchretarget.render.mesh_overlay import draw_mesh_overlay
 from torchretarget.render.spritesheet import write_spritesheet
@@ -85,3 +85,27 @@ def test_png_writers_keep_every_pixel(tmp_path):
     write_spritesheet(tmp_path / "sheet.png", frames, columns=2)
     sheet = iio.imread(tmp_path / "sheet.png")
     assert np.array_equal(sheet[17:34, 0:23], want[2]) and np.array_equal(sheet[0:17, 23:46], want[1])
+
+
+def test_gif_bytes_are_pillows_own(tmp_path, monkeypatch):
+    """Frames quantised on threads, then handed to Pillow's writer: the bytes imageio's Pillow writer made
+    from the RGB frames (many colours, a repeated frame, one frame, RGBA on white, one thread)."""
+    import imageio.v3 as iio
+
+    from torchretarget.io import animation
+
+    rng = np.random.default_rng(0)
+    smooth = np.linspace(0, 1, 40 * 50 * 3).reshape(40, 50, 3)
+    frames = np.stack([(np.roll(smooth, 7 * k, 1) * 255 + rng.integers(0, 30, (40, 50, 3))).clip(0, 255)
+                       for k in range(5)]).astype(np.uint8)
+    frames[3] = frames[2]  # Pillow merges a repeated frame into the previous one's duration
+    rgba = np.concatenate([frames, rng.integers(0, 256, (5, 40, 50, 1), dtype=np.uint8)], -1)
+    on_white = (rgba[..., :3] * (rgba[..., 3:] / 255.0).astype(np.float32)
+                + 255.0 * (1.0 - (rgba[..., 3:] / 255.0).astype(np.float32)) + 0.5).astype(np.uint8)
+    for name, given, rgb in (("many", frames, frames), ("one", frames[:1], frames[:1]), ("rgba", rgba, on_white)):
+        for workers in (2, 1):
+            monkeypatch.setattr(animation, "GIF_WORKERS", workers)
+            ours = write_gif(tmp_path / f"{name}{workers}.gif", given, fps=7.0)
+            iio.imwrite(tmp_path / f"{name}_ref.gif", list(rgb), extension=".gif", duration=1000.0 / 7.0, loop=0)
+            assert ours.read_bytes() == (tmp_path / f"{name}_ref.gif").read_bytes(), (name, workers)
+    assert iio.imread(tmp_path / "many2.gif").shape[0] == 4  # the repeat merged: a real multi-frame GIF

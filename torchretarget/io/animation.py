@@ -40,15 +40,38 @@ def to_uint8_frames(frames) -> np.ndarray:
     return np.ascontiguousarray(np.repeat(out, 3, axis=-1)) if out.shape[-1] == 1 else out
 
 
+GIF_WORKERS = 2  # frames quantised at once (Pillow releases the GIL there: most of a GIF's writing time)
+
+
+def _quantised(arr: np.ndarray) -> list:
+    """Each ``(H, W, 3)`` uint8 frame as a palette image, as Pillow's GIF writer would make it itself (its
+    adaptive median cut, per frame), on ``GIF_WORKERS`` threads: the writer then keeps them as they are."""
+    from PIL import Image
+
+    def one(frame: np.ndarray):
+        return Image.fromarray(frame).convert("P", palette=Image.Palette.ADAPTIVE)
+
+    if GIF_WORKERS > 1 and len(arr) > 1:
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(min(GIF_WORKERS, len(arr)), thread_name_prefix="torchretarget-gif") as pool:
+            return list(pool.map(one, arr))
+    return [one(f) for f in arr]
+
+
 def write_gif(path, frames, fps: float = 12.0, loop: int = 0) -> pathlib.Path:
-    """An animated GIF (RGB; alpha is composited on white)."""
-    import imageio.v3 as iio
+    """An animated GIF (RGB; alpha is composited on white): the bytes Pillow writes for the RGB frames, the
+    frames quantised in parallel."""
     arr = to_uint8_frames(frames)
     if arr.shape[-1] == 4:
         a = arr[..., 3:4].astype(np.float32) / 255.0
         arr = (arr[..., :3] * a + 255.0 * (1.0 - a) + 0.5).astype(np.uint8)
+    images = _quantised(arr)
+    options = {"format": "GIF", "duration": 1000.0 / fps, "loop": loop}
+    if len(images) > 1:  # as imageio passes them: one frame is a still GIF
+        options.update(save_all=True, append_images=images[1:])
     with atomic_path(path) as tmp:
-        iio.imwrite(tmp, list(arr), extension=".gif", duration=1000.0 / fps, loop=loop)
+        images[0].save(tmp, **options)
     return pathlib.Path(path)
 
 
