@@ -104,8 +104,20 @@ def test_gif_bytes_are_pillows_own(tmp_path, monkeypatch):
                 + 255.0 * (1.0 - (rgba[..., 3:] / 255.0).astype(np.float32)) + 0.5).astype(np.uint8)
     for name, given, rgb in (("many", frames, frames), ("one", frames[:1], frames[:1]), ("rgba", rgba, on_white)):
         for workers in (2, 1):
-            monkeypatch.setattr(animation, "GIF_WORKERS", workers)
+            monkeypatch.setattr(animation, "_gif_workers", lambda: workers)
             ours = write_gif(tmp_path / f"{name}{workers}.gif", given, fps=7.0)
             iio.imwrite(tmp_path / f"{name}_ref.gif", list(rgb), extension=".gif", duration=1000.0 / 7.0, loop=0)
             assert ours.read_bytes() == (tmp_path / f"{name}_ref.gif").read_bytes(), (name, workers)
     assert iio.imread(tmp_path / "many2.gif").shape[0] == 4  # the repeat merged: a real multi-frame GIF
+
+
+def test_gif_threads_only_where_a_core_is_free(monkeypatch):
+    import os
+
+    from torchretarget.io import animation
+
+    monkeypatch.setattr(os, "cpu_count", lambda: 2)
+    monkeypatch.setattr(os, "getloadavg", lambda: (0.5, 0.5, 0.5))
+    assert animation._gif_workers() == animation.GIF_WORKERS == 2
+    monkeypatch.setattr(os, "getloadavg", lambda: (1.5, 0.5, 0.5))  # both cores busy
+    assert animation._gif_workers() == 1

@@ -43,18 +43,31 @@ def to_uint8_frames(frames) -> np.ndarray:
 GIF_WORKERS = 2  # frames quantised at once (Pillow releases the GIL there: most of a GIF's writing time)
 
 
+def _gif_workers() -> int:
+    """``GIF_WORKERS`` where a core is free (load average below the cores), else 1: on a busy machine a
+    second thread gets no more CPU and costs switches (0.93x the output time at load 11-14, docs/mocap.md)."""
+    import os
+
+    try:
+        free = os.getloadavg()[0] + 1 <= (os.cpu_count() or 1)
+    except OSError:  # no load average on this platform
+        free = True
+    return GIF_WORKERS if free else 1
+
+
 def _quantised(arr: np.ndarray) -> list:
     """Each ``(H, W, 3)`` uint8 frame as a palette image, as Pillow's GIF writer would make it itself (its
-    adaptive median cut, per frame), on ``GIF_WORKERS`` threads: the writer then keeps them as they are."""
+    adaptive median cut, per frame), on :func:`_gif_workers` threads: the writer then keeps them as they are."""
     from PIL import Image
 
     def one(frame: np.ndarray):
         return Image.fromarray(frame).convert("P", palette=Image.Palette.ADAPTIVE)
 
-    if GIF_WORKERS > 1 and len(arr) > 1:
+    workers = _gif_workers()
+    if workers > 1 and len(arr) > 1:
         from concurrent.futures import ThreadPoolExecutor
 
-        with ThreadPoolExecutor(min(GIF_WORKERS, len(arr)), thread_name_prefix="torchretarget-gif") as pool:
+        with ThreadPoolExecutor(min(workers, len(arr)), thread_name_prefix="torchretarget-gif") as pool:
             return list(pool.map(one, arr))
     return [one(f) for f in arr]
 
