@@ -3,7 +3,7 @@ overlay's edge pixels, the PNG writers (faster zlib level, the same pixels), aga
 import numpy as np
 import torch
 
-from torchretarget.io.animation import to_uint8_frames, write_png_frames
+from torchretarget.io.animation import to_uint8_frames, write_gif, write_png_frames
 from torchretarget.mesh2d.triangulate import triangulate_silhouette
 from torchretarget.render.mesh_overlay import draw_mesh_overlay
 from torchretarget.render.spritesheet import write_spritesheet
@@ -25,6 +25,24 @@ def test_uint8_frames_are_numpys_bytes():
         assert np.array_equal(out, _numpy_uint8(frames))
     hwc = (torch.rand(2, 5, 6, 3) * 255).to(torch.uint8)  # uint8 frames pass through
     assert np.array_equal(to_uint8_frames(hwc), hwc.numpy())
+
+
+def test_tensors_and_arrays_take_one_conversion():
+    # the same frames as a tensor, a numpy array (channels first or last), a non-contiguous view: the same
+    # bytes, and the input left as it was
+    torch.manual_seed(0)
+    x = torch.rand(2, 4, 9, 11) * 1.4 - 0.2
+    before = x.clone()
+    ref = _numpy_uint8(x)
+    for frames in (x, x.numpy(), x.numpy().transpose(0, 2, 3, 1), x.permute(0, 2, 3, 1),
+                   x.permute(0, 1, 3, 2).transpose(2, 3)):
+        assert np.array_equal(to_uint8_frames(frames), ref)
+    assert torch.equal(x, before)
+    assert np.array_equal(to_uint8_frames(x[:, 0].numpy()), np.repeat(ref[..., :1], 3, -1))  # (F, H, W) grey
+    assert np.array_equal(to_uint8_frames(torch.ones(1, 3, 4, 5, dtype=torch.bfloat16)), np.full((1, 4, 5, 3), 255))
+    for half in (x.half(), x.bfloat16()):  # scaled in float32 (bfloat16 cannot hold 255.5)
+        assert np.array_equal(to_uint8_frames(half), _numpy_uint8(half.float()))
+    assert np.array_equal(to_uint8_frames(np.ones((1, 1, 2, 2), dtype=np.int64)), np.full((1, 2, 2, 3), 255))
 
 
 def _naive_overlay(frames, vertices, faces, opacity=0.6, colour=(0.1, 0.3, 0.9)):
@@ -67,3 +85,39 @@ def test_png_writers_keep_every_pixel(tmp_path):
     write_spritesheet(tmp_path / "sheet.png", frames, columns=2)
     sheet = iio.imread(tmp_path / "sheet.png")
     assert np.array_equal(sheet[17:34, 0:23], want[2]) and np.array_equal(sheet[0:17, 23:46], want[1])
+
+
+def test_gif_bytes_are_pillows_own(tmp_path, monkeypatch):
+    """Frames quantised on threads, then handed to Pillow's writer: the bytes imageio's Pillow writer made
+    from the RGB frames (many colours, a repeated frame, one frame, RGBA on white, one thread)."""
+    import imageio.v3 as iio
+
+    from torchretarget.io import animation
+
+    rng = np.random.default_rng(0)
+    smooth = np.linspace(0, 1, 40 * 50 * 3).reshape(40, 50, 3)
+    frames = np.stack([(np.roll(smooth, 7 * k, 1) * 255 + rng.integers(0, 30, (40, 50, 3))).clip(0, 255)
+                       for k in range(5)]).astype(np.uint8)
+    frames[3] = frames[2]  # Pillow merges a repeated frame into the previous one's duration
+    rgba = np.concatenate([frames, rng.integers(0, 256, (5, 40, 50, 1), dtype=np.uint8)], -1)
+    on_white = (rgba[..., :3] * (rgba[..., 3:] / 255.0).astype(np.float32)
+                + 255.0 * (1.0 - (rgba[..., 3:] / 255.0).astype(np.float32)) + 0.5).astype(np.uint8)
+    for name, given, rgb in (("many", frames, frames), ("one", frames[:1], frames[:1]), ("rgba", rgba, on_white)):
+        for workers in (2, 1):
+            monkeypatch.setattr(animation, "_gif_workers", lambda: workers)
+            ours = write_gif(tmp_path / f"{name}{workers}.gif", given, fps=7.0)
+            iio.imwrite(tmp_path / f"{name}_ref.gif", list(rgb), extension=".gif", duration=1000.0 / 7.0, loop=0)
+            assert ours.read_bytes() == (tmp_path / f"{name}_ref.gif").read_bytes(), (name, workers)
+    assert iio.imread(tmp_path / "many2.gif").shape[0] == 4  # the repeat merged: a real multi-frame GIF
+
+
+def test_gif_threads_only_where_a_core_is_free(monkeypatch):
+    import os
+
+    from torchretarget.io import animation
+
+    monkeypatch.setattr(os, "cpu_count", lambda: 2)
+    monkeypatch.setattr(os, "getloadavg", lambda: (0.5, 0.5, 0.5))
+    assert animation._gif_workers() == animation.GIF_WORKERS == 2
+    monkeypatch.setattr(os, "getloadavg", lambda: (1.5, 0.5, 0.5))  # both cores busy
+    assert animation._gif_workers() == 1

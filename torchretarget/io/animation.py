@@ -11,43 +11,80 @@ from .files import atomic_path
 
 
 def to_uint8_frames(frames) -> np.ndarray:
-    """``(F, H, W, C)`` uint8 from a tensor/array: ``(F, C, H, W)`` floats in [0, 1] or ``(F, H, W, C)`` uint8."""
-    if hasattr(frames, "detach"):
-        import torch
-        frames = frames.detach().cpu()
-        if (frames.dim() == 4 and frames.is_floating_point() and frames.shape[1] in (1, 3, 4)
-                and frames.shape[-1] not in (1, 3, 4)):
-            # numpy's steps below in torch, in place (fewer passes over the frames): the same bytes
-            with torch.no_grad():
-                arr = (frames.clamp(0.0, 1.0).mul_(255.0).add_(0.5).to(torch.uint8).permute(0, 2, 3, 1).contiguous()
-                       .numpy())
-            return np.ascontiguousarray(np.repeat(arr, 3, axis=-1)) if arr.shape[-1] == 1 else arr
-        frames = frames.numpy()
-    arr = np.asarray(frames)
-    if arr.ndim == 3:
-        arr = arr[..., None]
-    if arr.ndim != 4:
-        raise ValueError(f"frames: expected FxHxWxC or FxCxHxW, got shape {arr.shape}")
-    if arr.dtype != np.uint8:
-        if arr.shape[1] in (1, 3, 4) and arr.shape[-1] not in (1, 3, 4):
-            arr = arr.transpose(0, 2, 3, 1)
-        arr = (np.clip(arr, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
-    elif arr.shape[1] in (1, 3, 4) and arr.shape[-1] not in (1, 3, 4):
-        arr = arr.transpose(0, 2, 3, 1)
-    if arr.shape[-1] == 1:
-        arr = np.repeat(arr, 3, axis=-1)
-    return np.ascontiguousarray(arr)
+    """``(F, H, W, C)`` uint8 from a tensor/array: ``(F, C, H, W)`` floats in [0, 1] or ``(F, H, W, C)`` uint8.
+
+    One conversion, in torch, for tensors and arrays alike (an array is viewed as a tensor, not copied):
+    floats are scaled in their own layout (one new tensor, then in place; float32 or float64 as they come,
+    half floats in float32), and only the uint8 result is moved to channels last (a quarter of the bytes)."""
+    import torch
+
+    if isinstance(frames, torch.Tensor):
+        t = frames.detach().cpu()
+    else:
+        arr = np.asarray(frames)
+        t = torch.from_numpy(arr if arr.flags.writeable and all(st >= 0 for st in arr.strides)
+                             else np.ascontiguousarray(arr))  # torch views neither read-only nor reversed arrays
+    if t.dim() == 3:
+        t = t[..., None]
+    if t.dim() != 4:
+        raise ValueError(f"frames: expected FxHxWxC or FxCxHxW, got shape {tuple(t.shape)}")
+    channels_first = t.shape[1] in (1, 3, 4) and t.shape[-1] not in (1, 3, 4)
+    if t.dtype != torch.uint8:
+        with torch.no_grad():
+            # at least float32: in bfloat16 255.5 rounds to 256, which wraps to 0
+            t = t if t.dtype in (torch.float32, torch.float64) else t.double() if not t.is_floating_point() else t.float()
+            t = t.clamp(0.0, 1.0).mul_(255.0).add_(0.5).to(torch.uint8)
+    if channels_first:
+        t = t.permute(0, 2, 3, 1)
+    out = t.contiguous().numpy()
+    return np.ascontiguousarray(np.repeat(out, 3, axis=-1)) if out.shape[-1] == 1 else out
+
+
+GIF_WORKERS = 2  # frames quantised at once (Pillow releases the GIL there: most of a GIF's writing time)
+
+
+def _gif_workers() -> int:
+    """``GIF_WORKERS`` where a core is free (load average below the cores), else 1: on a busy machine a
+    second thread gets no more CPU and costs switches (0.93x the output time at load 11-14, docs/mocap.md)."""
+    import os
+
+    try:
+        free = os.getloadavg()[0] + 1 <= (os.cpu_count() or 1)
+    except OSError:  # no load average on this platform
+        free = True
+    return GIF_WORKERS if free else 1
+
+
+def _quantised(arr: np.ndarray) -> list:
+    """Each ``(H, W, 3)`` uint8 frame as a palette image, as Pillow's GIF writer would make it itself (its
+    adaptive median cut, per frame), on :func:`_gif_workers` threads: the writer then keeps them as they are."""
+    from PIL import Image
+
+    def one(frame: np.ndarray):
+        return Image.fromarray(frame).convert("P", palette=Image.Palette.ADAPTIVE)
+
+    workers = _gif_workers()
+    if workers > 1 and len(arr) > 1:
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(min(workers, len(arr)), thread_name_prefix="torchretarget-gif") as pool:
+            return list(pool.map(one, arr))
+    return [one(f) for f in arr]
 
 
 def write_gif(path, frames, fps: float = 12.0, loop: int = 0) -> pathlib.Path:
-    """An animated GIF (RGB; alpha is composited on white)."""
-    import imageio.v3 as iio
+    """An animated GIF (RGB; alpha is composited on white): the bytes Pillow writes for the RGB frames, the
+    frames quantised in parallel."""
     arr = to_uint8_frames(frames)
     if arr.shape[-1] == 4:
         a = arr[..., 3:4].astype(np.float32) / 255.0
         arr = (arr[..., :3] * a + 255.0 * (1.0 - a) + 0.5).astype(np.uint8)
+    images = _quantised(arr)
+    options = {"format": "GIF", "duration": 1000.0 / fps, "loop": loop}
+    if len(images) > 1:  # as imageio passes them: one frame is a still GIF
+        options.update(save_all=True, append_images=images[1:])
     with atomic_path(path) as tmp:
-        iio.imwrite(tmp, list(arr), extension=".gif", duration=1000.0 / fps, loop=loop)
+        images[0].save(tmp, **options)
     return pathlib.Path(path)
 
 
