@@ -10,6 +10,11 @@ the largest single error, and the mean on the last frame (the loop closes: drift
 
     python scripts/eval_capture.py [--characters char1 char5] [--frames 48] [--variants moderate/paper large/flat]
                                    [--max-size 320] [--true-masks] [--no-skeleton] [--sheets DIR]
+                                   [--harness region point]
+
+``--harness``: how the clips are made (``drawn_clip``'s ``joint_region``): ``region`` (default) lets each
+joint drive the drawing within 5 % of its larger side rigidly; ``point`` makes the joints single-vertex
+ARAP handles (the harness up to issue 10's sixth round). Several: each clip is run under each, in turn.
 """
 from __future__ import annotations
 
@@ -22,6 +27,9 @@ import time
 import warnings
 
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+# one BLAS thread: the plain method's 153-point solves took 5x longer with OpenBLAS's two threads
+# contending on the shared cores (results equal to round-off)
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
@@ -45,17 +53,21 @@ def errors(pred: np.ndarray, truth: np.ndarray, mask0: np.ndarray):
     return float(e[1:].mean()), float(e.max()), float(e[-1].mean()), e
 
 
+HARNESSES = ("region", "point")
+
+
 def run_case(folder, motion: str, style: str, n_frames: int, max_size, seed: int = 0, plain=None,
-             true_masks: bool = False, skeleton: bool = True):
+             true_masks: bool = False, skeleton: bool = True, harness: str = "region", plain_cache=None):
     """One clip: ours and (when ``plain`` is given) the plain method. Returns a dict of results.
 
     ``skeleton``: give the tracker the drawing's joint parents (``char_cfg.yaml``), as a user of an
     AnimatedDrawings folder would; otherwise default options only."""
     from torchretarget import track_keypoints
     from torchretarget.core.errors import RetargetError
-    from torchretarget.synthetic.drawn_clips import drawn_clip
+    from torchretarget.synthetic.drawn_clips import JOINT_REGION, drawn_clip
 
-    clip = drawn_clip(folder, n_frames=n_frames, motion=motion, style=style, seed=seed, max_size=max_size)
+    clip = drawn_clip(folder, n_frames=n_frames, motion=motion, style=style, seed=seed, max_size=max_size,
+                      joint_region=JOINT_REGION if harness == "region" else None)
     truth = clip.keypoints.numpy()
     mask0 = clip.masks[0].numpy()
     out = {"clip": clip}
@@ -82,7 +94,13 @@ def run_case(folder, motion: str, style: str, n_frames: int, max_size, seed: int
         out["true_masks"] = errors(res.keypoints.double().numpy(), truth, mask0)
     if plain is not None:
         t0 = time.perf_counter()
-        kp = plain.plain_track(clip.masks.numpy(), truth[0])
+        key = (str(folder), motion, harness, n_frames, max_size, seed)
+        if plain_cache is not None and key in plain_cache and np.array_equal(plain_cache[key][0], clip.masks.numpy()):
+            kp = plain_cache[key][1]  # the other style of the same clip: the same true masks, the same result
+        else:
+            kp = plain.plain_track(clip.masks.numpy(), truth[0])
+            if plain_cache is not None:
+                plain_cache[key] = (clip.masks.numpy(), kp)
         out["plain"] = errors(kp, truth, mask0)
         out["plain_kp"] = kp
         out["plain_s"] = time.perf_counter() - t0
@@ -138,6 +156,52 @@ def contact_sheet(path, clip, tracked, frames=(0, 8, 16, 24, 32, 40, 47)):
     sheet.save(path)
 
 
+def worst_sheet(path, r, scale: int = 3, half: int = 60) -> None:
+    """Frames around ours' worst error (and plain's worst frame), cropped round ours' worst key-point and
+    enlarged: true joints green circles, ours red, plain blue, each joined to the truth by a line."""
+    from PIL import Image, ImageDraw
+
+    clip, e = r["clip"], r["ours"][3]
+    f0 = int(np.argmax(e.max(1)))
+    k0 = int(np.argmax(e[f0]))
+    t0, p0 = clip.keypoints[f0, k0].numpy(), r["ours_kp"][f0, k0]
+    cx, cy = (t0 + p0) / 2  # the crop holds both the truth and ours
+    half = int(max(half, 0.6 * np.linalg.norm(t0 - p0) + 25))
+    scale = max(1, int(round(scale * 60 / half)))
+    frames = [f for f in (f0 - 4, f0 - 2, f0, f0 + 2) if 0 <= f < len(clip.images)]
+    if "plain" in r:
+        fp = int(np.argmax(r["plain"][3].max(1)))
+        frames += [f for f in (fp,) if f not in frames]
+    H, W = clip.images.shape[-2:]
+    x0, y0 = int(np.clip(cx - half, 0, max(W - 2 * half, 0))), int(np.clip(cy - half, 0, max(H - 2 * half, 0)))
+    imgs = []
+    for f in frames:
+        im = Image.fromarray((clip.images[f].permute(1, 2, 0).numpy() * 255).astype(np.uint8))
+        im = im.crop((x0, y0, x0 + 2 * half, y0 + 2 * half)).resize((2 * half * scale,) * 2, Image.BICUBIC)
+        d = ImageDraw.Draw(im)
+        off = np.array([x0, y0])
+        truth = (clip.keypoints[f].numpy() - off) * scale
+        for kp, colour in ((r.get("plain_kp"), (0, 60, 230)), (r["ours_kp"], (230, 0, 0))):
+            if kp is None:
+                continue
+            for (tx, ty), (px, py) in zip(truth, (kp[f] - off) * scale):
+                d.line([(tx, ty), (px, py)], fill=colour, width=2)
+                d.ellipse([px - 4, py - 4, px + 4, py + 4], fill=colour)
+        for tx, ty in truth:
+            d.ellipse([tx - 5, ty - 5, tx + 5, ty + 5], outline=(0, 160, 0), width=2)
+        k = int(np.argmax(e[f]))
+        d.text((6, 6), f"frame {f}: ours worst {clip.names[k]} {e[f, k]:.1f} %", fill=(0, 0, 0))
+        if "plain" in r:
+            kp_ = int(np.argmax(r["plain"][3][f]))
+            d.text((6, 20), f"plain worst {clip.names[kp_]} {r['plain'][3][f, kp_]:.1f} %", fill=(0, 0, 0))
+        imgs.append(im)
+    w, h = imgs[0].size
+    sheet = Image.new("RGB", (w * len(imgs), h), "white")
+    for i, im in enumerate(imgs):
+        sheet.paste(im, (i * w, 0))
+    sheet.save(path)
+
+
 def fmt(e) -> str:
     return f"{e[0]:.2f} / {e[1]:.2f} / {e[2]:.2f}"
 
@@ -156,6 +220,8 @@ def main(argv=None) -> int:
                     help="fit the confidence calibration (expected error against the tracker's score) on the clips "
                          "and print its knots")
     ap.add_argument("--sheets", type=pathlib.Path, default=None, help="write a contact sheet PNG per clip here")
+    ap.add_argument("--harness", nargs="*", default=["region"], choices=HARNESSES,
+                    help="how joints drive the clip: region (default) or point (single-vertex handles, the old harness)")
     args = ap.parse_args(argv)
     if not args.data.is_dir():
         print(f"error: {args.data}: no such folder (the AnimatedDrawings characters)", file=sys.stderr)
@@ -166,24 +232,29 @@ def main(argv=None) -> int:
           f"drawings scaled to <= {args.max_size} px")
     print("errors in % of the bbox diagonal: mean / max / last frame\n")
     extra = " ours on true masks |" if args.true_masks else ""
-    print("| character | clip | default capture | plain method |" + extra + " ours s | plain s |")
-    print("|---|---|---|---|" + ("---|" if args.true_masks else "") + "---|---|")
+    print("| character | clip | harness | default capture | plain method |" + extra + " ours s | plain s |")
+    print("|---|---|---|---|---|" + ("---|" if args.true_masks else "") + "---|---|")
     if args.sheets:
         args.sheets.mkdir(parents=True, exist_ok=True)
-    pairs = []
+    pairs, plain_cache = [], {}
     for name in args.characters:
+        plain_cache.clear()
         for variant in args.variants:
             motion, style = variant.split("/")
-            r = run_case(args.data / name, motion, style, args.frames, args.max_size, plain=plain,
-                         true_masks=args.true_masks, skeleton=not args.no_skeleton)
-            ours = fmt(r["ours"]) if "ours" in r else f"fails: {r['ours_error'][:90]}"
-            tm = f" {fmt(r['true_masks'])} |" if args.true_masks else ""
-            print(f"| {name} | {variant} | {ours} | {fmt(r['plain'])} |{tm} {r['ours_s']:.1f} | {r['plain_s']:.1f} |",
-                  flush=True)
-            if args.sheets and "ours_kp" in r:
-                contact_sheet(args.sheets / f"{name}_{motion}_{style}.png", r["clip"], r["ours_kp"])
-            if "calibration" in r:
-                pairs.append((name, *r["calibration"]))
+            for harness in args.harness:
+                r = run_case(args.data / name, motion, style, args.frames, args.max_size, plain=plain,
+                             true_masks=args.true_masks, skeleton=not args.no_skeleton, harness=harness,
+                             plain_cache=plain_cache)
+                ours = fmt(r["ours"]) if "ours" in r else f"fails: {r['ours_error'][:90]}"
+                tm = f" {fmt(r['true_masks'])} |" if args.true_masks else ""
+                print(f"| {name} | {variant} | {harness} | {ours} | {fmt(r['plain'])} |{tm} {r['ours_s']:.1f} | "
+                      f"{r['plain_s']:.1f} |", flush=True)
+                if args.sheets and "ours_kp" in r:
+                    tag = "" if harness == "region" else "_point"
+                    contact_sheet(args.sheets / f"{name}_{motion}_{style}{tag}.png", r["clip"], r["ours_kp"])
+                    worst_sheet(args.sheets / f"{name}_{motion}_{style}{tag}_worst.png", r)
+                if "calibration" in r and harness == args.harness[0]:
+                    pairs.append((name, *r["calibration"]))
     if args.calibrate and pairs:
         report_calibration(pairs)
     return 0

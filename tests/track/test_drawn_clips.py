@@ -56,6 +56,69 @@ def test_harness_clip_keeps_its_truth(clip):
     assert float(d.max()) <= 1.5
 
 
+def test_star_rotation_of_a_rigidly_turned_skeleton():
+    # closed form: a three-joint chain turned as a whole by 0.3 rad about its root: every joint's region
+    # turns by 0.3, whatever bones meet there
+    from torchretarget.synthetic.drawn_clips import _star_rotations
+    rest = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 5.0]])
+    c, s = np.cos(0.3), np.sin(0.3)
+    paths = np.stack([rest, rest @ np.array([[c, s], [-s, c]]) + [3.0, -2.0]])
+    angle = _star_rotations(paths, ["root", "elbow", "hand"], {"root": None, "elbow": "root", "hand": "elbow"})
+    assert np.allclose(angle[0], 0.0) and np.allclose(angle[1], 0.3)
+
+
+def test_joint_regions_follow_the_mesh_and_do_not_touch():
+    # a 1 px grid strip 0..20 x 0..2 with joints at x = 2 and x = 8: each region reaches at most 0.45 of
+    # the 6 px between them (2.7 px) along the mesh, and a vertex goes to its own joint
+    from torchretarget.synthetic.drawn_clips import _region_handles
+    xs, ys = np.meshgrid(np.arange(21.0), np.arange(3.0))
+    grid = np.stack([xs.ravel(), ys.ravel()], 1)
+    joints = np.array([[2.0, 1.0], [8.0, 1.0]])
+    verts = np.vstack([joints, grid[~((grid[:, 1] == 1) & np.isin(grid[:, 0], (2, 8)))]])
+    from scipy.spatial import Delaunay
+    faces = Delaunay(verts).simplices
+    hv, owner = _region_handles(verts, faces, 2, radius=10.0)
+    d = np.linalg.norm(verts[hv] - joints[owner], axis=1)
+    assert set(owner[:2]) == {0, 1} and d.max() <= 2.7 + 1e-9
+    assert np.all(np.abs(verts[hv, 0] - joints[owner, 0]) < 3.0)  # no vertex given across to the other joint
+    # a larger radius cap keeps the region within it
+    hv, owner = _region_handles(verts, faces, 2, radius=1.0)
+    assert np.linalg.norm(verts[hv] - joints[owner], axis=1).max() <= 1.0 + 1e-9
+
+
+def test_joint_regions_move_the_drawing_round_a_joint_with_it(monkeypatch):
+    # the region harness: the drawing round an interior joint moves rigidly with it, so the best rigid fit of
+    # the mesh vertices near the joint carries the joint where its path puts it; with point handles ARAP
+    # pulls a tent round the joint (char6's neck: 8.4 px off at frame 26 on the old harness)
+    folder = DRAWINGS / "char6"
+    if not folder.is_dir():
+        pytest.skip(f"{folder} is absent")
+    import torchretarget.render.texture as texture
+    from torchretarget.synthetic import drawn_clips
+    real, seen = texture.render_textured, {}
+
+    def spy(rgba, rest, faces, verts, **kw):  # the deformed mesh the clip is rendered from
+        seen["verts"] = verts.double().numpy()
+        return real(rgba, rest, faces, verts, **kw)
+
+    monkeypatch.setattr(texture, "render_textured", spy)
+    gaps = {}
+    for region in (drawn_clips.JOINT_REGION, None):
+        clip = drawn_clips.drawn_clip(folder, n_frames=8, motion="moderate", style="flat", max_size=200,
+                                      joint_region=region)
+        verts, f = seen["verts"], 5
+        rest = verts[0]  # frame 0 is the rest pose, on the canvas
+        k = clip.names.index("neck")
+        j0, jt = clip.keypoints[0, k].numpy(), clip.keypoints[f, k].numpy()
+        near = np.linalg.norm(rest - j0, axis=1) < 0.03 * 200
+        a, b = rest[near] - rest[near].mean(0), verts[f, near] - verts[f, near].mean(0)
+        u, _, vt = np.linalg.svd(a.T @ b)
+        rot = u @ vt  # the rigid fit (Kabsch, row vectors) of the drawing round the neck
+        gaps[region] = float(np.linalg.norm((j0 - rest[near].mean(0)) @ rot + verts[f, near].mean(0) - jt))
+    assert gaps[drawn_clips.JOINT_REGION] < 0.05, gaps
+    assert gaps[None] > 10 * gaps[drawn_clips.JOINT_REGION], gaps
+
+
 def test_default_capture_beats_the_plain_method_on_a_drawing(clip):
     truth = clip.keypoints.numpy()
     with warnings.catch_warnings():

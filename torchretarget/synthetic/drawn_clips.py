@@ -24,6 +24,11 @@ __all__ = ["DrawnClip", "drawn_clip", "paper_backdrop", "STYLES"]
 STYLES = ("paper", "flat")
 _PAPER = (0.93, 0.91, 0.86)  # a light, warm paper colour
 _FLAT_FILL = (0.86, 0.42, 0.25)
+# The deformer's options, pinned: the clips are the harness's ground truth, and must not move when
+# warp/'s defaults do (char6's table moved 3.35 -> 4.10 % with no harness edit when ARAP gained its
+# area-weighted refinement).
+ARAP_OPTIONS = {"iterations": 10, "flip_rounds": 12, "acceleration": "anderson", "energy": "area"}
+JOINT_REGION = 0.05  # a joint's rigid region: this fraction of the drawing's larger side (geodesic radius)
 
 
 class DrawnClip(NamedTuple):
@@ -78,8 +83,54 @@ def _inside_joints(mask: np.ndarray, joints: np.ndarray) -> np.ndarray:
     return out
 
 
+def _star_rotations(paths: np.ndarray, names: List[str], parents: Dict[str, Optional[str]]) -> np.ndarray:
+    """``(F, K)`` each joint's rotation from frame 0: the least-squares (Procrustes) rotation of the bones
+    that meet at it (to its parent and to its children), so an elbow's region turns by a blend of the
+    upper arm's and the forearm's turns and a hand's by the forearm's."""
+    index = {n: k for k, n in enumerate(names)}
+    angle = np.zeros(paths.shape[:2])
+    for k, n in enumerate(names):
+        nb = [index[m] for m in names if parents[m] == n] + ([index[parents[n]]] if parents[n] is not None else [])
+        a = paths[0, nb] - paths[0, k]  # (B, 2) rest bones
+        b = paths[:, nb] - paths[:, k:k + 1]  # (F, B, 2)
+        cross = (a[None, :, 0] * b[..., 1] - a[None, :, 1] * b[..., 0]).sum(1)
+        dot = (a[None] * b).sum(-1).sum(1)
+        angle[:, k] = np.arctan2(cross, dot) if nb else 0.0
+    return angle
+
+
+def _region_handles(vertices: np.ndarray, faces: np.ndarray, n_joints: int, radius: float):
+    """``(vertex, joint)`` pairs: the mesh vertices within ``radius`` of each joint vertex (0..n_joints-1)
+    along the mesh's edges (not across a gap to another limb), each given to its nearest joint; a joint's
+    radius is also capped at 0.45 of the distance to the nearest other joint, so regions never touch and
+    every bone keeps a free stretch between its ends."""
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import dijkstra
+
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    length = np.linalg.norm(vertices[e[:, 0]] - vertices[e[:, 1]], axis=1)
+    graph = sp.coo_matrix((length, (e[:, 0], e[:, 1])), shape=(len(vertices),) * 2).tocsr()
+    graph = graph.maximum(graph.T)
+    gap = np.linalg.norm(vertices[:n_joints, None] - vertices[None, :n_joints], axis=-1)
+    np.fill_diagonal(gap, np.inf)
+    limit = np.minimum(radius, 0.45 * gap.min(1)) if n_joints > 1 else np.full(1, radius)
+    dist = dijkstra(graph, indices=np.arange(n_joints), limit=float(limit.max()))  # (J, V)
+    dist = np.where(dist <= limit[:, None], dist, np.inf)
+    owner = dist.argmin(0)
+    reach = np.isfinite(dist.min(0))
+    reach[:n_joints] = True
+    owner[:n_joints] = np.arange(n_joints)
+    verts = np.nonzero(reach)[0]
+    return verts, owner[verts]
+
+
+def _degree(name: str, parents) -> int:
+    return sum(p == name for p in parents.values()) + (parents[name] is not None)
+
+
 def drawn_clip(folder, n_frames: int = 48, motion: str = "moderate", style: str = "paper", seed: int = 0,
-               max_size: Optional[int] = 320, margin: float = 0.25) -> DrawnClip:
+               max_size: Optional[int] = 320, margin: float = 0.25,
+               joint_region: Optional[float] = JOINT_REGION) -> DrawnClip:
     """Deform an AnimatedDrawings character along known closed-loop joint swings and render it.
 
     Args:
@@ -90,6 +141,11 @@ def drawn_clip(folder, n_frames: int = 48, motion: str = "moderate", style: str 
         seed: seed of the motion and of the backdrop.
         max_size: the drawing is scaled down so that its larger side is at most this (None: as is).
         margin: canvas border added on each side, as a fraction of the drawing's larger side.
+        joint_region: each joint drives the drawing around it: the mesh vertices within this fraction of
+            the drawing's larger side (along the mesh) move rigidly with the joint, turned by the bones
+            that meet there (``_star_rotations``); ARAP fills in the rest. ``None`` or 0: the joints alone
+            are point handles (the harness before issue 10's seventh round; ARAP then pulls a small tent
+            round each, so an interior joint moves unlike the drawing around it).
 
     Returns:
         :class:`DrawnClip`.
@@ -133,8 +189,23 @@ def drawn_clip(folder, n_frames: int = 48, motion: str = "moderate", style: str 
                            motion=motion, seed=seed).numpy() + pad  # (F, K, 2) on the canvas
     handle_paths = np.zeros((n_frames, len(uniq), 2))
     handle_paths[:, inverse] = paths  # shared joints move together (bone lengths 0 stay 0)
-    arap = ARAPDeformer(mesh.vertices, mesh.faces, torch.arange(len(uniq)))
-    verts = arap.solve(torch.from_numpy(handle_paths))  # (F, V, 2)
+    if joint_region:
+        rest = mesh.vertices.double().numpy()
+        # a shared handle turns with all the bones that meet at any of its joints
+        angle = np.zeros((n_frames, len(uniq)))
+        joint_angle = _star_rotations(paths, names, dict(ch.parents))
+        for u in range(len(uniq)):
+            members = np.nonzero(inverse == u)[0]
+            angle[:, u] = joint_angle[:, members[np.argmax([_degree(names[m], ch.parents) for m in members])]]
+        hv, owner = _region_handles(rest, mesh.faces.numpy(), len(uniq), joint_region * max(h, w))
+        c, s_ = np.cos(angle[:, owner]), np.sin(angle[:, owner])  # (F, Hn)
+        d = rest[hv] - rest[owner]  # (Hn, 2) offset from the region's joint at rest
+        region_paths = handle_paths[:, owner] + np.stack([c * d[:, 0] - s_ * d[:, 1], s_ * d[:, 0] + c * d[:, 1]], -1)
+        handles, targets = torch.from_numpy(hv), torch.from_numpy(region_paths)
+    else:
+        handles, targets = torch.arange(len(uniq)), torch.from_numpy(handle_paths)
+    arap = ARAPDeformer(mesh.vertices, mesh.faces, handles, **ARAP_OPTIONS)
+    verts = arap.solve(targets)  # (F, V, 2)
     truth = verts[:, torch.from_numpy(inverse)].to(torch.float64)
     if style == "paper":
         colour = torch.from_numpy(tex).permute(2, 0, 1)
