@@ -62,8 +62,11 @@ def test_anchor_share_says_how_much_the_anchor_was_used():
     assert float(none.anchor_share.abs().max()) == 0.0  # no anchored estimate
     share = first.anchor_share[1:]
     assert bool(((share >= 0) & (share <= 1)).all()) and float(share.max()) > 0.0
-    # on frame 1 the chain is the same match as the anchor (frame 0 -> 1): their agreement is no evidence,
-    # the spread is reported as unknown (the deviation), as without an anchor
+    # on frame 1 the anchor's match (frame 0 -> 1) is the chain's own: it is skipped, not counted twice, so
+    # frame 1 is the chain's alone (the same key-points and deviation as without an anchor, share 0) and
+    # the spread is reported as unknown (the deviation)
+    assert float(first.anchor_share[1].abs().max()) == 0.0
+    assert torch.equal(first.keypoints[1], none.keypoints[1]) and torch.equal(first.sigma[1], none.sigma[1])
     assert torch.equal(first.spread[1], first.sigma[1]) and torch.equal(none.spread[1], none.sigma[1])
 
 

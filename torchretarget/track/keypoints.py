@@ -207,15 +207,17 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
     var = torch.zeros(F, K, **like)  # squared pixels; 0 at frame 0 (given)
     failed: List[int] = []
     anchor_match = None
-    if anchor == "first" and F > 1:
-        anchor_match = match_shapes(contours[:1].expand(F - 1, -1, -1), contours[1:], **match_options)
+    if anchor == "first" and F > 2:
+        # frames 2..: on frame 1 the anchor's match (0 -> 1) is the chain's own, a second copy of the same
+        # evidence (fused, it would halve the variance and zero the spread), so it is skipped as with keyframes
+        anchor_match = match_shapes(contours[:1].expand(F - 2, -1, -1), contours[2:], **match_options)
         anchor_q = _match_quality(anchor_match.cost, anchor_match.inlier_fraction)
         anchor_bend = bending_energy(anchor_match.tps)
         # everything of the frame-0 anchor at once: its estimates and their local residuals
-        anchored_all = tps_transform(anchor_match.tps, kps[:1].expand(F - 1, -1, -1)) + \
-            _local_weights(kps[0], contours[0], float(diag[0]), _CARRY_SIGMA) @ _laid_on(anchor_match.warped, contours[1:])
-        res_a_all = _contour_gaps(anchor_match.warped, contours[1:]) @ \
-            _local_weights(kps[0], contours[0], float(diag[0])).T  # (F-1, K)
+        anchored_all = tps_transform(anchor_match.tps, kps[:1].expand(F - 2, -1, -1)) + \
+            _local_weights(kps[0], contours[0], float(diag[0]), _CARRY_SIGMA) @ _laid_on(anchor_match.warped, contours[2:])
+        res_a_all = _contour_gaps(anchor_match.warped, contours[2:]) @ \
+            _local_weights(kps[0], contours[0], float(diag[0])).T  # (F-2, K)
     key_index = 0  # the anchor frame
     chain_bend = 0.0  # bending of the consecutive splines since the anchor frame
     floor = 0.25  # pixels: the contour's own sampling noise, so that no estimate is taken as exact
@@ -234,9 +236,9 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
         estimate, var_f, q_anchor = chain, var_c, 0.0
         spread = None
         anchored = None
-        if anchor == "first":
-            q_anchor, bend_a = float(anchor_q[f - 1]), float(anchor_bend[f - 1])
-            anchored, res_a = anchored_all[f - 1], res_a_all[f - 1]
+        if anchor == "first" and f >= 2:
+            q_anchor, bend_a = float(anchor_q[f - 2]), float(anchor_bend[f - 2])
+            anchored, res_a = anchored_all[f - 2], res_a_all[f - 2]
         elif anchor == "keyframes" and key_index < f - 1:
             m_a = match_shapes(contours[key_index:key_index + 1], contours[f:f + 1], **match_options)
             q_anchor, bend_a = float(_match_quality(m_a.cost, m_a.inlier_fraction)[0]), float(bending_energy(m_a.tps)[0])
@@ -273,10 +275,6 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
             out_dist = distance_to_silhouette(masks[f:f + 1], estimate[None])[0].to(contours.dtype)
             estimate = project_inside(masks[f:f + 1], estimate[None])[0]
         sigma[f] = var_f.sqrt()
-        if f == key_index + 1:
-            # the anchor's match is the chain's own (frame 0 -> 1): their agreement is round-off, no evidence
-            # (the gallop's belly, ~30 px off on frame 1, had confidence 0.85 from a 0.04 px spread)
-            spread = None
         gap[f] = spread if spread is not None else sigma[f]  # no second estimate: its spread is unknown
         expected[f] = expected_error(100 * sigma[f] / scale, 100 * gap[f] / scale)
         c = torch.exp(-expected[f] / _CONFIDENCE_SCALE) * torch.exp(-out_dist / (0.02 * scale))
