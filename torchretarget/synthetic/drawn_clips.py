@@ -191,7 +191,7 @@ def drawn_clip(folder, n_frames: int = 48, motion: str = "moderate", style: str 
     handle_paths[:, inverse] = paths  # shared joints move together (bone lengths 0 stay 0)
     if joint_region:
         rest = mesh.vertices.double().numpy()
-        # a shared handle turns with all the bones that meet at any of its joints
+        # a shared handle (a root on a hip) turns as the one of its joints that has more bones
         angle = np.zeros((n_frames, len(uniq)))
         joint_angle = _star_rotations(paths, names, dict(ch.parents))
         for u in range(len(uniq)):

@@ -330,11 +330,12 @@ _LAID_ON_LIMIT = 0.04
 # char4 3.84 / 29.20 -> 3.57 / 23.59, char2 4.28 / 30.02 -> 4.61 / 30.02, char5 4.65 / 24.99 -> 4.58 / 25.68;
 # moderate clips unchanged (at 0.10 char5's max rose 3.62 -> 3.83).
 _BONE_LOST = 0.25
-# (score, expected error in % of the diagonal) knots of the isotonic fit, from
-# ``python scripts/eval_capture.py --calibrate`` (see docs/matching.md for the clips and the figures).
-_CALIBRATION = ((0.063, 0.04), (0.208, 0.205), (0.33, 0.28), (0.435, 0.382), (0.537, 0.466), (0.643, 0.533),
-                (0.754, 0.621), (0.883, 0.649), (1.033, 0.84), (1.263, 1.236), (1.679, 2.167), (2.272, 2.941),
-                (3.136, 4.364), (4.897, 5.804), (12.487, 5.977))
+# (score, expected error in % of the diagonal) knots of the isotonic fit, from ``python scripts/eval_capture.py
+# --variants moderate/paper moderate/flat large/paper large/flat --calibrate`` (24 region-harness clips, refitted
+# after the frame-1 anchor skip; docs/matching.md has the clips and the figures).
+_CALIBRATION = ((0.078, 0.06), (0.245, 0.201), (0.389, 0.329), (0.512, 0.409), (0.647, 0.541), (0.802, 0.664),
+                (0.976, 0.747), (1.184, 1.156), (1.522, 1.934), (1.975, 3.126), (2.443, 3.391), (3.016, 4.199),
+                (3.814, 5.583), (5.509, 6.307), (8.348, 6.307), (12.7, 6.307))
 # confidence = exp(-expected error / this): 0.3 (the default min_confidence) at 3 % of the diagonal
 _CONFIDENCE_SCALE = 3.0 / math.log(1 / 0.3)
 _BEND_RATIO = 4.0  # an anchor spline bending this many times more than the chain's since the anchor is rejected
