@@ -149,7 +149,8 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
         bone_tolerance: the fraction by which a bone may stretch or shrink before it is corrected (0: rigid
             bones; raise it for squash and stretch).
         frame_names: F names used in warnings.
-        anchor: ``"none"`` (chain only), ``"first"`` (also match every frame against frame 0) or
+        anchor: ``"none"`` (chain only), ``"first"`` (also match every frame from frame 2 on against frame 0;
+            on frame 1 that match is the chain's own) or
             ``"keyframes"`` (against the latest keyframe: a frame whose key-points all tracked with a
             standard deviation under 1 % of the diagonal and whose consecutive match had quality
             >= ``keyframe_quality``, and at least 4 frames before).
