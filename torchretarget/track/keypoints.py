@@ -145,7 +145,8 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
         bone_tolerance: the fraction by which a bone may stretch or shrink before it is corrected (0: rigid
             bones; raise it for squash and stretch).
         frame_names: F names used in warnings.
-        anchor: ``"none"`` (chain only), ``"first"`` (also match every frame against frame 0) or
+        anchor: ``"none"`` (chain only), ``"first"`` (also match every frame from frame 2 on against frame 0;
+            on frame 1 that match is the chain's own) or
             ``"keyframes"`` (against the latest keyframe: a frame whose key-points all tracked with a
             standard deviation under 1 % of the diagonal and whose consecutive match had quality
             >= ``keyframe_quality``, and at least 4 frames before).
@@ -203,15 +204,17 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
     var = torch.zeros(F, K, **like)  # squared pixels; 0 at frame 0 (given)
     failed: List[int] = []
     anchor_match = None
-    if anchor == "first" and F > 1:
-        anchor_match = match_shapes(contours[:1].expand(F - 1, -1, -1), contours[1:], **match_options)
+    if anchor == "first" and F > 2:
+        # frames 2..: on frame 1 the anchor's match (0 -> 1) is the chain's own, a second copy of the same
+        # evidence (fused, it would halve the variance and zero the spread), so it is skipped as with keyframes
+        anchor_match = match_shapes(contours[:1].expand(F - 2, -1, -1), contours[2:], **match_options)
         anchor_q = _match_quality(anchor_match.cost, anchor_match.inlier_fraction)
         anchor_bend = bending_energy(anchor_match.tps)
         # everything of the frame-0 anchor at once: its estimates and their local residuals
-        anchored_all = tps_transform(anchor_match.tps, kps[:1].expand(F - 1, -1, -1)) + \
-            _local_weights(kps[0], contours[0], float(diag[0]), _CARRY_SIGMA) @ _laid_on(anchor_match.warped, contours[1:])
-        res_a_all = _contour_gaps(anchor_match.warped, contours[1:]) @ \
-            _local_weights(kps[0], contours[0], float(diag[0])).T  # (F-1, K)
+        anchored_all = tps_transform(anchor_match.tps, kps[:1].expand(F - 2, -1, -1)) + \
+            _local_weights(kps[0], contours[0], float(diag[0]), _CARRY_SIGMA) @ _laid_on(anchor_match.warped, contours[2:])
+        res_a_all = _contour_gaps(anchor_match.warped, contours[2:]) @ \
+            _local_weights(kps[0], contours[0], float(diag[0])).T  # (F-2, K)
     key_index = 0  # the anchor frame
     chain_bend = 0.0  # bending of the consecutive splines since the anchor frame
     floor = 0.25  # pixels: the contour's own sampling noise, so that no estimate is taken as exact
@@ -230,9 +233,9 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
         estimate, var_f, q_anchor = chain, var_c, 0.0
         spread = None
         anchored = None
-        if anchor == "first":
-            q_anchor, bend_a = float(anchor_q[f - 1]), float(anchor_bend[f - 1])
-            anchored, res_a = anchored_all[f - 1], res_a_all[f - 1]
+        if anchor == "first" and f >= 2:
+            q_anchor, bend_a = float(anchor_q[f - 2]), float(anchor_bend[f - 2])
+            anchored, res_a = anchored_all[f - 2], res_a_all[f - 2]
         elif anchor == "keyframes" and key_index < f - 1:
             m_a = match_shapes(contours[key_index:key_index + 1], contours[f:f + 1], **match_options)
             q_anchor, bend_a = float(_match_quality(m_a.cost, m_a.inlier_fraction)[0]), float(bending_energy(m_a.tps)[0])
@@ -269,10 +272,6 @@ def track_contours(contours: torch.Tensor, masks: torch.Tensor, keypoints: torch
             out_dist = distance_to_silhouette(masks[f:f + 1], estimate[None])[0].to(contours.dtype)
             estimate = project_inside(masks[f:f + 1], estimate[None])[0]
         sigma[f] = var_f.sqrt()
-        if f == key_index + 1:
-            # the anchor's match is the chain's own (frame 0 -> 1): their agreement is round-off, no evidence
-            # (the gallop's belly, ~30 px off on frame 1, had confidence 0.85 from a 0.04 px spread)
-            spread = None
         gap[f] = spread if spread is not None else sigma[f]  # no second estimate: its spread is unknown
         expected[f] = expected_error(100 * sigma[f] / scale, 100 * gap[f] / scale)
         c = torch.exp(-expected[f] / _CONFIDENCE_SCALE) * torch.exp(-out_dist / (0.02 * scale))
@@ -328,11 +327,12 @@ _LAID_ON_LIMIT = 0.04
 # char4 3.84 / 29.20 -> 3.57 / 23.59, char2 4.28 / 30.02 -> 4.61 / 30.02, char5 4.65 / 24.99 -> 4.58 / 25.68;
 # moderate clips unchanged (at 0.10 char5's max rose 3.62 -> 3.83).
 _BONE_LOST = 0.25
-# (score, expected error in % of the diagonal) knots of the isotonic fit, from
-# ``python scripts/eval_capture.py --calibrate`` (see docs/matching.md for the clips and the figures).
-_CALIBRATION = ((0.063, 0.04), (0.208, 0.205), (0.33, 0.28), (0.435, 0.382), (0.537, 0.466), (0.643, 0.533),
-                (0.754, 0.621), (0.883, 0.649), (1.033, 0.84), (1.263, 1.236), (1.679, 2.167), (2.272, 2.941),
-                (3.136, 4.364), (4.897, 5.804), (12.487, 5.977))
+# (score, expected error in % of the diagonal) knots of the isotonic fit, from ``python scripts/eval_capture.py
+# --variants moderate/paper moderate/flat large/paper large/flat --calibrate`` (24 region-harness clips, refitted
+# after the frame-1 anchor skip; docs/matching.md has the clips and the figures).
+_CALIBRATION = ((0.078, 0.06), (0.245, 0.201), (0.389, 0.329), (0.512, 0.409), (0.647, 0.541), (0.802, 0.664),
+                (0.976, 0.747), (1.184, 1.156), (1.522, 1.934), (1.975, 3.126), (2.443, 3.391), (3.016, 4.199),
+                (3.814, 5.583), (5.509, 6.307), (8.348, 6.307), (12.7, 6.307))
 # confidence = exp(-expected error / this): 0.3 (the default min_confidence) at 3 % of the diagonal
 _CONFIDENCE_SCALE = 3.0 / math.log(1 / 0.3)
 _BEND_RATIO = 4.0  # an anchor spline bending this many times more than the chain's since the anchor is rejected
