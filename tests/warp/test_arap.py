@@ -437,7 +437,7 @@ def test_flip_guard_clears_the_large_motion_locally(shared_data):
     """char1 on the harness's large motion: the refinement alone leaves inverted triangles on most frames
     (the guard that refactored the whole mesh left 1 on one frame); the patch guard leaves none, moves only
     the vertices near the folds (most of the mesh keeps the refined positions exactly) and, after its flip-free
-    descent, costs little distortion over the unguarded (folded) refinement."""
+    descents, costs little distortion over the unguarded (folded) refinement."""
     from torchretarget.warp.distortion import arap_energy, flipped_triangles
     mesh, q, arap = _char1_on_harness("large")
     plain = arap.solve_report(q, flip_rounds=0)
@@ -450,7 +450,7 @@ def test_flip_guard_clears_the_large_motion_locally(shared_data):
     assert float(same[after.guarded_frames].min()) > 0.5
     e_plain = float(arap_energy(plain.vertices, mesh.vertices, mesh.faces).mean())
     e_after = float(arap_energy(after.vertices, mesh.vertices, mesh.faces).mean())
-    assert e_plain <= e_after < 1.1 * e_plain
+    assert e_after < 1.1 * e_plain  # (its Newton descent can end below the folded 10-iteration refinement)
 
 
 def test_flip_guard_of_a_clip_equals_frame_by_frame(shared_data):

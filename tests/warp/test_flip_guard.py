@@ -87,3 +87,72 @@ def test_pig_large_motion_is_cleared_and_batched_equals_per_frame(shared_data, m
     alone = np.concatenate([g.guard(X[i:i + 1].copy(), 10, 12) for i in range(X.shape[0])])
     assert np.allclose(both, alone, atol=1e-8)
     assert np.allclose(both[:, :q.shape[1]], X[:, :q.shape[1]], atol=1e-12)  # the handles stay put
+
+
+def _dense_terms(g, x, mu, rhat):
+    """The Newton kernel's energy, gradient and Hessian over every vertex of one frame ``x (V, 2)`` (nothing
+    pinned), the Hessian dense."""
+    from torchretarget.warp.flip_guard import _newton_terms
+    T, V = g.faces.shape[0], x.shape[0]
+    p = _Patches(g, np.ones((1, T), dtype=bool))
+    c0, c1, c2 = p.corners
+    dof = (2 * np.repeat(np.stack([c0, c1, c2], 1), 2, axis=1) + np.tile([0, 1], 3)).astype(np.int64)
+    hpos = (dof[:, :, None] * 2 * V + dof[:, None, :]).astype(np.int64)
+    e, gr, h = np.zeros(1), np.zeros(2 * V), np.zeros(4 * V * V)
+    _newton_terms(x, c0, c1, c2, p.tri, p.gt, g._L6, g._mc, g._ms, g._L6_pinv, g._cross6, p.sign, g.rest_area2,
+                  mu, rhat, dof, hpos, e, gr, h, True)
+    return e[0], gr, h.reshape(2 * V, 2 * V)
+
+
+def test_newton_terms_are_the_energy_its_gradient_and_a_psd_hessian(guard_on_grid):
+    """The Newton step's per-triangle terms on a 7 x 7 grid: without the barrier the energy is the guard's
+    (up to its rest constant); the gradient is the energy's (central differences, barrier on); the Hessian
+    is positive semidefinite, and on a stretch (every triangle's |(c, s)| above twice its area, where
+    ARAP's Hessian is PSD itself) it is the energy's exact Hessian (central differences of the gradient)."""
+    g, X, f = guard_on_grid
+    x = X[0]
+    e0, _, _ = _dense_terms(g, x, 0.0, 0.25)
+    assert np.isclose(e0 + float((g.we * (g.ex ** 2 + g.ey ** 2)).sum()), g.energy(x[None])[0], rtol=1e-10)
+    rng = np.random.default_rng(3)
+    x = X[0].mean(0) + (X[0] - X[0].mean(0)) * np.array([0.5, 0.6]) + rng.standard_normal(x.shape) * 0.3
+    assert not g.inverted(x[None]).any()
+    e, grad, H = _dense_terms(g, x, 0.7, 0.5)  # area ratio about 0.3: the barrier is on everywhere
+    fd = np.zeros_like(grad)
+    h = 1e-6
+    for k in range(grad.size):
+        xp, xm = x.copy().ravel(), x.copy().ravel()
+        xp[k] += h
+        xm[k] -= h
+        fd[k] = (_dense_terms(g, xp.reshape(x.shape), 0.7, 0.5)[0] - _dense_terms(g, xm.reshape(x.shape), 0.7, 0.5)[0]) / (2 * h)
+    assert np.allclose(grad, fd, rtol=1e-5, atol=1e-5 * np.abs(grad).max())
+    assert np.linalg.eigvalsh(H).min() > -1e-9 * np.abs(H).max()
+    xs = X[0] * 1.6
+    _, g0, Hs = _dense_terms(g, xs, 0.0, 0.25)
+    fdh = np.zeros_like(Hs)
+    for k in range(g0.size):
+        xp, xm = xs.copy().ravel(), xs.copy().ravel()
+        xp[k] += h
+        xm[k] -= h
+        fdh[:, k] = (_dense_terms(g, xp.reshape(xs.shape), 0.0, 0.25)[1] - _dense_terms(g, xm.reshape(xs.shape), 0.0, 0.25)[1]) / (2 * h)
+    assert np.allclose(Hs, fdh, atol=1e-5 * np.abs(Hs).max())
+
+
+def test_newton_descent_lowers_the_pig_energy_flip_free(shared_data, monkeypatch):
+    """char6's large motion (frames 4-16, the mirrored handle triangle): after the guard's rounds and its
+    reweighted descent, the Newton descent lowers each frame's energy (never raises it; 6 % in all here),
+    inverts nothing and leaves the handles and every vertex outside the patches where they were."""
+    import torchretarget.warp.flip_guard as fg
+    mesh, q, arap = _on_harness("char6", "large")
+    plain = arap.solve_report(q[4:16], flip_rounds=0)
+    X = plain.vertices.numpy()[plain.flipped.numpy() > 0]
+    g = arap._guard
+    monkeypatch.setattr(fg, "NEWTON_SCHEDULE", ())
+    before = g.guard(X.copy(), 10, 12)
+    monkeypatch.undo()
+    after = g.guard(X.copy(), 10, 12)
+    assert not g.inverted(after).any()
+    e0, e1 = g.energy(before), g.energy(after)
+    assert (e1 <= e0).all() and e1.sum() < 0.94 * e0.sum()
+    moved = (before != after).any(-1)
+    assert not moved[:, :q.shape[1]].any()
+    assert ((X != before).any(-1) | ~moved).all()  # the Newton descent moves only what the guard's patch moved

@@ -21,6 +21,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..core.jit import njit
+
 FLIP_STIFFENING = 2.0  # factor applied per round to the rigidity of inverted triangles and their neighbours
 RETRY_STIFFENING = 1.5  # the frames still inverted after the rounds: again from the start, this factor per round,
 RETRY_ROUND_FACTOR = 2  # this many times the rounds,
@@ -29,6 +31,10 @@ RETRY_RINGS = (10, 6)  # and patches of these many rings, in turn (10 clears the
 GUARD_DESCENT_STEPS = 10  # flip-free descent steps after the guard's stiffened solve
 GUARD_RINGS = 6  # the flip guard's patch: vertex rings around the inverted triangles of each round
 DESCENT_BARRIER = 0.1  # the descent's reweighting: rigidity 1 + mu (1/r - 1)^2 where a triangle's area ratio r < 1
+NEWTON_SCHEDULE = ((1.0, 8), (0.1, 4))  # the flip-free Newton descent: (barrier weight, steps) in turn
+NEWTON_BARRIER_START = 0.25  # its barrier acts on triangles whose area ratio to the rest is below this
+NEWTON_RINGS = 0  # its region: the guard's patch grown by this many vertex rings (None: the whole mesh); char6
+# large: 0 rings 0.2743 of TPS, 3: 0.2731, 6: 0.2722, the whole mesh 0.2699 at about twice the time (0 keeps the guard local)
 
 
 def _first_root(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
@@ -48,6 +54,75 @@ def _first_root(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
 
 def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
+
+
+@njit
+def _newton_terms(x, c0, c1, c2, tri, gt, L6, mc, ms, L6_pinv, cross6, sign, rest2, mu, rhat, dof, hpos,
+                  e_out, g_out, h_out, hessian):
+    """Per patch triangle ``n`` (frame ``gt[n]``, triangle ``tri[n]``, corners ``c0, c1, c2`` in the stacked
+    ``x``): the energy plus barrier added to ``e_out[gt[n]]``; with ``hessian``, its gradient over the corners'
+    coordinates added to ``g_out`` at ``dof (N, 6)`` (-1: pinned) and a positive semidefinite approximation of
+    its Hessian to ``h_out`` at ``hpos (N, 6, 6)``.
+
+    ARAP's Hessian ``2 L - (2/n) v v^T`` (``v = (-s mc + c ms) / n``) is negative along ``v`` once ``n`` is
+    small; its largest PSD part takes ``gamma = min(2/n, 2 / v^T L^+ v)`` (for cotangent weights
+    ``min(2/n, 1/A)``). The barrier ``mu A b(r)`` on the area ratio ``r``, ``b = -(r - rhat)^2 log(r/rhat)``
+    below ``rhat`` and 0 above (C2), contributes its Gauss-Newton part ``b'' g_r g_r^T`` (``b'' > 0``)."""
+    x6 = np.empty(6)
+    Lx = np.empty(6)
+    Cx = np.empty(6)
+    g6 = np.empty(6)
+    v = np.empty(6)
+    for n in range(tri.size):
+        t = tri[n]
+        for k in range(2):
+            x6[k], x6[2 + k], x6[4 + k] = x[c0[n], k], x[c1[n], k], x[c2[n], k]
+        c = 0.0
+        s = 0.0
+        xLx = 0.0
+        xCx = 0.0
+        for i in range(6):
+            li = 0.0
+            ci = 0.0
+            for j in range(6):
+                li += L6[t, i, j] * x6[j]
+                ci += cross6[i, j] * x6[j]
+            Lx[i], Cx[i] = li, ci
+            xLx += li * x6[i]
+            xCx += ci * x6[i]
+            c += mc[t, i] * x6[i]
+            s += ms[t, i] * x6[i]
+        nrm = max(np.sqrt(c * c + s * s), 1e-300)
+        e = xLx - 2.0 * nrm
+        k = sign[n] / rest2[t]
+        r = k * xCx
+        mA = 0.0
+        lg = dr = ra = 0.0
+        if r < rhat:
+            ra = max(r, 1e-300)
+            lg, dr = np.log(ra / rhat), ra - rhat
+            mA = mu * 0.5 * rest2[t]
+            e -= mA * dr * dr * lg
+        e_out[gt[n]] += e
+        if not hessian:
+            continue
+        b1 = mA * (-2.0 * dr * lg - dr * dr / ra) if mA > 0 else 0.0
+        for i in range(6):
+            g6[i] = 2.0 * Lx[i] - 2.0 * (c * mc[t, i] + s * ms[t, i]) / nrm + b1 * 2.0 * k * Cx[i]
+            v[i] = (-s * mc[t, i] + c * ms[t, i]) / nrm
+            if dof[n, i] >= 0:
+                g_out[dof[n, i]] += g6[i]
+        q = 0.0
+        for i in range(6):
+            for j in range(6):
+                q += v[i] * L6_pinv[t, i, j] * v[j]
+        gam = min(2.0 / nrm, 2.0 / max(q, 1e-300))
+        b2 = mA * (-2.0 * lg - 4.0 * dr / ra + dr * dr / (ra * ra)) if mA > 0 else 0.0
+        for i in range(6):
+            for j in range(6):
+                h = hpos[n, i, j]
+                if h >= 0:
+                    h_out[h] += 2.0 * L6[t, i, j] - gam * v[i] * v[j] + b2 * 4.0 * k * k * Cx[i] * Cx[j]
 
 
 class FlipGuard:
@@ -71,6 +146,20 @@ class FlipGuard:
         T, V = faces.shape[0], handle_vertex.shape[0]
         self.incidence = sp.csr_matrix((np.ones(3 * T), (np.repeat(np.arange(T), 3), faces.ravel())), shape=(T, V))
         self.adjacency = (self.incidence @ self.incidence.T).tocsr()  # triangles sharing a vertex
+        # the Newton descent's per-triangle pieces over its corners' coordinates (x0, y0, x1, y1, x2, y2): edge n
+        # d_n = S_n x6; the energy sum_n w_n |d_n|^2 - 2 |(c, s)| + const with (c, s) = (mc . x6, ms . x6)
+        S = np.zeros((3, 2, 6))
+        for n in range(3):
+            S[n, :, 2 * ((n + 1) % 3):2 * ((n + 1) % 3) + 2] += np.eye(2)
+            S[n, :, 2 * n:2 * n + 2] -= np.eye(2)
+        w, ex, ey = (a.reshape(T, 3) for a in (edge_weights, rest_ex, rest_ey))
+        self._L6 = np.einsum("tn,nij,nil->tjl", w, S, S)  # sum_n w_n S_n^T S_n
+        self._mc = np.einsum("tn,nij,tni->tj", w, S, np.stack([ex, ey], -1))
+        self._ms = np.einsum("tn,nij,tni->tj", w, S, np.stack([-ey, ex], -1))
+        self._L6_pinv = np.linalg.pinv(self._L6, hermitian=True)
+        a1, a2 = S[0], -S[2]  # corner 1 - corner 0, corner 2 - corner 0
+        C = a1.T @ np.array([[0.0, 1.0], [-1.0, 0.0]]) @ a2
+        self._cross6 = 0.5 * (C + C.T)  # cross(x1 - x0, x2 - x0) = x6^T C x6
 
     def energy(self, X: np.ndarray) -> np.ndarray:
         """``(G,)`` the refinement's (unstiffened) energy of ``X (G, V, 2)``: per triangle
@@ -107,7 +196,17 @@ class FlipGuard:
         done = np.nonzero((best_n == 0) & region.any(1))[0]
         if done.size:
             best[done] = self.descent(best[done], region[done], GUARD_DESCENT_STEPS)
+            best[done] = self.newton(best[done], self._grown(region[done], NEWTON_RINGS))
         return best
+
+    def _grown(self, region: np.ndarray, rings) -> np.ndarray:
+        """``region (G, T)`` grown by ``rings`` vertex rings (None: every triangle)."""
+        if rings is None:
+            return np.ones_like(region)
+        grow = region.T.astype(np.float64)
+        for _ in range(rings):
+            grow = self.adjacency @ grow
+        return grow.T > 0
 
     def _rounds(self, X: np.ndarray, iterations: int, rounds: int, stiffening: float, rings: int):
         """The stiffening rounds on ``X (G, V, 2)`` (changed): each frame's mesh with the fewest inverted
@@ -189,6 +288,86 @@ class FlipGuard:
         return x.reshape(G, V, 2)
 
 
+    def newton(self, X: np.ndarray, region: np.ndarray, schedule=None, rhat: float = NEWTON_BARRIER_START) -> np.ndarray:
+        """Flip-free Newton descent of the unstiffened energy on each frame's ``region (G, T)`` from a flip-free
+        ``X (G, V, 2)``: for each ``(mu, steps)`` of ``schedule`` (default ``NEWTON_SCHEDULE``), projected Newton steps on the energy plus
+        a barrier ``mu A b(r)`` on the area ratios below ``rhat`` (zero above, so the barrier leaves unsquashed
+        triangles to the energy alone), each cut before any triangle's area reaches zero (the first root of
+        a quadratic per triangle, Smith and Schaefer's inversion-free line search) and backtracked until the
+        energy plus barrier falls (Armijo). The Hessian's pattern is the same at every step: its symbolic
+        Cholesky is found once (transfer's ``SPDFactor``), each step refactors numerically. Each frame keeps
+        the iterate of lowest unstiffened energy it met, so the energy never rises and no triangle inverts.
+        """
+        from ..transfer._sparse import SPDFactor
+        import scipy.sparse as sp
+        G, V = X.shape[:2]
+        schedule = NEWTON_SCHEDULE if schedule is None else schedule
+        p = _Patches(self, region)
+        x = X.reshape(G * V, 2).copy()
+        if not p.n or not schedule:
+            return x.reshape(G, V, 2)
+        loc = np.full(G * V, -1)
+        loc[p.free_idx] = np.arange(p.n)
+        c0, c1, c2 = p.corners
+        lc = np.repeat(np.stack([loc[c0], loc[c1], loc[c2]], 1), 2, axis=1)  # (N, 6) the corners' free index
+        dof = np.where(lc >= 0, 2 * lc + np.tile([0, 1], 3), -1)
+        ok = dof >= 0
+        pair = ok[:, :, None] & ok[:, None, :]
+        ii = np.broadcast_to(dof[:, :, None], pair.shape)[pair]
+        jj = np.broadcast_to(dof[:, None, :], pair.shape)[pair]
+        nd = 2 * p.n
+        keys = np.concatenate([ii * nd + jj, np.arange(nd) * (nd + 1)])  # the diagonal always stored
+        ukeys, pos = np.unique(keys, return_inverse=True)
+        indptr = np.searchsorted(ukeys // nd, np.arange(nd + 1))
+        indices = ukeys % nd
+        hpos = np.full(pair.shape, -1, dtype=np.int64)
+        hpos[pair] = pos[:ii.size]
+        pos_d = pos[ii.size:]
+        fr = p.free_frame
+        best, e_best = x.copy(), p.energy(x)
+        analysis = None
+        consts = (c0, c1, c2, p.tri, p.gt, self._L6, self._mc, self._ms, self._L6_pinv, self._cross6, p.sign,
+                  self.rest_area2)
+
+        def terms(x, mu, hessian):
+            obj, gv, data = np.zeros(G), np.zeros(nd), np.zeros(ukeys.size if hessian else 0)
+            _newton_terms(x, *consts, mu, rhat, dof, hpos, obj, gv, data, hessian)
+            return obj, gv, data
+
+        for mu, steps in schedule:
+            for _ in range(steps):
+                obj, gv, data = terms(x, mu, True)
+                data[pos_d] += 1e-10 * np.abs(data).max()  # the vertices of degenerate triangles
+                f = SPDFactor(sp.csr_matrix((data, indices, indptr), shape=(nd, nd)), "flip guard's Newton step",
+                              analysis=analysis)
+                analysis = analysis or f.analysis()
+                dv = -f.solve(gv).reshape(-1, 2)
+                D = np.zeros_like(x)
+                D[p.free_idx] = dv
+                a1, a2, b1, b2 = x[c1] - x[c0], x[c2] - x[c0], D[c1] - D[c0], D[c2] - D[c0]
+                tr = _first_root(p.sign * _cross(b1, b2), p.sign * (_cross(a1, b2) + _cross(b1, a2)),
+                                 p.sign * _cross(a1, a2))
+                t = np.full(G, np.inf)
+                np.minimum.at(t, p.gt, tr)
+                t = np.minimum(1.0, 0.9 * t)
+                slope = np.bincount(fr, weights=(gv.reshape(-1, 2) * dv).sum(1), minlength=G)  # < 0
+                take = np.zeros(G, dtype=bool)
+                for _ in range(20):  # backtracking, per frame
+                    xn = x.copy()
+                    xn[p.free_idx] += np.where(take, 0.0, t)[fr, None] * dv
+                    take |= terms(xn, mu, False)[0] <= obj + 1e-4 * t * slope
+                    if take.all():
+                        break
+                    t = np.where(take, t, 0.5 * t)
+                t = np.where(take, t, 0.0)
+                x[p.free_idx] += t[fr, None] * dv
+                e_x = p.energy(x)
+                low = e_x < e_best
+                sel = p.free_idx[low[fr]]
+                best[sel], e_best[low] = x[sel], e_x[low]
+        return best.reshape(G, V, 2)
+
+
 class _Patches:
     """The patches ``region (G, T)`` of G frames as one block-diagonal system: the vertices of each frame's
     region move, except handles and vertices that also belong to a triangle outside it (so the energy outside
@@ -241,6 +420,9 @@ class _Patches:
         return (self.DT.multiply(w[None]) @ self.DT.T).tocsc()
 
     def factor(self, w: np.ndarray):
+        """The factor of the system for ``w`` (``splu``: on these patches, each round a new pattern, it
+        factors and solves faster than transfer's ``SPDFactor``, whose ordering and analysis a fresh pattern
+        pays each time; measured in issue 12's sixth round)."""
         import scipy.sparse.linalg as spla
         return spla.splu(self.matrix(w))
 
