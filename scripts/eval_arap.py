@@ -10,7 +10,11 @@ handles, each frame started from the previous frame's result), and the refinemen
 against libigl's measured in the same run (noisy: the machine is shared).
 
     python scripts/eval_arap.py [--chars char1,char6] [--motions crossing,large,moderate] [--iterations 10]
-        [--markdown]
+        [--markdown] [--before] [--per-frame]
+
+``--before`` also solves with the flip guard as it was before its Newton descent (``NEWTON_SCHEDULE``
+emptied), in the same run: flips, E/TPS and ms/frame. ``--per-frame`` prints each frame's E/TPS (refined,
+before, libigl, and the unguarded refinement) with its inverted triangles: where the guard's energy goes.
 
 libigl (``pip install libigl``, in the ``bench`` extra) is optional: without it its columns are empty.
 Real data: ``../shared/data/characters/animated-drawings`` (exits 0 with a note when absent).
@@ -64,7 +68,9 @@ def libigl_solve(rest: torch.Tensor, faces: torch.Tensor, q: torch.Tensor, itera
     return torch.from_numpy(np.stack(out)), (time.perf_counter() - t0) / q.shape[0]
 
 
-def evaluate(folder: pathlib.Path, motion: str, iterations, use_igl: bool) -> dict:
+def evaluate(folder: pathlib.Path, motion: str, iterations, use_igl: bool, before: bool = False,
+             per_frame: bool = False) -> dict:
+    import torchretarget.warp.flip_guard as flip_guard
     from torchretarget.synthetic.joint_motion import swing_skeleton
     from torchretarget.warp.arap import DEFAULT_FLIP_ROUNDS, ARAPDeformer
     from torchretarget.warp.baseline import tps_baseline
@@ -76,22 +82,34 @@ def evaluate(folder: pathlib.Path, motion: str, iterations, use_igl: bool) -> di
     base = arap_energy(tps_baseline(rest, uniq, q), rest, faces).mean()
     row = {"char": folder.name, "motion": motion, "V": rest.shape[0], "T": faces.shape[0], "K": len(uniq)}
     arap = ARAPDeformer(rest, faces, torch.arange(len(uniq)), iterations=0, flip_rounds=0)
-    for label, it, fl in (("two-step", 0, 0), ("refined", iterations, DEFAULT_FLIP_ROUNDS)):
-        arap.solve_report(q[:2], iterations=it, flip_rounds=fl)  # warm-up
-        t0 = time.perf_counter()
-        sol = arap.solve_report(q, iterations=it, flip_rounds=fl)
-        dt = (time.perf_counter() - t0) / q.shape[0]
+    runs = [("two-step", 0, 0, None), ("refined", iterations, DEFAULT_FLIP_ROUNDS, None)]
+    if before:  # the guard without its Newton descent, alternating with the refined solve (same run)
+        runs.insert(1, ("before", iterations, DEFAULT_FLIP_ROUNDS, ()))
+    if per_frame:
+        runs.append(("unguarded", iterations, 0, None))
+    schedule = flip_guard.NEWTON_SCHEDULE
+    for label, it, fl, sched in runs:
+        flip_guard.NEWTON_SCHEDULE = schedule if sched is None else sched
+        try:
+            arap.solve_report(q[:2], iterations=it, flip_rounds=fl)  # warm-up
+            t0 = time.perf_counter()
+            sol = arap.solve_report(q, iterations=it, flip_rounds=fl)
+            dt = (time.perf_counter() - t0) / q.shape[0]
+        finally:
+            flip_guard.NEWTON_SCHEDULE = schedule
         e = arap_energy(sol.vertices, rest, faces)
         flips = flipped_triangles(sol.vertices, rest, faces)
         row[label] = {"flipped_max": int(flips.max()), "flipped_frames": int((flips > 0).sum()),
                       "energy_vs_tps": float(e.mean() / base), "s_per_frame": dt,
                       "energy_per_iteration": sol.energy.sum(1).tolist(), "guarded": sol.guarded_frames,
-                      "unresolved": sol.unresolved_frames}
+                      "unresolved": sol.unresolved_frames, "frames": (e / base).tolist(), "flips": flips.tolist()}
     if use_igl:
         vi, dt = libigl_solve(rest, faces, q)
         flips = flipped_triangles(vi, rest, faces)
+        e = arap_energy(vi, rest, faces) / base
         row["libigl"] = {"flipped_max": int(flips.max()), "flipped_frames": int((flips > 0).sum()),
-                         "energy_vs_tps": float(arap_energy(vi, rest, faces).mean() / base), "s_per_frame": dt}
+                         "energy_vs_tps": float(e.mean()), "s_per_frame": dt, "frames": e.tolist(),
+                         "flips": flips.tolist()}
     return row
 
 
@@ -102,6 +120,8 @@ def main() -> int:
     ap.add_argument("--iterations", type=int, default=None, help="refinement iterations (default: the deformer's)")
     ap.add_argument("--threads", type=int, default=0)
     ap.add_argument("--markdown", action="store_true", help="print the table as Markdown")
+    ap.add_argument("--before", action="store_true", help="also the guard without its Newton descent (same run)")
+    ap.add_argument("--per-frame", action="store_true", help="print each frame's E/TPS and inverted triangles")
     args = ap.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -120,20 +140,31 @@ def main() -> int:
     sep = "|" if args.markdown else " "
     head = ["character", "motion", "V", "two-step: flips, E/TPS", f"refined ({iterations} it): flips, E/TPS",
             "libigl 10 it: flips, E/TPS", "ours ms/frame", "libigl ms/frame"]
+    if args.before:
+        head[4:4] = ["before Newton: flips, E/TPS"]
+        head.append("before ms/frame")
     print(sep.join(head) if not args.markdown else "| " + " | ".join(head) + " |\n|" + "---|" * len(head))
     for name in args.chars.split(","):
         for motion in args.motions.split(","):
-            r = evaluate(DATA / name, motion, iterations, use_igl)
+            r = evaluate(DATA / name, motion, iterations, use_igl, args.before, args.per_frame)
             cell = lambda d: f"{d['flipped_max']} ({d['flipped_frames']} fr), {d['energy_vs_tps']:.3f}"
             ig = r.get("libigl")
             cols = [r["char"], motion, str(r["V"]), cell(r["two-step"]), cell(r["refined"]),
                     cell(ig) if ig else "-", f"{r['refined']['s_per_frame'] * 1e3:.2f}",
                     f"{ig['s_per_frame'] * 1e3:.2f}" if ig else "-"]
+            if args.before:
+                cols[4:4] = [cell(r["before"])]
+                cols.append(f"{r['before']['s_per_frame'] * 1e3:.2f}")
             print("| " + " | ".join(cols) + " |" if args.markdown else "  ".join(cols), flush=True)
             e = r["refined"]["energy_per_iteration"]
             print(f"    refinement energy per iteration (sum over frames): {e[0]:.4g} -> {e[-1]:.4g}; "
                   f"flip guard on frames {r['refined']['guarded']}, unresolved {r['refined']['unresolved']}",
                   flush=True)
+            if args.per_frame:
+                labels = [k for k in ("refined", "before", "libigl", "unguarded") if k in r]
+                print("    frame  " + "  ".join(f"{k}: E/TPS (flips)" for k in labels))
+                for f in range(len(r["refined"]["frames"])):
+                    print(f"    {f:5d}  " + "  ".join(f"{r[k]['frames'][f]:.4f} ({r[k]['flips'][f]})" for k in labels))
     return 0
 
 
