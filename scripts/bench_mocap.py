@@ -38,12 +38,14 @@ class FactorCounter:
 
     def __init__(self):
         import scipy.sparse.linalg as spla
+        from torchretarget.transfer import _sparse
         from torchretarget.warp import arap, flip_guard
 
         self.phase, self.calls, self.in_guard = "other", {}, False
         self._spla, self._arap, self._fg = spla, arap, flip_guard
         self._splu, self._band = spla.splu, arap._SparseCholesky.__init__
         self._patch_band, self._guard = flip_guard._Patches.banded_factor, flip_guard.FlipGuard.guard
+        self._sparse, self._spd = _sparse, _sparse.SPDFactor.__init__
         self._init, self._solve = arap.ARAPDeformer.__init__, arap.ARAPDeformer.solve_report
         counter = self
 
@@ -58,6 +60,11 @@ class FactorCounter:
         def patch_band(obj, *a, **k):  # the guard's descent: a banded Cholesky of its patches (LAPACK)
             counter.calls.setdefault(counter.phase, []).append(("banded Cholesky", obj.n, True))
             return counter._patch_band(obj, *a, **k)
+
+        def spd(obj, A, *a, **k):  # the guard's Newton descent (the whole mesh's go through _SparseCholesky)
+            if counter.in_guard:
+                counter.calls.setdefault(counter.phase, []).append(("supernodal Cholesky", A.shape[0], True))
+            return counter._spd(obj, A, *a, **k)
 
         def guard(obj, *a, **k):
             counter.in_guard = True
@@ -79,11 +86,13 @@ class FactorCounter:
 
         spla.splu, arap._SparseCholesky.__init__ = splu, band
         flip_guard._Patches.banded_factor, flip_guard.FlipGuard.guard = patch_band, guard
+        _sparse.SPDFactor.__init__ = spd
         arap.ARAPDeformer.__init__, arap.ARAPDeformer.solve_report = init, solve
 
     def restore(self):
         self._spla.splu, self._arap._SparseCholesky.__init__ = self._splu, self._band
         self._fg._Patches.banded_factor, self._fg.FlipGuard.guard = self._patch_band, self._guard
+        self._sparse.SPDFactor.__init__ = self._spd
         self._arap.ARAPDeformer.__init__, self._arap.ARAPDeformer.solve_report = self._init, self._solve
 
     def summary(self, phase: str) -> str:
@@ -94,8 +103,12 @@ class FactorCounter:
         if whole:
             text += " (" + ", ".join(f"{k} {n}x{n}" for k, n in whole) + ")"
         if patch:
-            text += (f"; {len(patch)} flip-guard patch systems ({sum(k == 'splu' for k, _ in patch)} splu, the rest "
-                     f"banded; largest {max(n for _, n in patch)} unknowns: all guarded frames' patches together)")
+            kinds = {}
+            for k, _ in patch:
+                kinds[k] = kinds.get(k, 0) + 1
+            text += (f"; {len(patch)} flip-guard patch systems (" + ", ".join(f"{n} {k}" for k, n in kinds.items())
+                     + f"; the rounds splu, the descent banded, the Newton steps supernodal; largest "
+                     f"{max(n for _, n in patch)} unknowns: all guarded frames' patches together)")
         return text
 
 
