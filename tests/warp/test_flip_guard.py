@@ -98,9 +98,11 @@ def _dense_terms(g, x, mu, rhat):
     c0, c1, c2 = p.corners
     dof = (2 * np.repeat(np.stack([c0, c1, c2], 1), 2, axis=1) + np.tile([0, 1], 3)).astype(np.int64)
     hpos = (dof[:, :, None] * 2 * V + dof[:, None, :]).astype(np.int64)
-    e, gr, h = np.zeros(1), np.zeros(2 * V), np.zeros(4 * V * V)
+    e, e_arap, gr, h = np.zeros(1), np.zeros(1), np.zeros(2 * V), np.zeros(4 * V * V)
     _newton_terms(x, c0, c1, c2, p.tri, p.gt, g._L6, g._mc, g._ms, g._L6_pinv, g._cross6, p.sign, g.rest_area2,
-                  mu, rhat, dof, hpos, e, gr, h, True)
+                  mu, rhat, dof, hpos, e, e_arap, gr, h, True)
+    if mu == 0:
+        assert e[0] == e_arap[0]
     return e[0], gr, h.reshape(2 * V, 2 * V)
 
 

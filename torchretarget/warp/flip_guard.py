@@ -8,7 +8,8 @@ kept), the handles and every vertex that also belongs to a triangle outside the 
 until the patch holds no inverted triangle. Frames the rounds leave inverted are retried with a gentler
 stiffening (``RETRY_STIFFENING``) and more rounds. From a flip-free result a flip-free descent lowers the
 unstiffened energy again (reweighted local/global steps cut before any triangle inverts, kept where the
-energy falls).
+energy falls), then a flip-free Newton descent on the energy plus a vanishing area barrier goes further
+(issue 12: char6's large motion 0.293 -> 0.274 of the TPS baseline's energy).
 
 Every frame has its own patch and stiffening, but the frames do not interact: the patches of all frames of
 a round form one block-diagonal system, assembled and factored once per round (the descent refactors its
@@ -58,9 +59,10 @@ def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 @njit
 def _newton_terms(x, c0, c1, c2, tri, gt, L6, mc, ms, L6_pinv, cross6, sign, rest2, mu, rhat, dof, hpos,
-                  e_out, g_out, h_out, hessian):
+                  e_out, energy_out, g_out, h_out, hessian):
     """Per patch triangle ``n`` (frame ``gt[n]``, triangle ``tri[n]``, corners ``c0, c1, c2`` in the stacked
-    ``x``): the energy plus barrier added to ``e_out[gt[n]]``; with ``hessian``, its gradient over the corners'
+    ``x``): the energy plus barrier added to ``e_out[gt[n]]``, the energy alone (less its rest constant) to
+    ``energy_out[gt[n]]``; with ``hessian``, its gradient over the corners'
     coordinates added to ``g_out`` at ``dof (N, 6)`` (-1: pinned) and a positive semidefinite approximation of
     its Hessian to ``h_out`` at ``hpos (N, 6, 6)``.
 
@@ -94,6 +96,7 @@ def _newton_terms(x, c0, c1, c2, tri, gt, L6, mc, ms, L6_pinv, cross6, sign, res
             s += ms[t, i] * x6[i]
         nrm = max(np.sqrt(c * c + s * s), 1e-300)
         e = xLx - 2.0 * nrm
+        energy_out[gt[n]] += e
         k = sign[n] / rest2[t]
         r = k * xCx
         mA = 0.0
@@ -182,7 +185,8 @@ class FlipGuard:
         Frames still inverted after ``rounds`` rounds start again from ``X`` with the gentler stiffening
         ``RETRY_STIFFENING``, ``RETRY_ROUND_FACTOR`` times the rounds and the patch sizes ``RETRY_RINGS`` in
         turn (finer steps of the stiffness: the folds that doubling leaves, at a handle or between two limbs,
-        clear; issue 12); a frame keeps the attempt with fewer inverted triangles. The flip-free descent then runs on every cleared frame."""
+        clear; issue 12); a frame keeps the attempt with fewer inverted triangles. The flip-free descents
+        (:meth:`descent`, then :meth:`newton` on the patch grown by ``NEWTON_RINGS``) then run on every cleared frame."""
         X0 = X.copy()
         best, best_n, region = self._rounds(X, iterations, rounds, FLIP_STIFFENING, GUARD_RINGS)
         for rings in RETRY_RINGS:
@@ -309,34 +313,61 @@ class FlipGuard:
         loc = np.full(G * V, -1)
         loc[p.free_idx] = np.arange(p.n)
         c0, c1, c2 = p.corners
-        lc = np.repeat(np.stack([loc[c0], loc[c1], loc[c2]], 1), 2, axis=1)  # (N, 6) the corners' free index
-        dof = np.where(lc >= 0, 2 * lc + np.tile([0, 1], 3), -1)
-        ok = dof >= 0
-        pair = ok[:, :, None] & ok[:, None, :]
-        ii = np.broadcast_to(dof[:, :, None], pair.shape)[pair]
-        jj = np.broadcast_to(dof[:, None, :], pair.shape)[pair]
-        nd = 2 * p.n
-        keys = np.concatenate([ii * nd + jj, np.arange(nd) * (nd + 1)])  # the diagonal always stored
-        ukeys, pos = np.unique(keys, return_inverse=True)
-        indptr = np.searchsorted(ukeys // nd, np.arange(nd + 1))
-        indices = ukeys % nd
-        hpos = np.full(pair.shape, -1, dtype=np.int64)
-        hpos[pair] = pos[:ii.size]
-        pos_d = pos[ii.size:]
+        # the Hessian's pattern: 2 x 2 blocks on the free vertices' graph, CSR rows (a, x), (a, y) each listing
+        # the neighbours b of a in order as (b, x), (b, y); built on the vertex pairs, then expanded
+        n = p.n
+        lv = np.stack([loc[c0], loc[c1], loc[c2]], 1)  # (N, 3) the corners' free index, -1 pinned
+        both = (lv[:, :, None] >= 0) & (lv[:, None, :] >= 0)
+        va = np.broadcast_to(lv[:, :, None], both.shape)[both]
+        vb = np.broadcast_to(lv[:, None, :], both.shape)[both]
+        vkeys, vpos = np.unique(np.concatenate([va * n + vb, np.arange(n) * (n + 1)]), return_inverse=True)
+        row, col = vkeys // n, vkeys % n
+        vptr = np.searchsorted(row, np.arange(n + 1))
+        deg = np.diff(vptr)
+        rank = np.arange(vkeys.size) - vptr[row]
+
+        def at(k, px, qx):  # the CSR position of coordinate px of vertex entry k's row, coordinate qx of its column
+            return 4 * vptr[row[k]] + px * 2 * deg[row[k]] + 2 * rank[k] + qx
+        nd = 2 * n
+        indptr = np.concatenate([(4 * vptr[:-1, None] + np.arange(2) * 2 * deg[:, None]).ravel(), [4 * vkeys.size]])
+        indices = np.empty(4 * vkeys.size, dtype=np.int64)
+        for px in range(2):
+            for qx in range(2):
+                indices[at(np.arange(vkeys.size), px, qx)] = 2 * col + qx
+        kpair = np.full(both.shape, -1, dtype=np.int64)
+        kpair[both] = vpos[:va.size]
+        kd = vpos[va.size:]  # each free vertex's diagonal entry
+        pos_d = np.concatenate([at(kd, 0, 0), at(kd, 1, 1)])
+        dof = np.where(np.repeat(lv, 2, axis=1) >= 0, 2 * np.repeat(lv, 2, axis=1) + np.tile([0, 1], 3), -1)
+        hpos = np.full((lv.shape[0], 6, 6), -1, dtype=np.int64)
+        kk = np.maximum(kpair, 0)
+        for px in range(2):
+            for qx in range(2):
+                hpos[:, px::2, qx::2] = np.where(kpair >= 0, at(kk, px, qx), -1)
+        nnz = 4 * vkeys.size
         fr = p.free_frame
-        best, e_best = x.copy(), p.energy(x)
-        analysis = None
+        best = x.copy()
+        analysis = e_best = None
         consts = (c0, c1, c2, p.tri, p.gt, self._L6, self._mc, self._ms, self._L6_pinv, self._cross6, p.sign,
                   self.rest_area2)
 
-        def terms(x, mu, hessian):
-            obj, gv, data = np.zeros(G), np.zeros(nd), np.zeros(ukeys.size if hessian else 0)
-            _newton_terms(x, *consts, mu, rhat, dof, hpos, obj, gv, data, hessian)
-            return obj, gv, data
+        def keep(x, e_x, e_best):  # each frame's iterate of lowest (unstiffened, unbarriered) energy so far
+            if e_best is None:
+                return e_x.copy()
+            low = e_x < e_best
+            sel = p.free_idx[low[fr]]
+            best[sel], e_best[low] = x[sel], e_x[low]
+            return e_best
+
+        def terms(x, mu, hessian):  # energy plus barrier, the energy alone, gradient, Hessian values
+            obj, e, gv, data = np.zeros(G), p.rest_edge.copy(), np.zeros(nd), np.zeros(nnz if hessian else 0)
+            _newton_terms(x, *consts, mu, rhat, dof, hpos, obj, e, gv, data, hessian)
+            return obj, e, gv, data
 
         for mu, steps in schedule:
             for _ in range(steps):
-                obj, gv, data = terms(x, mu, True)
+                obj, e_x, gv, data = terms(x, mu, True)
+                e_best = keep(x, e_x, e_best)
                 data[pos_d] += 1e-10 * np.abs(data).max()  # the vertices of degenerate triangles
                 f = SPDFactor(sp.csr_matrix((data, indices, indptr), shape=(nd, nd)), "flip guard's Newton step",
                               analysis=analysis)
@@ -361,10 +392,7 @@ class FlipGuard:
                     t = np.where(take, t, 0.5 * t)
                 t = np.where(take, t, 0.0)
                 x[p.free_idx] += t[fr, None] * dv
-                e_x = p.energy(x)
-                low = e_x < e_best
-                sel = p.free_idx[low[fr]]
-                best[sel], e_best[low] = x[sel], e_x[low]
+        keep(x, terms(x, 0.0, False)[1], e_best)
         return best.reshape(G, V, 2)
 
 
