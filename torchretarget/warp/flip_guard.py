@@ -35,7 +35,8 @@ DESCENT_BARRIER = 0.1  # the descent's reweighting: rigidity 1 + mu (1/r - 1)^2 
 NEWTON_SCHEDULE = ((1.0, 8), (0.1, 4))  # the flip-free Newton descent: (barrier weight, steps) in turn
 NEWTON_BARRIER_START = 0.25  # its barrier acts on triangles whose area ratio to the rest is below this
 NEWTON_RINGS = 0  # its region: the guard's patch grown by this many vertex rings (None: the whole mesh); char6
-# large: 0 rings 0.2743 of TPS, 3: 0.2731, 6: 0.2722, the whole mesh 0.2699 at about twice the time (0 keeps the guard local)
+# large: 0 rings 0.2743 of TPS, 3: 0.2731, 6: 0.2722, the whole mesh 0.2699 at about twice the time (0 keeps the
+# guard local)
 
 
 def _first_root(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
@@ -292,10 +293,11 @@ class FlipGuard:
         return x.reshape(G, V, 2)
 
 
-    def newton(self, X: np.ndarray, region: np.ndarray, schedule=None, rhat: float = NEWTON_BARRIER_START) -> np.ndarray:
+    def newton(self, X: np.ndarray, region: np.ndarray, schedule=None,
+               rhat: float = NEWTON_BARRIER_START) -> np.ndarray:
         """Flip-free Newton descent of the unstiffened energy on each frame's ``region (G, T)`` from a flip-free
-        ``X (G, V, 2)``: for each ``(mu, steps)`` of ``schedule`` (default ``NEWTON_SCHEDULE``), projected Newton steps on the energy plus
-        a barrier ``mu A b(r)`` on the area ratios below ``rhat`` (zero above, so the barrier leaves unsquashed
+        ``X (G, V, 2)``: for each ``(mu, steps)`` of ``schedule`` (default ``NEWTON_SCHEDULE``), projected
+        Newton steps on the energy plus a barrier ``mu A b(r)`` on the area ratios below ``rhat`` (zero above, so the barrier leaves unsquashed
         triangles to the energy alone), each cut before any triangle's area reaches zero (the first root of
         a quadratic per triangle, Smith and Schaefer's inversion-free line search) and backtracked until the
         energy plus barrier falls (Armijo). The Hessian's pattern is the same at every step: its symbolic
