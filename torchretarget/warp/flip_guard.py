@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..core.jit import njit
+from ..core.jit import available, njit
 
 FLIP_STIFFENING = 2.0  # factor applied per round to the rigidity of inverted triangles and their neighbours
 RETRY_STIFFENING = 1.5  # the frames still inverted after the rounds: again from the start, this factor per round,
@@ -303,6 +303,7 @@ class FlipGuard:
         energy plus barrier falls (Armijo). The Hessian's pattern is the same at every step: its symbolic
         Cholesky is found once (transfer's ``SPDFactor``), each step refactors numerically. Each frame keeps
         the iterate of lowest unstiffened energy it met, so the energy never rises and no triangle inverts.
+        Where numba cannot load, ``X`` is returned as it is.
         """
         from ..transfer._sparse import SPDFactor
         import scipy.sparse as sp
@@ -310,7 +311,7 @@ class FlipGuard:
         schedule = NEWTON_SCHEDULE if schedule is None else schedule
         p = _Patches(self, region)
         x = X.reshape(G * V, 2).copy()
-        if not p.n or not schedule:
+        if not p.n or not schedule or not available():  # (its kernel run as Python loops would take minutes)
             return x.reshape(G, V, 2)
         loc = np.full(G * V, -1)
         loc[p.free_idx] = np.arange(p.n)
