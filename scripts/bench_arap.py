@@ -220,9 +220,10 @@ def main() -> int:
 
     # one solve for all frames: the refinement's supernodal Cholesky factor vs SuperLU's and the dense inverse
     import scipy.sparse.linalg as spla
-    _, chol, _ = arap._refine_system
-    Hc = (arap._D0.T @ sp.diags(arap._we) @ arap._D0 + arap._C.T @ arap._C).tocsc()
-    rhs = np.random.default_rng(0).standard_normal((rest.shape[0], 2 * nref))
+    system = arap._refine_system[1]  # the handles eliminated: the free vertices' block of the area Laplacian
+    chol, free = system._factor, system._free
+    Hc = (arap._D0.T @ sp.diags(arap._we) @ arap._D0).tocsr()[free][:, free].tocsc()
+    rhs = np.random.default_rng(0).standard_normal((len(free), 2 * nref))
     lu = spla.splu(Hc)
     Hinv = torch.linalg.inv(torch.from_numpy(Hc.toarray()))
     times = {}

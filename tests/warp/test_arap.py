@@ -316,12 +316,47 @@ def test_refinement_matches_naive_local_global_and_lowers_energy(grid, weighted,
     assert (whole - pieces).abs().max() < 1e-10 * size
 
 
+def test_handle_system_eliminated_and_corrected_agree_with_kkt(grid):
+    # the global step's constrained least squares: vertex handles eliminated, or the handles' correction of
+    # A + C^T C (barycentric handles' path), against the dense KKT system solved in numpy
+    import scipy.sparse as sp
+    from torchretarget.mesh2d.handles import constraint_matrix
+    from torchretarget.warp.arap import _HandleSystem, edge_operator
+    v, f, h = grid
+    gen = np.random.default_rng(5)
+    V, K = v.shape[0], len(h)
+    D = edge_operator(f, gen.uniform(0.5, 4.0, f.shape[0]), V)
+    A = (D.T @ D).tocsr()
+    C = constraint_matrix(h, f, V)
+    rhs, qk = gen.standard_normal((V, 6)), gen.standard_normal((K, 6)) * 10
+    kkt = np.block([[A.toarray(), C.T.toarray()], [C.toarray(), np.zeros((K, K))]])
+    ref = np.linalg.solve(kkt, np.concatenate([rhs, qk]))[:V]
+    for vertices in (h.numpy(), None):
+        x = _HandleSystem(A, C, vertices, "test").solve(rhs, qk)
+        assert np.abs(x - ref).max() < 1e-9 * np.abs(ref).max()
+        assert np.abs(C @ x - qk).max() < 1e-9 * np.abs(qk).max()
+
+
+def test_run_parts_runs_each_range_once_with_serial_kernels():
+    # one range of frames per thread, and every kernel inside a range on its own thread (no nested hand-off)
+    from torchretarget.warp import _arap_kernels
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    seen = []
+    try:
+        _arap_kernels.run_parts(lambda b0, b1: seen.append((b0, b1, _arap_kernels.split_count(64))), 40)
+        after = _arap_kernels.split_count(64)
+    finally:
+        torch.set_num_threads(before)
+    assert sorted(seen) == [(0, 20, 1), (20, 40, 1)] and after == 2
+
+
 @pytest.mark.parametrize("threads", [1, 2])
 @pytest.mark.parametrize("acceleration", ["none", "anderson"])
 def test_compiled_refinement_equals_the_numpy_path(grid, monkeypatch, acceleration, threads):
-    # the numba kernels (local step + right-hand side in one pass, Anderson's dots and extrapolation, the
-    # handles' correction; 20 frames: with 2 threads every kernel and the solve split the frames) against the
-    # scipy sparse products and einsums used where numba cannot load
+    # the numba kernels (local step + right-hand side in one pass, Anderson's dots and extrapolation; 20
+    # frames: with 2 threads each thread refines 10 of them) against the scipy sparse products and einsums
+    # used where numba cannot load
     from torchretarget.warp import _arap_kernels
     if not _arap_kernels.available():
         pytest.skip("numba is not importable: only the numpy path exists")

@@ -11,6 +11,7 @@ and the tests check that both agree.
 from __future__ import annotations
 
 import math
+import threading
 
 import numpy as np
 
@@ -132,13 +133,29 @@ def count_flips(X, faces, sign, out, b0, b1):
 
 
 _POOL = None  # the worker threads (created on first use)
+_SERIAL = threading.local()  # .on inside a part of run_parts: its kernels run on the calling thread alone
 
 
 def split_count(n_columns: int) -> int:
     """Threads :func:`run_split` uses for ``n_columns``: ``torch.get_num_threads()`` (so ``run.threads``
-    applies), ranges of at least 8 columns."""
+    applies), ranges of at least 8 columns; 1 inside :func:`run_parts`."""
     import torch
+    if getattr(_SERIAL, "on", False):
+        return 1
     return max(1, min(torch.get_num_threads(), n_columns // 8))
+
+
+def run_parts(fn, n_columns: int) -> None:
+    """``fn(b0, b1)`` over ``[0, n_columns)`` cut into one range per thread, every kernel that ``fn`` calls
+    through :func:`run_split` serial on its thread: one hand-off per call instead of one per kernel
+    (a refinement runs about 60 kernels; handing each off cost more than the second core gained)."""
+    def part(b0: int, b1: int) -> None:
+        old, _SERIAL.on = getattr(_SERIAL, "on", False), True
+        try:
+            fn(b0, b1)
+        finally:
+            _SERIAL.on = old
+    run_split(part, n_columns)
 
 
 def run_split(kernel, n_columns: int, *args) -> None:

@@ -12,8 +12,10 @@ to the rest size (a rotated copy), and ``E2 = sum_t w_t sum_edges |(v_j'' - v_i'
 Both energies are quadratic; the handles are hard linear constraints ``C v = q``. Everything that
 does not depend on the frame is precomputed once: with ``Gr = G + C^T C`` (same constrained minimiser,
 but positive definite), the step-one solution is ``v' = Q1 q`` (``Q1`` is ``2V x 2K``), and the step-two
-solution is ``x - Q2 (C x - q)`` with ``x = Hr^-1 D^T W f`` (``Hr = D^T W D + C^T C``, ``Q2`` ``V x K``): one solve
-of a supernodal Cholesky factor (minimum-degree ordering) for all frames of a clip at once.
+solution minimises ``|W^1/2 (D v - f)|^2`` with the handles fixed: handles on vertices are eliminated
+(``H_ff x_f = D^T W f - H_fh q``), barycentric ones corrected (``x - Q2 (C x - q)`` with ``x = Hr^-1 D^T W f``,
+``Hr = D^T W D + C^T C``, ``Q2`` ``V x K``): one solve of a supernodal Cholesky factor (minimum-degree
+ordering) for all frames of a clip at once.
 
 Refinement (Sorkine and Alexa 2007): after the two-step result, local/global iterations on step two's
 factored system, the local step a closed-form 2 x 2 polar decomposition per triangle and frame, the global
@@ -253,6 +255,51 @@ class _SparseCholesky:
         out[:, b0:b1] = self._factor.solve(R[:, b0:b1])
 
 
+class _HandleSystem:
+    """The global step's constrained least squares for many frames' columns: ``min_x x^T A x - 2 b^T x``
+    subject to the handles ``C x = q``.
+
+    Vertex handles are eliminated: their rows are ``q``, and the free vertices solve
+    ``A_ff x_f = b_f - A_fh q`` (one factor, nothing after the solve). Barycentric handles keep the
+    correction: ``x = Ar^-1 b - Q (C Ar^-1 b - q)`` with ``Ar = A + C^T C`` and ``Q = Ar^-1 C^T (C Ar^-1 C^T)^-1``
+    (``V x K``, dense). Both give the same constrained minimiser (the vertex path is 0.4 ms per global step
+    cheaper on char1's 48 frames: no ``V x K x frames`` product).
+    """
+
+    def __init__(self, A, C, vertices: Optional[np.ndarray], what: str):
+        import scipy.sparse as sp
+        A = sp.csr_matrix(A)
+        V = A.shape[0]
+        self._C = C
+        self._handles = vertices
+        if vertices is not None:
+            free = np.ones(V, dtype=bool)
+            free[vertices] = False
+            self._free = np.nonzero(free)[0]
+            self._Afh = A[self._free][:, vertices].tocsr()
+            self._factor = _SparseCholesky(A[self._free][:, self._free], what)
+            self._Q = None
+        else:
+            self._factor = _SparseCholesky(A + C.T @ C, what)
+            Y = self._factor.solve(C.T.toarray())  # (V, K)
+            self._Q = np.linalg.solve(C @ Y, Y.T).T  # Y S^-1 (S = C Y symmetric)
+            if not np.isfinite(self._Q).all():
+                raise ConvergenceError(f"{what}: singular (non-finite handle correction)")
+
+    def solve(self, rhs: np.ndarray, qk: np.ndarray) -> np.ndarray:
+        """``x (V, m)`` for right-hand sides ``b = rhs (V, m)`` and handle targets ``qk (K, m)``."""
+        if self._Q is None:
+            x = np.empty(rhs.shape)
+            x[self._free] = self._factor.solve(rhs[self._free] - self._Afh @ qk)
+            x[self._handles] = qk
+            return x
+        x = self._factor.solve(rhs)
+        if not _kernels.available():
+            return x - _dot(self._Q, self._C @ x - qk)
+        _kernels.run_split(_kernels.sub_product, x.shape[1], x, self._Q, self._C @ x - qk)
+        return x
+
+
 class ARAPSolution(NamedTuple):
     """What :meth:`ARAPDeformer.solve_report` returns.
 
@@ -438,25 +485,25 @@ class ARAPDeformer:
         D = edge_operator(f, w.numpy(), V)
 
         H = (D.T @ D).tocsc()
-        Hr = (H + C.T @ C).tocsc()
+        hv = hidx[:, 0].numpy()
+        # handles on vertices (weight 1 on one corner) are eliminated from the global steps' systems
+        vertex_handles = hv if bool((hw[:, 0] == 1).all()) and len(np.unique(hv)) == K else None
+        self._vertex_handles = vertex_handles
         try:
             lu1 = spla.splu(Gr)
             Y1 = lu1.solve(C2.T.toarray())  # (2V, 2K)
             S1 = C2 @ Y1
             Q1 = np.linalg.solve(S1.T, Y1.T).T  # Y1 S1^-1 (S1 symmetric)
-            chol2 = _SparseCholesky(Hr, "ARAPDeformer: the constrained system")  # x = Hr^-1 b, all frames at once
-            Y2 = chol2.solve(C.T.toarray())  # (V, K)
-            Q2 = np.linalg.solve(C @ Y2, Y2.T).T  # Y2 S2^-1 (S2 = C Y2 symmetric)
+            two = _HandleSystem(H, C, vertex_handles, "ARAPDeformer: the constrained system")  # all frames at once
         except (RuntimeError, ConvergenceError, np.linalg.LinAlgError, torch.linalg.LinAlgError) as exc:
             raise ConvergenceError(f"ARAPDeformer: the constrained system is singular ({exc}); is the mesh "
                                    "connected, with a handle on every connected part?") from None
         self._C = C
-        if not (np.isfinite(Q1).all() and np.isfinite(Q2).all()):
+        if not np.isfinite(Q1).all():
             raise ConvergenceError("ARAPDeformer: the constrained system is singular (non-finite solution); is the "
                                    "mesh connected, with a handle on every connected part?")
         self._Q1 = torch.from_numpy(Q1).to(dtype)
         self._Q1_np = Q1
-        self._Q2_np = Q2
         # (c, s) of each triangle's similarity fit, linear in step one's z = [x; y]: Mcs (2T x 2V)
         pcx, pcy, ex, ey = (t.numpy() for t in _rest_frames(rest, f))
         tt = np.repeat(np.arange(T), 3)
@@ -466,7 +513,7 @@ class ARAPDeformer:
                             shape=(2 * T, 2 * V))
         self._Mq_np = Mcs @ Q1  # (2T, 2K)
         self._R_csr = _rotation_rhs_operator(rest, f, w.numpy(), V)
-        self._two_step_system = (self._R_csr, chol2, self._Q2_np)
+        self._two_step_system = (self._R_csr, two)
         # the refinement's per-edge weights: the rigidity (edges), or the rigidity times half the cotangent of
         # the opposite angle (area), whose edge energy is exactly sum_t w_t area_t |J_t - R_t|^2
         _, _, rex, rey = (t.numpy() for t in _rest_frames(rest, f))
@@ -495,19 +542,17 @@ class ARAPDeformer:
 
     @property
     def _refine_system(self) -> tuple:
-        """``(R, factor, Q2)`` of the refinement's global step (the area system is factored on first use)."""
+        """``(R, _HandleSystem)`` of the refinement's global step (the area system is factored on first use)."""
         if self._refine_cache is None:
             import scipy.sparse as sp
             D0, we, C = self._D0, self._we, self._C
-            Hc = (D0.T @ sp.diags(we) @ D0 + C.T @ C).tocsr()
             try:
-                chol_c = _SparseCholesky(Hc, "ARAPDeformer: the area-weighted system")
-                Yc = chol_c.solve(C.T.toarray())
-                Qc = np.linalg.solve(C @ Yc, Yc.T).T
+                system = _HandleSystem(D0.T @ sp.diags(we) @ D0, C, self._vertex_handles,
+                                       "ARAPDeformer: the area-weighted system")
             except (RuntimeError, ConvergenceError, np.linalg.LinAlgError) as exc:
                 raise ConvergenceError(f"ARAPDeformer: the area-weighted system is singular ({exc})") from None
             R = _rotation_rhs_operator(self._cpu[0], self._cpu[1], we, self.n_vertices)
-            self._refine_cache = (R, chol_c, Qc)
+            self._refine_cache = (R, system)
         return self._refine_cache
 
     @property
@@ -628,10 +673,20 @@ class ARAPDeformer:
             raise InputError(f"acceleration: expected 'anderson' or 'none', got {acc!r}")
         qn = torch.cat([qd[..., 0].T, qd[..., 1].T], 0).to(torch.float64).numpy()  # (2K, B) [x; y] columns
         X, energy = np.empty((self.n_vertices, 2 * B)), np.empty((n_it + 1, B))
-        for b0 in range(0, B, _CHUNK_FRAMES):  # frames are independent: chunks keep the iterations' data in cache
-            b1 = min(B, b0 + _CHUNK_FRAMES)
-            Xc, energy[:, b0:b1] = self._two_step_and_refine(qn[:, b0:b1], n_it, acc)
-            X[:, b0:b1], X[:, B + b0:B + b1] = Xc[:, :b1 - b0], Xc[:, b1 - b0:]
+        cs = _dot(self._Mq_np, qn)  # step one's similarity fits (c, s) (2T, B), one product for all frames
+        if n_it > 0:
+            self._refine_system  # factored here (first use), not by the threads
+
+        def frames(p0: int, p1: int) -> None:  # frames are independent: chunks keep the iterations' data in cache
+            for b0 in range(p0, p1, _CHUNK_FRAMES):
+                b1 = min(p1, b0 + _CHUNK_FRAMES)
+                Xc, energy[:, b0:b1] = self._two_step_and_refine(cs[:, b0:b1], qn[:, b0:b1], n_it, acc)
+                X[:, b0:b1], X[:, B + b0:B + b1] = Xc[:, :b1 - b0], Xc[:, b1 - b0:]
+
+        if _kernels.available():
+            _kernels.run_parts(frames, B)  # one range of frames per thread
+        else:
+            frames(0, B)
         flips = self._flips(X) if (_report or n_flip > 0) else np.zeros(B, dtype=np.int64)
         flips_before = flips.copy()
         guarded = [int(b) for b in np.nonzero(flips)[0]]
@@ -648,12 +703,12 @@ class ARAPDeformer:
                            [int(b) for b in np.nonzero(flips)[0]])
         return sol
 
-    def _two_step_and_refine(self, qn: np.ndarray, iterations: int, acceleration: str) -> tuple:
-        """Step two's closed form for handle targets ``qn (2K, B)`` (``[x; y]`` columns), then the refinement:
-        ``(X (V, 2B), energy (iterations + 1, B))``."""
+    def _two_step_and_refine(self, cs: np.ndarray, qn: np.ndarray, iterations: int, acceleration: str) -> tuple:
+        """Step two's closed form for handle targets ``qn (2K, B)`` (``[x; y]`` columns) and step one's
+        similarity fits ``cs (2T, B)``, then the refinement: ``(X (V, 2B), energy (iterations + 1, B))``."""
         K, two = self.n_handles, self._two_step_system
         qk = np.concatenate([qn[:K], qn[K:]], 1)  # (K, 2B)
-        X = self._global(self._rotation_rhs(*self._rotations(_dot(self._Mq_np, qn)), two[0]), qk, two)
+        X = self._global(self._rotation_rhs(*self._rotations(cs), two[0]), qk, two)
         X, energy = self._refine(X, qk, iterations, acceleration)
         return X, np.stack(energy)
 
@@ -776,15 +831,10 @@ class ARAPDeformer:
     def _global(self, rhs: np.ndarray, qk: np.ndarray, system=None) -> np.ndarray:
         """The constrained least-squares fit of the mesh to the rotated rest edges: ``(V, 2B)`` ``[x | y]``.
 
-        One solve of the factored ``H`` for all frames' columns (``rhs`` = ``D^T W f``), then the handles'
-        correction ``Q2 (C x - q)``.
+        One solve of the factored system for all frames' columns (``rhs`` = ``D^T W f``), the handles at
+        ``qk`` (:class:`_HandleSystem`).
         """
-        _, chol, Q2 = self._refine_system if system is None else system
-        x = chol.solve(rhs)
-        if not _kernels.available():
-            return x - _dot(Q2, self._C @ x - qk)
-        _kernels.run_split(_kernels.sub_product, x.shape[1], x, Q2, self._C @ x - qk)
-        return x
+        return (self._refine_system if system is None else system)[1].solve(rhs, qk)
 
     def _flips(self, X: np.ndarray) -> np.ndarray:
         """``(B,)`` int64 inverted (or collapsed) triangles per frame, relative to the rest orientation."""
