@@ -406,3 +406,15 @@ class NumericCholesky:
         out = np.empty_like(b)
         out[p] = b
         return out[:, 0] if vec else out
+
+    @property
+    def perm(self) -> np.ndarray:
+        """The factor's ordering, ``perm[new] = old``."""
+        return self.symbolic.perm
+
+    def solve_ordered(self, b: np.ndarray) -> None:
+        """``A y = b`` in place for ``b (n, K)`` float64, C-contiguous, whose rows are already in the factor's
+        ordering (row ``i`` holds original row ``perm[i]``): a caller that keeps its data in that order
+        skips :meth:`solve`'s two permutation copies (ARAP's refinement: they cost more than the solve)."""
+        sym = self.symbolic
+        _solve_super(sym._start, sym._offset, sym.lp, sym._li, self._blocks, b)

@@ -57,6 +57,11 @@ class SPDFactor:
             return None
         return _cholesky.SymbolicCholesky(self._matrix, _cholesky.superlu_ordering(self._lu))
 
+    @property
+    def cholesky(self):
+        """The numba supernodal factor (:class:`._cholesky.NumericCholesky`), None where SuperLU factored."""
+        return self._chol
+
     def solve(self, rhs: np.ndarray) -> np.ndarray:
         """Solve for one or several right-hand sides ``(N,)`` or ``(N, K)``."""
         rhs = np.ascontiguousarray(rhs, dtype=np.float64)

@@ -254,6 +254,11 @@ class _SparseCholesky:
     def _solve_columns(self, R: np.ndarray, out: np.ndarray, b0: int, b1: int) -> None:
         out[:, b0:b1] = self._factor.solve(R[:, b0:b1])
 
+    @property
+    def cholesky(self):
+        """The numba factor (its ordering and in-place ordered solve), None where SuperLU factored."""
+        return self._factor.cholesky
+
 
 class _HandleSystem:
     """The global step's constrained least squares for many frames' columns: ``min_x x^T A x - 2 b^T x``
@@ -272,6 +277,7 @@ class _HandleSystem:
         V = A.shape[0]
         self._C = C
         self._handles = vertices
+        self.order = None  # vertex handles and a numba factor: the vertex order of :meth:`solve_ordered`
         if vertices is not None:
             free = np.ones(V, dtype=bool)
             free[vertices] = False
@@ -279,6 +285,10 @@ class _HandleSystem:
             self._Afh = A[self._free][:, vertices].tocsr()
             self._factor = _SparseCholesky(A[self._free][:, self._free], what)
             self._Q = None
+            chol = self._factor.cholesky
+            if chol is not None:  # the solve order: the free vertices in the factor's ordering, then the handles
+                self.order = np.concatenate([self._free[chol.perm], vertices])
+                self._Afh_ordered = self._Afh[chol.perm].tocsr()
         else:
             self._factor = _SparseCholesky(A + C.T @ C, what)
             Y = self._factor.solve(C.T.toarray())  # (V, K)
@@ -298,6 +308,17 @@ class _HandleSystem:
             return x - _dot(self._Q, self._C @ x - qk)
         _kernels.run_split(_kernels.sub_product, x.shape[1], x, self._Q, self._C @ x - qk)
         return x
+
+    def solve_ordered(self, rhs: np.ndarray, qk: np.ndarray) -> np.ndarray:
+        """:meth:`solve` in place, every row of ``rhs (V, m)`` (C-contiguous) and of the result being vertex
+        ``order[row]`` (only where :attr:`order` is set): the free rows are the factor's own, so no row is
+        copied (the refinement keeps its mesh in this order)."""
+        nf = len(self._free)
+        b = rhs[:nf]
+        b -= self._Afh_ordered @ qk
+        self._factor.cholesky.solve_ordered(b)
+        rhs[nf:] = qk
+        return rhs
 
 
 class ARAPSolution(NamedTuple):
@@ -539,6 +560,7 @@ class ARAPDeformer:
         wex = np.stack([we * rex, we * rey], -1).reshape(T, 3, 2)
         self._corner = np.ascontiguousarray(wex[:, [2, 0, 1]] - wex)
         self._refine_cache = None if energy == "area" else self._two_step_system  # built on first use
+        self._order_cache = None
 
     @property
     def _refine_system(self) -> tuple:
@@ -709,22 +731,49 @@ class ARAPDeformer:
         K, two = self.n_handles, self._two_step_system
         qk = np.concatenate([qn[:K], qn[K:]], 1)  # (K, 2B)
         X = self._global(self._rotation_rhs(*self._rotations(cs), two[0]), qk, two)
-        X, energy = self._refine(X, qk, iterations, acceleration)
+        order, faces = self._solve_order()
+        if order is None:
+            X, energy = self._refine(X, qk, iterations, acceleration)
+            return X, np.stack(energy)
+        Xo, energy = self._refine(np.ascontiguousarray(X[order]), qk, iterations, acceleration, faces)
+        X[order] = Xo  # back to the mesh's vertex order
+        if not np.isfinite(energy[-1]).all():  # the ordered solve skips the factor's own check
+            raise ConvergenceError("ARAPDeformer: the refinement produced non-finite values; the system is "
+                                   "ill-conditioned")
         return X, np.stack(energy)
 
-    def _local(self, X: np.ndarray, with_rhs: bool = True) -> tuple:
+    def _solve_order(self) -> tuple:
+        """``(order, faces)``: the refinement keeps its mesh with row ``r`` = vertex ``order[r]`` (the global
+        step's factor's own ordering, handles last: no row is copied around its solves), ``faces`` renumbered
+        to it; ``(None, None)`` where that path is missing (numba absent, barycentric handles, SuperLU's
+        factor)."""
+        if not _kernels.available():
+            return None, None
+        if self._order_cache is None:
+            order = self._refine_system[1].order
+            if order is None:
+                self._order_cache = (None, None)
+            else:
+                pos = np.empty(len(order), dtype=np.int64)
+                pos[order] = np.arange(len(order))
+                self._order_cache = (order, np.ascontiguousarray(pos[self._faces_np]))
+        return self._order_cache
+
+    def _local(self, X: np.ndarray, with_rhs: bool = True, faces: Optional[np.ndarray] = None) -> tuple:
         """Local step: ``(energy (B,), rhs (V, 2B) or None)`` of the best rotations for ``X (V, 2B)``.
 
         With ``(c, s) = sum_e w_e (d.e, e x d)`` the best rotation's ``sum_e w_e |d - R e|^2`` is
         ``sum w |d|^2 + sum w |e|^2 - 2 |(c, s)|`` per triangle, so the energy needs no fitted edges; ``rhs``
         is the global step's ``D^T W f`` for those rotations (compiled: :func:`._arap_kernels.local_pass`;
-        scipy sparse products where numba cannot load).
+        scipy sparse products where numba cannot load). ``faces``: renumbered to ``X``'s row order
+        (:meth:`_solve_order`; compiled path only), default the mesh's.
         """
         B = X.shape[1] // 2
         if _kernels.available():
+            faces = self._faces_np if faces is None else faces
             d2, nrm = np.empty(B), np.empty(B)
             rhs = np.empty(X.shape) if with_rhs else np.empty((0, 0))
-            _kernels.run_split(_kernels.local_pass, B, np.ascontiguousarray(X), self._faces_np, self._corner, self._we,
+            _kernels.run_split(_kernels.local_pass, B, np.ascontiguousarray(X), faces, self._corner, self._we,
                                with_rhs, rhs, d2, nrm)
             e = d2 + self._rest_edge_energy - 2.0 * nrm
         else:
@@ -734,8 +783,10 @@ class ARAPDeformer:
             rhs = self._rotation_rhs(cos, sin, self._refine_system[0]) if with_rhs else None
         return np.maximum(e, 0.0), (rhs if with_rhs else None)
 
-    def _refine(self, X: np.ndarray, qk: np.ndarray, iterations: int, acceleration: str) -> tuple:
+    def _refine(self, X: np.ndarray, qk: np.ndarray, iterations: int, acceleration: str,
+                faces: Optional[np.ndarray] = None) -> tuple:
         """Local/global iterations from ``X (V, 2B)``; returns ``(X, energies (iterations + 1) x (B,))``.
+        With ``faces`` (:meth:`_solve_order`'s), ``X`` is in the solve order and every global step in place.
 
         ``acceleration="anderson"``: Anderson acceleration of the fixed-point map (memory ``_AA_MEMORY``,
         per frame), safeguarded as Peng et al. 2018 do: the extrapolated mesh is kept only where its
@@ -743,20 +794,23 @@ class ARAPDeformer:
         still never rises. The handles stay exact (every extrapolation combines constrained solutions).
         """
         V, B = X.shape[0], X.shape[1] // 2
-        e, rhs = self._local(X, with_rhs=iterations > 0)
+        system = self._refine_system[1]
+        local = lambda A, with_rhs: self._local(A, with_rhs, faces)
+        solve = system.solve if faces is None else system.solve_ordered  # (rhs, qk) -> the constrained fit
+        e, rhs = local(X, iterations > 0)
         energy = [e]
         if iterations == 0:
             return X, energy
         flat = lambda A: A.reshape(V, 2, B).reshape(2 * V, B)  # per-frame column vectors
         unflat = lambda A: A.reshape(V, 2, B).reshape(V, 2 * B)
-        G = self._global(rhs, qk)
+        G = solve(rhs, qk)
         if acceleration != "anderson":
             for n in range(iterations):
                 X = G
-                e, rhs = self._local(X, with_rhs=n + 1 < iterations)
+                e, rhs = local(X, n + 1 < iterations)
                 energy.append(e)
                 if n + 1 < iterations:
-                    G = self._global(rhs, qk)
+                    G = solve(rhs, qk)
             return X, energy
         x, g = flat(X), flat(G)
         f = g - x
@@ -772,23 +826,23 @@ class ARAPDeformer:
                 reg = 1e-10 * np.trace(sub, axis1=1, axis2=2)[:, None, None] + 1e-300
                 gamma = np.linalg.solve(sub + reg * np.eye(used)[None], dots[:, :used, None])[..., 0]
                 x_new = _combine(g, dG, used, gamma)  # g - sum_i gamma_i dG_i, (2V, B)
-                e_new, r_new = self._local(unflat(x_new), with_rhs=not last)
+                e_new, r_new = local(unflat(x_new), not last)
                 bad = ~(e_new <= e)  # the safeguard: fall back to the plain step there
                 if bad.any():
                     gb = g[:, bad]
                     x_new[:, bad] = gb
-                    e_g, r_g = self._local(gb.reshape(V, 2 * int(bad.sum())), with_rhs=not last)
+                    e_g, r_g = local(gb.reshape(V, 2 * int(bad.sum())), not last)
                     e_new[bad] = e_g
                     if not last:
                         r_new[:, np.concatenate([bad, bad])] = r_g
             else:
                 x_new = g
-                e_new, r_new = self._local(unflat(g), with_rhs=not last)
+                e_new, r_new = local(unflat(g), not last)
             if last:
                 x, e = x_new, e_new
                 energy.append(e)
                 break
-            g_new = flat(self._global(r_new, qk))
+            g_new = flat(solve(r_new, qk))
             f_new = g_new - x_new
             slot = n % m
             np.subtract(g_new, g, out=dG[slot])
