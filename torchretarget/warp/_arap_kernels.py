@@ -88,17 +88,33 @@ def sub_product(x, Q, r, b0, b1):
 
 
 @_jit
-def column_dots(D, used, f, out, b0, b1):
-    """``out[b, i] = D[i, :, b] . f[:, b]`` for ``i < used``, ``b0 <= b < b1``: ``D (m, n, B)``, ``f (n, B)``,
-    ``out (B, >= used)``."""
+def anderson_update(gn, xn, g, f, dG, dF, slot, used, fn, out, sq, b0, b1):
+    """Anderson's bookkeeping after a global step, in one pass over the rows, for ``b0 <= b < b1``:
+    ``fn = gn - xn`` (the new residual), ``dG[slot] = gn - g``, ``dF[slot] = fn - f``, ``out[b, i] =
+    dF[i, :, b] . fn[:, b]`` for ``i < used`` (the least-squares right-hand side; the Gram row is its
+    difference with the previous one) and ``sq[b] = |dF[slot, :, b]|^2``. ``gn, xn, g, f, fn (n, B)``,
+    ``dG, dF (m, n, B)``, ``out (B, >= used)``."""
     b0, b1 = np.uint64(b0), np.uint64(b1)
-    acc = np.empty(f.shape[1])
-    for i in range(used):
+    slot = np.uint64(slot)
+    acc = np.empty(gn.shape[1])
+    for b in range(b0, b1):
+        acc[b] = 0.0
+    for v in range(gn.shape[0]):
+        for b in range(b0, b1):
+            r = gn[v, b] - xn[v, b]
+            fn[v, b] = r
+            dG[slot, v, b] = gn[v, b] - g[v, b]
+            d = r - f[v, b]
+            dF[slot, v, b] = d
+            acc[b] += d * d
+    for b in range(b0, b1):
+        sq[b] = acc[b]
+    for i in range(used):  # one loop per ring entry: a single accumulator row keeps it vectorised
         for b in range(b0, b1):
             acc[b] = 0.0
-        for v in range(f.shape[0]):
+        for v in range(gn.shape[0]):
             for b in range(b0, b1):
-                acc[b] += D[i, v, b] * f[v, b]
+                acc[b] += dF[i, v, b] * fn[v, b]
         for b in range(b0, b1):
             out[b, i] = acc[b]
 

@@ -277,7 +277,7 @@ class _HandleSystem:
         V = A.shape[0]
         self._C = C
         self._handles = vertices
-        self.order = None  # vertex handles and a numba factor: the vertex order of :meth:`solve_ordered`
+        self.order = None  # vertex handles and a numba factor: the vertex order of :meth:`ordered_solver`
         if vertices is not None:
             free = np.ones(V, dtype=bool)
             free[vertices] = False
@@ -309,16 +309,22 @@ class _HandleSystem:
         _kernels.run_split(_kernels.sub_product, x.shape[1], x, self._Q, self._C @ x - qk)
         return x
 
-    def solve_ordered(self, rhs: np.ndarray, qk: np.ndarray) -> np.ndarray:
-        """:meth:`solve` in place, every row of ``rhs (V, m)`` (C-contiguous) and of the result being vertex
-        ``order[row]`` (only where :attr:`order` is set): the free rows are the factor's own, so no row is
-        copied (the refinement keeps its mesh in this order)."""
+    def ordered_solver(self, qk: np.ndarray):
+        """:meth:`solve` for the handle targets ``qk (K, m)``, in place on ``rhs (V, m)`` (C-contiguous) whose
+        row ``r`` and the result's are vertex ``order[r]`` (only where :attr:`order` is set): the free rows
+        are the factor's own, so no row is copied (the refinement keeps its mesh in this order), and the
+        handles' share ``A_fh q`` is formed once for all of a clip's iterations."""
         nf = len(self._free)
-        b = rhs[:nf]
-        b -= self._Afh_ordered @ qk
-        self._factor.cholesky.solve_ordered(b)
-        rhs[nf:] = qk
-        return rhs
+        shift = self._Afh_ordered @ qk
+        solve_ordered = self._factor.cholesky.solve_ordered
+
+        def solve(rhs: np.ndarray) -> np.ndarray:
+            b = rhs[:nf]
+            b -= shift
+            solve_ordered(b)
+            rhs[nf:] = qk
+            return rhs
+        return solve
 
 
 class ARAPSolution(NamedTuple):
@@ -346,13 +352,20 @@ def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return (torch.from_numpy(a) @ torch.from_numpy(np.ascontiguousarray(b))).numpy()
 
 
-def _dots(D: np.ndarray, used: int, f: np.ndarray) -> np.ndarray:
-    """``(B, used)``: per frame ``b``, the dots of the ring buffer's ``D[i, :, b]`` with ``f[:, b]``."""
+def _anderson_update(g_new, x_new, g, f, dG, dF, slot: int, used: int) -> tuple:
+    """After a global step: ``f_new = g_new - x_new`` (the residual), ``dG[slot] = g_new - g`` and
+    ``dF[slot] = f_new - f`` in place, and per frame ``b`` the dots ``dF[i, :, b] . f_new[:, b]`` (``i < used``)
+    and ``|dF[slot, :, b]|^2``: ``(f_new, dots (B, used), sq (B,))`` (compiled: one pass,
+    :func:`._arap_kernels.anderson_update`)."""
     if not _kernels.available():
-        return np.einsum("ivb,vb->bi", D[:used], f)
-    out = np.empty((f.shape[1], used))
-    _kernels.run_split(_kernels.column_dots, f.shape[1], D, used, np.ascontiguousarray(f), out)
-    return out
+        f_new = g_new - x_new
+        np.subtract(g_new, g, out=dG[slot])
+        np.subtract(f_new, f, out=dF[slot])
+        return f_new, np.einsum("ivb,vb->bi", dF[:used], f_new), np.einsum("vb,vb->b", dF[slot], dF[slot])
+    B = g_new.shape[1]
+    f_new, out, sq = np.empty(g_new.shape), np.empty((B, used)), np.empty(B)
+    _kernels.run_split(_kernels.anderson_update, B, g_new, x_new, g, f, dG, dF, slot, used, f_new, out, sq)
+    return f_new, out, sq
 
 
 def _combine(g: np.ndarray, D: np.ndarray, used: int, gamma: np.ndarray) -> np.ndarray:
@@ -796,21 +809,22 @@ class ARAPDeformer:
         V, B = X.shape[0], X.shape[1] // 2
         system = self._refine_system[1]
         local = lambda A, with_rhs: self._local(A, with_rhs, faces)
-        solve = system.solve if faces is None else system.solve_ordered  # (rhs, qk) -> the constrained fit
+        # rhs -> the constrained fit
+        solve = (lambda r: system.solve(r, qk)) if faces is None else system.ordered_solver(qk)
         e, rhs = local(X, iterations > 0)
         energy = [e]
         if iterations == 0:
             return X, energy
         flat = lambda A: A.reshape(V, 2, B).reshape(2 * V, B)  # per-frame column vectors
         unflat = lambda A: A.reshape(V, 2, B).reshape(V, 2 * B)
-        G = solve(rhs, qk)
+        G = solve(rhs)
         if acceleration != "anderson":
             for n in range(iterations):
                 X = G
                 e, rhs = local(X, n + 1 < iterations)
                 energy.append(e)
                 if n + 1 < iterations:
-                    G = solve(rhs, qk)
+                    G = solve(rhs)
             return X, energy
         x, g = flat(X), flat(G)
         f = g - x
@@ -842,16 +856,13 @@ class ARAPDeformer:
                 x, e = x_new, e_new
                 energy.append(e)
                 break
-            g_new = flat(solve(r_new, qk))
-            f_new = g_new - x_new
+            g_new = flat(solve(r_new))
             slot = n % m
-            np.subtract(g_new, g, out=dG[slot])
-            np.subtract(f_new, f, out=dF[slot])
             used = min(used + 1, m)
             # one pass over the ring per iteration: dF[i] . dF[slot] = dF[i] . f_new - dF[i] . f (i != slot)
-            new = _dots(dF, used, f_new)
+            f_new, new, sq = _anderson_update(g_new, x_new, g, f, dG, dF, slot, used)
             row = new - dots[:, :used]
-            row[:, slot] = _dots(dF[slot:slot + 1], 1, dF[slot])[:, 0]
+            row[:, slot] = sq
             gram[:, slot, :used], gram[:, :used, slot] = row, row
             dots[:, :used] = new
             x, g, f, e = x_new, g_new, f_new, e_new
