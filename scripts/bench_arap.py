@@ -3,13 +3,15 @@
 Same mesh (an AnimatedDrawings character's silhouette, ~1,800 vertices, its joints as handles) and the
 same handle paths for all three. Ours is timed twice: the two-step closed form (``iterations=0``) and
 the default refinement (``DEFAULT_ITERATIONS`` local/global iterations, Anderson-accelerated; the flip
-guard off, as its work depends on the motion), with torch's threads and with one thread (the refinement's
-kernels split the frames over ``torch.get_num_threads()``), in rounds alternating with libigl's. Prints
-per-frame times and ratios measured in this run; the machine may be shared, so numbers are noisy. Also times 1,000 frames of a ~2,000-vertex mesh
-solved at once, both ways, with the defaults (flip guard on: this motion, each handle circling its rest
-place by 4-14 px, inverts no triangle, so the guard only counts them).
+guard off, as its work depends on the motion), with torch's threads and with one thread (the
+refinement splits the frames over ``torch.get_num_threads()``, one range per thread), in ``--rounds``
+rounds alternating with libigl's: per round the ratio libigl / ours, then their median, best and worst
+(the machine may be shared: the load average before and after is printed). Also times 1,000 frames of
+a ~2,000-vertex mesh solved at once (best and median of 3), both ways, with the defaults (flip guard on:
+this motion, each handle circling its rest place by 4-14 px, inverts no triangle, so the guard only
+counts them).
 
-    python scripts/bench_arap.py [--frames 1000] [--char char1]
+    python scripts/bench_arap.py [--frames 1000] [--char char1] [--rounds 5]
 
 libigl (``pip install libigl``) is benchmark-only; without it that comparison is skipped (exit 0).
 """
@@ -19,6 +21,7 @@ import argparse
 import math
 import os
 import pathlib
+import statistics
 import sys
 import time
 
@@ -121,6 +124,7 @@ def main() -> int:
     ap.add_argument("--igl-frames", type=int, default=20, help="frames timed for libigl")
     ap.add_argument("--refined-frames", type=int, default=48, help="frames timed for the refinement (one clip)")
     ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    ap.add_argument("--rounds", type=int, default=5, help="alternate rounds of ours and libigl")
     args = ap.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -188,33 +192,38 @@ def main() -> int:
             data.max_iter = 10
             igl.arap_precomputation(V2, F2, 2, b, data)
             precomp = time.perf_counter() - t0
-            rounds = []
             threads = torch.get_num_threads()
-            for _ in range(3):  # alternate rounds (ours refined with each thread count, libigl): the same load
-                row = []
-                for nt in sorted({threads, 1}, reverse=True):
+            counts = sorted({threads, 1}, reverse=True)
+            ours = {nt: [] for nt in counts}
+            theirs = []
+            load0 = os.getloadavg()[0]
+            for _ in range(args.rounds):  # alternate rounds (ours with each thread count, then libigl): the same load
+                for nt in counts:
                     torch.set_num_threads(nt)
                     t0 = time.perf_counter()
                     arap.solve(q[:nref], iterations=DEFAULT_ITERATIONS)
-                    row.append((time.perf_counter() - t0) / nref)
+                    ours[nt].append((time.perf_counter() - t0) / nref)
                 torch.set_num_threads(threads)
                 U = V2.copy()
                 t0 = time.perf_counter()
                 for f in range(n):
                     U = igl.arap_solve(q[f].numpy(), data, U)
-                rounds.append((row, (time.perf_counter() - t0) / n))
-            per_ref = min(per_ref, min(r[0][0] for r in rounds))
-            per_igl = min(r[1] for r in rounds)
-            print(f"libigl arap_solve, 10 iterations: precomputation "
-                  f"{precomp * 1e3:.1f} ms, {per_igl * 1e3:.2f} ms/frame (best of 3 rounds)")
+                theirs.append((time.perf_counter() - t0) / n)
+            per_igl = min(theirs)
+            print(f"libigl arap_solve, 10 iterations: precomputation {precomp * 1e3:.1f} ms, "
+                  f"{statistics.median(theirs) * 1e3:.2f} ms/frame median, {per_igl * 1e3:.2f} best of {args.rounds} rounds")
             print(f"  ratio libigl / ours two-step (clip at once): {per_igl / per_ours:.0f}x; "
-                  f"libigl / ours two-step (one frame per call): {per_igl / per_single:.1f}x; "
-                  f"libigl / ours refined (clip at once, best of the alternate rounds): {per_igl / per_ref:.1f}x "
-                  f"(target >= 10x)")
-            label = f"{threads} threads" + (", 1 thread" if threads > 1 else "")
-            print(f"  per round, ours refined ({label}) vs libigl: "
-                  + "; ".join(", ".join(f"{a * 1e3:.2f}" for a in r) + f" vs {b * 1e3:.2f} ms/frame = "
-                              + ", ".join(f"{b / a:.1f}x" for a in r) for r, b in rounds))
+                  f"libigl / ours two-step (one frame per call): {per_igl / per_single:.1f}x")
+            for nt in counts:
+                ratios = [t / o for o, t in zip(ours[nt], theirs)]  # per round: libigl's time over ours, same moment
+                print(f"  libigl / ours refined ({DEFAULT_ITERATIONS} iterations, {nref} frames at once, {nt} "
+                      f"thread{'s' if nt > 1 else ''}), {args.rounds} alternate rounds at load {load0:.1f}-"
+                      f"{os.getloadavg()[0]:.1f}: median {statistics.median(ratios):.1f}x, best {max(ratios):.1f}x, "
+                      f"worst {min(ratios):.1f}x (target >= 10x); ours {statistics.median(ours[nt]) * 1e3:.2f} ms/frame "
+                      f"median, {min(ours[nt]) * 1e3:.2f} best")
+            print("  per round (ms/frame, ours " + " / ".join(f"{nt}t" for nt in counts) + " vs libigl): "
+                  + "; ".join(" / ".join(f"{ours[nt][r] * 1e3:.2f}" for nt in counts) + f" vs {theirs[r] * 1e3:.2f}"
+                              for r in range(args.rounds)))
         except Exception as exc:  # the binding's API changes between releases
             print(f"libigl present but its ARAP API could not be driven ({type(exc).__name__}: {exc}); skipped")
 
@@ -248,12 +257,15 @@ def main() -> int:
         arap2 = ARAPDeformer(mesh2.vertices, mesh2.faces, torch.arange(pts2.shape[0]), dtype=dtype)
         arap2.solve(q2[:40], iterations=0)
         for it in (0, DEFAULT_ITERATIONS):
-            t0 = time.perf_counter()
-            sol = arap2.solve_report(q2, iterations=it)
-            t = time.perf_counter() - t0
+            ts = []
+            for _ in range(3 if it else 1):
+                t0 = time.perf_counter()
+                sol = arap2.solve_report(q2, iterations=it)
+                ts.append(time.perf_counter() - t0)
             print(f"1000 frames of a {mesh2.vertices.shape[0]}-vertex mesh, operators in {dtype}, {it} iterations: "
-                  f"{t:.3f} s (target < 1 s; frames with inverted triangles before the guard: "
-                  f"{int((sol.flipped_before_guard > 0).sum())})")
+                  + (f"{min(ts):.3f} s best of 3, median {statistics.median(ts):.3f} s" if it else f"{ts[0]:.3f} s")
+                  + f" (target < 1 s; frames with inverted triangles before the guard: "
+                  f"{int((sol.flipped_before_guard > 0).sum())}; load {os.getloadavg()[0]:.1f})")
     print(f"load average at the end {os.getloadavg()[0]:.1f}")
     return 0
 
