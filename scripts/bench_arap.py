@@ -6,7 +6,9 @@ the default refinement (``DEFAULT_ITERATIONS`` local/global iterations, Anderson
 guard off, as its work depends on the motion), with torch's threads and with one thread (the
 refinement splits the frames over ``torch.get_num_threads()``, one range per thread), in ``--rounds``
 rounds alternating with libigl's: per round the ratio libigl / ours, then their median, best and worst
-(the machine may be shared: the load average before and after is printed). Also times 1,000 frames of
+(the machine may be shared: the load average before and after is printed), and the same rounds in CPU
+time (ours: the critical path over the threads, :class:`CriticalPath`; what a quiet machine would show,
+the waits for a core left out). Also times 1,000 frames of
 a ~2,000-vertex mesh solved at once (best and median of 3), both ways, with the defaults (flip guard on:
 this motion, each handle circling its rest place by 4-14 px, inverts no triangle, so the guard only
 counts them).
@@ -23,6 +25,7 @@ import os
 import pathlib
 import statistics
 import sys
+import threading
 import time
 
 import numpy as np
@@ -58,6 +61,33 @@ def handle_paths(pts: torch.Tensor, frames: int) -> torch.Tensor:
     dx = amp * torch.sin(2 * math.pi * t + k)
     dy = amp * torch.cos(2 * math.pi * t + 0.5 * k)
     return pts[None] + torch.stack([dx, dy], -1)
+
+
+class CriticalPath:
+    """CPU time of a solve's critical path: the calling thread's CPU time outside the refinement's thread
+    ranges, plus the slowest range's (``_arap_kernels.run_parts`` timed per range with ``thread_time``). On a
+    loaded machine the wall clock counts the waits for a core; this does not (cache contention it does)."""
+
+    def __enter__(self):
+        from torchretarget.warp import _arap_kernels
+        self._kernels, self._run_parts, self._ranges = _arap_kernels, _arap_kernels.run_parts, []
+        main, ranges, run_parts = threading.get_ident(), self._ranges, self._run_parts
+
+        def timed(fn, n_columns):
+            def part(b0, b1):
+                c0 = time.thread_time()
+                fn(b0, b1)
+                ranges.append((threading.get_ident() == main, time.thread_time() - c0))
+            run_parts(part, n_columns)
+        _arap_kernels.run_parts = timed
+        self._c0 = time.thread_time()
+        return self
+
+    def __exit__(self, *exc):
+        self._kernels.run_parts = self._run_parts
+        own = sum(t for on_main, t in self._ranges if on_main)
+        self.seconds = time.thread_time() - self._c0 - own + max((t for _, t in self._ranges), default=0.0)
+        return False
 
 
 def spsolve_per_frame(arap, rest, faces, q: torch.Tensor) -> np.ndarray:
@@ -195,20 +225,24 @@ def main() -> int:
             threads = torch.get_num_threads()
             counts = sorted({threads, 1}, reverse=True)
             ours = {nt: [] for nt in counts}
-            theirs = []
+            theirs, ours_cpu, theirs_cpu = [], [], []
             load0 = os.getloadavg()[0]
             for _ in range(args.rounds):  # alternate rounds (ours with each thread count, then libigl): the same load
                 for nt in counts:
                     torch.set_num_threads(nt)
-                    t0 = time.perf_counter()
-                    arap.solve(q[:nref], iterations=DEFAULT_ITERATIONS)
-                    ours[nt].append((time.perf_counter() - t0) / nref)
+                    with CriticalPath() as cp:
+                        t0 = time.perf_counter()
+                        arap.solve(q[:nref], iterations=DEFAULT_ITERATIONS)
+                        ours[nt].append((time.perf_counter() - t0) / nref)
+                    if nt == threads:
+                        ours_cpu.append(cp.seconds / nref)
                 torch.set_num_threads(threads)
                 U = V2.copy()
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 for f in range(n):
                     U = igl.arap_solve(q[f].numpy(), data, U)
                 theirs.append((time.perf_counter() - t0) / n)
+                theirs_cpu.append((time.process_time() - c0) / n)
             per_igl = min(theirs)
             print(f"libigl arap_solve, 10 iterations: precomputation {precomp * 1e3:.1f} ms, "
                   f"{statistics.median(theirs) * 1e3:.2f} ms/frame median, {per_igl * 1e3:.2f} best of {args.rounds} rounds")
@@ -221,6 +255,11 @@ def main() -> int:
                       f"{os.getloadavg()[0]:.1f}: median {statistics.median(ratios):.1f}x, best {max(ratios):.1f}x, "
                       f"worst {min(ratios):.1f}x (target >= 10x); ours {statistics.median(ours[nt]) * 1e3:.2f} ms/frame "
                       f"median, {min(ours[nt]) * 1e3:.2f} best")
+            cpu_ratios = [t / o for o, t in zip(ours_cpu, theirs_cpu)]
+            print(f"  CPU time, the same rounds ({threads} threads; ours: the serial part plus the slowest thread's "
+                  f"range, what a quiet machine's wall clock would show; libigl: its process time): ours "
+                  f"{statistics.median(ours_cpu) * 1e3:.2f} ms/frame median, libigl {statistics.median(theirs_cpu) * 1e3:.2f}; "
+                  f"libigl / ours median {statistics.median(cpu_ratios):.1f}x, worst {min(cpu_ratios):.1f}x")
             print("  per round (ms/frame, ours " + " / ".join(f"{nt}t" for nt in counts) + " vs libigl): "
                   + "; ".join(" / ".join(f"{ours[nt][r] * 1e3:.2f}" for nt in counts) + f" vs {theirs[r] * 1e3:.2f}"
                               for r in range(args.rounds)))
@@ -257,13 +296,16 @@ def main() -> int:
         arap2 = ARAPDeformer(mesh2.vertices, mesh2.faces, torch.arange(pts2.shape[0]), dtype=dtype)
         arap2.solve(q2[:40], iterations=0)
         for it in (0, DEFAULT_ITERATIONS):
-            ts = []
+            ts, cpu = [], []
             for _ in range(3 if it else 1):
-                t0 = time.perf_counter()
-                sol = arap2.solve_report(q2, iterations=it)
-                ts.append(time.perf_counter() - t0)
+                with CriticalPath() as cp:
+                    t0 = time.perf_counter()
+                    sol = arap2.solve_report(q2, iterations=it)
+                    ts.append(time.perf_counter() - t0)
+                cpu.append(cp.seconds)
             print(f"1000 frames of a {mesh2.vertices.shape[0]}-vertex mesh, operators in {dtype}, {it} iterations: "
                   + (f"{min(ts):.3f} s best of 3, median {statistics.median(ts):.3f} s" if it else f"{ts[0]:.3f} s")
+                  + f" (critical-path CPU {statistics.median(cpu):.3f} s)"
                   + f" (target < 1 s; frames with inverted triangles before the guard: "
                   f"{int((sol.flipped_before_guard > 0).sum())}; load {os.getloadavg()[0]:.1f})")
     print(f"load average at the end {os.getloadavg()[0]:.1f}")
