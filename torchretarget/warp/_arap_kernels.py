@@ -121,15 +121,15 @@ def anderson_update(gn, xn, g, f, dG, dF, slot, used, fn, out, sq, b0, b1):
 
 @_jit
 def combine(g, D, used, gamma, out, b0, b1):
-    """``out[:, b] = g[:, b] - sum_{i < used} gamma[b, i] D[i, :, b]`` for ``b0 <= b < b1`` (Anderson's
-    extrapolation)."""
+    """``out[:, b] = g[:, b] - sum_{i < used} gamma[i, b] D[i, :, b]`` for ``b0 <= b < b1`` (Anderson's
+    extrapolation; ``gamma (m, B)``: frames contiguous, as every other operand)."""
     b0, b1 = np.uint64(b0), np.uint64(b1)
     for v in range(g.shape[0]):
         for b in range(b0, b1):
             out[v, b] = g[v, b]
         for i in range(used):
             for b in range(b0, b1):
-                out[v, b] -= gamma[b, i] * D[i, v, b]
+                out[v, b] -= gamma[i, b] * D[i, v, b]
 
 
 @_jit

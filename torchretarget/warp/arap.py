@@ -373,7 +373,8 @@ def _combine(g: np.ndarray, D: np.ndarray, used: int, gamma: np.ndarray) -> np.n
     if not _kernels.available():
         return g - np.einsum("ivb,bi->vb", D[:used], gamma)
     out = np.empty_like(g)
-    _kernels.run_split(_kernels.combine, g.shape[1], np.ascontiguousarray(g), D, used, np.ascontiguousarray(gamma), out)
+    _kernels.run_split(_kernels.combine, g.shape[1], np.ascontiguousarray(g), D, used, np.ascontiguousarray(gamma.T),
+                       out)
     return out
 
 
