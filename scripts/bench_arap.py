@@ -7,8 +7,8 @@ guard off, as its work depends on the motion), with torch's threads and with one
 refinement splits the frames over ``torch.get_num_threads()``, one range per thread), in ``--rounds``
 rounds alternating with libigl's: per round the ratio libigl / ours, then their median, best and worst
 (the machine may be shared: the load average before and after is printed), and the same rounds in CPU
-time (ours: the critical path over the threads, :class:`CriticalPath`; what a quiet machine would show,
-the waits for a core left out). Also times 1,000 frames of
+time (ours: the critical path over the threads, :class:`CriticalPath`: the waits for a core left out, so
+it holds only where both cores are free). Also times 1,000 frames of
 a ~2,000-vertex mesh solved at once (best and median of 3), both ways, with the defaults (flip guard on:
 this motion, each handle circling its rest place by 4-14 px, inverts no triangle, so the guard only
 counts them).
@@ -257,7 +257,7 @@ def main() -> int:
                       f"median, {min(ours[nt]) * 1e3:.2f} best")
             cpu_ratios = [t / o for o, t in zip(ours_cpu, theirs_cpu)]
             print(f"  CPU time, the same rounds ({threads} threads; ours: the serial part plus the slowest thread's "
-                  f"range, what a quiet machine's wall clock would show; libigl: its process time): ours "
+                  f"range, the wall clock if both cores were free; libigl: its process time): ours "
                   f"{statistics.median(ours_cpu) * 1e3:.2f} ms/frame median, libigl {statistics.median(theirs_cpu) * 1e3:.2f}; "
                   f"libigl / ours median {statistics.median(cpu_ratios):.1f}x, worst {min(cpu_ratios):.1f}x")
             print("  per round (ms/frame, ours " + " / ".join(f"{nt}t" for nt in counts) + " vs libigl): "
