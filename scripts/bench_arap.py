@@ -3,13 +3,17 @@
 Same mesh (an AnimatedDrawings character's silhouette, ~1,800 vertices, its joints as handles) and the
 same handle paths for all three. Ours is timed twice: the two-step closed form (``iterations=0``) and
 the default refinement (``DEFAULT_ITERATIONS`` local/global iterations, Anderson-accelerated; the flip
-guard off, as its work depends on the motion), with torch's threads and with one thread (the refinement's
-kernels split the frames over ``torch.get_num_threads()``), in rounds alternating with libigl's. Prints
-per-frame times and ratios measured in this run; the machine may be shared, so numbers are noisy. Also times 1,000 frames of a ~2,000-vertex mesh
-solved at once, both ways, with the defaults (flip guard on: this motion, each handle circling its rest
-place by 4-14 px, inverts no triangle, so the guard only counts them).
+guard off, as its work depends on the motion), with torch's threads and with one thread (the
+refinement splits the frames over ``torch.get_num_threads()``, one range per thread), in ``--rounds``
+rounds alternating with libigl's: per round the ratio libigl / ours, then their median, best and worst
+(the machine may be shared: the load average before and after is printed), and the same rounds in CPU
+time (ours: the critical path over the threads, :class:`CriticalPath`: the waits for a core left out, so
+it holds only where both cores are free). Also times 1,000 frames of
+a ~2,000-vertex mesh solved at once (best and median of 3), both ways, with the defaults (flip guard on:
+this motion, each handle circling its rest place by 4-14 px, inverts no triangle, so the guard only
+counts them).
 
-    python scripts/bench_arap.py [--frames 1000] [--char char1]
+    python scripts/bench_arap.py [--frames 1000] [--char char1] [--rounds 5]
 
 libigl (``pip install libigl``) is benchmark-only; without it that comparison is skipped (exit 0).
 """
@@ -19,7 +23,9 @@ import argparse
 import math
 import os
 import pathlib
+import statistics
 import sys
+import threading
 import time
 
 import numpy as np
@@ -55,6 +61,33 @@ def handle_paths(pts: torch.Tensor, frames: int) -> torch.Tensor:
     dx = amp * torch.sin(2 * math.pi * t + k)
     dy = amp * torch.cos(2 * math.pi * t + 0.5 * k)
     return pts[None] + torch.stack([dx, dy], -1)
+
+
+class CriticalPath:
+    """CPU time of a solve's critical path: the calling thread's CPU time outside the refinement's thread
+    ranges, plus the slowest range's (``_arap_kernels.run_parts`` timed per range with ``thread_time``). On a
+    loaded machine the wall clock counts the waits for a core; this does not (cache contention it does)."""
+
+    def __enter__(self):
+        from torchretarget.warp import _arap_kernels
+        self._kernels, self._run_parts, self._ranges = _arap_kernels, _arap_kernels.run_parts, []
+        main, ranges, run_parts = threading.get_ident(), self._ranges, self._run_parts
+
+        def timed(fn, n_columns):
+            def part(b0, b1):
+                c0 = time.thread_time()
+                fn(b0, b1)
+                ranges.append((threading.get_ident() == main, time.thread_time() - c0))
+            run_parts(part, n_columns)
+        _arap_kernels.run_parts = timed
+        self._c0 = time.thread_time()
+        return self
+
+    def __exit__(self, *exc):
+        self._kernels.run_parts = self._run_parts
+        own = sum(t for on_main, t in self._ranges if on_main)
+        self.seconds = time.thread_time() - self._c0 - own + max((t for _, t in self._ranges), default=0.0)
+        return False
 
 
 def spsolve_per_frame(arap, rest, faces, q: torch.Tensor) -> np.ndarray:
@@ -121,6 +154,7 @@ def main() -> int:
     ap.add_argument("--igl-frames", type=int, default=20, help="frames timed for libigl")
     ap.add_argument("--refined-frames", type=int, default=48, help="frames timed for the refinement (one clip)")
     ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    ap.add_argument("--rounds", type=int, default=5, help="alternate rounds of ours and libigl")
     args = ap.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -188,41 +222,56 @@ def main() -> int:
             data.max_iter = 10
             igl.arap_precomputation(V2, F2, 2, b, data)
             precomp = time.perf_counter() - t0
-            rounds = []
             threads = torch.get_num_threads()
-            for _ in range(3):  # alternate rounds (ours refined with each thread count, libigl): the same load
-                row = []
-                for nt in sorted({threads, 1}, reverse=True):
+            counts = sorted({threads, 1}, reverse=True)
+            ours = {nt: [] for nt in counts}
+            theirs, ours_cpu, theirs_cpu = [], [], []
+            load0 = os.getloadavg()[0]
+            for _ in range(args.rounds):  # alternate rounds (ours with each thread count, then libigl): the same load
+                for nt in counts:
                     torch.set_num_threads(nt)
-                    t0 = time.perf_counter()
-                    arap.solve(q[:nref], iterations=DEFAULT_ITERATIONS)
-                    row.append((time.perf_counter() - t0) / nref)
+                    with CriticalPath() as cp:
+                        t0 = time.perf_counter()
+                        arap.solve(q[:nref], iterations=DEFAULT_ITERATIONS)
+                        ours[nt].append((time.perf_counter() - t0) / nref)
+                    if nt == threads:
+                        ours_cpu.append(cp.seconds / nref)
                 torch.set_num_threads(threads)
                 U = V2.copy()
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 for f in range(n):
                     U = igl.arap_solve(q[f].numpy(), data, U)
-                rounds.append((row, (time.perf_counter() - t0) / n))
-            per_ref = min(per_ref, min(r[0][0] for r in rounds))
-            per_igl = min(r[1] for r in rounds)
-            print(f"libigl arap_solve, 10 iterations: precomputation "
-                  f"{precomp * 1e3:.1f} ms, {per_igl * 1e3:.2f} ms/frame (best of 3 rounds)")
+                theirs.append((time.perf_counter() - t0) / n)
+                theirs_cpu.append((time.process_time() - c0) / n)
+            per_igl = min(theirs)
+            print(f"libigl arap_solve, 10 iterations: precomputation {precomp * 1e3:.1f} ms, "
+                  f"{statistics.median(theirs) * 1e3:.2f} ms/frame median, {per_igl * 1e3:.2f} best of {args.rounds} rounds")
             print(f"  ratio libigl / ours two-step (clip at once): {per_igl / per_ours:.0f}x; "
-                  f"libigl / ours two-step (one frame per call): {per_igl / per_single:.1f}x; "
-                  f"libigl / ours refined (clip at once, best of the alternate rounds): {per_igl / per_ref:.1f}x "
-                  f"(target >= 10x)")
-            label = f"{threads} threads" + (", 1 thread" if threads > 1 else "")
-            print(f"  per round, ours refined ({label}) vs libigl: "
-                  + "; ".join(", ".join(f"{a * 1e3:.2f}" for a in r) + f" vs {b * 1e3:.2f} ms/frame = "
-                              + ", ".join(f"{b / a:.1f}x" for a in r) for r, b in rounds))
+                  f"libigl / ours two-step (one frame per call): {per_igl / per_single:.1f}x")
+            for nt in counts:
+                ratios = [t / o for o, t in zip(ours[nt], theirs)]  # per round: libigl's time over ours, same moment
+                print(f"  libigl / ours refined ({DEFAULT_ITERATIONS} iterations, {nref} frames at once, {nt} "
+                      f"thread{'s' if nt > 1 else ''}), {args.rounds} alternate rounds at load {load0:.1f}-"
+                      f"{os.getloadavg()[0]:.1f}: median {statistics.median(ratios):.1f}x, best {max(ratios):.1f}x, "
+                      f"worst {min(ratios):.1f}x (target >= 10x); ours {statistics.median(ours[nt]) * 1e3:.2f} ms/frame "
+                      f"median, {min(ours[nt]) * 1e3:.2f} best")
+            cpu_ratios = [t / o for o, t in zip(ours_cpu, theirs_cpu)]
+            print(f"  CPU time, the same rounds ({threads} threads; ours: the serial part plus the slowest thread's "
+                  f"range, the wall clock if both cores were free; libigl: its process time): ours "
+                  f"{statistics.median(ours_cpu) * 1e3:.2f} ms/frame median, libigl {statistics.median(theirs_cpu) * 1e3:.2f}; "
+                  f"libigl / ours median {statistics.median(cpu_ratios):.1f}x, worst {min(cpu_ratios):.1f}x")
+            print("  per round (ms/frame, ours " + " / ".join(f"{nt}t" for nt in counts) + " vs libigl): "
+                  + "; ".join(" / ".join(f"{ours[nt][r] * 1e3:.2f}" for nt in counts) + f" vs {theirs[r] * 1e3:.2f}"
+                              for r in range(args.rounds)))
         except Exception as exc:  # the binding's API changes between releases
             print(f"libigl present but its ARAP API could not be driven ({type(exc).__name__}: {exc}); skipped")
 
     # one solve for all frames: the refinement's supernodal Cholesky factor vs SuperLU's and the dense inverse
     import scipy.sparse.linalg as spla
-    _, chol, _ = arap._refine_system
-    Hc = (arap._D0.T @ sp.diags(arap._we) @ arap._D0 + arap._C.T @ arap._C).tocsc()
-    rhs = np.random.default_rng(0).standard_normal((rest.shape[0], 2 * nref))
+    system = arap._refine_system[1]  # the handles eliminated: the free vertices' block of the area Laplacian
+    chol, free = system._factor, system._free
+    Hc = (arap._D0.T @ sp.diags(arap._we) @ arap._D0).tocsr()[free][:, free].tocsc()
+    rhs = np.random.default_rng(0).standard_normal((len(free), 2 * nref))
     lu = spla.splu(Hc)
     Hinv = torch.linalg.inv(torch.from_numpy(Hc.toarray()))
     times = {}
@@ -247,12 +296,18 @@ def main() -> int:
         arap2 = ARAPDeformer(mesh2.vertices, mesh2.faces, torch.arange(pts2.shape[0]), dtype=dtype)
         arap2.solve(q2[:40], iterations=0)
         for it in (0, DEFAULT_ITERATIONS):
-            t0 = time.perf_counter()
-            sol = arap2.solve_report(q2, iterations=it)
-            t = time.perf_counter() - t0
+            ts, cpu = [], []
+            for _ in range(3 if it else 1):
+                with CriticalPath() as cp:
+                    t0 = time.perf_counter()
+                    sol = arap2.solve_report(q2, iterations=it)
+                    ts.append(time.perf_counter() - t0)
+                cpu.append(cp.seconds)
             print(f"1000 frames of a {mesh2.vertices.shape[0]}-vertex mesh, operators in {dtype}, {it} iterations: "
-                  f"{t:.3f} s (target < 1 s; frames with inverted triangles before the guard: "
-                  f"{int((sol.flipped_before_guard > 0).sum())})")
+                  + (f"{min(ts):.3f} s best of 3, median {statistics.median(ts):.3f} s" if it else f"{ts[0]:.3f} s")
+                  + f" (critical-path CPU {statistics.median(cpu):.3f} s)"
+                  + f" (target < 1 s; frames with inverted triangles before the guard: "
+                  f"{int((sol.flipped_before_guard > 0).sum())}; load {os.getloadavg()[0]:.1f})")
     print(f"load average at the end {os.getloadavg()[0]:.1f}")
     return 0
 

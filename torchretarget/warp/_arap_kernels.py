@@ -11,6 +11,7 @@ and the tests check that both agree.
 from __future__ import annotations
 
 import math
+import threading
 
 import numpy as np
 
@@ -87,32 +88,48 @@ def sub_product(x, Q, r, b0, b1):
 
 
 @_jit
-def column_dots(D, used, f, out, b0, b1):
-    """``out[b, i] = D[i, :, b] . f[:, b]`` for ``i < used``, ``b0 <= b < b1``: ``D (m, n, B)``, ``f (n, B)``,
-    ``out (B, >= used)``."""
+def anderson_update(gn, xn, g, f, dG, dF, slot, used, fn, out, sq, b0, b1):
+    """Anderson's bookkeeping after a global step, in one pass over the rows, for ``b0 <= b < b1``:
+    ``fn = gn - xn`` (the new residual), ``dG[slot] = gn - g``, ``dF[slot] = fn - f``, ``out[b, i] =
+    dF[i, :, b] . fn[:, b]`` for ``i < used`` (the least-squares right-hand side; the Gram row is its
+    difference with the previous one) and ``sq[b] = |dF[slot, :, b]|^2``. ``gn, xn, g, f, fn (n, B)``,
+    ``dG, dF (m, n, B)``, ``out (B, >= used)``."""
     b0, b1 = np.uint64(b0), np.uint64(b1)
-    acc = np.empty(f.shape[1])
-    for i in range(used):
+    slot = np.uint64(slot)
+    acc = np.empty(gn.shape[1])
+    for b in range(b0, b1):
+        acc[b] = 0.0
+    for v in range(gn.shape[0]):
+        for b in range(b0, b1):
+            r = gn[v, b] - xn[v, b]
+            fn[v, b] = r
+            dG[slot, v, b] = gn[v, b] - g[v, b]
+            d = r - f[v, b]
+            dF[slot, v, b] = d
+            acc[b] += d * d
+    for b in range(b0, b1):
+        sq[b] = acc[b]
+    for i in range(used):  # one loop per ring entry: a single accumulator row keeps it vectorised
         for b in range(b0, b1):
             acc[b] = 0.0
-        for v in range(f.shape[0]):
+        for v in range(gn.shape[0]):
             for b in range(b0, b1):
-                acc[b] += D[i, v, b] * f[v, b]
+                acc[b] += dF[i, v, b] * fn[v, b]
         for b in range(b0, b1):
             out[b, i] = acc[b]
 
 
 @_jit
 def combine(g, D, used, gamma, out, b0, b1):
-    """``out[:, b] = g[:, b] - sum_{i < used} gamma[b, i] D[i, :, b]`` for ``b0 <= b < b1`` (Anderson's
-    extrapolation)."""
+    """``out[:, b] = g[:, b] - sum_{i < used} gamma[i, b] D[i, :, b]`` for ``b0 <= b < b1`` (Anderson's
+    extrapolation; ``gamma (m, B)``: frames contiguous, as every other operand)."""
     b0, b1 = np.uint64(b0), np.uint64(b1)
     for v in range(g.shape[0]):
         for b in range(b0, b1):
             out[v, b] = g[v, b]
         for i in range(used):
             for b in range(b0, b1):
-                out[v, b] -= gamma[b, i] * D[i, v, b]
+                out[v, b] -= gamma[i, b] * D[i, v, b]
 
 
 @_jit
@@ -132,13 +149,29 @@ def count_flips(X, faces, sign, out, b0, b1):
 
 
 _POOL = None  # the worker threads (created on first use)
+_SERIAL = threading.local()  # .on inside a part of run_parts: its kernels run on the calling thread alone
 
 
 def split_count(n_columns: int) -> int:
     """Threads :func:`run_split` uses for ``n_columns``: ``torch.get_num_threads()`` (so ``run.threads``
-    applies), ranges of at least 8 columns."""
+    applies), ranges of at least 8 columns; 1 inside :func:`run_parts`."""
     import torch
+    if getattr(_SERIAL, "on", False):
+        return 1
     return max(1, min(torch.get_num_threads(), n_columns // 8))
+
+
+def run_parts(fn, n_columns: int) -> None:
+    """``fn(b0, b1)`` over ``[0, n_columns)`` cut into one range per thread, every kernel that ``fn`` calls
+    through :func:`run_split` serial on its thread: one hand-off per call instead of one per kernel
+    (a refinement runs about 60 kernels; handing each off cost more than the second core gained)."""
+    def part(b0: int, b1: int) -> None:
+        old, _SERIAL.on = getattr(_SERIAL, "on", False), True
+        try:
+            fn(b0, b1)
+        finally:
+            _SERIAL.on = old
+    run_split(part, n_columns)
 
 
 def run_split(kernel, n_columns: int, *args) -> None:

@@ -12,8 +12,10 @@ to the rest size (a rotated copy), and ``E2 = sum_t w_t sum_edges |(v_j'' - v_i'
 Both energies are quadratic; the handles are hard linear constraints ``C v = q``. Everything that
 does not depend on the frame is precomputed once: with ``Gr = G + C^T C`` (same constrained minimiser,
 but positive definite), the step-one solution is ``v' = Q1 q`` (``Q1`` is ``2V x 2K``), and the step-two
-solution is ``x - Q2 (C x - q)`` with ``x = Hr^-1 D^T W f`` (``Hr = D^T W D + C^T C``, ``Q2`` ``V x K``): one solve
-of a supernodal Cholesky factor (minimum-degree ordering) for all frames of a clip at once.
+solution minimises ``|W^1/2 (D v - f)|^2`` with the handles fixed: handles on vertices are eliminated
+(``H_ff x_f = D^T W f - H_fh q``), barycentric ones corrected (``x - Q2 (C x - q)`` with ``x = Hr^-1 D^T W f``,
+``Hr = D^T W D + C^T C``, ``Q2`` ``V x K``): one solve of a supernodal Cholesky factor (minimum-degree
+ordering) for all frames of a clip at once.
 
 Refinement (Sorkine and Alexa 2007): after the two-step result, local/global iterations on step two's
 factored system, the local step a closed-form 2 x 2 polar decomposition per triangle and frame, the global
@@ -252,6 +254,78 @@ class _SparseCholesky:
     def _solve_columns(self, R: np.ndarray, out: np.ndarray, b0: int, b1: int) -> None:
         out[:, b0:b1] = self._factor.solve(R[:, b0:b1])
 
+    @property
+    def cholesky(self):
+        """The numba factor (its ordering and in-place ordered solve), None where SuperLU factored."""
+        return self._factor.cholesky
+
+
+class _HandleSystem:
+    """The global step's constrained least squares for many frames' columns: ``min_x x^T A x - 2 b^T x``
+    subject to the handles ``C x = q``.
+
+    Vertex handles are eliminated: their rows are ``q``, and the free vertices solve
+    ``A_ff x_f = b_f - A_fh q`` (one factor, nothing after the solve). Barycentric handles keep the
+    correction: ``x = Ar^-1 b - Q (C Ar^-1 b - q)`` with ``Ar = A + C^T C`` and ``Q = Ar^-1 C^T (C Ar^-1 C^T)^-1``
+    (``V x K``, dense). Both give the same constrained minimiser (the vertex path is 0.4 ms per global step
+    cheaper on char1's 48 frames: no ``V x K x frames`` product).
+    """
+
+    def __init__(self, A, C, vertices: Optional[np.ndarray], what: str):
+        import scipy.sparse as sp
+        A = sp.csr_matrix(A)
+        V = A.shape[0]
+        self._C = C
+        self._handles = vertices
+        self.order = None  # vertex handles and a numba factor: the vertex order of :meth:`ordered_solver`
+        if vertices is not None:
+            free = np.ones(V, dtype=bool)
+            free[vertices] = False
+            self._free = np.nonzero(free)[0]
+            self._Afh = A[self._free][:, vertices].tocsr()
+            self._factor = _SparseCholesky(A[self._free][:, self._free], what)
+            self._Q = None
+            chol = self._factor.cholesky
+            if chol is not None:  # the solve order: the free vertices in the factor's ordering, then the handles
+                self.order = np.concatenate([self._free[chol.perm], vertices])
+                self._Afh_ordered = self._Afh[chol.perm].tocsr()
+        else:
+            self._factor = _SparseCholesky(A + C.T @ C, what)
+            Y = self._factor.solve(C.T.toarray())  # (V, K)
+            self._Q = np.linalg.solve(C @ Y, Y.T).T  # Y S^-1 (S = C Y symmetric)
+            if not np.isfinite(self._Q).all():
+                raise ConvergenceError(f"{what}: singular (non-finite handle correction)")
+
+    def solve(self, rhs: np.ndarray, qk: np.ndarray) -> np.ndarray:
+        """``x (V, m)`` for right-hand sides ``b = rhs (V, m)`` and handle targets ``qk (K, m)``."""
+        if self._Q is None:
+            x = np.empty(rhs.shape)
+            x[self._free] = self._factor.solve(rhs[self._free] - self._Afh @ qk)
+            x[self._handles] = qk
+            return x
+        x = self._factor.solve(rhs)
+        if not _kernels.available():
+            return x - _dot(self._Q, self._C @ x - qk)
+        _kernels.run_split(_kernels.sub_product, x.shape[1], x, self._Q, self._C @ x - qk)
+        return x
+
+    def ordered_solver(self, qk: np.ndarray):
+        """:meth:`solve` for the handle targets ``qk (K, m)``, in place on ``rhs (V, m)`` (C-contiguous) whose
+        row ``r`` and the result's are vertex ``order[r]`` (only where :attr:`order` is set): the free rows
+        are the factor's own, so no row is copied (the refinement keeps its mesh in this order), and the
+        handles' share ``A_fh q`` is formed once for all of a clip's iterations."""
+        nf = len(self._free)
+        shift = self._Afh_ordered @ qk
+        solve_ordered = self._factor.cholesky.solve_ordered
+
+        def solve(rhs: np.ndarray) -> np.ndarray:
+            b = rhs[:nf]
+            b -= shift
+            solve_ordered(b)
+            rhs[nf:] = qk
+            return rhs
+        return solve
+
 
 class ARAPSolution(NamedTuple):
     """What :meth:`ARAPDeformer.solve_report` returns.
@@ -278,13 +352,20 @@ def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return (torch.from_numpy(a) @ torch.from_numpy(np.ascontiguousarray(b))).numpy()
 
 
-def _dots(D: np.ndarray, used: int, f: np.ndarray) -> np.ndarray:
-    """``(B, used)``: per frame ``b``, the dots of the ring buffer's ``D[i, :, b]`` with ``f[:, b]``."""
+def _anderson_update(g_new, x_new, g, f, dG, dF, slot: int, used: int) -> tuple:
+    """After a global step: ``f_new = g_new - x_new`` (the residual), ``dG[slot] = g_new - g`` and
+    ``dF[slot] = f_new - f`` in place, and per frame ``b`` the dots ``dF[i, :, b] . f_new[:, b]`` (``i < used``)
+    and ``|dF[slot, :, b]|^2``: ``(f_new, dots (B, used), sq (B,))`` (compiled: one pass,
+    :func:`._arap_kernels.anderson_update`)."""
     if not _kernels.available():
-        return np.einsum("ivb,vb->bi", D[:used], f)
-    out = np.empty((f.shape[1], used))
-    _kernels.run_split(_kernels.column_dots, f.shape[1], D, used, np.ascontiguousarray(f), out)
-    return out
+        f_new = g_new - x_new
+        np.subtract(g_new, g, out=dG[slot])
+        np.subtract(f_new, f, out=dF[slot])
+        return f_new, np.einsum("ivb,vb->bi", dF[:used], f_new), np.einsum("vb,vb->b", dF[slot], dF[slot])
+    B = g_new.shape[1]
+    f_new, out, sq = np.empty(g_new.shape), np.empty((B, used)), np.empty(B)
+    _kernels.run_split(_kernels.anderson_update, B, g_new, x_new, g, f, dG, dF, slot, used, f_new, out, sq)
+    return f_new, out, sq
 
 
 def _combine(g: np.ndarray, D: np.ndarray, used: int, gamma: np.ndarray) -> np.ndarray:
@@ -292,7 +373,8 @@ def _combine(g: np.ndarray, D: np.ndarray, used: int, gamma: np.ndarray) -> np.n
     if not _kernels.available():
         return g - np.einsum("ivb,bi->vb", D[:used], gamma)
     out = np.empty_like(g)
-    _kernels.run_split(_kernels.combine, g.shape[1], np.ascontiguousarray(g), D, used, np.ascontiguousarray(gamma), out)
+    _kernels.run_split(_kernels.combine, g.shape[1], np.ascontiguousarray(g), D, used, np.ascontiguousarray(gamma.T),
+                       out)
     return out
 
 
@@ -438,25 +520,25 @@ class ARAPDeformer:
         D = edge_operator(f, w.numpy(), V)
 
         H = (D.T @ D).tocsc()
-        Hr = (H + C.T @ C).tocsc()
+        hv = hidx[:, 0].numpy()
+        # handles on vertices (weight 1 on one corner) are eliminated from the global steps' systems
+        vertex_handles = hv if bool((hw[:, 0] == 1).all()) and len(np.unique(hv)) == K else None
+        self._vertex_handles = vertex_handles
         try:
             lu1 = spla.splu(Gr)
             Y1 = lu1.solve(C2.T.toarray())  # (2V, 2K)
             S1 = C2 @ Y1
             Q1 = np.linalg.solve(S1.T, Y1.T).T  # Y1 S1^-1 (S1 symmetric)
-            chol2 = _SparseCholesky(Hr, "ARAPDeformer: the constrained system")  # x = Hr^-1 b, all frames at once
-            Y2 = chol2.solve(C.T.toarray())  # (V, K)
-            Q2 = np.linalg.solve(C @ Y2, Y2.T).T  # Y2 S2^-1 (S2 = C Y2 symmetric)
+            two = _HandleSystem(H, C, vertex_handles, "ARAPDeformer: the constrained system")  # all frames at once
         except (RuntimeError, ConvergenceError, np.linalg.LinAlgError, torch.linalg.LinAlgError) as exc:
             raise ConvergenceError(f"ARAPDeformer: the constrained system is singular ({exc}); is the mesh "
                                    "connected, with a handle on every connected part?") from None
         self._C = C
-        if not (np.isfinite(Q1).all() and np.isfinite(Q2).all()):
+        if not np.isfinite(Q1).all():
             raise ConvergenceError("ARAPDeformer: the constrained system is singular (non-finite solution); is the "
                                    "mesh connected, with a handle on every connected part?")
         self._Q1 = torch.from_numpy(Q1).to(dtype)
         self._Q1_np = Q1
-        self._Q2_np = Q2
         # (c, s) of each triangle's similarity fit, linear in step one's z = [x; y]: Mcs (2T x 2V)
         pcx, pcy, ex, ey = (t.numpy() for t in _rest_frames(rest, f))
         tt = np.repeat(np.arange(T), 3)
@@ -466,7 +548,7 @@ class ARAPDeformer:
                             shape=(2 * T, 2 * V))
         self._Mq_np = Mcs @ Q1  # (2T, 2K)
         self._R_csr = _rotation_rhs_operator(rest, f, w.numpy(), V)
-        self._two_step_system = (self._R_csr, chol2, self._Q2_np)
+        self._two_step_system = (self._R_csr, two)
         # the refinement's per-edge weights: the rigidity (edges), or the rigidity times half the cotangent of
         # the opposite angle (area), whose edge energy is exactly sum_t w_t area_t |J_t - R_t|^2
         _, _, rex, rey = (t.numpy() for t in _rest_frames(rest, f))
@@ -492,22 +574,21 @@ class ARAPDeformer:
         wex = np.stack([we * rex, we * rey], -1).reshape(T, 3, 2)
         self._corner = np.ascontiguousarray(wex[:, [2, 0, 1]] - wex)
         self._refine_cache = None if energy == "area" else self._two_step_system  # built on first use
+        self._order_cache = None
 
     @property
     def _refine_system(self) -> tuple:
-        """``(R, factor, Q2)`` of the refinement's global step (the area system is factored on first use)."""
+        """``(R, _HandleSystem)`` of the refinement's global step (the area system is factored on first use)."""
         if self._refine_cache is None:
             import scipy.sparse as sp
             D0, we, C = self._D0, self._we, self._C
-            Hc = (D0.T @ sp.diags(we) @ D0 + C.T @ C).tocsr()
             try:
-                chol_c = _SparseCholesky(Hc, "ARAPDeformer: the area-weighted system")
-                Yc = chol_c.solve(C.T.toarray())
-                Qc = np.linalg.solve(C @ Yc, Yc.T).T
+                system = _HandleSystem(D0.T @ sp.diags(we) @ D0, C, self._vertex_handles,
+                                       "ARAPDeformer: the area-weighted system")
             except (RuntimeError, ConvergenceError, np.linalg.LinAlgError) as exc:
                 raise ConvergenceError(f"ARAPDeformer: the area-weighted system is singular ({exc})") from None
             R = _rotation_rhs_operator(self._cpu[0], self._cpu[1], we, self.n_vertices)
-            self._refine_cache = (R, chol_c, Qc)
+            self._refine_cache = (R, system)
         return self._refine_cache
 
     @property
@@ -628,10 +709,20 @@ class ARAPDeformer:
             raise InputError(f"acceleration: expected 'anderson' or 'none', got {acc!r}")
         qn = torch.cat([qd[..., 0].T, qd[..., 1].T], 0).to(torch.float64).numpy()  # (2K, B) [x; y] columns
         X, energy = np.empty((self.n_vertices, 2 * B)), np.empty((n_it + 1, B))
-        for b0 in range(0, B, _CHUNK_FRAMES):  # frames are independent: chunks keep the iterations' data in cache
-            b1 = min(B, b0 + _CHUNK_FRAMES)
-            Xc, energy[:, b0:b1] = self._two_step_and_refine(qn[:, b0:b1], n_it, acc)
-            X[:, b0:b1], X[:, B + b0:B + b1] = Xc[:, :b1 - b0], Xc[:, b1 - b0:]
+        cs = _dot(self._Mq_np, qn)  # step one's similarity fits (c, s) (2T, B), one product for all frames
+        if n_it > 0:
+            self._refine_system  # factored here (first use), not by the threads
+
+        def frames(p0: int, p1: int) -> None:  # frames are independent: chunks keep the iterations' data in cache
+            for b0 in range(p0, p1, _CHUNK_FRAMES):
+                b1 = min(p1, b0 + _CHUNK_FRAMES)
+                Xc, energy[:, b0:b1] = self._two_step_and_refine(cs[:, b0:b1], qn[:, b0:b1], n_it, acc)
+                X[:, b0:b1], X[:, B + b0:B + b1] = Xc[:, :b1 - b0], Xc[:, b1 - b0:]
+
+        if _kernels.available():
+            _kernels.run_parts(frames, B)  # one range of frames per thread
+        else:
+            frames(0, B)
         flips = self._flips(X) if (_report or n_flip > 0) else np.zeros(B, dtype=np.int64)
         flips_before = flips.copy()
         guarded = [int(b) for b in np.nonzero(flips)[0]]
@@ -648,28 +739,55 @@ class ARAPDeformer:
                            [int(b) for b in np.nonzero(flips)[0]])
         return sol
 
-    def _two_step_and_refine(self, qn: np.ndarray, iterations: int, acceleration: str) -> tuple:
-        """Step two's closed form for handle targets ``qn (2K, B)`` (``[x; y]`` columns), then the refinement:
-        ``(X (V, 2B), energy (iterations + 1, B))``."""
+    def _two_step_and_refine(self, cs: np.ndarray, qn: np.ndarray, iterations: int, acceleration: str) -> tuple:
+        """Step two's closed form for handle targets ``qn (2K, B)`` (``[x; y]`` columns) and step one's
+        similarity fits ``cs (2T, B)``, then the refinement: ``(X (V, 2B), energy (iterations + 1, B))``."""
         K, two = self.n_handles, self._two_step_system
         qk = np.concatenate([qn[:K], qn[K:]], 1)  # (K, 2B)
-        X = self._global(self._rotation_rhs(*self._rotations(_dot(self._Mq_np, qn)), two[0]), qk, two)
-        X, energy = self._refine(X, qk, iterations, acceleration)
+        X = self._global(self._rotation_rhs(*self._rotations(cs), two[0]), qk, two)
+        order, faces = self._solve_order()
+        if order is None:
+            X, energy = self._refine(X, qk, iterations, acceleration)
+            return X, np.stack(energy)
+        Xo, energy = self._refine(np.ascontiguousarray(X[order]), qk, iterations, acceleration, faces)
+        X[order] = Xo  # back to the mesh's vertex order
+        if not np.isfinite(energy[-1]).all():  # the ordered solve skips the factor's own check
+            raise ConvergenceError("ARAPDeformer: the refinement produced non-finite values; the system is "
+                                   "ill-conditioned")
         return X, np.stack(energy)
 
-    def _local(self, X: np.ndarray, with_rhs: bool = True) -> tuple:
+    def _solve_order(self) -> tuple:
+        """``(order, faces)``: the refinement keeps its mesh with row ``r`` = vertex ``order[r]`` (the global
+        step's factor's own ordering, handles last: no row is copied around its solves), ``faces`` renumbered
+        to it; ``(None, None)`` where that path is missing (numba absent, barycentric handles, SuperLU's
+        factor)."""
+        if not _kernels.available():
+            return None, None
+        if self._order_cache is None:
+            order = self._refine_system[1].order
+            if order is None:
+                self._order_cache = (None, None)
+            else:
+                pos = np.empty(len(order), dtype=np.int64)
+                pos[order] = np.arange(len(order))
+                self._order_cache = (order, np.ascontiguousarray(pos[self._faces_np]))
+        return self._order_cache
+
+    def _local(self, X: np.ndarray, with_rhs: bool = True, faces: Optional[np.ndarray] = None) -> tuple:
         """Local step: ``(energy (B,), rhs (V, 2B) or None)`` of the best rotations for ``X (V, 2B)``.
 
         With ``(c, s) = sum_e w_e (d.e, e x d)`` the best rotation's ``sum_e w_e |d - R e|^2`` is
         ``sum w |d|^2 + sum w |e|^2 - 2 |(c, s)|`` per triangle, so the energy needs no fitted edges; ``rhs``
         is the global step's ``D^T W f`` for those rotations (compiled: :func:`._arap_kernels.local_pass`;
-        scipy sparse products where numba cannot load).
+        scipy sparse products where numba cannot load). ``faces``: renumbered to ``X``'s row order
+        (:meth:`_solve_order`; compiled path only), default the mesh's.
         """
         B = X.shape[1] // 2
         if _kernels.available():
+            faces = self._faces_np if faces is None else faces
             d2, nrm = np.empty(B), np.empty(B)
             rhs = np.empty(X.shape) if with_rhs else np.empty((0, 0))
-            _kernels.run_split(_kernels.local_pass, B, np.ascontiguousarray(X), self._faces_np, self._corner, self._we,
+            _kernels.run_split(_kernels.local_pass, B, np.ascontiguousarray(X), faces, self._corner, self._we,
                                with_rhs, rhs, d2, nrm)
             e = d2 + self._rest_edge_energy - 2.0 * nrm
         else:
@@ -679,8 +797,10 @@ class ARAPDeformer:
             rhs = self._rotation_rhs(cos, sin, self._refine_system[0]) if with_rhs else None
         return np.maximum(e, 0.0), (rhs if with_rhs else None)
 
-    def _refine(self, X: np.ndarray, qk: np.ndarray, iterations: int, acceleration: str) -> tuple:
+    def _refine(self, X: np.ndarray, qk: np.ndarray, iterations: int, acceleration: str,
+                faces: Optional[np.ndarray] = None) -> tuple:
         """Local/global iterations from ``X (V, 2B)``; returns ``(X, energies (iterations + 1) x (B,))``.
+        With ``faces`` (:meth:`_solve_order`'s), ``X`` is in the solve order and every global step in place.
 
         ``acceleration="anderson"``: Anderson acceleration of the fixed-point map (memory ``_AA_MEMORY``,
         per frame), safeguarded as Peng et al. 2018 do: the extrapolated mesh is kept only where its
@@ -688,20 +808,24 @@ class ARAPDeformer:
         still never rises. The handles stay exact (every extrapolation combines constrained solutions).
         """
         V, B = X.shape[0], X.shape[1] // 2
-        e, rhs = self._local(X, with_rhs=iterations > 0)
+        system = self._refine_system[1]
+        local = lambda A, with_rhs: self._local(A, with_rhs, faces)
+        # rhs -> the constrained fit
+        solve = (lambda r: system.solve(r, qk)) if faces is None else system.ordered_solver(qk)
+        e, rhs = local(X, iterations > 0)
         energy = [e]
         if iterations == 0:
             return X, energy
         flat = lambda A: A.reshape(V, 2, B).reshape(2 * V, B)  # per-frame column vectors
         unflat = lambda A: A.reshape(V, 2, B).reshape(V, 2 * B)
-        G = self._global(rhs, qk)
+        G = solve(rhs)
         if acceleration != "anderson":
             for n in range(iterations):
                 X = G
-                e, rhs = self._local(X, with_rhs=n + 1 < iterations)
+                e, rhs = local(X, n + 1 < iterations)
                 energy.append(e)
                 if n + 1 < iterations:
-                    G = self._global(rhs, qk)
+                    G = solve(rhs)
             return X, energy
         x, g = flat(X), flat(G)
         f = g - x
@@ -717,32 +841,29 @@ class ARAPDeformer:
                 reg = 1e-10 * np.trace(sub, axis1=1, axis2=2)[:, None, None] + 1e-300
                 gamma = np.linalg.solve(sub + reg * np.eye(used)[None], dots[:, :used, None])[..., 0]
                 x_new = _combine(g, dG, used, gamma)  # g - sum_i gamma_i dG_i, (2V, B)
-                e_new, r_new = self._local(unflat(x_new), with_rhs=not last)
+                e_new, r_new = local(unflat(x_new), not last)
                 bad = ~(e_new <= e)  # the safeguard: fall back to the plain step there
                 if bad.any():
                     gb = g[:, bad]
                     x_new[:, bad] = gb
-                    e_g, r_g = self._local(gb.reshape(V, 2 * int(bad.sum())), with_rhs=not last)
+                    e_g, r_g = local(gb.reshape(V, 2 * int(bad.sum())), not last)
                     e_new[bad] = e_g
                     if not last:
                         r_new[:, np.concatenate([bad, bad])] = r_g
             else:
                 x_new = g
-                e_new, r_new = self._local(unflat(g), with_rhs=not last)
+                e_new, r_new = local(unflat(g), not last)
             if last:
                 x, e = x_new, e_new
                 energy.append(e)
                 break
-            g_new = flat(self._global(r_new, qk))
-            f_new = g_new - x_new
+            g_new = flat(solve(r_new))
             slot = n % m
-            np.subtract(g_new, g, out=dG[slot])
-            np.subtract(f_new, f, out=dF[slot])
             used = min(used + 1, m)
             # one pass over the ring per iteration: dF[i] . dF[slot] = dF[i] . f_new - dF[i] . f (i != slot)
-            new = _dots(dF, used, f_new)
+            f_new, new, sq = _anderson_update(g_new, x_new, g, f, dG, dF, slot, used)
             row = new - dots[:, :used]
-            row[:, slot] = _dots(dF[slot:slot + 1], 1, dF[slot])[:, 0]
+            row[:, slot] = sq
             gram[:, slot, :used], gram[:, :used, slot] = row, row
             dots[:, :used] = new
             x, g, f, e = x_new, g_new, f_new, e_new
@@ -776,15 +897,10 @@ class ARAPDeformer:
     def _global(self, rhs: np.ndarray, qk: np.ndarray, system=None) -> np.ndarray:
         """The constrained least-squares fit of the mesh to the rotated rest edges: ``(V, 2B)`` ``[x | y]``.
 
-        One solve of the factored ``H`` for all frames' columns (``rhs`` = ``D^T W f``), then the handles'
-        correction ``Q2 (C x - q)``.
+        One solve of the factored system for all frames' columns (``rhs`` = ``D^T W f``), the handles at
+        ``qk`` (:class:`_HandleSystem`).
         """
-        _, chol, Q2 = self._refine_system if system is None else system
-        x = chol.solve(rhs)
-        if not _kernels.available():
-            return x - _dot(Q2, self._C @ x - qk)
-        _kernels.run_split(_kernels.sub_product, x.shape[1], x, Q2, self._C @ x - qk)
-        return x
+        return (self._refine_system if system is None else system)[1].solve(rhs, qk)
 
     def _flips(self, X: np.ndarray) -> np.ndarray:
         """``(B,)`` int64 inverted (or collapsed) triangles per frame, relative to the rest orientation."""
