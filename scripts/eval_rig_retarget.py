@@ -34,7 +34,7 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 CLIPS = ["Walking", "Running", "Dance", "Jump", "Wave", "Punch"]
 
 
-def evaluate(clip: str, sets: list, config: pathlib.Path, reach: int = 0) -> dict:
+def evaluate(clip: str, sets: list, config: pathlib.Path, reach: int = 0, keep=None) -> dict:
     from torchretarget.config.loader import load_config
     from torchretarget.core.errors import RetargetWarning
     from torchretarget.pipelines import rig_retarget
@@ -50,6 +50,9 @@ def evaluate(clip: str, sets: list, config: pathlib.Path, reach: int = 0) -> dic
         m["seconds_wall"] = time.perf_counter() - t0
         if reach:
             m["reach"] = rig_reach_worst(cfg, pathlib.Path(tmp) / "transfer.npz", reach)
+        if keep is not None:  # the run folder (transfer.npz: desired and recovered meshes) for a closer look
+            import shutil
+            shutil.copytree(tmp, pathlib.Path(keep) / clip, dirs_exist_ok=True)
     return m
 
 
@@ -99,6 +102,7 @@ def main() -> None:
     ap.add_argument("--out", default=None, help="write every clip's metrics and the table rows as JSON")
     ap.add_argument("--reach", type=int, default=0, metavar="K",
                     help="bound what the rig reaches on the K worst frames of each clip (slow: about 20 s a frame)")
+    ap.add_argument("--keep", default=None, metavar="DIR", help="keep each clip's run folder as DIR/<clip>")
     args = ap.parse_args()
     rows, full = [], {}
     fmt = lambda x, f: "-" if x is None else format(x, f)  # noqa: E731
@@ -107,7 +111,7 @@ def main() -> None:
           "(x)   skate src/tgt %   s")
     for clip in args.clips:
         try:
-            m = evaluate(clip, args.sets, pathlib.Path(args.config), args.reach)
+            m = evaluate(clip, args.sets, pathlib.Path(args.config), args.reach, args.keep)
         except Exception as exc:  # report and go on: "all clips run without error" is one of the figures
             print(f"{clip:9s} ERROR {type(exc).__name__}: {exc}")
             rows.append({"clip": clip, "error": f"{type(exc).__name__}: {exc}"})

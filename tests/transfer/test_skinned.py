@@ -8,7 +8,7 @@ from torchretarget.rig import load_rig
 from torchretarget.rig.rotations import axis_angle_to_matrix
 from torchretarget.synthetic.rig import rigged_cylinder_glb
 from torchretarget.transfer.gradients import deformation_gradients
-from torchretarget.transfer.skinned import SkinnedTransfer, rigid_triangles, skin_gradients
+from torchretarget.transfer.skinned import SkinnedTransfer, rigid_triangles, skin_gradients, skin_placement
 
 
 @pytest.fixture(scope="module")
@@ -187,3 +187,60 @@ def test_rotation_part_is_the_svd_polar_factor():
     assert np.abs(np.linalg.det(out) - 1).max() < 1e-12
     t = _rotation_part(torch.from_numpy(m[:4]).reshape(2, 2, 3, 3))  # a tensor in, a tensor out, any batch
     assert isinstance(t, torch.Tensor) and t.shape == (2, 2, 3, 3)
+
+
+def test_skin_placement_of_a_rig_onto_itself_is_its_skinning(rig):
+    """With the source's own skeleton and rotation-only motion, the joints placed by their parents'
+    rotations of the rest bones are the rig's, so the placement is the rig's LBS mesh."""
+    p = _clip(rig, 4)
+    with torch.no_grad():
+        posed = rig.forward(p).vertices.double()
+    out = skin_placement(rig, p, rig)
+    diag = float(rig.diagonal)
+    assert float((out - posed).norm(dim=-1).max()) < 1e-9 * diag
+    # travel: the centroid follows the given meshes, the shape stays
+    moved = posed + torch.tensor([0.3, -0.1, 0.2], dtype=torch.float64)
+    out2 = skin_placement(rig, p, rig, travel=moved)
+    assert float((out2 - moved).norm(dim=-1).max()) < 1e-9 * diag
+
+
+def test_dance_head_pieces_move_as_one(shared_data):
+    """Issue 13 (fidelity): Casual Female's head is a sphere and some twenty pieces, all skinned to
+    ``Head`` alone. Placed by the transfer's centroids and glued to the neck by E3 they slid and bent
+    (Dance frame 66: 3.9 % of the diagonal off one rigid motion), a shape no pose makes; placed on
+    the skin and on the mesh they hang on, they move as one rigid body."""
+    import warnings
+
+    import numpy as np
+
+    from torchretarget.core.errors import RetargetWarning
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RetargetWarning)
+        robot = load_rig(shared_data / "rigged" / "RobotExpressive.glb")
+        woman = load_rig(shared_data / "rigged" / "QuaterniusCasualFemale.glb")
+    frames = [0, 66]
+    with torch.no_grad():
+        p = robot.params_from_animation("Dance", warn=False)[frames]
+        rest = woman.forward(woman.default_params()).vertices[0].double()
+    placed = skin_placement(robot, p, woman, travel=rest.expand(len(frames), -1, -1))
+    st = SkinnedTransfer(rest, woman.faces)
+    out = st.solve(skin_gradients(robot, p, woman), placed, free=~rigid_triangles(woman)).numpy()
+    w = woman._weights.double()
+    head = woman.skeleton.names.index("Head")
+    col = woman._infl_nodes.tolist().index(head)
+    group = st.dt._group[st.dt._weld]
+    body = np.bincount(group).argmax()  # the body's few head vertices bend with its neck
+    m = (w[:, col] > 0.999).numpy() & (group != body)
+    assert m.sum() > 5000
+    a, diag = rest.numpy()[m], float(woman.diagonal)
+    for f in range(len(frames)):
+        b = out[f, m]
+        # naive rigid fit (Kabsch) of the head's vertices
+        ca, cb = a.mean(0), b.mean(0)
+        u, _, vt = np.linalg.svd((a - ca).T @ (b - cb))
+        d = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])
+        r = (u @ d @ vt).T
+        res = np.linalg.norm((a - ca) @ r.T + cb - b, axis=1).max() / diag
+        # measured 0.24 / 0.28 % (the small pieces follow the larger ones they hang on); before: 3.9 % at 66
+        assert res < 5e-3, (frames[f], res)

@@ -73,6 +73,21 @@ def skin_gradients(source_rig, source_params: torch.Tensor, target_rig, rotation
         smooth: iterations of neighbour averaging of the target's skin weights first (a rig whose
             weights switch joints within one ring of triangles bends there in one crease).
     """
+    a_t = source_rotations(source_rig, source_params, target_rig, rotation)[:, target_rig._infl_nodes]  # (F, Gt, 3, 3)
+    w = _smoothed_weights(target_rig, smooth)[target_rig.faces].mean(1)  # (Tt, Gt)
+    g = torch.einsum("tg,fgij->ftij", w, a_t)
+    if not polar:
+        return g
+    # a weighted mean of rotations shrinks (half of 0 and 90 degrees: cos 45 = 0.71, an edge 29 % short):
+    # its rotation part (polar decomposition) turns the triangle without the candy-wrapper loss
+    return _rotation_part(g)
+
+
+def source_rotations(source_rig, source_params: torch.Tensor, target_rig,
+                     rotation: Optional[torch.Tensor] = None) -> torch.Tensor:
+    """``(F, Nt, 3, 3)`` per node of the target's skeleton: the world linear part, relative to the rest
+    pose, of the source joint of its name (else of its nearest ancestor's the source names; none: the
+    identity), in the target's axes (float64)."""
     def world(params):  # every skeleton node's world linear part (the joints that skin no vertex too)
         rot, tr, _, _ = source_rig._pose(params)
         return source_rig.skeleton.forward_kinematics(rot, tr)[0].double()
@@ -86,21 +101,51 @@ def skin_gradients(source_rig, source_params: torch.Tensor, target_rig, rotation
         r = rotation.double()
         a = r @ a @ r.T
     s_index = {n: i for i, n in enumerate(source_rig.skeleton.names)}
-    t_names = [target_rig.skeleton.names[int(n)] for n in target_rig._infl_nodes.tolist()]
     cols = []
-    for n in t_names:
+    for n in target_rig.skeleton.names:
         m = target_rig.skeleton.nearest_in(n, set(s_index))
         cols.append(s_index[m] if m is not None else -1)
     eye = torch.eye(3, dtype=torch.float64).expand(a.shape[0], 1, 3, 3)
-    a = torch.cat([a, eye], 1)                                          # -1: no source joint, the identity
-    a_t = a[:, torch.as_tensor(cols)]                                   # (F, Gt, 3, 3)
-    w = _smoothed_weights(target_rig, smooth)[target_rig.faces].mean(1)  # (Tt, Gt)
-    g = torch.einsum("tg,fgij->ftij", w, a_t)
-    if not polar:
-        return g
-    # a weighted mean of rotations shrinks (half of 0 and 90 degrees: cos 45 = 0.71, an edge 29 % short):
-    # its rotation part (polar decomposition) turns the triangle without the candy-wrapper loss
-    return _rotation_part(g)
+    return torch.cat([a, eye], 1)[:, torch.as_tensor(cols)]            # -1: no source joint, the identity
+
+
+def skin_placement(source_rig, source_params: torch.Tensor, target_rig, rotation: Optional[torch.Tensor] = None,
+                   travel: Optional[torch.Tensor] = None) -> torch.Tensor:
+    """``(F, Vt, 3)`` float64: the target's rest mesh skinned (LBS) with the source's joint rotations on the
+    target's own skeleton (each joint placed by its parent's rotation of the rest bone), shifted per frame
+    so its centroid is ``travel``'s ``(F, Vt, 3)`` (the transfer's meshes: the root's travel).
+
+    What :meth:`SkinnedTransfer.solve` places the connected pieces by: the pieces' centroids taken from
+    the transfer's meshes each slide on their own (Casual Female's head is some twenty pieces, skinned
+    to ``Head`` alone, which the transfer moved 0.3-3.9 % of the diagonal against one another), a shape
+    no joint rotation makes; skinned, all pieces of one joint move as one.
+    """
+    a = source_rotations(source_rig, source_params, target_rig, rotation)  # (F, N, 3, 3)
+    sk = target_rig.skeleton
+    with torch.no_grad():
+        rot, tr, _, _ = target_rig._pose(target_rig.default_params()[None])
+        joint = sk.forward_kinematics(rot, tr)[1][0].double()             # (N, 3) rest joint positions
+        rest = target_rig.forward(target_rig.default_params()[None]).vertices[0].double()
+    parents = sk.parents.tolist()
+    depth = [0] * len(parents)
+    for k in range(len(parents)):
+        q = parents[k]
+        while q >= 0:
+            depth[k] += 1
+            q = parents[q]
+    moved = joint.expand(a.shape[0], -1, -1).clone()                     # (F, N, 3) posed joint positions
+    for k in sorted(range(len(parents)), key=depth.__getitem__):
+        q = parents[k]
+        if q >= 0:
+            moved[:, k] = moved[:, q] + a[:, q] @ (joint[k] - joint[q])
+    nodes = target_rig._infl_nodes
+    w = target_rig._weights.double()                                      # (V, G)
+    # v' = sum_g w_vg (A_g (x_v - j_g) + j'_g)
+    local = rest[None, :, None, :] - joint[nodes][None, None]            # (1, V, G, 3)
+    out = torch.einsum("vg,fgij,vgj->fvi", w, a[:, nodes], local[0]) + torch.einsum("vg,fgi->fvi", w, moved[:, nodes])
+    if travel is not None:
+        out = out + (travel.double().mean(1) - out.mean(1))[:, None]
+    return out
 
 
 def _rotation_part(m):
@@ -160,13 +205,50 @@ class SkinnedTransfer:
     def __init__(self, target_reference, target_faces, weld_tolerance: float = 1e-6):
         ref = torch.as_tensor(target_reference).double()
         faces = torch.as_tensor(target_faces).long()
+        # no E3 between pieces: each piece is placed whole (by ``placed``, e.g. skin_placement); E3's soft glue
+        # bent Casual Female's head sphere towards the neck where the two joints turn apart (Dance: 3.9 % of
+        # the diagonal), a shape the rig, which keeps them separate vertices, cannot make
         self.dt = DeformationTransfer(ref, faces, ref, faces, identity_correspondence(ref, faces),
-                                      TransferWeights(w5=0.0), weld_tolerance=weld_tolerance, warn=False)
+                                      TransferWeights(w5=0.0), weld_tolerance=weld_tolerance, proximity=0.0,
+                                      warn=False)
         # the transfer's source is this very mesh: its rest frames' inverses and degenerate-triangle mask
         # (such a triangle has no frame to invert and keeps its gradient) are the ones needed here
         self._ref_inv_np, self._ok = self.dt._src_frames_inv_np, self.dt._source_ok.numpy()
         self._faces_np = self.dt._source_faces_np
         self._diagonal = float((ref.max(0).values - ref.min(0).values).norm())
+        self._anchors = self._piece_anchors(self.dt._welded(ref.numpy()))
+
+    def _piece_anchors(self, rest: np.ndarray, k: int = 16):
+        """Per connected piece, largest first: the ``k`` vertices of larger pieces nearest to it at rest
+        (None for the largest), where it attaches."""
+        from scipy.spatial import cKDTree
+        group = self.dt._group
+        order = np.argsort(-np.bincount(group, minlength=self.dt._ngroups), kind="stable")
+        out, placed = [], np.zeros(len(group), dtype=bool)
+        for i, g in enumerate(order):
+            mine = np.nonzero(group == g)[0]
+            if i > 0:
+                cand = np.nonzero(placed)[0]
+                dist, near = cKDTree(rest[cand]).query(rest[mine])
+                out.append((g, np.unique(cand[near[np.argsort(dist)[:4 * k]]])[:k]))
+            else:
+                out.append((g, None))
+            placed[mine] = True
+        return out
+
+    def _place(self, y: np.ndarray, placed: np.ndarray) -> np.ndarray:
+        """``y (Vt, 3)`` with each piece shifted: the largest so its centroid is ``placed``'s, each other one
+        so it keeps ``placed``'s offset from where it attaches to the larger pieces already placed (their
+        vertices nearest to it at rest): a piece follows the mesh it hangs on, not a centroid of its own."""
+        dt = self.dt
+        yw, pw = dt._welded(y), dt._welded(placed)
+        cy, cp = dt._centroids(yw), dt._centroids(pw)
+        shift = cp - cy
+        for g, anchors in self._anchors:
+            if anchors is not None:
+                off = (yw[anchors] + shift[dt._group[anchors]] - pw[anchors]).mean(0)
+                shift[g] = cp[g] + off - cy[g]
+        return y + shift[dt._group][dt._weld]
 
     def _arap(self, gradients: torch.Tensor, free: np.ndarray, iterations: int, pull: float) -> np.ndarray:
         """One frame: the free triangles' rotations re-fitted to the mesh up to ``iterations`` times,
@@ -208,6 +290,5 @@ class SkinnedTransfer:
                 y = self._arap(gradients[f], free, iterations, pull)
             else:
                 y = dt.solve_frame(gradients=gradients[f]).numpy()
-            shift = dt._centroids(dt._welded(placed[f].double().numpy())) - dt._centroids(dt._welded(y))
-            out[f] = y + shift[dt._group][dt._weld]
+            out[f] = self._place(y, placed[f].double().numpy())
         return torch.from_numpy(out)
