@@ -106,6 +106,12 @@ class RRRecoverySection(RecoverySection):
                                             "parameters so that the recovered loop closes; null: when the source's "
                                             "last pose is its first (within 1 % of the diagonal)")
     periodic_weight: float = option(1.0, "weight of that pull (an Es-like term, in the units of ws)", min=0)
+    reweight: int = option(0, "rounds of reweighted least squares after the recovery: each weighs up the vertices "
+                              "further than recovery.reweight_above from the desired mesh and solves the clip again, "
+                              "so the fit spends less of the worst vertex on the mean (0: the thesis's "
+                              "least-squares Em); see docs/rig_retarget.md", min=0)
+    reweight_above: float = option(0.015, "that distance, as a fraction of the target's bounding-box diagonal",
+                                   min=0, exclusive_min=True)
     unwrap: bool = option(True, "make the recovered rotation curves continuous: each joint's rotation vector takes "
                                 "the equivalent (the same rotation, whole turns apart) closest to the previous "
                                 "frame's, frame 0 the one closest to the source's frame 0 (the meshes do not "

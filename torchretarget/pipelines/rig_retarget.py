@@ -660,7 +660,8 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
     loop = is_loop(src.poses) if rc.periodic is None else bool(rc.periodic)
     # the solver's options as the recovery section has them (mode and the periodic pull: the clip's solve only)
     rec_kw = {k: v for k, v in rc.solver_kwargs().items() if k != "mode"}
-    rec_kw.update(solve=solve, threads=threads, prior=prior)
+    rec_kw.update(solve=solve, threads=threads, prior=prior, reweight=rc.reweight,
+                  reweight_above=rc.reweight_above)
 
     mt = build_transfer(src.reference, src.faces, target_ref, tgt.faces, markers, topt, marker_source=m_source,
                         progress=progress,
@@ -687,11 +688,13 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
     if skin_blend and src.rig is not None:
         # across a joint the per-triangle transfer hands neighbouring triangles two segments' rotations
         # and the mesh stretches between them: the target's skin weights blend the source's joints
-        from ..transfer.skinned import SkinnedTransfer, rigid_triangles, skin_gradients
+        from ..transfer.skinned import SkinnedTransfer, rigid_triangles, skin_gradients, skin_placement
         grads = skin_gradients(src.rig, src_params, tgt, mt.correspondence.rotation, smooth=skin_smooth)
+        # the pieces placed as the skin places them (a joint's pieces move as one), the transfer's travel
+        placed = skin_placement(src.rig, src_params, tgt, mt.correspondence.rotation, travel=desired)
         # the joint triangles (skinned to several joints) take the rotations their neighbours allow (ARAP)
         desired = SkinnedTransfer(target_ref, tgt.faces, topt.solve.weld_tolerance).solve(
-            grads, desired.double(), free=~rigid_triangles(tgt)).float()
+            grads, placed, free=~rigid_triangles(tgt)).float()
     seconds["transfer"] = time.perf_counter() - t0
     log.info("transfer: %d frames in %.2f s", desired.shape[0], seconds["transfer"])
     desired = desired.to(tgt.dtype)

@@ -103,26 +103,45 @@ class QuadraticVertexTerm:
     evaluation then costs the forward kinematics and a ``4G x 4G`` product, whatever the vertex
     count. Evaluated in float64: the three terms cancel to the small residual.
 
+    With per-vertex weights ``w (F, V)`` (:func:`reweighted`) the term is ``(1 / (V L^2)) sum_v w_fv
+    |x_v M - d_fv|^2`` and ``Q`` is per frame, ``X^T diag(w_f) X``: ``(F, 4G, 4G)``.
+
     Args:
         basis: ``(V, 4G)`` from :meth:`torchretarget.rig.Rig.lbs_basis`.
         desired: ``(F, V, 3)`` desired vertices.
         length: the length unit ``L``.
         n_total: the vertex count ``V`` of the mean when the basis covers only part of the mesh.
+        weights: ``(F, V)`` per-vertex weights of the squared errors; None: 1 (the thesis's ``Em``).
     """
 
-    def __init__(self, basis: torch.Tensor, desired: torch.Tensor, length: float, n_total: Optional[int] = None):
+    def __init__(self, basis: torch.Tensor, desired: torch.Tensor, length: float, n_total: Optional[int] = None,
+                 weights: Optional[torch.Tensor] = None):
         x = basis.double()
         d = desired.double()
         norm = 1.0 / ((x.shape[0] if n_total is None else n_total) * length * length)
-        self.q = (x.T @ x) * norm
-        self.b = torch.einsum("vk,fvc->fkc", x, d) * norm
-        self.c = d.pow(2).sum((1, 2)) * norm
+        if weights is None:
+            self.q = (x.T @ x) * norm
+            self.b = torch.einsum("vk,fvc->fkc", x, d) * norm
+            self.c = d.pow(2).sum((1, 2)) * norm
+        else:
+            w = weights.double()
+            # a few frames at a time: (frames, V, 4G) of weighted rows at once would be large
+            self.q = torch.cat([torch.einsum("vk,fv,vl->fkl", x, w[i:i + 8], x) for i in range(0, w.shape[0], 8)]) \
+                * norm
+            self.b = torch.einsum("vk,fv,fvc->fkc", x, w, d) * norm
+            self.c = (w[..., None] * d.pow(2)).sum((1, 2)) * norm
 
     def __call__(self, transforms: torch.Tensor, frames) -> torch.Tensor:
         """``(B,)`` ``Em`` for transforms ``(B, G, 3, 4)`` against desired frames ``frames`` (B indices or a slice)."""
         m = transforms.double().transpose(-1, -2).reshape(transforms.shape[0], -1, 3)
-        qm = self.q @ m
+        qm = self.quadratic(frames) @ m
         return (m * qm).sum((1, 2)) - 2.0 * (m * self.b[frames]).sum((1, 2)) + self.c[frames]
+
+    def quadratic(self, frames=None) -> torch.Tensor:
+        """``Q``: ``(4G, 4G)``, or with weights ``(B, 4G, 4G)`` of ``frames`` (None: every frame's)."""
+        if self.q.dim() == 2:
+            return self.q
+        return self.q if frames is None else self.q[frames]
 
 
 class SkinnedVertexTerm:
@@ -137,9 +156,11 @@ class SkinnedVertexTerm:
         idx: ``(S,)`` solved parameter indices.
         desired: ``(F, V, 3)``.
         length: the length unit ``L``.
+        weights: ``(F, V)`` per-vertex weights of the squared errors (:func:`reweighted`); None: 1.
     """
 
-    def __init__(self, rig, first: torch.Tensor, idx: torch.Tensor, desired: torch.Tensor, length: float):
+    def __init__(self, rig, first: torch.Tensor, idx: torch.Tensor, desired: torch.Tensor, length: float,
+                 weights: Optional[torch.Tensor] = None):
         self.rig, self.length = rig, length
         self.n = rig.n_vertices
         solved = set(idx.tolist())
@@ -149,8 +170,10 @@ class SkinnedVertexTerm:
             moved = rig._morph_deltas[rows].abs().sum((0, 2)) > 0
         self.moved = torch.nonzero(moved)[:, 0]
         still = torch.nonzero(~moved)[:, 0]
-        self.quad = QuadraticVertexTerm(rig.lbs_basis(first)[still], desired[:, still], length, n_total=self.n) \
+        self.quad = QuadraticVertexTerm(rig.lbs_basis(first)[still], desired[:, still], length, n_total=self.n,
+                                        weights=None if weights is None else weights[:, still]) \
             if len(still) else None
+        self.weights_moved_v = None if weights is None else weights[:, self.moved].double()
         if len(self.moved):
             self.desired_moved = desired[:, self.moved]
             self.rest_moved = rig.rest_vertices[self.moved]
@@ -170,11 +193,15 @@ class SkinnedVertexTerm:
         em = self.quad(transforms, frames) if self.quad is not None else transforms.new_zeros(p.shape[0]).double()
         if len(self.moved):
             v = self.moved_vertices(transforms, morph)
-            em = em + ((v - self.desired_moved[frames]) / self.length).pow(2).sum((-1, -2)).double() / self.n
+            e2 = ((v - self.desired_moved[frames]) / self.length).pow(2).sum(-1).double()
+            if self.weights_moved_v is not None:
+                e2 = e2 * self.weights_moved_v[frames]
+            em = em + e2.sum(-1) / self.n
         return em, joints
 
-    def gauss_newton(self, st: torch.Tensor, h: torch.Tensor):
-        """``(H_m (S, S), joints (S + 1, J, 3))`` of ``Em`` from a forward-difference stencil ``st``."""
+    def gauss_newton(self, st: torch.Tensor, h: torch.Tensor, frame: Optional[int] = None):
+        """``(H_m (S, S), joints (S + 1, J, 3))`` of ``Em`` from a forward-difference stencil ``st`` (with
+        weights: those of desired frame ``frame``; None: the first)."""
         rot, tr, morph, pad = self.rig._pose(st)
         transforms, joints = self.rig._transforms(rot, tr, pad)
         n_s = st.shape[0] - 1
@@ -183,9 +210,39 @@ class SkinnedVertexTerm:
         if self.quad is not None:
             m = transforms.double().transpose(-1, -2).reshape(n_s + 1, -1, 3)
             d = (m[1:] - m[:1]) / hd[:, None, None]  # (S, 4G, 3)
-            h_m = h_m + torch.einsum("ikc,kl,jlc->ij", d, self.quad.q, d)
+            q = self.quad.quadratic()
+            q = q if q.dim() == 2 else q[frame or 0]
+            h_m = h_m + torch.einsum("ikc,kl,jlc->ij", d, q, d)
         if len(self.moved):
             v = self.moved_vertices(transforms, morph).double()
-            dv = ((v[1:] - v[:1]) / hd[:, None, None] / self.length).reshape(n_s, -1)
+            dv = (v[1:] - v[:1]) / hd[:, None, None] / self.length
+            if self.weights_moved_v is not None:
+                dv = dv * self.weights_moved_v[frame or 0].sqrt()[None, :, None]
+            dv = dv.reshape(n_s, -1)
             h_m = h_m + dv @ dv.T / self.n
         return h_m, joints
+
+
+REWEIGHT_GROWTH = 2.0  # per round, a vertex at twice the threshold weighs 2^2 = 4 times more
+REWEIGHT_CAP = 1e3  # the largest weight: beyond it the quadratic form's terms cancel badly
+
+
+def reweighted(errors: torch.Tensor, threshold: float, previous: Optional[torch.Tensor] = None) -> torch.Tensor:
+    """``(F, V)`` per-vertex weights of ``Em`` for one reweighted least-squares round.
+
+    The least-squares ``Em`` spends the worst vertex for the mean: a few vertices the rig cannot quite
+    reach stay far off while thousands fit closely. Each round multiplies the weight of every vertex
+    further than ``threshold`` by ``(e_v / threshold)^2`` (Lawson's rule for a minimax fit, on the
+    vertices over the threshold only), so those are pulled in over the rounds while the others keep
+    weight 1 and the mean barely moves. Cumulative: plain IRLS weights ``e^(p - 2)`` recomputed each
+    round swing between vertices and never settle (tried: worst vertex 2.3 -> 3.8 % at ``p = 8``).
+
+    Args:
+        errors: ``(F, V)`` vertex distances of the last solve, in the unit of ``threshold``.
+        threshold: the distance from which a vertex is weighted up (> 0).
+        previous: ``(F, V)`` the last round's weights, or None (all 1).
+    """
+    w = (errors.double() / threshold).clamp_min(1.0).pow(REWEIGHT_GROWTH)
+    if previous is not None:
+        w = w * previous.double()
+    return w.clamp_max(REWEIGHT_CAP)

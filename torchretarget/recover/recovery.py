@@ -32,7 +32,7 @@ from ..core.checks import as_tensor, check_finite, check_shape
 from ..core.errors import InputError
 from ..rig.rig import RigBase, RigOutput
 from .bounds import SoftBounds
-from .energy import RecoveryEnergy, SkinnedVertexTerm
+from .energy import RecoveryEnergy, SkinnedVertexTerm, reweighted
 
 
 class RecoveryResult(NamedTuple):
@@ -71,8 +71,8 @@ def recover_rig_params(rig: RigBase, desired_vertices, first_params, *, wu: floa
                        reference_params=None, warm_start: str = _OPT.warm_start,
                        precondition: str = _OPT.precondition, clip_max_iter: int = _OPT.clip_max_iter,
                        prior: float = 0.0, prior_params=None, periodic: bool = False,
-                       periodic_weight: float = _PERIODIC_WEIGHT, threads: Optional[int] = 1,
-                       progress: bool = False) -> RecoveryResult:
+                       periodic_weight: float = _PERIODIC_WEIGHT, reweight: int = 0, reweight_above: float = 0.015,
+                       threads: Optional[int] = 1, progress: bool = False) -> RecoveryResult:
     """Recover rig parameters whose meshes match ``desired_vertices``, frame by frame.
 
     Args:
@@ -113,6 +113,11 @@ def recover_rig_params(rig: RigBase, desired_vertices, first_params, *, wu: floa
             with weight ``periodic_weight`` (an ``Es``-like term) while solving, and what gap is
             left is spread over the last frames (:func:`close_loop`), so the recovered loop closes.
         periodic_weight: weight of that term (1: a hundred times ``ws``).
+        reweight: rounds of reweighted least squares after the solve (0: the thesis's ``Em``): each
+            round weighs up the vertices further than ``reweight_above`` from their desired positions
+            (:func:`~torchretarget.recover.energy.reweighted`) and solves the clip again from the last
+            round's parameters, trading a little mean error for the worst vertex.
+        reweight_above: that distance, as a fraction of the rig's bounding-box diagonal.
         threads: torch CPU threads during the solve (restored after); the rig's tensors are small and
             intra-op threading costs more than it gains. None keeps torch's setting.
         progress: show a progress bar.
@@ -162,6 +167,10 @@ def recover_rig_params(rig: RigBase, desired_vertices, first_params, *, wu: floa
             raise InputError(f"{name}: expected a finite number >= 0, got {value!r}")
     if not (isinstance(max_iter, int) and max_iter >= 1):
         raise InputError(f"max_iter: expected an integer >= 1, got {max_iter!r}")
+    if isinstance(reweight, bool) or not (isinstance(reweight, int) and reweight >= 0):
+        raise InputError(f"reweight: expected an integer >= 0 (rounds), got {reweight!r}")
+    if not (isinstance(reweight_above, (int, float)) and math.isfinite(reweight_above) and reweight_above > 0):
+        raise InputError(f"reweight_above: expected a fraction of the diagonal > 0, got {reweight_above!r}")
     ref = first if reference_params is None else as_tensor(reference_params, "reference_params",
                                                             dtype=rig.dtype).reshape(-1)
     if ref.shape != first.shape:
@@ -181,8 +190,18 @@ def recover_rig_params(rig: RigBase, desired_vertices, first_params, *, wu: floa
     if threads:
         torch.set_num_threads(int(threads))
     try:
-        return _recover(rig, desired, first, ref, idx, wu, ws, mode, max_iter, tolerance, history_size, warm_start,
-                        precondition, clip_max_iter, progress, extra)
+        args = (rig, desired, first, ref, idx, wu, ws, mode, max_iter, tolerance, history_size, warm_start,
+                precondition, clip_max_iter)
+        res = _recover(*args, progress, extra)
+        weights, seconds = None, res.seconds
+        for _ in range(reweight):
+            with torch.no_grad():
+                errors = torch.cat([(rig.forward(res.params[s:s + 64]).vertices - desired[s:s + 64]).norm(dim=-1)
+                                    for s in range(0, desired.shape[0], 64)])
+            weights = reweighted(errors, reweight_above * float(rig.diagonal), weights)
+            res = _recover(*args, False, extra, weights=weights, guesses=res.params)
+            seconds += res.seconds
+        return res._replace(seconds=seconds)
     finally:
         torch.set_num_threads(old_threads)
 
@@ -242,7 +261,9 @@ class _ExtraTerms:
 
 
 def _recover(rig, desired, first, ref, idx, wu, ws, mode, max_iter, tolerance, history_size, warm_start,
-             precondition, clip_max_iter, progress, extra=None) -> RecoveryResult:
+             precondition, clip_max_iter, progress, extra=None, weights=None, guesses=None) -> RecoveryResult:
+    """The solve of :func:`recover_rig_params`; ``weights (F, V)`` weigh ``Em``'s vertices, ``guesses (F, P)``
+    (a last round's parameters) is each frame's first guess instead of the previous frame's."""
     from ..rig.rig import Rig
     from tqdm.auto import tqdm
 
@@ -252,7 +273,7 @@ def _recover(rig, desired, first, ref, idx, wu, ws, mode, max_iter, tolerance, h
     # free variables in the parameters' own units; the soft bounds are the identity in the middle
     bounds = SoftBounds(rig.lower[idx], rig.upper[idx], torch.ones_like(scale), margin_scale=scale)
     # the held parameters (morph weights included) are those of the first frame for every frame
-    skinned = SkinnedVertexTerm(rig, first, idx, desired, energy.length) if isinstance(rig, Rig) else None
+    skinned = SkinnedVertexTerm(rig, first, idx, desired, energy.length, weights) if isinstance(rig, Rig) else None
     n_s = len(idx)
     n_frames = desired.shape[0]
     if extra is None:
@@ -270,7 +291,9 @@ def _recover(rig, desired, first, ref, idx, wu, ws, mode, max_iter, tolerance, h
             em, joints = skinned(p, frames)
             return (energy.total(RigOutput(None, joints), p, None, wu=wu, ws=ws, prev=prev, em=em) + more).sum()
         out = rig.forward(p, active=idx)
-        return (energy.total(out, p, desired[frames], wu=wu, ws=ws, prev=prev) + more).sum()
+        em = None if weights is None else \
+            (weights[frames] * ((out.vertices - desired[frames]) / energy.length).pow(2).sum(-1)).mean(-1)
+        return (energy.total(out, p, desired[frames], wu=wu, ws=ws, prev=prev, em=em) + more).sum()
 
     def gauss_newton_metric(held: torch.Tensor, z0: torch.Tensor, f: int = 1) -> torch.Tensor:
         """``T (S, S)`` with ``T^T H T = I`` for the Gauss-Newton matrix ``H`` of the energy at ``z0``.
@@ -281,7 +304,7 @@ def _recover(rig, desired, first, ref, idx, wu, ws, mode, max_iter, tolerance, h
         """
         h = 1e-3 * scale
         st = full(held, _stencil(z0, h, idx))
-        return whitening_metric(rig, energy, skinned, st, h, wu, ws + extra.weight(f, n_frames))
+        return whitening_metric(rig, energy, skinned, st, h, wu, ws + extra.weight(f, n_frames), frame=f)
 
     if precondition == "diagonal":
         fixed_metric = torch.diag(curvature_scale(rig, energy, ref, idx, ws))
@@ -346,6 +369,8 @@ def _recover(rig, desired, first, ref, idx, wu, ws, mode, max_iter, tolerance, h
             return z0, e, True, metric
 
         guess = prev if (warm_start == "previous" or f < 2) else 2 * prev - params[f - 2]
+        if guesses is not None:
+            guess = guesses[f]
         z, e, hard, metrics[f] = solve_from(bounds.to_free(guess[idx]))
         if hard and warm_start == "extrapolate" and f >= 2:
             # a fast frame: the extrapolated guess may sit in another basin (RobotExpressive's Punch:
@@ -402,19 +427,20 @@ def _recover(rig, desired, first, ref, idx, wu, ws, mode, max_iter, tolerance, h
 
 
 def whitening_metric(rig: RigBase, energy: RecoveryEnergy, skinned, stencil: torch.Tensor, h: torch.Tensor,
-                     wu: float, temporal: float) -> torch.Tensor:
+                     wu: float, temporal: float, frame: Optional[int] = None) -> torch.Tensor:
     """``T (S, S)`` with ``T^T H T = I``, ``H`` the Gauss-Newton matrix of one frame's energy.
 
     ``stencil (S + 1, P)`` holds the base parameters and ``S`` forward steps ``h (S,)``: the rig is
     evaluated once for all of them, through the skinning transforms when ``skinned`` is given (no
     vertex-sized work), else through the vertices. ``temporal`` is the weight of the parameter
-    terms (``ws``, or ``ws alpha + wb (1 - alpha)`` in refinement).
+    terms (``ws``, or ``ws alpha + wb (1 - alpha)`` in refinement). ``frame``: the desired frame whose vertex
+    weights count (a weighted ``Em`` only).
     """
     n_s = len(h)
     scale = h / 1e-3
     with torch.no_grad():
         if skinned is not None:
-            h_m, joints = skinned.gauss_newton(stencil, h)
+            h_m, joints = skinned.gauss_newton(stencil, h, frame)
         else:
             out = rig.forward(stencil)
             joints = out.joints
