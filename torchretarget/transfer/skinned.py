@@ -9,9 +9,10 @@ triangle can instead get the blend ``sum_g w_tg A_g`` of the source's skinning m
 part) of the joints the target skins it to (``w_tg``: the target's skin weights, averaged over the
 triangle's vertices; a target joint the source lacks takes its nearest named ancestor's): the
 blend is smooth across joints where the target's weights are. The meshes are then solved from
-these gradients (deformation transfer's E1/E2 on the target onto itself) and each connected piece
-is placed where the correspondence-based transfer put it (its centroid), which keeps the root's
-travel and the pieces (eyes, hair) the skin does not join.
+these gradients (deformation transfer's E1/E2 on the target onto itself, no E3 between pieces) and
+the connected pieces (eyes, hair, the head sphere: the skin does not join them) are placed by
+:func:`skin_placement` (the target skinned with the source's rotations, at the correspondence-based
+transfer's centroid: the root's travel), each smaller piece where it hangs on the larger ones.
 
 Why the blend alone still stretched (issue 13 item 5): the polar blend hands each triangle a
 rotation, but rotations that change within one ring of triangles (Casual Female's weights switch
@@ -199,8 +200,8 @@ def rigid_triangles(rig, threshold: float = RIGID_WEIGHT) -> torch.Tensor:
 
 
 class SkinnedTransfer:
-    """The target onto itself (identity correspondence, no temporal term): meshes from per-triangle
-    gradients, each connected piece's centroid placed as a reference clip's."""
+    """The target onto itself (identity correspondence, no temporal term, no E3 between pieces): meshes
+    from per-triangle gradients, the pieces placed as a reference clip's (see :meth:`solve`)."""
 
     def __init__(self, target_reference, target_faces, weld_tolerance: float = 1e-6):
         ref = torch.as_tensor(target_reference).double()
@@ -271,8 +272,9 @@ class SkinnedTransfer:
 
     def solve(self, gradients: torch.Tensor, placed: torch.Tensor, free: Optional[torch.Tensor] = None,
               iterations: Optional[int] = None, pull: Optional[float] = None) -> torch.Tensor:
-        """``(F, Vt, 3)`` float64: per frame, the mesh of ``gradients (F, Tt, 3, 3)`` with each connected
-        piece's centroid at that of ``placed (F, Vt, 3)``.
+        """``(F, Vt, 3)`` float64: per frame, the mesh of ``gradients (F, Tt, 3, 3)``, its pieces placed by
+        ``placed (F, Vt, 3)`` (e.g. :func:`skin_placement`): the largest piece's centroid at ``placed``'s,
+        every other piece at ``placed``'s offset from the larger pieces' vertices nearest to it at rest.
 
         Args:
             free: ``(Tt,)`` bool, the triangles whose rotation the mesh chooses (as-rigid-as-possible
