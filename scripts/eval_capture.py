@@ -220,7 +220,7 @@ def main(argv=None) -> int:
                     help="fit the confidence calibration (expected error against the tracker's score) on the clips "
                          "and print its knots")
     ap.add_argument("--sheets", type=pathlib.Path, default=None, help="write a contact sheet PNG per clip here")
-    ap.add_argument("--harness", nargs="*", default=["region"], choices=HARNESSES,
+    ap.add_argument("--harness", nargs="+", default=["region"], choices=HARNESSES,
                     help="how joints drive the clip: region (default) or point (single-vertex handles, the old harness)")
     args = ap.parse_args(argv)
     if not args.data.is_dir():

@@ -119,3 +119,10 @@ def test_settle_solves_frame_zero_from_frame_one_with_the_prior_in_its_order(rig
     again = ff.settle_first_frame(rig, got, desired, second=truth[1], prior_targets=targets, ws=1e-6)
     assert calls == [[1, 0]]                   # frame 1 given: one solve
     assert abs(float(again[1]) - 0.30) < 0.02
+
+
+def test_settle_refuses_a_single_frame(rig):
+    with torch.no_grad():
+        desired = rig.forward(rig.default_params()[None]).vertices
+    with pytest.raises(InputError, match="desired"):
+        ff.settle_first_frame(rig, rig.default_params(), desired)

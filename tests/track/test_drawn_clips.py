@@ -262,3 +262,10 @@ def test_skeleton_and_confidence_on_a_drawing(clip):
     assert e_skel[1:].mean() < e_plain[1:].mean()
     assert skel.expected_error.shape == skel.confidence.shape == (16, len(clip.names))
     assert spearmanr(skel.confidence[1:].ravel(), e_skel[1:].ravel())[0] < -0.2
+
+
+@pytest.mark.parametrize("bad", [-0.1, float("nan")])
+def test_joint_region_must_be_a_fraction_at_least_zero(bad):
+    from torchretarget.synthetic.drawn_clips import drawn_clip
+    with pytest.raises(InputError, match="joint_region"):
+        drawn_clip(DRAWINGS / "char1", n_frames=4, joint_region=bad)

@@ -244,3 +244,48 @@ def test_dance_head_pieces_move_as_one(shared_data):
         res = np.linalg.norm((a - ca) @ r.T + cb - b, axis=1).max() / diag
         # measured 0.24 / 0.28 % (the small pieces follow the larger ones they hang on); before: 3.9 % at 66
         assert res < 5e-3, (frames[f], res)
+
+
+def test_skin_placement_refuses_travel_of_another_shape(rig):
+    from torchretarget.core.errors import InputError
+
+    p = _clip(rig, 4)
+    with torch.no_grad():
+        posed = rig.forward(p).vertices.double()
+    with pytest.raises(InputError, match="travel"):
+        skin_placement(rig, p, rig, travel=posed[:2])
+
+
+def test_piece_anchors_are_the_nearest_vertices_of_the_larger_piece():
+    """A small piece hangs on the larger piece's vertices nearest to it, nearest first (not the
+    lowest-numbered of the candidates): its three corners sit 0.1, 0.2 and 0.3 above big vertices
+    19, 10 and 5, so with k = 2 the anchors are 19 and 10."""
+    import numpy as np
+
+    n = 10
+    top = [(float(i), 0.0, 0.0) for i in range(n)]
+    bottom = [(float(i), 1.0, 0.0) for i in range(n)]
+    big = top + bottom
+    faces = []
+    for i in range(n - 1):
+        faces += [(i, i + 1, n + i), (i + 1, n + i + 1, n + i)]
+    small = [(9.0, 1.0, 0.1), (0.0, 1.0, 0.2), (5.0, 0.0, 0.3)]
+    rest = torch.tensor(big + small, dtype=torch.float64)
+    faces.append((2 * n, 2 * n + 1, 2 * n + 2))
+    st = SkinnedTransfer(rest, torch.tensor(faces))
+    welded = st.dt._welded(rest.numpy())
+    anchors = dict(st._piece_anchors(welded, k=2))
+    group = st.dt._group
+    small_group = group[st.dt._weld[2 * n]] if hasattr(st.dt, "_weld") else group[2 * n]
+    got = anchors[small_group]
+    # naive reference: every small vertex's nearest big vertex by brute force, nearest first, each once
+    big_ids = np.nonzero(group != small_group)[0]
+    mine = np.nonzero(group == small_group)[0]
+    d = np.linalg.norm(welded[mine][:, None] - welded[big_ids][None], axis=-1)
+    pairs = sorted((d[i].min(), big_ids[d[i].argmin()]) for i in range(len(mine)))
+    want = []
+    for _, v in pairs:
+        if v not in want:
+            want.append(v)
+    assert list(got) == want[:2]
+    assert sorted(welded[got][:, 0].tolist()) == [0.0, 9.0]  # big vertices 19 (x 9) and 10 (x 0)

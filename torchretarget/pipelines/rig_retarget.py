@@ -566,10 +566,13 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
             of ``transfer`` / ``recovery``, with a DeprecationWarning; removed in the next release.
         settle_first_frame: with ``solve_first_frame``, recover frame 1 from the solved frame 0, solve
             frame 0 once more started from frame 1's parameters, and the clip from it (no kink between
-            frames 0 and 1; the clip is recovered once).
+            frames 0 and 1; the clip is recovered once); after the clip, frame 0 is settled once more from
+            the clip's own frame 1 (and a loop's ends joined again).
         skin_blend: with two rigs, the desired meshes from the source's joint rotations blended by the
             target's skin weights (:mod:`torchretarget.transfer.skinned`; no stretch across joints),
-            each piece placed where the transfer put it.
+            the body placed by the target's own skinning at the transfer's centroid
+            (:func:`~torchretarget.transfer.skinned.skin_placement`), each smaller piece where it hangs
+            on the larger ones.
         skin_smooth: with ``skin_blend``, neighbour-averaging iterations of the target's skin weights
             first (0: as the rig has them; 10 and 40 changed nothing on Walking).
         joint_pairs: with two rigs, keep only correspondence pairs whose triangles the rigs skin to
@@ -664,8 +667,9 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
     loop = is_loop(src.poses) if rc.periodic is None else bool(rc.periodic)
     # the solver's options as the recovery section has them (mode and the periodic pull: the clip's solve only)
     rec_kw = {k: v for k, v in rc.solver_kwargs().items() if k != "mode"}
-    rec_kw.update(solve=solve, threads=threads, prior=prior, reweight=rc.reweight,
-                  reweight_above=rc.reweight_above)
+    rec_kw.update(solve=solve, threads=threads, prior=prior)
+    # the reweighted rounds: the clip's solve only (the first-frame probe and settles compare plain Em)
+    clip_kw = dict(rec_kw, reweight=rc.reweight, reweight_above=rc.reweight_above)
 
     mt = build_transfer(src.reference, src.faces, target_ref, tgt.faces, markers, topt, marker_source=m_source,
                         progress=progress,
@@ -710,7 +714,7 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
                               **{k: v for k, v in rec_kw.items() if k != "max_iter"})
         seconds["first_frame_settled"] = time.perf_counter() - t0
     res = recover_rig_params(tgt, desired, first, mode=rc.mode, progress=progress, periodic=loop,
-                             periodic_weight=rc.periodic_weight, prior_params=prior_targets(first), **rec_kw)
+                             periodic_weight=rc.periodic_weight, prior_params=prior_targets(first), **clip_kw)
     seconds["recovery"] = res.seconds
     if solve_first_frame and desired.shape[0] > 1 and settle_first_frame:
         # the clip's frame 1 moved on from frame 0 along the near null spaces (Running's Neck.rx -0.79
@@ -721,7 +725,7 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
                               **{k: v for k, v in rec_kw.items() if k != "max_iter"})
         params = res.params.clone()
         params[0] = first
-        if loop and params.shape[0] > 2:  # the ends meet again: the loop's gap spread as recover_rig_params does
+        if loop and rc.periodic_weight > 0 and params.shape[0] > 2:  # the ends meet again, as recover_rig_params joins them
             from ..recover.recovery import close_loop
             i = res.solved
             params[:, i] = torch.maximum(torch.minimum(close_loop(params[:, i]), tgt.upper[i]), tgt.lower[i])
@@ -743,8 +747,9 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
         outs = [tgt.forward(res.params[i:i + 64]) for i in range(0, res.params.shape[0], 64)]
     recovered = torch.cat([o.vertices for o in outs])
     joints = torch.cat([o.joints for o in outs])
+    # from the final parameters (res's own errors predate the settle of frame 0 and the unwrap)
     log.info("recovery: %d frames in %.2f s, max vertex error %.4g of the diagonal", res.params.shape[0],
-             res.seconds, float(res.relative_error.max()))
+             res.seconds, float((recovered - desired).norm(dim=-1).max()) / float(tgt.diagonal))
 
     with torch.no_grad():
         ref_joints = tgt.forward(first).joints[0]

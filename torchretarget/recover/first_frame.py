@@ -132,6 +132,8 @@ def settle_first_frame(rig, first: torch.Tensor, desired: torch.Tensor, *, secon
     Returns:
         ``(P,)`` frame 0's parameters.
     """
+    if desired.dim() != 3 or desired.shape[0] < 2:
+        raise InputError(f"desired: expected (>= 2, V, 3) meshes (frames 0 and 1), got {tuple(desired.shape)}")
     options = dict(options, progress=False)
     if second is None:
         at = None if prior_targets is None else prior_targets(first, [0, 1])

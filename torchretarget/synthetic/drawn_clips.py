@@ -160,6 +160,10 @@ def drawn_clip(folder, n_frames: int = 48, motion: str = "moderate", style: str 
 
     if style not in STYLES:
         raise InputError(f"style: expected one of {', '.join(STYLES)}, got {style!r}")
+    if joint_region is not None and not (isinstance(joint_region, (int, float)) and math.isfinite(joint_region)
+                                         and joint_region >= 0):
+        raise InputError(f"joint_region: expected a fraction of the drawing >= 0 (or None: point handles), "
+                         f"got {joint_region!r}")
     ch = read_animated_drawing(folder)
     tex = np.asarray(Image.open(ch.image).convert("RGB"), dtype=np.float32) / 255.0
     mask = np.asarray(Image.open(ch.mask).convert("L")) > 127

@@ -31,6 +31,7 @@ from typing import Optional
 import numpy as np
 import torch
 
+from ..core.checks import check_shape
 from .correspondence import identity_correspondence
 from .deformation_transfer import DeformationTransfer, TransferWeights
 from .gradients import frames_np
@@ -143,8 +144,12 @@ def skin_placement(source_rig, source_params: torch.Tensor, target_rig, rotation
     w = target_rig._weights.double()                                      # (V, G)
     # v' = sum_g w_vg (A_g (x_v - j_g) + j'_g)
     local = rest[None, :, None, :] - joint[nodes][None, None]            # (1, V, G, 3)
-    out = torch.einsum("vg,fgij,vgj->fvi", w, a[:, nodes], local[0]) + torch.einsum("vg,fgi->fvi", w, moved[:, nodes])
+    # the weights folded into the local offsets first: a three-operand einsum contracts left to right
+    # without opt_einsum and would build an (F, V, G, 3, 3) array (2.7 GB on Dance's 100 frames)
+    out = (torch.einsum("vgj,fgij->fvi", w[..., None] * local[0], a[:, nodes])
+           + torch.einsum("vg,fgi->fvi", w, moved[:, nodes]))
     if travel is not None:
+        check_shape(travel, "travel", tuple(out.shape))
         out = out + (travel.double().mean(1) - out.mean(1))[:, None]
     return out
 
@@ -231,7 +236,9 @@ class SkinnedTransfer:
             if i > 0:
                 cand = np.nonzero(placed)[0]
                 dist, near = cKDTree(rest[cand]).query(rest[mine])
-                out.append((g, np.unique(cand[near[np.argsort(dist)[:4 * k]]])[:k]))
+                nearest = cand[near[np.argsort(dist, kind="stable")]]
+                _, first = np.unique(nearest, return_index=True)            # each vertex once, nearest first
+                out.append((g, nearest[np.sort(first)][:k]))
             else:
                 out.append((g, None))
             placed[mine] = True
