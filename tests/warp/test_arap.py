@@ -173,6 +173,21 @@ def test_barycentric_handles_hit_targets(grid):
     assert torch.allclose(handle_positions(arap.solve(q), handles, f), q, atol=1e-8)
 
 
+@pytest.mark.parametrize("iterations", [0, None])
+def test_barycentric_handles_with_first_weight_one_hit_targets(grid, iterations):
+    # [1, w, -w] sums to 1 but is not a vertex: it must not take the vertex-handle path
+    v, f, _ = grid
+    handles = BarycentricHandles(torch.tensor([0, len(f) - 1]),
+                                 torch.tensor([[1.0, 0.5, -0.5], [1.0, 0.3, -0.3]], dtype=torch.float64))
+    arap = ARAPDeformer(v, f, handles)
+    assert arap._vertex_handles is None
+    q = handle_positions(v, handles, f).clone()
+    q[1] += torch.tensor([2.0, 1.0], dtype=torch.float64)
+    kw = {} if iterations is None else {"iterations": iterations}
+    out = arap.solve(q, **kw)
+    assert torch.allclose(handle_positions(out, handles, f), q, atol=1e-9, rtol=0)
+
+
 def test_stiffer_region_deforms_less(grid):
     v, f, _ = grid
     h = torch.tensor([0, 5, 30, 35, 16])

@@ -521,8 +521,10 @@ class ARAPDeformer:
 
         H = (D.T @ D).tocsc()
         hv = hidx[:, 0].numpy()
-        # handles on vertices (weight 1 on one corner) are eliminated from the global steps' systems
-        vertex_handles = hv if bool((hw[:, 0] == 1).all()) and len(np.unique(hv)) == K else None
+        # handles on vertices (weight 1 on one corner, exactly 0 on the others: [1, w, -w] sums to 1 too but is
+        # not a vertex) are eliminated from the global steps' systems
+        on_vertex = bool((hw[:, 0] == 1).all()) and bool((hw[:, 1:] == 0).all())
+        vertex_handles = hv if on_vertex and len(np.unique(hv)) == K else None
         self._vertex_handles = vertex_handles
         try:
             lu1 = spla.splu(Gr)
