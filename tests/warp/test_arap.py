@@ -292,6 +292,22 @@ def _naive_local_global(v, f, h, q, start, iterations, w=None, energy="edges"):
     return torch.from_numpy(x)
 
 
+def test_two_step_only_does_not_build_the_area_system(grid):
+    # iterations=0 never refines: the area-weighted system must not be factored (it was, racing threads)
+    v, f, h = grid
+    torch.manual_seed(3)
+    q = v[h][None] + torch.randn(64, len(h), 2, dtype=torch.float64) * 5  # enough frames for the threads
+    area = ARAPDeformer(v, f, h, energy="area", iterations=0, flip_rounds=0)
+    sol = area.solve_report(q)
+    assert area._refine_cache is None and area._order_cache is None
+    # unchanged: the edges deformer's two-step result, and the refinement's own starting energy
+    edges = ARAPDeformer(v, f, h, iterations=0, flip_rounds=0)
+    assert torch.allclose(sol.vertices, edges.solve(q), atol=1e-12, rtol=0)
+    refined = ARAPDeformer(v, f, h, energy="area", flip_rounds=0).solve_report(q, iterations=1)
+    assert sol.energy.shape == (1, 64)
+    assert torch.allclose(sol.energy[0], refined.energy[0], rtol=1e-12, atol=1e-12)
+
+
 @pytest.mark.parametrize("energy", ["edges", "area"])
 @pytest.mark.parametrize("weighted", [False, True])
 def test_refinement_matches_naive_local_global_and_lowers_energy(grid, weighted, energy):

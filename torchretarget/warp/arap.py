@@ -747,6 +747,8 @@ class ARAPDeformer:
         K, two = self.n_handles, self._two_step_system
         qk = np.concatenate([qn[:K], qn[K:]], 1)  # (K, 2B)
         X = self._global(self._rotation_rhs(*self._rotations(cs), two[0]), qk, two)
+        if iterations == 0:  # no refinement: its (area) system and solve order are not built
+            return X, self._local(X, False)[0][None]
         order, faces = self._solve_order()
         if order is None:
             X, energy = self._refine(X, qk, iterations, acceleration)
