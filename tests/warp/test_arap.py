@@ -382,6 +382,28 @@ def test_run_parts_runs_each_range_once_with_serial_kernels():
     assert sorted(seen) == [(0, 20, 1), (20, 40, 1)] and after == 2
 
 
+def test_run_parts_waits_for_the_workers_when_the_callers_range_raises():
+    # the caller's range fails while a worker's is still running: the error must wait for the worker
+    import time
+    from torchretarget.warp import _arap_kernels
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    finished = []
+
+    def part(b0, b1):
+        if b0 == 0:
+            raise RuntimeError("caller's range failed")
+        time.sleep(0.3)
+        finished.append((b0, b1))
+
+    try:
+        with pytest.raises(RuntimeError, match="caller's range failed"):
+            _arap_kernels.run_parts(part, 40)
+        assert finished == [(20, 40)]  # the worker ended before the error reached here
+    finally:
+        torch.set_num_threads(before)
+
+
 @pytest.mark.parametrize("threads", [1, 2])
 @pytest.mark.parametrize("acceleration", ["none", "anderson"])
 def test_compiled_refinement_equals_the_numpy_path(grid, monkeypatch, acceleration, threads):

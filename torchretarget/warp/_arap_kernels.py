@@ -190,6 +190,11 @@ def run_split(kernel, n_columns: int, *args) -> None:
         _POOL = ThreadPoolExecutor(n, thread_name_prefix="arap")
     cuts = [n_columns * k // n for k in range(n + 1)]
     jobs = [_POOL.submit(kernel, *args, cuts[k], cuts[k + 1]) for k in range(1, n)]
-    kernel(*args, cuts[0], cuts[1])  # this thread takes the first range
+    try:
+        kernel(*args, cuts[0], cuts[1])  # this thread takes the first range
+    finally:
+        # every job ends before this returns or raises: none writes the outputs after the caller has them
+        from concurrent.futures import wait
+        wait(jobs)
     for job in jobs:
         job.result()
