@@ -4,6 +4,8 @@ import numpy as np
 import pytest
 import torch
 
+from torchretarget.core import jit
+from torchretarget.core.errors import RetargetWarning
 from torchretarget.warp.arap import ARAPDeformer
 from torchretarget.warp.flip_guard import _Patches
 from conftest import character_on_harness, grid_mesh
@@ -139,6 +141,7 @@ def test_newton_terms_are_the_energy_its_gradient_and_a_psd_hessian(guard_on_gri
     assert np.allclose(Hs, fdh, atol=1e-5 * np.abs(Hs).max())
 
 
+@pytest.mark.skipif(not jit.available(), reason="the Newton descent needs numba")
 def test_newton_descent_lowers_the_pig_energy_flip_free(shared_data, monkeypatch):
     """char6's large motion (frames 4-16, the mirrored handle triangle): after the guard's rounds and its
     reweighted descent, the Newton descent lowers each frame's energy (never raises it; 6 % in all here),
@@ -158,3 +161,19 @@ def test_newton_descent_lowers_the_pig_energy_flip_free(shared_data, monkeypatch
     moved = (before != after).any(-1)
     assert not moved[:, :q.shape[1]].any()
     assert ((X != before).any(-1) | ~moved).all()  # the Newton descent moves only what the guard's patch moved
+
+
+def test_newton_without_numba_warns_once_and_returns_the_mesh(guard_on_grid, monkeypatch):
+    # where numba cannot load the Newton descent is skipped: the results differ, so the user is told (once)
+    import warnings
+    import torchretarget.warp.flip_guard as fg
+    g, X, _ = guard_on_grid
+    region = np.ones((X.shape[0], g.faces.shape[0]), dtype=bool)
+    monkeypatch.setattr(fg, "available", lambda: False)
+    monkeypatch.setattr(fg, "_NEWTON_WARNED", False)
+    with pytest.warns(RetargetWarning, match="numba cannot load"):
+        out = g.newton(X.copy(), region)
+    assert np.array_equal(out, X)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        g.newton(X.copy(), region)  # no second warning

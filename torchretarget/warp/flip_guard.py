@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..core.errors import warn
 from ..core.jit import available, njit
 
 FLIP_STIFFENING = 2.0  # factor applied per round to the rigidity of inverted triangles and their neighbours
@@ -34,6 +35,7 @@ GUARD_RINGS = 6  # the flip guard's patch: vertex rings around the inverted tria
 DESCENT_BARRIER = 0.1  # the descent's reweighting: rigidity 1 + mu (1/r - 1)^2 where a triangle's area ratio r < 1
 NEWTON_SCHEDULE = ((1.0, 8), (0.1, 4))  # the flip-free Newton descent: (barrier weight, steps) in turn
 NEWTON_BARRIER_START = 0.25  # its barrier acts on triangles whose area ratio to the rest is below this
+_NEWTON_WARNED = False  # newton's warning that numba cannot load (given once)
 NEWTON_RINGS = 0  # its region: the guard's patch grown by this many vertex rings (None: the whole mesh); char6
 # large: 0 rings 0.2743 of TPS, 3: 0.2731, 6: 0.2722, the whole mesh 0.2699 at about twice the time (0 keeps the
 # guard local)
@@ -311,7 +313,14 @@ class FlipGuard:
         schedule = NEWTON_SCHEDULE if schedule is None else schedule
         p = _Patches(self, region)
         x = X.reshape(G * V, 2).copy()
-        if not p.n or not schedule or not available():  # (its kernel run as Python loops would take minutes)
+        if not p.n or not schedule:
+            return x.reshape(G, V, 2)
+        if not available():  # (its kernel run as Python loops would take minutes)
+            global _NEWTON_WARNED
+            if not _NEWTON_WARNED:  # the results differ from numba's: say so, once per process
+                _NEWTON_WARNED = True
+                warn("flip guard: numba cannot load, so its Newton descent is skipped; guarded frames keep the "
+                     "reweighted descent's mesh (more distortion than where numba loads)")
             return x.reshape(G, V, 2)
         loc = np.full(G * V, -1)
         loc[p.free_idx] = np.arange(p.n)
