@@ -152,6 +152,28 @@ def test_gif_written_by_package_reads_back(tmp_path):
     assert (clip.images[:, :3] - torch.from_numpy(frames)).abs().mean() < 0.05
 
 
+def test_big_endian_frames_equal_native_ones(tmp_path):
+    # '>f4' (e.g. from a FITS or network buffer) cannot be viewed by torch: it is copied to native order
+    from torchretarget.io.animation import to_uint8_frames
+    rng = np.random.default_rng(1)
+    frames = rng.random((2, 3, 4, 5)).astype(np.float32)
+    swapped = frames.astype(">f4")
+    assert not swapped.dtype.isnative
+    assert to_uint8_frames(swapped).tobytes() == to_uint8_frames(frames).tobytes()
+    write_gif(tmp_path / "le.gif", frames)
+    write_gif(tmp_path / "be.gif", swapped)
+    assert (tmp_path / "be.gif").read_bytes() == (tmp_path / "le.gif").read_bytes()
+
+
+def test_frames_of_bad_shape_or_none_raise_input_error(tmp_path):
+    from torchretarget.io.animation import to_uint8_frames
+    with pytest.raises(InputError, match=r"frames: expected FxHxWxC or FxCxHxW, got shape \(4, 5\)"):
+        to_uint8_frames(np.zeros((4, 5), dtype=np.float32))
+    with pytest.raises(InputError, match="frames: expected at least one frame, got 0"):
+        write_gif(tmp_path / "empty.gif", np.zeros((0, 4, 5, 3), dtype=np.uint8))
+    assert not (tmp_path / "empty.gif").exists()
+
+
 def test_mp4_roundtrip(tmp_path):
     colours = [(1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0), (1.0, 1.0, 1.0), (0.2, 0.2, 0.2)]
     frames = np.stack([np.broadcast_to(np.array(c, np.float32)[:, None, None], (3, 32, 48)) for c in colours])

@@ -6,7 +6,7 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from ..core.errors import OutputError
+from ..core.errors import InputError, OutputError
 from .files import atomic_path
 
 
@@ -22,12 +22,13 @@ def to_uint8_frames(frames) -> np.ndarray:
         t = frames.detach().cpu()
     else:
         arr = np.asarray(frames)
-        t = torch.from_numpy(arr if arr.flags.writeable and all(st >= 0 for st in arr.strides)
-                             else np.ascontiguousarray(arr))  # torch views neither read-only nor reversed arrays
+        view = arr.flags.writeable and arr.dtype.isnative and all(st >= 0 for st in arr.strides)
+        # torch views neither read-only, reversed nor byte-swapped ('>f4') arrays: those are copied, native
+        t = torch.from_numpy(arr if view else np.ascontiguousarray(arr, dtype=arr.dtype.newbyteorder("=")))
     if t.dim() == 3:
         t = t[..., None]
     if t.dim() != 4:
-        raise ValueError(f"frames: expected FxHxWxC or FxCxHxW, got shape {tuple(t.shape)}")
+        raise InputError(f"frames: expected FxHxWxC or FxCxHxW, got shape {tuple(t.shape)}")
     channels_first = t.shape[1] in (1, 3, 4) and t.shape[-1] not in (1, 3, 4)
     if t.dtype != torch.uint8:
         with torch.no_grad():
@@ -76,6 +77,8 @@ def write_gif(path, frames, fps: float = 12.0, loop: int = 0) -> pathlib.Path:
     """An animated GIF (RGB; alpha is composited on white): the bytes Pillow writes for the RGB frames, the
     frames quantised in parallel."""
     arr = to_uint8_frames(frames)
+    if len(arr) == 0:  # (Pillow needs a first frame to write)
+        raise InputError("frames: expected at least one frame, got 0")
     if arr.shape[-1] == 4:
         a = arr[..., 3:4].astype(np.float32) / 255.0
         arr = (arr[..., :3] * a + 255.0 * (1.0 - a) + 0.5).astype(np.uint8)
