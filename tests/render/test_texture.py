@@ -296,3 +296,24 @@ def test_gradients_take_the_torch_path():
     assert v.grad is not None and float(v.grad.abs().sum()) > 0
     with pytest.raises(InputError, match="gradients"):
         render_textured(tex, mesh.vertices, mesh.faces, v, size=(70, 90), backend="numba")
+
+
+def test_renderer_backpropagates_to_its_texture_on_every_render():
+    # the premultiplied texture's graph was made once and freed by the first backward: the second raised
+    torch.manual_seed(0)
+    tex = torch.rand(4, 16, 16, requires_grad=True)
+    rest = torch.tensor([[1.0, 1.0], [14.0, 1.0], [1.0, 14.0], [14.0, 14.0]])
+    f = torch.tensor([[0, 1, 2], [1, 3, 2]])
+    r = TextureRenderer(tex, rest, f)
+    grads = []
+    for k in range(2):
+        tex.grad = None
+        r.render(rest + 0.3 * k).sum().backward()
+        grads.append(tex.grad.clone())
+    tex.grad = None
+    TextureRenderer(tex, rest, f).render(rest + 0.3).sum().backward()  # a fresh renderer's gradient
+    assert float(grads[0].abs().sum()) > 0 and torch.equal(grads[1], tex.grad)
+    # without gradients the cached texture is used: the same frame as a detached texture's renderer
+    with torch.no_grad():
+        out = r.render(rest + 0.3)
+    assert torch.equal(out, TextureRenderer(tex.detach(), rest, f).render(rest + 0.3))

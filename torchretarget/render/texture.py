@@ -335,6 +335,14 @@ def _render_compiled(prep: "TextureRenderer", vp, H, W, bg, out, workers: int) -
     frames(run)
 
 
+def _premultiplied(tex: torch.Tensor) -> torch.Tensor:
+    """``(4, H, W)`` float32 premultiplied RGBA of a checked ``(3 or 4, H, W)`` texture (opaque where RGB):
+    the renderers filter premultiplied colours (no dark fringes)."""
+    rgba = tex if tex.shape[0] == 4 else torch.cat([tex, torch.ones(1, *tex.shape[1:], dtype=tex.dtype)], 0)
+    rgba = rgba.to(torch.float32)
+    return torch.cat([rgba[:3] * rgba[3:], rgba[3:]], 0)
+
+
 class TextureRenderer:
     """:func:`render_textured`'s set-up, paid once for any number of calls (a clip rendered in chunks):
     the texture checked and premultiplied, the per-triangle texture map, the outline's edges, the
@@ -368,11 +376,9 @@ class TextureRenderer:
             raise InputError(f"antialias: expected 'edges' or 'full', got {antialias!r}")
         if backend not in ("auto", "torch", "numba"):
             raise InputError(f"backend: expected 'auto', 'torch' or 'numba', got {backend!r}")
-        rgba = tex if C == 4 else torch.cat([tex, torch.ones(1, Ht, Wt, dtype=tex.dtype)], 0)
-        rgba = rgba.to(torch.float32)
         self.texture, self.rest, self.faces, self.priority = tex, rest, f, priority
         self.supersample, self.antialias, self.backend = supersample, antialias, backend
-        self.premul = torch.cat([rgba[:3] * rgba[3:], rgba[3:]], 0)  # filter premultiplied colours (no dark fringes)
+        self.premul = _premultiplied(tex)
         ra = rest[f[:, 0]]
         self.tab = torch.cat([ra, rest[f[:, 1]] - ra, rest[f[:, 2]] - ra], 1)  # per-triangle affine texture map
         self.boundary = _boundary_edges(f) if (supersample > 1 and antialias == "edges") else None
@@ -437,6 +443,8 @@ class TextureRenderer:
                                      res[b0:b0 + vp.shape[0]], workers)
             return res[0] if unbatched else res
         premul, tab, boundary = self.premul, self.tab, self.boundary
+        if grads and tex.requires_grad:  # a fresh graph per render: the cached one is freed by the first backward
+            premul = _premultiplied(tex)
         out = torch.zeros(B, 4, H, W)
         for b0 in range(0, B, per):
             vp = v[b0:b0 + per]
