@@ -216,12 +216,17 @@ def main() -> int:
         V2, F2 = rest.numpy().astype(np.float64), faces.numpy().astype(np.int64)
         b = np.arange(K, dtype=np.int32)
         n = min(args.igl_frames, args.frames)
-        try:
+        try:  # the binding's API changes between releases: only its calls are guarded, not our code
             t0 = time.perf_counter()
             data = igl.ARAPData()
             data.max_iter = 10
             igl.arap_precomputation(V2, F2, 2, b, data)
             precomp = time.perf_counter() - t0
+            igl.arap_solve(q[0].numpy(), data, V2.copy())  # the solve's signature too, before the timed rounds
+        except Exception as exc:
+            print(f"libigl present but its ARAP API could not be driven ({type(exc).__name__}: {exc}); skipped")
+            data = None
+        if data is not None:
             threads = torch.get_num_threads()
             counts = sorted({threads, 1}, reverse=True)
             ours = {nt: [] for nt in counts}
@@ -263,8 +268,6 @@ def main() -> int:
             print("  per round (ms/frame, ours " + " / ".join(f"{nt}t" for nt in counts) + " vs libigl): "
                   + "; ".join(" / ".join(f"{ours[nt][r] * 1e3:.2f}" for nt in counts) + f" vs {theirs[r] * 1e3:.2f}"
                               for r in range(args.rounds)))
-        except Exception as exc:  # the binding's API changes between releases
-            print(f"libigl present but its ARAP API could not be driven ({type(exc).__name__}: {exc}); skipped")
 
     # one solve for all frames: the refinement's supernodal Cholesky factor vs SuperLU's and the dense inverse
     import scipy.sparse.linalg as spla
