@@ -121,7 +121,8 @@ def main() -> int:
     ap.add_argument("--threads", type=int, default=0)
     ap.add_argument("--markdown", action="store_true", help="print the table as Markdown")
     ap.add_argument("--before", action="store_true", help="also the guard without its Newton descent (same run)")
-    ap.add_argument("--per-frame", action="store_true", help="print each frame's E/TPS and inverted triangles")
+    ap.add_argument("--per-frame", action="store_true", help="print each frame's ARAP energy over the clip's mean TPS energy (E / mean E_TPS, not "
+                         "the frame's own TPS energy) and inverted triangles")
     args = ap.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -162,7 +163,7 @@ def main() -> int:
                   flush=True)
             if args.per_frame:
                 labels = [k for k in ("refined", "before", "libigl", "unguarded") if k in r]
-                print("    frame  " + "  ".join(f"{k}: E/TPS (flips)" for k in labels))
+                print("    frame  " + "  ".join(f"{k}: E/mean TPS (flips)" for k in labels))
                 for f in range(len(r["refined"]["frames"])):
                     print(f"    {f:5d}  " + "  ".join(f"{r[k]['frames'][f]:.4f} ({r[k]['flips'][f]})" for k in labels))
     return 0
