@@ -173,6 +173,21 @@ def test_barycentric_handles_hit_targets(grid):
     assert torch.allclose(handle_positions(arap.solve(q), handles, f), q, atol=1e-8)
 
 
+@pytest.mark.parametrize("iterations", [0, None])
+def test_barycentric_handles_with_first_weight_one_hit_targets(grid, iterations):
+    # [1, w, -w] sums to 1 but is not a vertex: it must not take the vertex-handle path
+    v, f, _ = grid
+    handles = BarycentricHandles(torch.tensor([0, len(f) - 1]),
+                                 torch.tensor([[1.0, 0.5, -0.5], [1.0, 0.3, -0.3]], dtype=torch.float64))
+    arap = ARAPDeformer(v, f, handles)
+    assert arap._vertex_handles is None
+    q = handle_positions(v, handles, f).clone()
+    q[1] += torch.tensor([2.0, 1.0], dtype=torch.float64)
+    kw = {} if iterations is None else {"iterations": iterations}
+    out = arap.solve(q, **kw)
+    assert torch.allclose(handle_positions(out, handles, f), q, atol=1e-9, rtol=0)
+
+
 def test_stiffer_region_deforms_less(grid):
     v, f, _ = grid
     h = torch.tensor([0, 5, 30, 35, 16])
@@ -277,6 +292,22 @@ def _naive_local_global(v, f, h, q, start, iterations, w=None, energy="edges"):
     return torch.from_numpy(x)
 
 
+def test_two_step_only_does_not_build_the_area_system(grid):
+    # iterations=0 never refines: the area-weighted system must not be factored (it was, racing threads)
+    v, f, h = grid
+    torch.manual_seed(3)
+    q = v[h][None] + torch.randn(64, len(h), 2, dtype=torch.float64) * 5  # enough frames for the threads
+    area = ARAPDeformer(v, f, h, energy="area", iterations=0, flip_rounds=0)
+    sol = area.solve_report(q)
+    assert area._refine_cache is None and area._order_cache is None
+    # unchanged: the edges deformer's two-step result, and the refinement's own starting energy
+    edges = ARAPDeformer(v, f, h, iterations=0, flip_rounds=0)
+    assert torch.allclose(sol.vertices, edges.solve(q), atol=1e-12, rtol=0)
+    refined = ARAPDeformer(v, f, h, energy="area", flip_rounds=0).solve_report(q, iterations=1)
+    assert sol.energy.shape == (1, 64)
+    assert torch.allclose(sol.energy[0], refined.energy[0], rtol=1e-12, atol=1e-12)
+
+
 @pytest.mark.parametrize("energy", ["edges", "area"])
 @pytest.mark.parametrize("weighted", [False, True])
 def test_refinement_matches_naive_local_global_and_lowers_energy(grid, weighted, energy):
@@ -349,6 +380,28 @@ def test_run_parts_runs_each_range_once_with_serial_kernels():
     finally:
         torch.set_num_threads(before)
     assert sorted(seen) == [(0, 20, 1), (20, 40, 1)] and after == 2
+
+
+def test_run_parts_waits_for_the_workers_when_the_callers_range_raises():
+    # the caller's range fails while a worker's is still running: the error must wait for the worker
+    import time
+    from torchretarget.warp import _arap_kernels
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    finished = []
+
+    def part(b0, b1):
+        if b0 == 0:
+            raise RuntimeError("caller's range failed")
+        time.sleep(0.3)
+        finished.append((b0, b1))
+
+    try:
+        with pytest.raises(RuntimeError, match="caller's range failed"):
+            _arap_kernels.run_parts(part, 40)
+        assert finished == [(20, 40)]  # the worker ended before the error reached here
+    finally:
+        torch.set_num_threads(before)
 
 
 @pytest.mark.parametrize("threads", [1, 2])
