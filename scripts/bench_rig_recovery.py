@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import pathlib
+import sys
 import time
 import warnings
 
@@ -190,6 +191,9 @@ def first_frame(args) -> None:
             pass
         finally:
             rig_retarget._solve_first = real
+        if "kw" not in got:
+            sys.exit(f"error: --first-frame {clip}: the config never reached the first-frame solve "
+                     "(does this config solve the first frame?)")
         kw = dict(got["kw"], max_iter=got["kw"].get("max_iter", 100),
                   precondition=got["kw"].get("precondition", "gauss_newton"))
         best = {"before": (None, float("inf")), "now": (None, float("inf"))}

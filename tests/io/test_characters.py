@@ -35,3 +35,12 @@ def test_unknown_parent_named(tmp_path):
 def test_six_arms_parents():
     ch = read_animated_drawing(DATA / "char5")
     assert len(ch.parents) == 28 and ch.parents["left_hand3"] == "left_elbow3" and ch.parents["root"] is None
+
+
+def test_cycle_refused_naming_the_file(tmp_path):
+    folder = _folder(tmp_path, "skeleton:\n- {name: root, loc: [1, 2], parent: null}\n"
+                               "- {name: hip, loc: [1, 2], parent: knee}\n"
+                               "- {name: knee, loc: [1, 9], parent: hip}\n")
+    with pytest.raises(InputError, match="cycle") as err:
+        read_animated_drawing(folder)
+    assert "char_cfg.yaml" in str(err.value)

@@ -434,7 +434,8 @@ def whitening_metric(rig: RigBase, energy: RecoveryEnergy, skinned, stencil: tor
     evaluated once for all of them, through the skinning transforms when ``skinned`` is given (no
     vertex-sized work), else through the vertices. ``temporal`` is the weight of the parameter
     terms (``ws``, or ``ws alpha + wb (1 - alpha)`` in refinement). ``frame``: the desired frame whose vertex
-    weights count (a weighted ``Em`` only).
+    weights count (a weighted ``Em`` only; the skinned path's, the vertex path weighs every vertex alike: a
+    preconditioner, so only the convergence rate depends on it).
     """
     n_s = len(h)
     scale = h / 1e-3
