@@ -136,12 +136,12 @@ def fit_calibration(score: np.ndarray, err: np.ndarray, n_knots: int = 16):
 
 def contact_sheet(path, clip, tracked, frames=(0, 8, 16, 24, 32, 40, 47)):
     """A row of frames: the true joints (green) and the tracked ones (red), each pair joined by a line."""
-    from PIL import Image, ImageDraw
+    from PIL import ImageDraw
 
     frames = [f for f in frames if f < len(clip.images)]
     imgs = []
     for f in frames:
-        im = Image.fromarray((clip.images[f].permute(1, 2, 0).numpy() * 255).astype(np.uint8))
+        im = _frame_image(clip, f)
         d = ImageDraw.Draw(im)
         for (tx, ty), (px, py) in zip(clip.keypoints[f].numpy(), tracked[f]):
             d.line([(tx, ty), (px, py)], fill=(255, 0, 0), width=1)
@@ -149,6 +149,18 @@ def contact_sheet(path, clip, tracked, frames=(0, 8, 16, 24, 32, 40, 47)):
             d.ellipse([px - 2, py - 2, px + 2, py + 2], fill=(230, 0, 0))
         d.text((4, 4), f"frame {f}", fill=(0, 0, 0))
         imgs.append(im)
+    _save_row(imgs, path)
+
+
+def _frame_image(clip, f):
+    """Frame ``f`` of a drawn clip as a PIL image."""
+    from PIL import Image
+    return Image.fromarray((clip.images[f].permute(1, 2, 0).numpy() * 255).astype(np.uint8))
+
+
+def _save_row(imgs, path) -> None:
+    """The images side by side in one PNG."""
+    from PIL import Image
     w, h = imgs[0].size
     sheet = Image.new("RGB", (w * len(imgs), h), "white")
     for i, im in enumerate(imgs):
@@ -176,7 +188,7 @@ def worst_sheet(path, r, scale: int = 3, half: int = 60) -> None:
     x0, y0 = int(np.clip(cx - half, 0, max(W - 2 * half, 0))), int(np.clip(cy - half, 0, max(H - 2 * half, 0)))
     imgs = []
     for f in frames:
-        im = Image.fromarray((clip.images[f].permute(1, 2, 0).numpy() * 255).astype(np.uint8))
+        im = _frame_image(clip, f)
         im = im.crop((x0, y0, x0 + 2 * half, y0 + 2 * half)).resize((2 * half * scale,) * 2, Image.BICUBIC)
         d = ImageDraw.Draw(im)
         off = np.array([x0, y0])
@@ -195,11 +207,7 @@ def worst_sheet(path, r, scale: int = 3, half: int = 60) -> None:
             kp_ = int(np.argmax(r["plain"][3][f]))
             d.text((6, 20), f"plain worst {clip.names[kp_]} {r['plain'][3][f, kp_]:.1f} %", fill=(0, 0, 0))
         imgs.append(im)
-    w, h = imgs[0].size
-    sheet = Image.new("RGB", (w * len(imgs), h), "white")
-    for i, im in enumerate(imgs):
-        sheet.paste(im, (i * w, 0))
-    sheet.save(path)
+    _save_row(imgs, path)
 
 
 def fmt(e) -> str:

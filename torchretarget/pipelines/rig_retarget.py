@@ -726,9 +726,8 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
         params = res.params.clone()
         params[0] = first
         if loop and rc.periodic_weight > 0 and params.shape[0] > 2:  # the ends meet again, as recover_rig_params joins them
-            from ..recover.recovery import close_loop
-            i = res.solved
-            params[:, i] = torch.maximum(torch.minimum(close_loop(params[:, i]), tgt.upper[i]), tgt.lower[i])
+            from ..recover.recovery import close_rig_loop
+            params = close_rig_loop(tgt, params, res.solved)
         res = res._replace(params=params)
         seconds["first_frame_settled"] += time.perf_counter() - t0
     if rc.unwrap:

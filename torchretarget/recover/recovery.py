@@ -234,6 +234,14 @@ def close_loop(params: torch.Tensor, window: Optional[int] = None) -> torch.Tens
     return params - ramp[:, None] * gap[None]
 
 
+def close_rig_loop(rig, params: torch.Tensor, idx) -> torch.Tensor:
+    """``params (F, P)`` with the solved parameters ``idx`` joined end to end (:func:`close_loop`) and kept
+    within the rig's bounds; the others as they are."""
+    out = params.clone()
+    out[:, idx] = torch.maximum(torch.minimum(close_loop(params[:, idx]), rig.upper[idx]), rig.lower[idx])
+    return out
+
+
 class _ExtraTerms:
     """The prior ``prior * Ep`` towards ``at`` (``(1, P)`` or ``(F, P)``, per frame) and, for a loop, the last
     frame's pull towards frame 0."""
@@ -410,7 +418,7 @@ def _recover(rig, desired, first, ref, idx, wu, ws, mode, max_iter, tolerance, h
 
     if extra.closing > 0 and n_frames > 2:
         with torch.no_grad():
-            params[:, idx] = torch.maximum(torch.minimum(close_loop(params[:, idx]), rig.upper[idx]), rig.lower[idx])
+            params = close_rig_loop(rig, params, idx)
 
     with torch.no_grad():
         prevs = torch.cat([params[:1], params[:-1]])
