@@ -3,7 +3,8 @@ and no folder that looks finished is left by the interrupted shot (a real SIGINT
 
 The interrupted shot reads its BVH from a named pipe that the test holds: it cannot finish before the
 signal, and the signal lands while it runs (its run folder open, its input half read), however loaded
-the machine is. No sleep decides anything; the waits below only guard against a hang."""
+the machine is. No sleep decides anything; the waits below only guard against a hang. The clip and the
+drawing are written here (tests/mocap_files.py): the test needs no shared data."""
 import errno
 import json
 import os
@@ -16,10 +17,9 @@ import time
 
 import pytest
 
+from mocap_files import write_bvh, write_character
+
 ROOT = pathlib.Path(__file__).resolve().parents[2]
-DATA = ROOT.parent / "shared" / "data"
-BVH = DATA / "motion" / "bvh" / "ad-fair1-dab.bvh"
-CHARACTER = DATA / "characters" / "animated-drawings" / "char2"
 # every shot of one task: Ray runs the shots of one resource shape (a task's memory) in the order given
 SHOT = ("task: motion_to_drawing\nname: {name}\nmotion:\n  bvh: {bvh}\n  stop: {stop}\ncharacter:\n"
         "  folder: {character}\n  render:\n    png_frames: false\n    side_by_side: false\n"
@@ -57,11 +57,13 @@ def _feed(fd: int, data: bytes) -> None:
 def _interrupt_batch(tmp_path, *args) -> tuple:
     configs = tmp_path / "configs"
     configs.mkdir()
-    fifo = tmp_path / "held.bvh"
+    fifo, bvh, character = tmp_path / "held.bvh", tmp_path / "clip.bvh", tmp_path / "drawing"
     os.mkfifo(fifo)
-    (configs / "a.yaml").write_text(SHOT.format(name="a", bvh=BVH, stop=3, character=CHARACTER))
-    (configs / "b_held.yaml").write_text(SHOT.format(name="held", bvh=fifo, stop="null", character=CHARACTER))
-    (configs / "c.yaml").write_text(SHOT.format(name="c", bvh=BVH, stop=3, character=CHARACTER))
+    write_bvh(bvh)
+    write_character(character)
+    (configs / "a.yaml").write_text(SHOT.format(name="a", bvh=bvh, stop=3, character=character))
+    (configs / "b_held.yaml").write_text(SHOT.format(name="held", bvh=fifo, stop="null", character=character))
+    (configs / "c.yaml").write_text(SHOT.format(name="c", bvh=bvh, stop=3, character=character))
     out = tmp_path / "out"
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
     proc = subprocess.Popen([sys.executable, "-m", "torchretarget", "batch", str(configs / "*.yaml"), "--out", str(out),
@@ -70,7 +72,7 @@ def _interrupt_batch(tmp_path, *args) -> tuple:
     try:
         fd = _open_when_read(fifo, proc)  # shot a has finished, b_held is mid-shot
         proc.send_signal(signal.SIGINT)
-        threading.Thread(target=_feed, args=(fd, BVH.read_bytes()), daemon=True).start()
+        threading.Thread(target=_feed, args=(fd, bvh.read_bytes()), daemon=True).start()
         stdout, stderr = proc.communicate(timeout=HANG)
     finally:
         if proc.poll() is None:
@@ -82,8 +84,6 @@ def _interrupt_batch(tmp_path, *args) -> tuple:
 def test_ctrl_c_cancels_the_rest_and_keeps_what_finished(tmp_path, backend):
     if backend == "ray":
         pytest.importorskip("ray", reason="Ray is not installed (pip install -e '.[batch]')")
-    if not (BVH.is_file() and CHARACTER.is_dir()):
-        pytest.skip("../shared/data (the dab BVH, AnimatedDrawings' char2) is absent")
     code, stdout, stderr, out = _interrupt_batch(tmp_path, *(["--no-ray"] if backend == "sequential" else
                                                               ["--workers", "1"]))
     assert code == 130, (stdout, stderr)
