@@ -87,12 +87,10 @@ def test_png_writers_keep_every_pixel(tmp_path):
     assert np.array_equal(sheet[17:34, 0:23], want[2]) and np.array_equal(sheet[0:17, 23:46], want[1])
 
 
-def test_gif_bytes_are_pillows_own(tmp_path, monkeypatch):
+def test_gif_bytes_are_pillows_own(tmp_path):
     """Frames quantised on threads, then handed to Pillow's writer: the bytes imageio's Pillow writer made
     from the RGB frames (many colours, a repeated frame, one frame, RGBA on white, one thread)."""
     import imageio.v3 as iio
-
-    from torchretarget.io import animation
 
     rng = np.random.default_rng(0)
     smooth = np.linspace(0, 1, 40 * 50 * 3).reshape(40, 50, 3)
@@ -104,8 +102,7 @@ def test_gif_bytes_are_pillows_own(tmp_path, monkeypatch):
                 + 255.0 * (1.0 - (rgba[..., 3:] / 255.0).astype(np.float32)) + 0.5).astype(np.uint8)
     for name, given, rgb in (("many", frames, frames), ("one", frames[:1], frames[:1]), ("rgba", rgba, on_white)):
         for workers in (2, 1):
-            monkeypatch.setattr(animation, "_gif_workers", lambda: workers)
-            ours = write_gif(tmp_path / f"{name}{workers}.gif", given, fps=7.0)
+            ours = write_gif(tmp_path / f"{name}{workers}.gif", given, fps=7.0, workers=workers)
             iio.imwrite(tmp_path / f"{name}_ref.gif", list(rgb), extension=".gif", duration=1000.0 / 7.0, loop=0)
             assert ours.read_bytes() == (tmp_path / f"{name}_ref.gif").read_bytes(), (name, workers)
     assert iio.imread(tmp_path / "many2.gif").shape[0] == 4  # the repeat merged: a real multi-frame GIF

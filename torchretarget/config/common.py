@@ -16,7 +16,9 @@ class RunSection:
                                 "this version's stages run on the CPU, and a run naming another device records "
                                 "a warning that says which stage stays there and why (docs/rigs.md, "
                                 "Devices)")
-    threads: int = option(0, "torch CPU threads; 0 keeps torch's default", min=0)
+    threads: int = option(0, "torch CPU threads, and the threads quantising each GIF's frames; 0 keeps torch's "
+                             "default, and the GIF writer uses two threads where a core is free (load average)",
+                          min=0)
     progress: bool = option(True, "show tqdm progress bars on stderr")
 
 

@@ -56,15 +56,16 @@ def _gif_workers() -> int:
     return GIF_WORKERS if free else 1
 
 
-def _quantised(arr: np.ndarray) -> list:
+def _quantised(arr: np.ndarray, workers: Optional[int]) -> list:
     """Each ``(H, W, 3)`` uint8 frame as a palette image, as Pillow's GIF writer would make it itself (its
-    adaptive median cut, per frame), on :func:`_gif_workers` threads: the writer then keeps them as they are."""
+    adaptive median cut, per frame), on ``workers`` threads (None: :func:`_gif_workers`): the writer then keeps
+    them as they are."""
     from PIL import Image
 
     def one(frame: np.ndarray):
         return Image.fromarray(frame).convert("P", palette=Image.Palette.ADAPTIVE)
 
-    workers = _gif_workers()
+    workers = _gif_workers() if workers is None else workers
     if workers > 1 and len(arr) > 1:
         from concurrent.futures import ThreadPoolExecutor
 
@@ -73,16 +74,28 @@ def _quantised(arr: np.ndarray) -> list:
     return [one(f) for f in arr]
 
 
-def write_gif(path, frames, fps: float = 12.0, loop: int = 0) -> pathlib.Path:
+def write_gif(path, frames, fps: float = 12.0, loop: int = 0, workers: Optional[int] = None) -> pathlib.Path:
     """An animated GIF (RGB; alpha is composited on white): the bytes Pillow writes for the RGB frames, the
-    frames quantised in parallel."""
+    frames quantised in parallel.
+
+    Args:
+        workers: threads quantising the frames: None (``GIF_WORKERS`` where the load average leaves a core
+            free, else 1), or that many (1: the caller's thread alone). The bytes are the same for any number.
+
+    Raises:
+        InputError: ``workers`` not None nor an integer >= 1; frames of no image shape, or none.
+    """
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, (int, np.integer))
+                                or workers < 1):
+        raise InputError(f"workers: expected None (threads where a core is free) or an integer >= 1, got "
+                         f"{workers!r}")
     arr = to_uint8_frames(frames)
     if len(arr) == 0:  # (Pillow needs a first frame to write)
         raise InputError("frames: expected at least one frame, got 0")
     if arr.shape[-1] == 4:
         a = arr[..., 3:4].astype(np.float32) / 255.0
         arr = (arr[..., :3] * a + 255.0 * (1.0 - a) + 0.5).astype(np.uint8)
-    images = _quantised(arr)
+    images = _quantised(arr, None if workers is None else int(workers))
     options = {"format": "GIF", "duration": 1000.0 / fps, "loop": loop}
     if len(images) > 1:  # as imageio passes them: one frame is a still GIF
         options.update(save_all=True, append_images=images[1:])

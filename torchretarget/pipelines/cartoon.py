@@ -154,7 +154,7 @@ def run(cfg, out_dir, log) -> Dict:
     if cfg.output.overlay:
         overlay = capture_overlay(images, result.contours, result.keypoints, result.confidence, result.matches,
                                   cfg.capture.tracking.min_confidence, truth)
-        write_gif(out_dir / "overlay.gif", overlay, out_fps)
+        write_gif(out_dir / "overlay.gif", overlay, out_fps, workers=cfg.run.threads or None)
     metrics = {"capture": capture_metrics(result, truth, timings)}
     summary = {"frames": len(result.frames), "keypoints": len(result.keypoint_names),
                "mean confidence": round(metrics["capture"]["confidence_mean"], 3)}
@@ -165,7 +165,7 @@ def run(cfg, out_dir, log) -> Dict:
     if target is not None:
         from .cartoon_retarget import retarget_capture
         metrics["retarget"] = retarget_capture(target, result, images, out_dir, log, out_fps,
-                                               progress=cfg.run.progress)
+                                               progress=cfg.run.progress, gif_workers=cfg.run.threads or None)
         summary["animation"] = "animation.gif, side_by_side.gif"
     write_json(out_dir / "metrics.json", metrics)
     summary["overlay"] = "overlay.gif" if cfg.output.overlay else "off"

@@ -118,12 +118,13 @@ def refine_cartoon_run(run_dir, keys, out, progress: bool = False) -> Tuple[path
         if cfg.output.overlay:
             write_gif(path / "overlay.gif", capture_overlay(images, contours, refined.keypoints,
                                                             refined.confidence, None,
-                                                            cfg.capture.tracking.min_confidence, truth), out_fps)
+                                                            cfg.capture.tracking.min_confidence, truth), out_fps,
+                      workers=cfg.run.threads or None)
         new_metrics = {"capture": capture_metrics(refined, truth)}
         if cfg.target is not None:
             from .cartoon_retarget import retarget_capture
             new_metrics["retarget"] = retarget_capture(cfg.target, refined, images, path, log, out_fps,
-                                                       progress=progress)
+                                                       progress=progress, gif_workers=cfg.run.threads or None)
         record["seconds"] = time.perf_counter() - start
         new_metrics["refinement"] = record
         write_json(path / "metrics.json", new_metrics)

@@ -186,7 +186,7 @@ def _side_by_side(left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
 
 
 def retarget_capture(target: TargetSection, capture, source_images, out_dir, log: Optional[logging.Logger] = None,
-                     fps: float = 12.0, progress: bool = False) -> dict:
+                     fps: float = 12.0, progress: bool = False, gif_workers: Optional[int] = None) -> dict:
     """Retarget a capture onto the target character and write its outputs into ``out_dir``.
 
     Args:
@@ -197,6 +197,8 @@ def retarget_capture(target: TargetSection, capture, source_images, out_dir, log
         log: logger for progress lines.
         fps: frame rate of the written animations.
         progress: show a progress bar while rendering.
+        gif_workers: threads quantising each GIF's frames (:func:`~torchretarget.io.animation.write_gif`'s
+            ``workers``; None: two where a core is free).
 
     Returns:
         The metrics dict: ``arap`` and (with the baseline) ``baseline`` distortion reports, mesh sizes
@@ -269,14 +271,14 @@ def retarget_capture(target: TargetSection, capture, source_images, out_dir, log
                           **(bone_report(paths, bone_parents, src_kp, [r is not None for r in reach])
                              if bone_parents is not None else {})}}
     metrics.update(deform_and_render(target, tg, names, kp, paths, bone_parents, _composite(images), out_dir, log,
-                                     fps, progress))
+                                     fps, progress, gif_workers=gif_workers))
     return metrics
 
 
 def deform_and_render(target, tg: Target, names: List[str], kp: torch.Tensor, paths: torch.Tensor,
                       bone_parents: Optional[List[int]], left_frames: Optional[torch.Tensor], out_dir: pathlib.Path,
                       log: logging.Logger, fps: float, progress: bool = False, canvas: Optional[tuple] = None,
-                      npz_extra: Optional[dict] = None) -> dict:
+                      npz_extra: Optional[dict] = None, gif_workers: Optional[int] = None) -> dict:
     """The character's half of a retargeting, shared by ``task: cartoon`` and ``task: motion_to_drawing``:
     mesh the silhouette with the key-points as vertices, solve the ARAP deformation for every frame on
     one factorisation, render, and write the outputs (see the module docstring).
@@ -290,6 +292,7 @@ def deform_and_render(target, tg: Target, names: List[str], kp: torch.Tensor, pa
         canvas: optional ``(origin (x, y), (H, W))``: the drawn window in image pixels; default the image
             with ``render.margin`` on every side.
         npz_extra: more arrays for ``retarget.npz``.
+        gif_workers: the GIF writer's ``workers`` (None: two threads where a core is free).
 
     Returns:
         The metrics: mesh sizes, ``arap`` distortion, ``refinement``, ``baseline``, ``timings``.
@@ -408,20 +411,20 @@ def deform_and_render(target, tg: Target, names: List[str], kp: torch.Tensor, pa
     frames8 = to_uint8_frames(frames)  # once for the three writers below
     if target.render.png_frames:
         write_png_frames(out_dir / "frames", frames8)
-    write_gif(out_dir / "animation.gif", frames8, fps=fps)
+    write_gif(out_dir / "animation.gif", frames8, fps=fps, workers=gif_workers)
     if target.render.mp4:
         write_mp4(out_dir / "animation.mp4", frames8, fps=fps)
     if target.render.side_by_side:
-        write_gif(out_dir / "side_by_side.gif", _side_by_side(left_frames, frames), fps=fps)
+        write_gif(out_dir / "side_by_side.gif", _side_by_side(left_frames, frames), fps=fps, workers=gif_workers)
     if target.render.debug_overlay:
         overlay = draw_mesh_overlay(frames, verts + shift, faces, (verts + shift)[:, handle_vertices],
                                     targets=paths + shift)
-        write_gif(out_dir / "debug_overlay.gif", overlay, fps=fps)
+        write_gif(out_dir / "debug_overlay.gif", overlay, fps=fps, workers=gif_workers)
     if target.render.spritesheet:
         from ..render.spritesheet import write_spritesheet
         write_spritesheet(out_dir / "spritesheet.png", rgba, fps=fps, columns=target.render.spritesheet_columns)
     if base is not None:
-        write_gif(out_dir / "baseline.gif", over_background(render(base)), fps=fps)
+        write_gif(out_dir / "baseline.gif", over_background(render(base)), fps=fps, workers=gif_workers)
     log.info("retarget: ARAP energy %.4g (baseline %s), flipped triangles max %d",
              metrics["arap"]["arap_energy_mean"],
              f"{metrics['baseline']['arap_energy_mean']:.4g}" if "baseline" in metrics else "off",

@@ -127,7 +127,8 @@ def run(cfg, out_dir: pathlib.Path, log: logging.Logger) -> dict:
         a = render_meshes(poses, src_faces, size=size, view=cfg.output.view, color=(0.85, 0.6, 0.45),
                           progress=progress)
         b = render_meshes(desired, tgt_faces, size=size, view=cfg.output.view, progress=progress)
-        write_gif(out_dir / "side_by_side.gif", side_by_side(a, b), fps=cfg.output.fps)
+        write_gif(out_dir / "side_by_side.gif", side_by_side(a, b), fps=cfg.output.fps,
+                  workers=cfg.run.threads or None)
     return {"frames": int(desired.shape[0]), "target_vertices": int(tgt_ref.shape[0]),
             "pairs": int(corr.pairs.shape[0]), "orphans": int(corr.orphans.numel()),
             "fit_residual_mean": round(float(np.mean(residuals)), 6),

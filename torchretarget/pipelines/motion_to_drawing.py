@@ -137,7 +137,8 @@ def run(cfg, out_dir, log) -> Dict:
                  "bvh_skeleton": bvh_2d - origin, "bvh_parents": np.asarray(bvh.parents),
                  "bone_planes": np.array(proj.planes)}
     out = deform_and_render(ch, tg, names, rest, handles, par, left_frames, out_dir, log, fps,
-                            progress=cfg.run.progress, canvas=canvas, npz_extra=npz_extra)
+                            progress=cfg.run.progress, canvas=canvas, npz_extra=npz_extra,
+                            gif_workers=cfg.run.threads or None)
     timings.update(out.pop("timings"))
 
     bones = [k for k in range(len(names)) if par[k] >= 0 and float((rest[k] - rest[par[k]]).norm()) > 0]

@@ -27,7 +27,7 @@ import pathlib
 import re
 import shutil
 import time
-from typing import Tuple
+from typing import Optional, Tuple
 
 import numpy as np
 import torch
@@ -279,7 +279,8 @@ def refine_run(run_dir, keys, out=None, progress: bool = False, propagate: str =
                               title="refined rig parameters (dashed: before refinement)")
         if getattr(output, "gif", True):  # rig_recovery runs have no output.gif: always written
             _before_after_gif(path / "before_after.gif", before_verts, verts,
-                              arrays["faces"] if "faces" in arrays else rig.faces, gif_output, fps, progress)
+                              arrays["faces"] if "faces" in arrays else rig.faces, gif_output, fps, progress,
+                              cfg.run.threads or None)
         record["seconds"] = time.perf_counter() - start
         write_json(path / "metrics.json", {**(metrics if isinstance(metrics, dict) else {}), "refinement": record})
         summary = {"refined from": str(run_dir), "edits": ", ".join(record["keys"]),
@@ -290,9 +291,11 @@ def refine_run(run_dir, keys, out=None, progress: bool = False, propagate: str =
     return out, summary
 
 
-def _before_after_gif(path: pathlib.Path, before, after, faces, output, fps: float, progress: bool) -> None:
+def _before_after_gif(path: pathlib.Path, before, after, faces, output, fps: float, progress: bool,
+                      workers: Optional[int] = None) -> None:
     """``before_after.gif``: the run's meshes before the edits | after, shaded, one camera for both
-    (``output``: the run's ``output`` section, its ``gif_size``, ``view`` and ``gif_fps``)."""
+    (``output``: the run's ``output`` section, its ``gif_size``, ``view`` and ``gif_fps``; ``workers``: the GIF
+    writer's)."""
     from ..io.animation import write_gif
     from ..render.mesh3d import camera_bounds, render_meshes, side_by_side, view_rotation
 
@@ -303,7 +306,7 @@ def _before_after_gif(path: pathlib.Path, before, after, faces, output, fps: flo
     a = render_meshes(before, faces, size=(size, size), view=view, color=(0.7, 0.7, 0.7), bounds=bounds,
                       progress=progress)
     b = render_meshes(after, faces, size=(size, size), view=view, bounds=bounds, progress=progress)
-    write_gif(path, side_by_side(a, b), fps=output.gif_fps or fps)
+    write_gif(path, side_by_side(a, b), fps=output.gif_fps or fps, workers=workers)
 
 
 def _ranges(frames) -> str:

@@ -849,7 +849,7 @@ def run(cfg, out_dir: pathlib.Path, log: logging.Logger) -> dict:
                               progress=cfg.run.progress)
             b = render_meshes(res.recovered, res.faces, size=size, view=view, progress=cfg.run.progress)
             rows.append(side_by_side(a, b))
-        write_gif(out_dir / "side_by_side.gif", stack_rows(rows), fps=o.gif_fps or fps)
+        write_gif(out_dir / "side_by_side.gif", stack_rows(rows), fps=o.gif_fps or fps, workers=cfg.run.threads or None)
     rec = res.metrics["recovery"]
     return {"frames": res.metrics["frames"], "markers": res.metrics["markers"],
             "parameters": f"{res.metrics['solved']} solved of {res.metrics['parameters']}",
