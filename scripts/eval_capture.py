@@ -15,6 +15,10 @@ the largest single error, and the mean on the last frame (the loop closes: drift
 ``--harness``: how the clips are made (``drawn_clip``'s ``joint_region``): ``region`` (default) lets each
 joint drive the drawing within 5 % of its larger side rigidly; ``point`` makes the joints single-vertex
 ARAP handles (the harness up to issue 10's sixth round). Several: each clip is run under each, in turn.
+
+``--calibrate``: the confidence map refitted on the clips run, one fit per harness given (each on its own
+clips: the harnesses make different clips of the same drawings and motions, so a pooled fit would count each
+twice and mix the old harness's errors into the new one's map; the installed map is the region harness's).
 """
 from __future__ import annotations
 
@@ -27,8 +31,10 @@ import time
 import warnings
 
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
-# one BLAS thread: the plain method's 153-point solves took 5x longer with OpenBLAS's two threads
-# contending on the shared cores (results equal to round-off)
+# One OpenBLAS thread for numpy and scipy (torch's BLAS is MKL, on torch's own threads): the plain method's
+# 153-point solves (scripts/plain_capture.py, numpy/scipy only) took 5x longer with OpenBLAS's two threads
+# contending on the shared cores, results equal to round-off. Set here, before numpy is imported: OpenBLAS
+# reads it once, when it loads. setdefault: a value already in the environment wins.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
@@ -226,11 +232,13 @@ def main(argv=None) -> int:
                     help="track without the drawing's joint parents (default options only)")
     ap.add_argument("--calibrate", action="store_true",
                     help="fit the confidence calibration (expected error against the tracker's score) on the clips "
-                         "and print its knots")
+                         "and print its knots: one fit per --harness given, each on that harness's clips (pooled, "
+                         "each drawing and motion would count once per harness; the installed map is region's)")
     ap.add_argument("--sheets", type=pathlib.Path, default=None, help="write a contact sheet PNG per clip here")
     ap.add_argument("--harness", nargs="+", default=["region"], choices=HARNESSES,
                     help="how joints drive the clip: region (default) or point (single-vertex handles, the old harness)")
     args = ap.parse_args(argv)
+    args.harness = list(dict.fromkeys(args.harness))  # a harness named twice runs once
     if not args.data.is_dir():
         print(f"error: {args.data}: no such folder (the AnimatedDrawings characters)", file=sys.stderr)
         return 2
@@ -244,7 +252,7 @@ def main(argv=None) -> int:
     print("|---|---|---|---|---|" + ("---|" if args.true_masks else "") + "---|---|")
     if args.sheets:
         args.sheets.mkdir(parents=True, exist_ok=True)
-    pairs, plain_cache = [], {}
+    pairs, plain_cache = {h: [] for h in args.harness}, {}  # harness -> (character, scores, errors) per clip
     for name in args.characters:
         plain_cache.clear()
         for variant in args.variants:
@@ -261,16 +269,21 @@ def main(argv=None) -> int:
                     tag = "" if harness == "region" else "_point"
                     contact_sheet(args.sheets / f"{name}_{motion}_{style}{tag}.png", r["clip"], r["ours_kp"])
                     worst_sheet(args.sheets / f"{name}_{motion}_{style}{tag}_worst.png", r)
-                if "calibration" in r and harness == args.harness[0]:
-                    pairs.append((name, *r["calibration"]))
-    if args.calibrate and pairs:
-        report_calibration(pairs)
+                if "calibration" in r:
+                    pairs[harness].append((name, *r["calibration"]))
+    if args.calibrate:
+        for harness, clips in pairs.items():
+            if clips:
+                report_calibration(clips, harness)
+            else:
+                print(f"\ncalibration, {harness} harness: no clip was tracked", file=sys.stderr)
     return 0
 
 
-def report_calibration(pairs) -> None:
-    """Print the fitted knots and how well the current and the refitted expected errors rank the true ones
-    (in-sample, and refitted leaving each character out)."""
+def report_calibration(pairs, harness: str = "region") -> None:
+    """Print the knots fitted on ``pairs`` (``(character, scores, true errors)`` per clip, of one harness) and how
+    well the current and the refitted expected errors rank the true ones (in-sample, and refitted leaving each
+    character out)."""
     from scipy.stats import pearsonr, spearmanr
 
     from torchretarget.track.keypoints import _CONFIDENCE_SCALE, _CALIBRATION
@@ -284,18 +297,20 @@ def report_calibration(pairs) -> None:
         return np.where(s > x[-1], s * y[-1] / x[-1], np.interp(s, x, y))
 
     held = np.empty_like(err)
-    for name in np.unique(who):
+    for name in np.unique(who):  # (one character: nothing is left to fit on, the row is left out)
         m = who == name
-        held[m] = expect(fit_calibration(score[~m], err[~m]), score[m])
+        held[m] = expect(fit_calibration(score[~m], err[~m]), score[m]) if (~m).any() else np.nan
     now = expect(_CALIBRATION, score)
-    print(f"\ncalibration on {len(err)} tracked key-points ({len(pairs)} clips): true error mean {err.mean():.2f} %, "
-          f"{(err > 3).mean() * 100:.1f} % of them over 3 %")
+    print(f"\ncalibration on {len(err)} tracked key-points ({len(pairs)} clips, {harness} harness): true error mean "
+          f"{err.mean():.2f} %, {(err > 3).mean() * 100:.1f} % of them over 3 %")
     for label, e in (("installed map", now), ("refitted", expect(knots, score)), ("refitted, leave one character out", held)):
+        if np.isnan(e).any():
+            continue
         conf = np.exp(-e / _CONFIDENCE_SCALE)
         print(f"  {label}: confidence vs error Spearman {spearmanr(conf, err)[0]:.3f}, Pearson {pearsonr(conf, err)[0]:.3f}; "
               f"expected vs error mean |diff| {np.abs(e - err).mean():.2f} %; flagged (< 0.3) {int((conf < 0.3).sum())}, "
               f"of them off by > 3 %: {int(((conf < 0.3) & (err > 3)).sum())} (all off by > 3 %: {int((err > 3).sum())})")
-    print("_CALIBRATION = " + repr(knots))
+    print("_CALIBRATION = " + repr(knots) + f"  # {harness} harness")
 
 
 if __name__ == "__main__":
