@@ -12,6 +12,12 @@ against libigl's measured in the same run (noisy: the machine is shared).
     python scripts/eval_arap.py [--chars char1,char6] [--motions crossing,large,moderate] [--iterations 10]
         [--markdown] [--before] [--per-frame]
 
+``--flip-free-search`` (issue 12): per guarded frame, the lowest flip-free energy over several starts (the
+guard's mesh with the Newton barrier continued; a flip-free handle path from the rest mesh; temporal chains
+from the previous and from the next frame's flip-free mesh: ``FlipGuard.handle_path``), against the converged
+folded minimum (300 iterations, no guard), libigl's energy (and its share on libigl's inverted triangles) and
+a lower bound on any mesh's energy (``FlipGuard.relaxation_bound``); minutes per clip.
+
 ``--before`` also solves with the flip guard as it was before its Newton descent (``NEWTON_SCHEDULE``
 emptied), in the same run: flips, E/TPS and ms/frame. ``--per-frame`` prints each frame's E/TPS (refined,
 before, libigl, and the unguarded refinement) with its inverted triangles: where the guard's energy goes.
@@ -113,6 +119,80 @@ def evaluate(folder: pathlib.Path, motion: str, iterations, use_igl: bool, befor
     return row
 
 
+def flip_free_search(folder: pathlib.Path, motion: str, use_igl: bool) -> dict:
+    """Per guarded frame of the default solve: E/TPS of each flip-free start, the best, the folded minimum,
+    libigl's, libigl's on its inverted triangles and the relaxation's lower bound; prints the table."""
+    from torchretarget.synthetic.joint_motion import swing_skeleton
+    from torchretarget.warp.arap import ARAPDeformer
+    from torchretarget.warp.baseline import tps_baseline
+    from torchretarget.warp.distortion import arap_energy, flipped_triangles
+    from torchretarget.warp.flip_guard import PATH_KAPPAS, PATH_SCHEDULE
+    mesh, uniq, group, ch = character_mesh(folder)
+    rest, faces = mesh.vertices, mesh.faces
+    paths = swing_skeleton(ch.joints, ch.parents, n_frames=48, motion=motion, seed=0)
+    q = unique_paths(paths, group, len(uniq))
+    base = float(arap_energy(tps_baseline(rest, uniq, q), rest, faces).mean())
+    arap = ARAPDeformer(rest, faces, torch.arange(len(uniq)))
+    g, handles, Q = arap._guard, np.arange(len(uniq)), q.numpy()
+    sol = arap.solve_report(q)
+    ours = sol.vertices.numpy()
+    gf = np.array(sol.guarded_frames, dtype=np.int64)
+    if not gf.size:
+        print(f"    {folder.name} {motion}: no guarded frames")
+        return {}
+    G = gf.size
+    folded = arap.solve_report(q, iterations=300, flip_rounds=0).vertices.numpy()
+    E = lambda X: g.energy(X) / base
+    starts, t0 = {}, time.perf_counter()
+    starts["guard"] = E(g.newton(ours[gf], np.ones((G, faces.shape[0]), dtype=bool), PATH_SCHEDULE))
+    X, ok = g.handle_path(np.repeat(rest.numpy()[None], G, 0), Q[gf], handles)
+    starts["rest"] = np.where(ok, E(X), np.inf)
+    for name, order, step in (("previous", gf, 1), ("next", gf[::-1], -1)):
+        e, prev = np.full(G, np.inf), None
+        for f in order:
+            if prev is None or prev[0] != f - step:  # the chain starts (again) from our mesh of the frame before
+                prev = (f - step, ours[f - step])
+            X, ok = g.handle_path(prev[1][None], Q[[f]], handles, kappas=PATH_KAPPAS[3:])
+            if ok[0]:
+                e[np.searchsorted(gf, f)], prev = E(X)[0], (f, X[0])
+            else:
+                prev = (f, ours[f])
+        starts[name] = e
+    dt = (time.perf_counter() - t0) / G
+    bound = g.relaxation_bound(folded[gf]) / base
+    names = list(starts)
+    allE = np.stack([starts[k] for k in names])
+    best, arg = allE.min(0), allE.argmin(0)
+    e_ours, e_fold = E(ours), E(folded)
+    fl_fold = flipped_triangles(torch.from_numpy(folded), rest, faces).numpy()
+    row = {"frames": gf.tolist(), "starts": {k: v.tolist() for k, v in starts.items()}, "best": best.tolist(),
+           "folded": e_fold[gf].tolist(), "bound": bound.tolist(), "ours": e_ours[gf].tolist()}
+    clip = e_ours.copy()
+    clip[gf] = np.minimum(best, e_ours[gf])
+    head = f"    {'frame':>5} {'ours':>7} " + " ".join(f"{k:>8}" for k in names) + f" {'best':>7} {'folded (flips)':>15}"
+    if use_igl:
+        vi, _ = libigl_solve(rest, faces, q)
+        vi = vi.numpy()
+        per = arap_energy(torch.from_numpy(vi), rest, faces, per_triangle=True).numpy() / base
+        fl_igl = flipped_triangles(torch.from_numpy(vi), rest, faces).numpy()
+        inv = g.inverted(vi)
+        row["libigl"], row["libigl_on_inverted"] = per.sum(1)[gf].tolist(), (per * inv).sum(1)[gf].tolist()
+        head += f" {'libigl (flips)':>15} {'on inverted':>11}"
+    print(head + f" {'bound':>7}")
+    for i, f in enumerate(gf):
+        line = (f"    {f:5d} {e_ours[f]:7.4f} " + " ".join(f"{v:8.4f}" for v in allE[:, i])
+                + f" {best[i]:7.4f} {e_fold[f]:8.4f} ({fl_fold[f]:3d})")
+        if use_igl:
+            line += f" {per[f].sum():8.4f} ({fl_igl[f]:3d}) {row['libigl_on_inverted'][i]:11.4f}"
+        print(line + f" {bound[i]:7.4f}")
+    wins = {k: int((arg == j).sum()) for j, k in enumerate(names)}
+    print(f"    clip E/TPS: ours {e_ours.mean():.4f}, best flip-free over the starts {clip.mean():.4f} (wins {wins}), "
+          f"folded minimum {e_fold.mean():.4f}" + (f", libigl {per.sum(1).mean():.4f}" if use_igl else "")
+          + f"; guarded frames: relaxation bound {bound.sum():.3f} against folded {e_fold[gf].sum():.3f}"
+          f" (sums); the search {dt:.2f} s per guarded frame", flush=True)
+    return row
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--chars", default="char1,char2,char3,char4,char5,char6")
@@ -123,6 +203,8 @@ def main() -> int:
     ap.add_argument("--before", action="store_true", help="also the guard without its Newton descent (same run)")
     ap.add_argument("--per-frame", action="store_true", help="print each frame's ARAP energy over the clip's mean TPS energy (E / mean E_TPS, not "
                          "the frame's own TPS energy) and inverted triangles")
+    ap.add_argument("--flip-free-search", action="store_true", help="per guarded frame, the lowest flip-free "
+                    "energy over several starts against the folded minimum, libigl and a lower bound (minutes)")
     args = ap.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -138,6 +220,12 @@ def main() -> int:
         print("libigl is not installed (pip install libigl): its columns are empty")
         use_igl = False
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads; refinement: {iterations} iterations")
+    if args.flip_free_search:
+        for name in args.chars.split(","):
+            for motion in args.motions.split(","):
+                print(f"{name} {motion}: flip-free search (E/TPS per guarded frame)", flush=True)
+                flip_free_search(DATA / name, motion, use_igl)
+        return 0
     sep = "|" if args.markdown else " "
     head = ["character", "motion", "V", "two-step: flips, E/TPS", f"refined ({iterations} it): flips, E/TPS",
             "libigl 10 it: flips, E/TPS", "ours ms/frame", "libigl ms/frame"]

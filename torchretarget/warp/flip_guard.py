@@ -35,6 +35,9 @@ GUARD_RINGS = 6  # the flip guard's patch: vertex rings around the inverted tria
 DESCENT_BARRIER = 0.1  # the descent's reweighting: rigidity 1 + mu (1/r - 1)^2 where a triangle's area ratio r < 1
 NEWTON_SCHEDULE = ((1.0, 8), (0.1, 4))  # the flip-free Newton descent: (barrier weight, steps) in turn
 NEWTON_BARRIER_START = 0.25  # its barrier acts on triangles whose area ratio to the rest is below this
+PATH_KAPPAS = (0.3, 1, 3, 10, 30, 100, 1e3, 1e4, 1e6)  # handle_path's spring stiffnesses, in turn
+PATH_STEPS = 10  # its Newton steps at each (6 leave 15 of char6 large's 44 guarded frames short of their handles)
+PATH_SCHEDULE = ((1.0, 20), (0.1, 20), (0.01, 20), (0.001, 20))  # its final descent: the barrier continued
 _NEWTON_WARNED = False  # newton's warning that numba cannot load (given once)
 NEWTON_RINGS = 0  # its region: the guard's patch grown by this many vertex rings (None: the whole mesh); char6
 # large: 0 rings 0.2743 of TPS, 3: 0.2731, 6: 0.2722, the whole mesh 0.2699 at about twice the time (0 keeps the
@@ -296,7 +299,7 @@ class FlipGuard:
 
 
     def newton(self, X: np.ndarray, region: np.ndarray, schedule=None,
-               rhat: float = NEWTON_BARRIER_START) -> np.ndarray:
+               rhat: float = NEWTON_BARRIER_START, springs=None) -> np.ndarray:
         """Flip-free Newton descent of the unstiffened energy on each frame's ``region (G, T)`` from a flip-free
         ``X (G, V, 2)``: for each ``(mu, steps)`` of ``schedule`` (default ``NEWTON_SCHEDULE``), projected
         Newton steps on the energy plus a barrier ``mu A b(r)`` on the area ratios below ``rhat`` (zero above, so the barrier leaves unsquashed
@@ -306,12 +309,17 @@ class FlipGuard:
         Cholesky is found once (transfer's ``SPDFactor``), each step refactors numerically. Each frame keeps
         the iterate of lowest unstiffened energy it met, so the energy never rises and no triangle inverts.
         Where numba cannot load, ``X`` is returned as it is.
+
+        ``springs = (vertices, targets, kappa)`` (stacked vertex ids ``g V + v``, ``(n, 2)``, a float): the
+        handles are not pinned but pulled to ``targets`` by ``kappa |x - target|^2`` added to the objective
+        (for :meth:`handle_path`); the last iterate is returned (its handles are not at their targets, so a
+        lowest-energy iterate means nothing).
         """
         from ..transfer._sparse import SPDFactor
         import scipy.sparse as sp
         G, V = X.shape[:2]
         schedule = NEWTON_SCHEDULE if schedule is None else schedule
-        p = _Patches(self, region)
+        p = _Patches(self, region, pin_handles=springs is None)
         x = X.reshape(G * V, 2).copy()
         if not p.n or not schedule:
             return x.reshape(G, V, 2)
@@ -358,6 +366,10 @@ class FlipGuard:
                 hpos[:, px::2, qx::2] = np.where(kpair >= 0, at(kk, px, qx), -1)
         nnz = 4 * vkeys.size
         fr = p.free_frame
+        # each frame's Hessian entries are contiguous (rows by free vertex, free vertices by frame)
+        frames_present, first_vertex = np.unique(fr, return_index=True)
+        entry_start = indptr[2 * first_vertex]
+        diag_frame = np.searchsorted(frames_present, np.concatenate([fr, fr]))  # pos_d's frames
         best = x.copy()
         analysis = e_best = None
         consts = (c0, c1, c2, p.tri, p.gt, self._L6, self._mc, self._ms, self._L6_pinv, self._cross6, p.sign,
@@ -374,13 +386,27 @@ class FlipGuard:
         def terms(x, mu, hessian):  # energy plus barrier, the energy alone, gradient, Hessian values
             obj, e, gv, data = np.zeros(G), p.rest_edge.copy(), np.zeros(nd), np.zeros(nnz if hessian else 0)
             _newton_terms(x, *consts, mu, rhat, dof, hpos, obj, e, gv, data, hessian)
+            if springs is not None:
+                sv, target, kappa = springs
+                r = x[sv] - target
+                obj += np.bincount(sv // V, weights=kappa * (r * r).sum(1), minlength=G)
+                if hessian:
+                    li = loc[sv]
+                    gv[2 * li] += 2 * kappa * r[:, 0]
+                    gv[2 * li + 1] += 2 * kappa * r[:, 1]
+                    data[pos_d[li]] += 2 * kappa
+                    data[pos_d[n + li]] += 2 * kappa
             return obj, e, gv, data
 
         for mu, steps in schedule:
             for _ in range(steps):
                 obj, e_x, gv, data = terms(x, mu, True)
                 e_best = keep(x, e_x, e_best)
-                data[pos_d] += 1e-10 * np.abs(data).max()  # the vertices of degenerate triangles
+                # the vertices of degenerate triangles; scaled per frame, so that frames do not interact (a
+                # barrier term of one frame near its pole set the damping of all: char6 large's whole-mesh
+                # handle paths failed on 24 of 44 frames batched, on none of them alone)
+                fmax = np.maximum.reduceat(np.abs(data), entry_start)
+                data[pos_d] += 1e-10 * fmax[diag_frame]
                 f = SPDFactor(sp.csr_matrix((data, indices, indptr), shape=(nd, nd)), "flip guard's Newton step",
                               analysis=analysis)
                 analysis = analysis or f.analysis()
@@ -404,8 +430,85 @@ class FlipGuard:
                     t = np.where(take, t, 0.5 * t)
                 t = np.where(take, t, 0.0)
                 x[p.free_idx] += t[fr, None] * dv
+        if springs is not None:
+            return x.reshape(G, V, 2)
         keep(x, terms(x, 0.0, False)[1], e_best)
         return best.reshape(G, V, 2)
+
+    def handle_path(self, X: np.ndarray, targets: np.ndarray, handles: np.ndarray, kappas=PATH_KAPPAS,
+                    steps: int = PATH_STEPS, schedule=PATH_SCHEDULE, tol: float = 1e-2):
+        """A flip-free path of the handles from where ``X (G, V, 2)`` (flip-free) has them to ``targets
+        (G, K, 2)`` (``handles (K,)`` their vertices), then the Newton descent with its barrier continued.
+
+        Every vertex moves, the handles pulled by springs of growing stiffness ``kappas`` (``steps`` Newton
+        steps on energy plus barrier (weight 1) plus springs at each): every step is cut before a triangle
+        inverts, so the mesh stays flip-free all along; then the handles are set on their targets (they are
+        within ``tol`` px by then, or the frame failed) and :meth:`newton` with ``schedule`` on the whole mesh
+        descends from there. A search for other flip-free basins than the guard's (issue 12): from the rest
+        mesh, or from a neighbouring frame's flip-free mesh (a temporal continuation).
+
+        Returns:
+            ``(G, V, 2)`` meshes and ``(G,)`` bool: the frame reached its handles flip-free (else its mesh
+            is ``X``'s).
+        """
+        G, V = X.shape[:2]
+        T = self.faces.shape[0]
+        region = np.ones((G, T), dtype=bool)
+        sv = (np.arange(G)[:, None] * V + np.asarray(handles)[None]).ravel()
+        tg = np.asarray(targets, dtype=np.float64).reshape(-1, 2)
+        x = X.copy()
+        for kappa in kappas:
+            x = self.newton(x, region, ((1.0, steps),), springs=(sv, tg, float(kappa)))
+        flat = x.reshape(-1, 2)
+        close = np.abs(flat[sv] - tg).reshape(G, -1).max(1) <= tol
+        flat[sv] = tg
+        ok = close & ~self.inverted(x).any(1)
+        out = X.copy()
+        if ok.any():
+            out[ok] = self.newton(x[ok], region[ok], schedule)
+        return out, ok
+
+    def relaxation_bound(self, X: np.ndarray, iterations: int = 3000, tol: float = 1e-10) -> np.ndarray:
+        """``(G,)`` a lower bound on the energy of every mesh, folded or not, with the handles where ``X (G, V,
+        2)`` has them: the energy with each triangle's rotation relaxed to the disk of scaled rotations
+        ``|(c, s)| <= 1`` (conv SO(2)), ``sum_t A_t dist(J_t, disk)^2`` (the cotangent weights' identity
+        holds for any matrix), minimised by alternating local steps (``(c, s)`` scaled into the disk) and
+        global solves. That energy is jointly convex in the mesh and the relaxed rotations, so the iteration
+        goes down to its global minimum (stopped when a sweep lowers no frame by more than ``tol`` relative).
+        Compression costs nothing there, so the bound is loose where a mesh must squash; the orientation
+        constraint ``det J >= 0`` adds nothing to a per-triangle convex relaxation (its convex hull is every
+        matrix). For the evidence on char6 (docs/retarget2d.md)."""
+        G, V = X.shape[:2]
+        p = _Patches(self, np.ones((G, self.faces.shape[0]), dtype=bool))
+        x = X.reshape(-1, 2).copy()
+        w = p.we
+        k = (w * (p.ex ** 2 + p.ey ** 2)).reshape(-1, 3).sum(1)  # sum w |e|^2: (c, s) / k is the best scaled rotation
+        solve = p.factor(w).solve
+        wex, wey, b_pin = p._weighted(x, w)  # the handles do not move
+
+        def relaxed(x):
+            d = (x[p.ej] - x[p.ei]).reshape(-1, 3, 2)
+            c = (wex * d[..., 0] + wey * d[..., 1]).sum(1)
+            s = (wex * d[..., 1] - wey * d[..., 0]).sum(1)
+            nrm = np.sqrt(c * c + s * s)
+            rho = np.minimum(nrm / k, 1.0)
+            per = (w.reshape(-1, 3) * (d * d).sum(-1)).sum(1) - 2 * rho * nrm + rho * rho * k
+            return np.bincount(p.gt, weights=per, minlength=G), d, c, s, nrm
+
+        e = None
+        for _ in range(iterations):
+            e_new, d, c, s, nrm = relaxed(x)
+            if e is not None and (e - e_new <= tol * np.abs(e_new)).all():
+                e = e_new
+                break
+            e = e_new
+            sc = 1.0 / np.maximum(nrm, k)
+            cos, sin = (c * sc)[:, None], (s * sc)[:, None]
+            r = np.empty((wex.size, 2))
+            r[:, 0] = (cos * wex - sin * wey).ravel()
+            r[:, 1] = (sin * wex + cos * wey).ravel()
+            x[p.free_idx] = solve(p.DT @ r - b_pin)
+        return np.minimum(e, relaxed(x)[0])
 
 
 class _Patches:
@@ -415,12 +518,14 @@ class _Patches:
     refactors (:meth:`factor`), and every local step, energy and fold test runs on the patches' edges alone.
     """
 
-    def __init__(self, guard: "FlipGuard", region: np.ndarray):
+    def __init__(self, guard: "FlipGuard", region: np.ndarray, pin_handles: bool = True):
         import scipy.sparse as sp
         G, V = region.shape[0], guard.handle_vertex.shape[0]
         f = guard.faces
         inside = (guard.incidence.T @ region.T.astype(np.float64)).T > 0  # (G, V) vertices of the patch
-        pinned = ((guard.incidence.T @ (~region).T.astype(np.float64)).T > 0) | guard.handle_vertex[None]
+        pinned = (guard.incidence.T @ (~region).T.astype(np.float64)).T > 0
+        if pin_handles:
+            pinned |= guard.handle_vertex[None]
         free = (inside & ~pinned).ravel()  # over the G x V stacked vertices
         self.G, self.V = G, V
         self.gt, self.tri = np.nonzero(region)  # the patches' triangles: frame, triangle
