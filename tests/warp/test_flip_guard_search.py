@@ -122,3 +122,15 @@ def test_newton_frames_do_not_interact():
     both = g.newton(np.stack([A, B]), region, ((1.0, 4),), springs=(np.concatenate([hv, V + hv]), tg, 10.0))
     alone = g.newton(B[None], region[:1], ((1.0, 4),), springs=(hv, tg[hv.size:], 10.0))
     assert np.abs(both[1] - alone[0]).max() < 1e-9 and np.abs(both[1, hv] - B[hv]).max() > 1e-2  # the handles moved
+
+
+@pytest.mark.skipif(not jit.available(), reason="the Newton descent needs numba")
+def test_springs_on_pinned_vertices_are_refused():
+    # a spring on a vertex that the region pins (a triangle round it outside the region) cannot move it
+    from torchretarget.core.errors import InputError
+    v, f = grid_mesh(5, 40.0)
+    g = ARAPDeformer(v, f, torch.tensor([0, 24]))._guard
+    region = np.ones((1, f.shape[0]), dtype=bool)
+    region[0, 0] = False  # the only triangle round vertex 0
+    with pytest.raises(InputError, match="springs"):
+        g.newton(v.numpy()[None], region, ((1.0, 1),), springs=(np.array([0]), np.zeros((1, 2)), 1.0))

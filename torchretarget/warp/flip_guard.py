@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..core.errors import warn
+from ..core.errors import InputError, warn
 from ..core.jit import available, njit
 
 FLIP_STIFFENING = 2.0  # factor applied per round to the rigidity of inverted triangles and their neighbours
@@ -312,8 +312,8 @@ class FlipGuard:
 
         ``springs = (vertices, targets, kappa)`` (stacked vertex ids ``g V + v``, ``(n, 2)``, a float): the
         handles are not pinned but pulled to ``targets`` by ``kappa |x - target|^2`` added to the objective
-        (for :meth:`handle_path`); the last iterate is returned (its handles are not at their targets, so a
-        lowest-energy iterate means nothing).
+        (for :meth:`handle_path`; they must be free: every triangle round them in ``region``); the last iterate
+        is returned (its handles are not at their targets, so a lowest-energy iterate means nothing).
         """
         from ..transfer._sparse import SPDFactor
         import scipy.sparse as sp
@@ -332,6 +332,9 @@ class FlipGuard:
             return x.reshape(G, V, 2)
         loc = np.full(G * V, -1)
         loc[p.free_idx] = np.arange(p.n)
+        if springs is not None and (loc[springs[0]] < 0).any():
+            raise InputError("springs: expected vertices that the region leaves free, got some pinned by "
+                             "triangles outside it")
         c0, c1, c2 = p.corners
         # the Hessian's pattern: 2 x 2 blocks on the free vertices' graph, CSR rows (a, x), (a, y) each listing
         # the neighbours b of a in order as (b, x), (b, y); built on the vertex pairs, then expanded
@@ -475,9 +478,11 @@ class FlipGuard:
         holds for any matrix), minimised by alternating local steps (``(c, s)`` scaled into the disk) and
         global solves. That energy is jointly convex in the mesh and the relaxed rotations, so the iteration
         goes down to its global minimum (stopped when a sweep lowers no frame by more than ``tol`` relative).
-        Compression costs nothing there, so the bound is loose where a mesh must squash; the orientation
-        constraint ``det J >= 0`` adds nothing to a per-triangle convex relaxation (its convex hull is every
-        matrix). For the evidence on char6 (docs/retarget2d.md)."""
+        The value is that minimum to the stopping tolerance (the iteration comes down to it from above). With
+        the refinement's area weights (``energy: area``) it bounds the measured distortion. Compression costs
+        nothing in it, so it is loose where a mesh must squash; restricting to flip-free Jacobians leaves the
+        per-triangle convex envelope unchanged wherever the anticonformal part is below 1, so no such
+        relaxation tells folded from flip-free meshes (docs/retarget2d.md, char6)."""
         G, V = X.shape[:2]
         p = _Patches(self, np.ones((G, self.faces.shape[0]), dtype=bool))
         x = X.reshape(-1, 2).copy()
