@@ -10,7 +10,7 @@ handles, each frame started from the previous frame's result), and the refinemen
 against libigl's measured in the same run (noisy: the machine is shared).
 
     python scripts/eval_arap.py [--chars char1,char6] [--motions crossing,large,moderate] [--iterations 10]
-        [--markdown] [--before] [--per-frame]
+        [--markdown] [--before] [--per-frame] [--flip-free-search]
 
 ``--flip-free-search`` (issue 12): per guarded frame, the lowest flip-free energy over several starts (the
 guard's mesh with the Newton barrier continued; a flip-free handle path from the rest mesh; temporal chains
@@ -144,12 +144,16 @@ def flip_free_search(folder: pathlib.Path, motion: str, use_igl: bool) -> dict:
     folded = arap.solve_report(q, iterations=300, flip_rounds=0).vertices.numpy()
     E = lambda X: g.energy(X) / base
     starts, t0 = {}, time.perf_counter()
-    starts["guard"] = E(g.newton(ours[gf], np.ones((G, faces.shape[0]), dtype=bool), PATH_SCHEDULE))
+    Xg = g.newton(ours[gf], np.ones((G, faces.shape[0]), dtype=bool), PATH_SCHEDULE)
+    starts["guard"] = np.where(~g.inverted(Xg).any(1), E(Xg), np.inf)  # (the guard keeps the fewest it found)
     X, ok = g.handle_path(np.repeat(rest.numpy()[None], G, 0), Q[gf], handles)
     starts["rest"] = np.where(ok, E(X), np.inf)
     for name, order, step in (("previous", gf, 1), ("next", gf[::-1], -1)):
         e, prev = np.full(G, np.inf), None
         for f in order:
+            if not 0 <= f - step < len(ours):  # (no neighbouring frame to start from: the clip's first or last)
+                prev = (f, ours[f])
+                continue
             if prev is None or prev[0] != f - step:  # the chain starts (again) from our mesh of the frame before
                 prev = (f - step, ours[f - step])
             X, ok = g.handle_path(prev[1][None], Q[[f]], handles, kappas=PATH_KAPPAS[3:])
@@ -204,7 +208,8 @@ def main() -> int:
     ap.add_argument("--per-frame", action="store_true", help="print each frame's ARAP energy over the clip's mean TPS energy (E / mean E_TPS, not "
                          "the frame's own TPS energy) and inverted triangles")
     ap.add_argument("--flip-free-search", action="store_true", help="per guarded frame, the lowest flip-free "
-                    "energy over several starts against the folded minimum, libigl and a lower bound (minutes)")
+                    "energy over several starts against the folded minimum, libigl and a lower bound (minutes; the "
+                    "default iterations, whatever --iterations says)")
     args = ap.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)

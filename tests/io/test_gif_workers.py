@@ -45,12 +45,20 @@ def test_any_number_of_workers_writes_the_same_bytes(tmp_path, pools, monkeypatc
         assert pools == [pool], workers
     # None: the load average's choice, as before the argument
     import os
+    import torch
     monkeypatch.setattr(os, "cpu_count", lambda: 2)
+    monkeypatch.setattr(torch, "get_num_threads", lambda: 4)
     for load, pool in ((0.5, [animation.GIF_WORKERS]), (1.5, [])):
         monkeypatch.setattr(os, "getloadavg", lambda: (load, load, load))
         pools.clear()
         assert write_gif(tmp_path / f"none{load}.gif", frames, fps=7.0).read_bytes() == ref
         assert pools == pool, load
+    # ... and never more than torch's threads (a batch's one-thread shot quantises on its own thread)
+    monkeypatch.setattr(os, "getloadavg", lambda: (0.5, 0.5, 0.5))
+    monkeypatch.setattr(torch, "get_num_threads", lambda: 1)
+    pools.clear()
+    assert write_gif(tmp_path / "none_one.gif", frames, fps=7.0).read_bytes() == ref
+    assert pools == []
     assert write_gif(tmp_path / "np.gif", frames, fps=7.0, workers=np.int64(2)).read_bytes() == ref
 
 

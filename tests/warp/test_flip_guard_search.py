@@ -132,5 +132,45 @@ def test_springs_on_pinned_vertices_are_refused():
     g = ARAPDeformer(v, f, torch.tensor([0, 24]))._guard
     region = np.ones((1, f.shape[0]), dtype=bool)
     region[0, 0] = False  # the only triangle round vertex 0
-    with pytest.raises(InputError, match="springs"):
+    with pytest.raises(InputError, match=r"springs.*\[0\]"):
         g.newton(v.numpy()[None], region, ((1.0, 1),), springs=(np.array([0]), np.zeros((1, 2)), 1.0))
+    with pytest.raises(InputError, match="springs"):  # refused also where there is nothing to descend
+        g.newton(v.numpy()[None], region, (), springs=(np.array([0]), np.zeros((1, 2)), 1.0))
+
+
+def test_handle_path_refuses_handles_other_than_the_guards():
+    # springs free every guard handle and the final descent pins them all: a subset, an extra vertex or a
+    # repeated one would leave handles off their targets while ``ok`` said reached
+    from torchretarget.core.errors import InputError
+    n = 5
+    v, f = grid_mesh(n, 40.0)
+    hv = np.array([0, n - 1, n * n - 1])
+    g = ARAPDeformer(v, f, torch.from_numpy(hv))._guard
+    R = v.numpy()[None]
+    for bad in ([0, n - 1], [0, n - 1, n * n - 1, 7], [0, 0, n * n - 1]):
+        with pytest.raises(InputError, match="handles"):
+            g.handle_path(R, v.numpy()[bad][None], np.array(bad))
+    with pytest.raises(InputError, match=r"targets.*\(1, 3, 2\)"):
+        g.handle_path(R, v.numpy()[hv], hv)  # no frame axis
+
+
+def test_relaxation_bound_refuses_no_iterations_and_says_where_it_stopped_early():
+    from torchretarget.core.errors import InputError
+    n = 7
+    v, f = grid_mesh(n, 60.0)
+    hb = _boundary(n)
+    g = ARAPDeformer(v, f, torch.from_numpy(hb))._guard
+    X = (v.numpy() * 1.5)[None]
+    for bad in (0, -1, 2.0, True):
+        with pytest.raises(InputError, match="iterations"):
+            g.relaxation_bound(X, iterations=bad)
+    X = X.copy()
+    inner = np.setdiff1d(np.arange(n * n), hb)
+    X[0, inner] += np.random.default_rng(1).standard_normal((inner.size, 2)) * 2.0
+    with pytest.warns(UserWarning, match="relaxation_bound"):
+        early = g.relaxation_bound(X, iterations=2)
+    assert early[0] > g.relaxation_bound(X)[0]  # stopped early it lies above the minimum: hence the warning
+    # every vertex a handle: nothing to minimise, the relaxed energy of the mesh itself (closed form on s p)
+    every = ARAPDeformer(v, f, torch.arange(n * n))._guard
+    area = float(rest_areas(v, f).sum())
+    assert every.relaxation_bound((v.numpy() * 1.5)[None])[0] == pytest.approx(2 * 0.25 * area, rel=1e-9)

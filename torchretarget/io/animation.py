@@ -58,14 +58,19 @@ def _gif_workers() -> int:
 
 def _quantised(arr: np.ndarray, workers: Optional[int]) -> list:
     """Each ``(H, W, 3)`` uint8 frame as a palette image, as Pillow's GIF writer would make it itself (its
-    adaptive median cut, per frame), on ``workers`` threads (None: :func:`_gif_workers`): the writer then keeps
+    adaptive median cut, per frame), on ``workers`` threads (None: :func:`_gif_workers`, at most torch's
+    threads): the writer then keeps
     them as they are."""
     from PIL import Image
 
     def one(frame: np.ndarray):
         return Image.fromarray(frame).convert("P", palette=Image.Palette.ADAPTIVE)
 
-    workers = _gif_workers() if workers is None else workers
+    # (None: never more threads than torch is allowed, so a batch's one-thread shots quantise on one)
+    if workers is None:
+        import torch
+
+        workers = min(_gif_workers(), torch.get_num_threads())
     if workers > 1 and len(arr) > 1:
         from concurrent.futures import ThreadPoolExecutor
 
@@ -80,7 +85,7 @@ def write_gif(path, frames, fps: float = 12.0, loop: int = 0, workers: Optional[
 
     Args:
         workers: threads quantising the frames: None (``GIF_WORKERS`` where the load average leaves a core
-            free, else 1), or that many (1: the caller's thread alone). The bytes are the same for any number.
+            free, else 1, and never more than torch's threads), or that many (1: the caller's thread alone). The bytes are the same for any number.
 
     Raises:
         InputError: ``workers`` not None nor an integer >= 1; frames of no image shape, or none.

@@ -321,6 +321,13 @@ class FlipGuard:
         schedule = NEWTON_SCHEDULE if schedule is None else schedule
         p = _Patches(self, region, pin_handles=springs is None)
         x = X.reshape(G * V, 2).copy()
+        if springs is not None:  # (checked before any early return: bad springs are refused either way)
+            free = np.zeros(G * V, dtype=bool)
+            free[p.free_idx] = True
+            pinned = np.asarray(springs[0])[~free[springs[0]]]
+            if pinned.size:
+                raise InputError(f"springs: expected vertices that the region leaves free, got {pinned.size} "
+                                 f"pinned by triangles outside it (stacked ids g V + v: {pinned[:5].tolist()})")
         if not p.n or not schedule:
             return x.reshape(G, V, 2)
         if not available():  # (its kernel run as Python loops would take minutes)
@@ -332,9 +339,6 @@ class FlipGuard:
             return x.reshape(G, V, 2)
         loc = np.full(G * V, -1)
         loc[p.free_idx] = np.arange(p.n)
-        if springs is not None and (loc[springs[0]] < 0).any():
-            raise InputError("springs: expected vertices that the region leaves free, got some pinned by "
-                             "triangles outside it")
         c0, c1, c2 = p.corners
         # the Hessian's pattern: 2 x 2 blocks on the free vertices' graph, CSR rows (a, x), (a, y) each listing
         # the neighbours b of a in order as (b, x), (b, y); built on the vertex pairs, then expanded
@@ -394,11 +398,11 @@ class FlipGuard:
                 r = x[sv] - target
                 obj += np.bincount(sv // V, weights=kappa * (r * r).sum(1), minlength=G)
                 if hessian:
-                    li = loc[sv]
-                    gv[2 * li] += 2 * kappa * r[:, 0]
-                    gv[2 * li + 1] += 2 * kappa * r[:, 1]
-                    data[pos_d[li]] += 2 * kappa
-                    data[pos_d[n + li]] += 2 * kappa
+                    li = loc[sv]  # (np.add.at: a vertex named twice is counted twice, as in obj)
+                    np.add.at(gv, 2 * li, 2 * kappa * r[:, 0])
+                    np.add.at(gv, 2 * li + 1, 2 * kappa * r[:, 1])
+                    np.add.at(data, pos_d[li], 2 * kappa)
+                    np.add.at(data, pos_d[n + li], 2 * kappa)
             return obj, e, gv, data
 
         for mu, steps in schedule:
@@ -456,9 +460,21 @@ class FlipGuard:
         """
         G, V = X.shape[:2]
         T = self.faces.shape[0]
+        handles = np.asarray(handles)
+        mine = np.flatnonzero(self.handle_vertex)
+        # the springs free every handle vertex and the final descent pins them all: another set would leave
+        # some handles unpulled or pinned off their targets while ``ok`` said they were reached
+        if (handles.ndim != 1 or not np.issubdtype(handles.dtype, np.integer) or handles.size != mine.size
+                or not np.array_equal(np.sort(handles), mine)):
+            raise InputError(f"handles: expected the guard's {mine.size} handle vertices, each once (in any "
+                             f"order), got {handles.tolist()[:8]}{' ...' if handles.size > 8 else ''}")
+        targets = np.asarray(targets, dtype=np.float64)
+        if targets.shape != (G, handles.size, 2):
+            raise InputError(f"targets: expected shape ({G}, {handles.size}, 2) (frames, handles, xy), got "
+                             f"{targets.shape}")
         region = np.ones((G, T), dtype=bool)
-        sv = (np.arange(G)[:, None] * V + np.asarray(handles)[None]).ravel()
-        tg = np.asarray(targets, dtype=np.float64).reshape(-1, 2)
+        sv = (np.arange(G)[:, None] * V + handles[None]).ravel()
+        tg = targets.reshape(-1, 2)
         x = X.copy()
         for kappa in kappas:
             x = self.newton(x, region, ((1.0, steps),), springs=(sv, tg, float(kappa)))
@@ -478,18 +494,20 @@ class FlipGuard:
         holds for any matrix), minimised by alternating local steps (``(c, s)`` scaled into the disk) and
         global solves. That energy is jointly convex in the mesh and the relaxed rotations, so the iteration
         goes down to its global minimum (stopped when a sweep lowers no frame by more than ``tol`` relative).
-        The value is that minimum to the stopping tolerance (the iteration comes down to it from above). With
+        The value is that minimum to the stopping tolerance, not certified (the iteration comes down to it from
+        above; a warning says where ``iterations`` ran out first). With
         the refinement's area weights (``energy: area``) it bounds the measured distortion. Compression costs
         nothing in it, so it is loose where a mesh must squash; restricting to flip-free Jacobians leaves the
         per-triangle convex envelope unchanged wherever the anticonformal part is below 1, so no such
         relaxation tells folded from flip-free meshes (docs/retarget2d.md, char6)."""
+        if isinstance(iterations, bool) or not isinstance(iterations, (int, np.integer)) or iterations < 1:
+            raise InputError(f"iterations: expected an integer >= 1, got {iterations!r}")
         G, V = X.shape[:2]
         p = _Patches(self, np.ones((G, self.faces.shape[0]), dtype=bool))
         x = X.reshape(-1, 2).copy()
         w = p.we
         k = (w * (p.ex ** 2 + p.ey ** 2)).reshape(-1, 3).sum(1)  # sum w |e|^2: (c, s) / k is the best scaled rotation
-        solve = p.factor(w).solve
-        wex, wey, b_pin = p._weighted(x, w)  # the handles do not move
+        wex, wey = (w * p.ex).reshape(-1, 3), (w * p.ey).reshape(-1, 3)
 
         def relaxed(x):
             d = (x[p.ej] - x[p.ei]).reshape(-1, 3, 2)
@@ -500,11 +518,15 @@ class FlipGuard:
             per = (w.reshape(-1, 3) * (d * d).sum(-1)).sum(1) - 2 * rho * nrm + rho * rho * k
             return np.bincount(p.gt, weights=per, minlength=G), d, c, s, nrm
 
-        e = None
+        if not p.n:  # every vertex a handle: nothing to minimise (and no system to factor)
+            return relaxed(x)[0]
+        solve = p.factor(w).solve
+        b_pin = p._weighted(x, w)[2]  # the handles do not move
+        e, converged = None, False
         for _ in range(iterations):
             e_new, d, c, s, nrm = relaxed(x)
             if e is not None and (e - e_new <= tol * np.abs(e_new)).all():
-                e = e_new
+                e, converged = e_new, True
                 break
             e = e_new
             sc = 1.0 / np.maximum(nrm, k)
@@ -513,6 +535,9 @@ class FlipGuard:
             r[:, 0] = (cos * wex - sin * wey).ravel()
             r[:, 1] = (sin * wex + cos * wey).ravel()
             x[p.free_idx] = solve(p.DT @ r - b_pin)
+        if not converged:  # the value comes down to the minimum from above: unconverged, it may not bound
+            warn(f"flip guard: relaxation_bound stopped at its {iterations} iterations before the relative "
+                 f"tolerance {tol:g}: the value may lie above the relaxed minimum, so it may not be a lower bound")
         return np.minimum(e, relaxed(x)[0])
 
 
