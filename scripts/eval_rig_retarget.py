@@ -34,7 +34,7 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 CLIPS = ["Walking", "Running", "Dance", "Jump", "Wave", "Punch"]
 
 
-def evaluate(clip: str, sets: list, config: pathlib.Path, reach: int = 0, keep=None) -> dict:
+def evaluate(clip: str, sets: list, config: pathlib.Path, reach: int = 0, keep=None, reach_free: bool = False) -> dict:
     from torchretarget.config.loader import load_config
     from torchretarget.core.errors import RetargetWarning
     from torchretarget.pipelines import rig_retarget
@@ -50,14 +50,21 @@ def evaluate(clip: str, sets: list, config: pathlib.Path, reach: int = 0, keep=N
         m["seconds_wall"] = time.perf_counter() - t0
         if reach:
             m["reach"] = rig_reach_worst(cfg, pathlib.Path(tmp) / "transfer.npz", reach)
+            if reach_free:  # the same frames with what the chooser holds held: what the moving ones reach
+                params = m["recovery"]["parameters"]
+                held = set(params.get("held_on_clip", [])) | set(params.get("held_redundant", []))
+                solved = json.loads((pathlib.Path(tmp) / "rig_params.json").read_text())["solved"]
+                m["reach_free"] = rig_reach_worst(cfg, pathlib.Path(tmp) / "transfer.npz", reach,
+                                                  [n for n in solved if n not in held])
         if keep is not None:  # the run folder (transfer.npz: desired and recovered meshes) for a closer look
             import shutil
             shutil.copytree(tmp, pathlib.Path(keep) / clip, dirs_exist_ok=True)
     return m
 
 
-def rig_reach_worst(cfg, npz: pathlib.Path, k: int) -> list:
-    """``rig_reach`` on the ``k`` frames whose recovered worst vertex is largest, each with its frame index."""
+def rig_reach_worst(cfg, npz: pathlib.Path, k: int, solve=None) -> list:
+    """``rig_reach`` on the ``k`` frames whose recovered worst vertex is largest, each with its frame index;
+    ``solve``: the parameter names that move (None: all)."""
     import numpy as np
     import torch
 
@@ -71,7 +78,7 @@ def rig_reach_worst(cfg, npz: pathlib.Path, k: int) -> list:
         worst = torch.stack([(rig.forward(params[f:f + 1]).vertices[0] - desired[f]).norm(dim=-1).max()
                              for f in range(params.shape[0])])
     frames = torch.argsort(worst, descending=True)[:k].tolist()
-    return [{"frame": f, **r} for f, r in zip(frames, rig_reach(rig, desired[frames], params[frames]))]
+    return [{"frame": f, **r} for f, r in zip(frames, rig_reach(rig, desired[frames], params[frames], solve=solve))]
 
 
 def row(clip: str, m: dict) -> dict:
@@ -102,6 +109,9 @@ def main() -> None:
     ap.add_argument("--out", default=None, help="write every clip's metrics and the table rows as JSON")
     ap.add_argument("--reach", type=int, default=0, metavar="K",
                     help="bound what the rig reaches on the K worst frames of each clip (slow: about 20 s a frame)")
+    ap.add_argument("--reach-free", action="store_true",
+                    help="with --reach: also with what the chooser holds on the clip held (held, slow, redundant): "
+                         "how far the parameters the source moves reach alone")
     ap.add_argument("--keep", default=None, metavar="DIR", help="keep each clip's run folder as DIR/<clip>")
     args = ap.parse_args()
     rows, full = [], {}
@@ -111,7 +121,7 @@ def main() -> None:
           "(x)   skate src/tgt %   s")
     for clip in args.clips:
         try:
-            m = evaluate(clip, args.sets, pathlib.Path(args.config), args.reach, args.keep)
+            m = evaluate(clip, args.sets, pathlib.Path(args.config), args.reach, args.keep, args.reach_free)
         except Exception as exc:  # report and go on: "all clips run without error" is one of the figures
             print(f"{clip:9s} ERROR {type(exc).__name__}: {exc}")
             rows.append({"clip": clip, "error": f"{type(exc).__name__}: {exc}"})
@@ -125,8 +135,9 @@ def main() -> None:
               f"  {r['worst_vertex_pct']:6.2f}  {r['mean_vertex_pct']:6.2f}  {r['desired_stretch_p95']:6.3f}/"
               f"{r['source_stretch_p95']:6.3f} ({r['stretch_ratio']:4.1f})  {fmt(r['skate_source_pct'], '5.2f')}/"
               f"{fmt(r['skate_target_pct'], '5.2f')}  {r['seconds']:5.1f}", flush=True)
-        for q in m.get("reach", []):
-            print(f"{'':9s} reach, frame {q['frame']:3d}: recovered {100 * q['start']:.2f} %, least squares "
+        for q in m.get("reach", []) + [dict(q, free=True) for q in m.get("reach_free", [])]:
+            print(f"{'':9s} reach{' (moving only)' if q.get('free') else ''}, frame {q['frame']:3d}: recovered "
+                  f"{100 * q['start']:.2f} %, least squares "
                   f"{100 * q['least_squares']:.2f} %, best worst vertex in [{100 * q['minimax_lower']:.2f}, "
                   f"{100 * q['minimax_upper']:.2f}] % (its mean {100 * q['minimax_mean']:.2f} %)", flush=True)
     if args.out:

@@ -82,3 +82,15 @@ def test_periodic_closes_the_loop(rig):
     loop = recover_rig_params(rig, desired, p[0], periodic=True, periodic_weight=10.0, progress=False)
     assert close(open_) > 0.3  # without the option the last frame follows its (off) mesh
     assert close(loop) <= src + 0.05
+
+
+def test_held_names_are_what_the_prior_holds(rig):
+    p = clip(rig)
+    p[:, rig.param_names.index("Tip.rz")] = 0.04 * torch.sin(torch.arange(p.shape[0], dtype=torch.float64))
+    c = choose_parameters(rig, rig, p)
+    assert c.reason["Tip.rz"] == "moving" and c.slow(0.1) == ["Tip.rz"] and c.slow(0.0) == []
+    w = c.prior_weights(rig.param_names, 0.01, 1.0, moving=0.03, slow_below=0.1)
+    held = c.held_names(0.1)
+    assert sorted(held) == sorted(c.held + ["Tip.rz"])
+    # exactly the parameters the prior gives the hold's weight
+    assert sorted(n for n, x in zip(rig.param_names, w.tolist()) if x == 1.0) == sorted(held)

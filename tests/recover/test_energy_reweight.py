@@ -82,3 +82,60 @@ def test_bad_reweight_options_are_refused(cyl, kw, word):
     rig, params, verts = cyl
     with pytest.raises(InputError, match=word):
         recover_rig_params(rig, verts[:2], params[0], **kw)
+
+
+def test_reweighted_rounds_leave_the_held_parameters_alone(tmp_path):
+    """A two-bone chain (the cylinder: Middle swings, Tip's rotations still): bumps at the tip no pose makes.
+    The least-squares fit leaves the tip over 3 % of the diagonal; the reweighted rounds with the held
+    parameters held exactly bring it under 2.6 %, and those parameters stay at the first solve's values,
+    frame by frame (free, they move to chase the bump)."""
+    import math
+
+    from torchretarget.recover.chooser import choose_parameters
+    rig = load_rig(rigged_cylinder_glb(tmp_path / "c.glb")).to(torch.float64)
+    names, n = rig.param_names, 8
+    p = rig.default_params().double().expand(n, -1).clone()
+    t = torch.arange(n, dtype=torch.float64) / (n - 1)
+    p[:, names.index("Middle.rz")] = 0.8 * torch.sin(2 * math.pi * t)
+    p[:, names.index("Base.tx")] = 0.05 * torch.sin(2 * math.pi * t)
+    p[:, names.index("Tip.rx")] = 0.3
+    choice = choose_parameters(rig, rig, p)
+    with torch.no_grad():
+        v = rig.forward(p).vertices.double()
+    desired = v.clone()
+    for f in range(1, n):
+        near = (v[f] - v[f, v[f, :, 1].argmax()]).norm(dim=-1).argsort()[:6]
+        desired[f, near, 0] += 0.04 * rig.diagonal
+    kw = dict(prior=choice.prior_weights(names, 0.01, 0.1), reweight_above=0.01)
+    plain = recover_rig_params(rig, desired, p[0], **kw)
+    held = [x for x in choice.held_names() if "morph" not in x]  # morph weights stay free (documented)
+    hold = recover_rig_params(rig, desired, p[0], reweight=4, reweight_hold=held, **kw)
+    free = recover_rig_params(rig, desired, p[0], reweight=4, **kw)
+    worst = lambda r: float(r.relative_error[1:].max())  # noqa: E731
+    # measured: least squares 3.23 %, held 2.37 %, free 2.49 %
+    assert worst(plain) > 0.03 and worst(hold) < 0.026
+    hi = [names.index(x) for x in held]
+    assert torch.equal(hold.params[:, hi], plain.params[:, hi])
+    assert float((free.params - plain.params)[:, hi].abs().max()) > 1e-2
+    assert torch.equal(hold.solved, plain.solved)  # the result names the clip's solved set, not the rounds'
+    with pytest.raises(InputError, match="reweight_hold"):
+        recover_rig_params(rig, desired[:3], p[0], solve=["Middle.rz"], reweight=1, reweight_hold=["Middle.*"])
+
+
+def test_power_weights_closed_form():
+    from torchretarget.recover.energy import power_weights
+    # a uniform error: every weight 1, the p-norm's gradient is Em's
+    assert torch.allclose(power_weights(torch.full((2, 5), 0.3, dtype=torch.float64), 8.0), torch.ones(2, 5,
+                          dtype=torch.float64))
+    # naive: w = e^(p-2) / (mean e^p)^(1 - 2/p), floored at 1; scale-free
+    e = torch.tensor([[0.1, 0.2, 0.4, 1.0]], dtype=torch.float64)
+    p = 6.0
+    naive = (e ** (p - 2) / (e ** p).mean() ** (1 - 2 / p)).clamp_min(1.0)
+    assert torch.allclose(power_weights(e, p), naive) and torch.allclose(power_weights(1e3 * e, p), naive)
+    assert float(power_weights(e, p)[0, 3]) > 1.0 and float(power_weights(e, p)[0, 0]) == 1.0
+
+
+def test_reweight_power_is_checked(cyl):
+    rig, params, verts = cyl
+    with pytest.raises(InputError, match="reweight_power"):
+        recover_rig_params(rig, verts[:2], params[0], reweight=1, reweight_power=[1.0])

@@ -47,3 +47,19 @@ def test_bad_input_names_the_argument(cylinder):
         rig_reach(rig, torch.zeros(1, 3, 3), params[0])
     with pytest.raises(InputError, match="power"):
         rig_reach(rig, rig.forward(params[:1]).vertices.detach(), params[0], power=1.0)
+
+
+def test_only_the_free_parameters_move(cylinder):
+    rig, params = cylinder
+    names = rig.param_names
+    target = params[0].clone()
+    target[names.index("Middle.rz")] += 0.5
+    with torch.no_grad():
+        desired = rig.forward(target[None]).vertices
+    # the one parameter that differs is free: reached; only others free: the tip stays off
+    on = rig_reach(rig, desired, params[0], solve=["Middle.rz"])[0]
+    off = rig_reach(rig, desired, params[0], solve=["Base.tx", "Base.ty", "Base.tz"])[0]
+    assert on["start"] > 1e-2 and on["least_squares"] < 1e-5
+    assert off["least_squares"] > 0.2 * off["start"]
+    # no subset reaches further than every parameter free
+    assert rig_reach(rig, desired, params[0])[0]["minimax_upper"] <= off["minimax_upper"] + 1e-9

@@ -8,7 +8,9 @@ from torchretarget.rig import load_rig
 from torchretarget.rig.rotations import axis_angle_to_matrix
 from torchretarget.synthetic.rig import rigged_cylinder_glb
 from torchretarget.transfer.gradients import deformation_gradients
-from torchretarget.transfer.skinned import SkinnedTransfer, rigid_triangles, skin_gradients, skin_placement
+from torchretarget.core.errors import InputError
+from torchretarget.transfer.skinned import (ARAP_PULL, SkinnedTransfer, rigid_triangles, skin_gradients, skin_placement,
+                                          triangle_pull)
 
 
 @pytest.fixture(scope="module")
@@ -132,6 +134,43 @@ def test_arap_rounds_lower_the_stretch_and_keep_the_segments(rig):
     assert stretch[0.0] < stretch[0.2] < stretch[1.0] < given, (stretch, given)
     # measured p95: 0.044 (pull 0), 0.110 (0.2), 0.118 (1); the blend alone 0.125, the rig's LBS 0.202
     assert stretch[0.0] < 0.5 * given and stretch[0.0] < 0.5 * lbs, (stretch, given, lbs)
+
+
+
+def test_triangle_pull_blends_a_pull_per_joint(rig):
+    # closed form: no joint named: the default everywhere; a triangle's pull is its mean weights' blend
+    assert torch.allclose(triangle_pull(rig, {}), torch.full((rig.faces.shape[0],), ARAP_PULL, dtype=torch.float64))
+    pull = triangle_pull(rig, {"Tip": 1.0})
+    w = rig._weights.double()[rig.faces.long()].mean(1)
+    names = [rig.skeleton.names[int(k)] for k in rig._infl_nodes]
+    tip = w[:, names.index("Tip")] / w.sum(1)
+    assert torch.allclose(pull, ARAP_PULL + (1.0 - ARAP_PULL) * tip)  # naive: the blend by hand
+    assert float(pull.max()) == pytest.approx(1.0) and float(pull.min()) == pytest.approx(ARAP_PULL)
+    with pytest.raises(InputError, match="skin_pull_joints.*Elbow"):
+        triangle_pull(rig, {"Elbow*": 1.0})
+
+
+def test_a_pull_per_triangle_is_the_pull_where_it_is_uniform_and_pulls_where_it_is_high(rig):
+    p = _clip(rig)
+    with torch.no_grad():
+        posed = rig.forward(p).vertices.double()
+        rest = rig.forward(rig.default_params()).vertices[0].double()
+    g = skin_gradients(rig, p, rig)
+    st = SkinnedTransfer(rest, rig.faces)
+    free = ~rigid_triangles(rig)
+    n = rig.faces.shape[0]
+    one = st.solve(g, posed, free=free, pull=0.2)
+    per = st.solve(g, posed, free=free, pull=torch.full((n,), 0.2, dtype=torch.float64))
+    assert torch.allclose(one, per, atol=1e-12)
+    # the pull high on the middle joint's triangles only: those keep the blend's rotation closer
+    mid = triangle_pull(rig, {"Middle": 5.0})
+    out = st.solve(g, posed, free=free, pull=mid, iterations=100)
+    low = st.solve(g, posed, free=free, pull=0.2, iterations=100)
+    sel = free & (mid > 2.0)
+    turn = lambda y: float(_angle(deformation_gradients(rest, y[-1], rig.faces)[sel], g[-1][sel]).mean())  # noqa
+    assert turn(out) < 0.8 * turn(low), (turn(out), turn(low))
+    with pytest.raises(InputError, match="pull"):
+        st.solve(g, posed, free=free, pull=torch.ones(3))
 
 
 @pytest.mark.slow

@@ -116,6 +116,14 @@ class RRRecoverySection(RecoverySection):
                               "least-squares Em); see docs/rig_retarget.md", min=0)
     reweight_above: float = option(0.015, "that distance, as a fraction of the target's bounding-box diagonal",
                                    min=0, exclusive_min=True)
+    reweight_power: List[float] = option([], "empty: the rounds weigh up the vertices beyond reweight_above "
+                                             "(Lawson's cumulative rule); else each round minimises every frame's "
+                                             "p-norm of the vertex distances (a smooth maximum), p from this list "
+                                             "per round, the last repeated (e.g. [4, 8, 16])")
+    reweight_hold: bool = option(True, "with parameters: auto, the reweighted rounds hold what the chooser holds "
+                                       "(the parameters the source does not move and the rotations it moves by "
+                                       "less than recovery.slow_below) exactly at the first solve's values, so "
+                                       "only what the source moves chases the worst vertices (false: all free)")
     unwrap: bool = option(True, "make the recovered rotation curves continuous: each joint's rotation vector takes "
                                 "the equivalent (the same rotation, whole turns apart) closest to the previous "
                                 "frame's, frame 0 the one closest to the source's frame 0 (the meshes do not "
@@ -151,6 +159,11 @@ class RRDesiredSection:
                                     "across joints (the per-triangle transfer hands neighbouring triangles two "
                                     "segments' rotations there); each piece is placed where the transfer put it. "
                                     "false: the deformation transfer's meshes as they are")
+    skin_pull_joints: Dict[str, float] = option({}, "with skin_blend: joint name or glob -> the weight of the blend's "
+                                                    "rotation in the ARAP rounds of the triangles skinned to it "
+                                                    "(blended by the skin weights; elsewhere 0.2): higher keeps the "
+                                                    "skin's own shape there, which the rig reaches, lower stretches "
+                                                    "less; see docs/rig_retarget.md")
 
 
 @dataclass

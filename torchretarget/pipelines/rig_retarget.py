@@ -526,7 +526,8 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
                  solve_first_frame: bool = _FIRST.solve, marker_directions: bool = _MARKERS.directions,
                  transfer: Optional[TransferOptions] = None, recovery: Optional[RetargetRecoveryOptions] = None,
                  skin_blend: bool = _DESIRED.skin_blend, joint_pairs: bool = True, settle_first_frame: bool = True,
-                 skin_smooth: int = 0, threads: Optional[int] = 1, log: Optional[logging.Logger] = None,
+                 skin_smooth: int = 0, skin_pull_joints: Optional[Dict[str, float]] = None,
+                 threads: Optional[int] = 1, log: Optional[logging.Logger] = None,
                  progress: bool = False, **deprecated) -> RigRetargetResult:
     """Retarget a source animation onto a target rig: its rig parameters per frame (thesis fig. 3.2).
 
@@ -575,6 +576,8 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
             on the larger ones.
         skin_smooth: with ``skin_blend``, neighbour-averaging iterations of the target's skin weights
             first (0: as the rig has them; 10 and 40 changed nothing on Walking).
+        skin_pull_joints: with ``skin_blend``, joint name or glob -> the ARAP pull of the triangles skinned to
+            it (:func:`~torchretarget.transfer.skinned.triangle_pull`; None or empty: 0.2 everywhere).
         joint_pairs: with two rigs, keep only correspondence pairs whose triangles the rigs skin to
             joints of one name (or parent/child): :func:`joint_consistent_pairs`.
         threads: torch threads of the recovery (None: torch's setting).
@@ -668,8 +671,17 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
     # the solver's options as the recovery section has them (mode and the periodic pull: the clip's solve only)
     rec_kw = {k: v for k, v in rc.solver_kwargs().items() if k != "mode"}
     rec_kw.update(solve=solve, threads=threads, prior=prior)
-    # the reweighted rounds: the clip's solve only (the first-frame probe and settles compare plain Em)
-    clip_kw = dict(rec_kw, reweight=rc.reweight, reweight_above=rc.reweight_above)
+    # the reweighted rounds: the clip's solve and frame 0's settle after it (the first-frame probe and the
+    # settle before the clip compare plain Em)
+    clip_kw = dict(rec_kw, reweight=rc.reweight, reweight_above=rc.reweight_above,
+                   reweight_power=list(rc.reweight_power))
+    # what the chooser holds on the clip's frames (held, and slow with prior_to: motion), of the solved ones
+    solved_names = set(solve or tgt.param_names)
+    held_clip = [] if choice is None else [n for n in choice.held_names(rc.slow_below if rc.prior_to == "motion"
+                                                                        and follow else 0.0) if n in solved_names]
+    if held_clip and rc.reweight_hold and rc.reweight:
+        # the null space the first solve settled stays settled: only what the source moves chases the worst vertex
+        clip_kw["reweight_hold"] = held_clip
 
     mt = build_transfer(src.reference, src.faces, target_ref, tgt.faces, markers, topt, marker_source=m_source,
                         progress=progress,
@@ -696,13 +708,14 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
     if skin_blend and src.rig is not None:
         # across a joint the per-triangle transfer hands neighbouring triangles two segments' rotations
         # and the mesh stretches between them: the target's skin weights blend the source's joints
-        from ..transfer.skinned import SkinnedTransfer, rigid_triangles, skin_gradients, skin_placement
+        from ..transfer.skinned import SkinnedTransfer, rigid_triangles, skin_gradients, skin_placement, triangle_pull
         grads = skin_gradients(src.rig, src_params, tgt, mt.correspondence.rotation, smooth=skin_smooth)
         # the pieces placed as the skin places them (a joint's pieces move as one), the transfer's travel
         placed = skin_placement(src.rig, src_params, tgt, mt.correspondence.rotation, travel=desired)
         # the joint triangles (skinned to several joints) take the rotations their neighbours allow (ARAP)
         desired = SkinnedTransfer(target_ref, tgt.faces, topt.solve.weld_tolerance).solve(
-            grads, placed, free=~rigid_triangles(tgt)).float()
+            grads, placed, free=~rigid_triangles(tgt),
+            pull=triangle_pull(tgt, skin_pull_joints) if skin_pull_joints else None).float()
     seconds["transfer"] = time.perf_counter() - t0
     log.info("transfer: %d frames in %.2f s", desired.shape[0], seconds["transfer"])
     desired = desired.to(tgt.dtype)
@@ -720,9 +733,10 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
         # the clip's frame 1 moved on from frame 0 along the near null spaces (Running's Neck.rx -0.79
         # -> -0.74): frame 0 once more from the clip's own frame 1, so the curves start without a step
         t0 = time.perf_counter()
+        # reweighted as the clip was (frame 0 is one of the clip's frames: Walking's and Wave's worst)
         first = _settle_first(tgt, first, desired, second=res.params[1], max_iter=max_iter,
                               prior_targets=prior_targets if follow else None,
-                              **{k: v for k, v in rec_kw.items() if k != "max_iter"})
+                              **{k: v for k, v in clip_kw.items() if k != "max_iter"})
         params = res.params.clone()
         params[0] = first
         if loop and rc.periodic_weight > 0 and params.shape[0] > 2:  # the ends meet again, as recover_rig_params joins them
@@ -785,7 +799,8 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
                      "mode": rc.mode, "loop": loop_fig,
                      "parameters": {**(choice.summary() if choice is not None else
                                      {"solved": int(len(res.solved)), "mode": "given" if user_solve is not None
-                                      else "all"}), "held_redundant": held_redundant}},
+                                      else "all"}), "held_redundant": held_redundant,
+                                    "held_on_clip": held_clip}},
         "foot_skate": skate,
         "parameter_ranges": ranges,
         "seconds": {**seconds, "total": time.perf_counter() - t_start},
@@ -820,6 +835,7 @@ def run(cfg, out_dir: pathlib.Path, log: logging.Logger) -> dict:
         source, tgt, markers, first, fps=s.fps, animation=s.animation, source_reference=s.reference, start=s.start,
         stop=s.stop, step=s.step, solve_first_frame=cfg.first_frame.solve, marker_directions=m.directions,
         transfer=TransferOptions.from_config(cfg), recovery=cfg.recovery, skin_blend=cfg.desired.skin_blend,
+        skin_pull_joints=dict(cfg.desired.skin_pull_joints),
         threads=cfg.run.threads or 1, log=log, progress=cfg.run.progress)
 
     fps = s.fps / s.step

@@ -58,15 +58,24 @@ class ParameterChoice:
         ``hold`` for those it moves by less than ``slow_below`` (scale units): nearly still, they are
         held as firmly as the still ones, along the source's small motion."""
         held = set(self.held) if not first_frame else {n for n in self.held if self.reason[n] == "still"}
+        slow = set(self.slow(slow_below))
         moving = prior if moving is None else moving
 
         def weight(n):
-            if n in held:
+            if n in held or n in slow:
                 return hold
-            if self.reason.get(n) != "moving" or n.rsplit(".", 1)[-1] not in ("rx", "ry", "rz"):
-                return prior
-            return hold if self.source_span[n] < slow_below else moving
+            return moving if self.reason.get(n) == "moving" and _is_rotation(n) else prior
         return torch.tensor([weight(n) for n in names], dtype=torch.float64)
+
+    def slow(self, slow_below: float) -> List[str]:
+        """The rotations the source moves by less than ``slow_below`` (scale units): nearly still."""
+        return [n for n in self.solve if self.reason.get(n) == "moving" and _is_rotation(n)
+                and self.source_span[n] < slow_below]
+
+    def held_names(self, slow_below: float = 0.0) -> List[str]:
+        """What :meth:`prior_weights` holds on the clip's frames (with ``hold``): the held parameters and the
+        slow rotations; the reweighted rounds hold them exactly (``recover_rig_params(reweight_hold=...)``)."""
+        return list(self.held) + self.slow(slow_below)
 
     def summary(self) -> dict:
         counts: Dict[str, int] = {}
@@ -126,6 +135,10 @@ def choose_parameters(target_rig, source_rig=None, source_params: Optional[torch
 
 
 _CHANNELS = ("rx", "ry", "rz", "tx", "ty", "tz")
+
+
+def _is_rotation(name: str) -> bool:
+    return name.rsplit(".", 1)[-1] in _CHANNELS[:3]
 
 
 def redundant_parameters(rig) -> List[str]:

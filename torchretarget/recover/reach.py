@@ -18,7 +18,7 @@ All in units of the rig's bounding-box diagonal, as ``RecoveryResult.relative_er
 """
 from __future__ import annotations
 
-from typing import Dict, List
+from typing import Dict, List, Optional, Sequence
 
 import torch
 
@@ -26,28 +26,35 @@ from ..core.checks import as_tensor, check_shape
 from ..core.errors import InputError
 
 
-def _fit(rig, start: torch.Tensor, desired: torch.Tensor, power: float, max_iter: int) -> torch.Tensor:
-    """Parameters (clamped to the bounds) minimising the ``power``-mean of vertex distances, from ``start``."""
+def _fit(rig, start: torch.Tensor, desired: torch.Tensor, power: float, max_iter: int, free=None) -> torch.Tensor:
+    """Parameters (clamped to the bounds) minimising the ``power``-mean of vertex distances, from ``start``;
+    ``free (S,)``: the indices that move (None: all), the others stay at ``start``."""
     lo, hi = rig.lower.to(start.dtype), rig.upper.to(start.dtype)
     unit = rig.diagonal / 100.0
-    p = start.detach().clone().requires_grad_(True)
+    base = start.detach()
+    idx = torch.arange(rig.n_params, device=start.device) if free is None else free
+    lo, hi = lo[idx], hi[idx]
+    p = base[idx].clone().requires_grad_(True)
     opt = torch.optim.LBFGS([p], max_iter=max_iter, line_search_fn="strong_wolfe", tolerance_change=1e-12,
                             tolerance_grad=1e-10, history_size=20)
 
     def closure():
         opt.zero_grad()
-        e2 = ((rig.forward(torch.clamp(p, lo, hi)[None]).vertices[0] - desired) / unit).pow(2).sum(-1)
+        full = base.index_copy(0, idx, torch.clamp(p, lo, hi))
+        e2 = ((rig.forward(full[None]).vertices[0] - desired) / unit).pow(2).sum(-1)
         # the power mean of distances, as a root of the mean of e2^(power/2): scaled so it stays near 1
-        loss = e2.double().pow(power / 2).mean().pow(2.0 / power)
+        # (clamped: at an exact fit the root's gradient is 0 / 0)
+        loss = e2.double().pow(power / 2).mean().clamp_min(1e-300).pow(2.0 / power)
         loss.backward()
         return loss
 
     opt.step(closure)
-    return torch.clamp(p.detach(), lo, hi)
+    return base.index_copy(0, idx, torch.clamp(p.detach(), lo, hi))
 
 
-def rig_reach(rig, desired, start, *, power: float = 32.0, max_iter: int = 300) -> List[Dict[str, float]]:
-    """Per frame, what the rig reaches against ``desired`` with every parameter free.
+def rig_reach(rig, desired, start, *, power: float = 32.0, max_iter: int = 300,
+              solve: Optional[Sequence[str]] = None) -> List[Dict[str, float]]:
+    """Per frame, what the rig reaches against ``desired`` with every parameter free (or those of ``solve``).
 
     Args:
         rig: a differentiable :class:`~torchretarget.rig.Rig`.
@@ -55,6 +62,8 @@ def rig_reach(rig, desired, start, *, power: float = 32.0, max_iter: int = 300) 
         start: ``(F, P)`` or ``(P,)`` parameters to start each frame's fits from (e.g. the recovered ones).
         power: the norm standing in for the worst vertex (higher: closer to it, slower to solve).
         max_iter: LBFGS iterations per fit.
+        solve: parameter names or patterns that move (``rig.resolve``); the others stay at ``start``
+            (e.g. only what the source moves: how far can that alone go?). None: all.
 
     Returns:
         One dict per frame: ``start`` (the worst vertex at ``start``), ``least_squares``,
@@ -72,6 +81,7 @@ def rig_reach(rig, desired, start, *, power: float = 32.0, max_iter: int = 300) 
     if not power >= 2:
         raise InputError(f"power: expected a number >= 2, got {power!r}")
     diag = rig.diagonal
+    free = rig.resolve(solve) if solve else None
 
     def errors(p, f):
         with torch.no_grad():
@@ -79,8 +89,8 @@ def rig_reach(rig, desired, start, *, power: float = 32.0, max_iter: int = 300) 
 
     out = []
     for f in range(d.shape[0]):
-        ls = _fit(rig, s[f], d[f], 2.0, max_iter)
-        mm = _fit(rig, ls, d[f], power, max_iter)
+        ls = _fit(rig, s[f], d[f], 2.0, max_iter, free)
+        mm = _fit(rig, ls, d[f], power, max_iter, free)
         e = errors(mm, f)
         out.append({"start": float(errors(s[f], f).max()), "least_squares": float(errors(ls, f).max()),
                     "minimax_upper": float(e.max()), "minimax_lower": float(e.pow(power).mean().pow(1.0 / power)),

@@ -32,7 +32,7 @@ from ..core.checks import as_tensor, check_finite, check_shape
 from ..core.errors import InputError
 from ..rig.rig import RigBase, RigOutput
 from .bounds import SoftBounds
-from .energy import RecoveryEnergy, SkinnedVertexTerm, reweighted
+from .energy import RecoveryEnergy, SkinnedVertexTerm, power_weights, reweighted
 
 
 class RecoveryResult(NamedTuple):
@@ -72,7 +72,9 @@ def recover_rig_params(rig: RigBase, desired_vertices, first_params, *, wu: floa
                        precondition: str = _OPT.precondition, clip_max_iter: int = _OPT.clip_max_iter,
                        prior: float = 0.0, prior_params=None, periodic: bool = False,
                        periodic_weight: float = _PERIODIC_WEIGHT, reweight: int = 0, reweight_above: float = 0.015,
-                       threads: Optional[int] = 1, progress: bool = False) -> RecoveryResult:
+                       reweight_hold: Optional[Sequence[str]] = None, reweight_power: Sequence[float] = (),
+                       threads: Optional[int] = 1,
+                       progress: bool = False) -> RecoveryResult:
     """Recover rig parameters whose meshes match ``desired_vertices``, frame by frame.
 
     Args:
@@ -118,6 +120,15 @@ def recover_rig_params(rig: RigBase, desired_vertices, first_params, *, wu: floa
             (:func:`~torchretarget.recover.energy.reweighted`) and solves the clip again from the last
             round's parameters, trading a little mean error for the worst vertex.
         reweight_above: that distance, as a fraction of the rig's bounding-box diagonal.
+        reweight_hold: parameter names or patterns (of those solved) the reweighted rounds hold exactly at
+            the first solve's values, frame by frame (e.g. the chooser's held and slow ones,
+            :meth:`~torchretarget.recover.chooser.ParameterChoice.held_names`): only the others chase the
+            worst vertices, so the null space the first solve settled stays settled. Morph weights stay
+            free (the vertex term's rest positions take the first frame's held ones). None: all free.
+        reweight_power: empty (default): Lawson's cumulative weights above ``reweight_above``; else the
+            rounds minimise each frame's ``p``-norm of the vertex distances, a smooth maximum
+            (:func:`~torchretarget.recover.energy.power_weights`), round ``i`` with
+            ``p = reweight_power[min(i, len - 1)]`` (a continuation, e.g. ``(4, 8, 16)``).
         threads: torch CPU threads during the solve (restored after); the rig's tensors are small and
             intra-op threading costs more than it gains. None keeps torch's setting.
         progress: show a progress bar.
@@ -171,6 +182,10 @@ def recover_rig_params(rig: RigBase, desired_vertices, first_params, *, wu: floa
         raise InputError(f"reweight: expected an integer >= 0 (rounds), got {reweight!r}")
     if not (isinstance(reweight_above, (int, float)) and math.isfinite(reweight_above) and reweight_above > 0):
         raise InputError(f"reweight_above: expected a fraction of the diagonal > 0, got {reweight_above!r}")
+    powers = [float(x) for x in reweight_power] if isinstance(reweight_power, (list, tuple)) else None
+    if powers is None or not all(math.isfinite(x) and x >= 2 for x in powers):
+        raise InputError(f"reweight_power: expected a list of norms p >= 2 (one per round, the last repeated), got "
+                         f"{reweight_power!r}")
     ref = first if reference_params is None else as_tensor(reference_params, "reference_params",
                                                             dtype=rig.dtype).reshape(-1)
     if ref.shape != first.shape:
@@ -185,6 +200,15 @@ def recover_rig_params(rig: RigBase, desired_vertices, first_params, *, wu: floa
                          f"(one row per frame), got shape {tuple(prior_at.shape)}")
     check_finite(prior_at, "prior_params")
     extra = _ExtraTerms(rig, idx, prior_w, prior_at, periodic_weight if periodic else 0.0)
+    idx_rw, extra_rw = idx, extra
+    if reweight and reweight_hold:
+        keep = set(rig.resolve(list(reweight_hold)).tolist()) - set(rig._morph_param.tolist()
+                                                                  if hasattr(rig, "_morph_param") else [])
+        idx_rw = torch.as_tensor([i for i in idx.tolist() if i not in keep], dtype=torch.long, device=idx.device)
+        if len(idx_rw) == 0:
+            raise InputError(f"reweight_hold: holds every solved parameter ({len(idx)}); nothing is left to "
+                             f"reweight")
+        extra_rw = _ExtraTerms(rig, idx_rw, prior_w, prior_at, periodic_weight if periodic else 0.0)
 
     old_threads = torch.get_num_threads()
     if threads:
@@ -193,15 +217,18 @@ def recover_rig_params(rig: RigBase, desired_vertices, first_params, *, wu: floa
         args = (rig, desired, first, ref, idx, wu, ws, mode, max_iter, tolerance, history_size, warm_start,
                 precondition, clip_max_iter)
         res = _recover(*args, progress, extra)
-        weights, seconds = None, res.seconds
-        for _ in range(reweight):
+        weights, seconds, solved = None, res.seconds, res.solved
+        args = args[:4] + (idx_rw,) + args[5:]
+        held = res.params if len(idx_rw) < len(idx) else None  # the first solve's values of the held ones
+        for k in range(reweight):
             with torch.no_grad():
                 errors = torch.cat([(rig.forward(res.params[s:s + 64]).vertices - desired[s:s + 64]).norm(dim=-1)
                                     for s in range(0, desired.shape[0], 64)])
-            weights = reweighted(errors, reweight_above * float(rig.diagonal), weights)
-            res = _recover(*args, False, extra, weights=weights, guesses=res.params)
+            weights = power_weights(errors, powers[min(k, len(powers) - 1)]) if powers else \
+                reweighted(errors, reweight_above * float(rig.diagonal), weights)
+            res = _recover(*args, False, extra_rw, weights=weights, guesses=res.params, held=held)
             seconds += res.seconds
-        return res._replace(seconds=seconds)
+        return res._replace(seconds=seconds, solved=solved)
     finally:
         torch.set_num_threads(old_threads)
 
@@ -269,9 +296,11 @@ class _ExtraTerms:
 
 
 def _recover(rig, desired, first, ref, idx, wu, ws, mode, max_iter, tolerance, history_size, warm_start,
-             precondition, clip_max_iter, progress, extra=None, weights=None, guesses=None) -> RecoveryResult:
+             precondition, clip_max_iter, progress, extra=None, weights=None, guesses=None,
+             held=None) -> RecoveryResult:
     """The solve of :func:`recover_rig_params`; ``weights (F, V)`` weigh ``Em``'s vertices, ``guesses (F, P)``
-    (a last round's parameters) is each frame's first guess instead of the previous frame's."""
+    (a last round's parameters) is each frame's first guess instead of the previous frame's; ``held (F, P)``:
+    each frame's values of the parameters not in ``idx`` (None: the first frame's for every frame)."""
     from ..rig.rig import Rig
     from tqdm.auto import tqdm
 
@@ -287,9 +316,13 @@ def _recover(rig, desired, first, ref, idx, wu, ws, mode, max_iter, tolerance, h
     if extra is None:
         extra = _ExtraTerms(rig, idx, torch.zeros_like(first), first, 0.0)
 
-    def full(held: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
-        """``(B, P)`` parameters from held values ``(P,)`` and free variables ``(B, S)``."""
-        return held.expand(z.shape[0], -1).index_copy(1, idx, bounds.to_params(z))
+    def full(base: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        """``(B, P)`` parameters from held values ``(P,)`` or ``(B, P)`` and free variables ``(B, S)``."""
+        return base.expand(z.shape[0], -1).index_copy(1, idx, bounds.to_params(z))
+
+    def base_of(f: int, prev: torch.Tensor) -> torch.Tensor:
+        """``(P,)`` frame ``f``'s held values: ``held``'s, else the previous frame's (so the first's)."""
+        return prev if held is None else held[f]
 
     def frame_energy(p: torch.Tensor, frames, prev: torch.Tensor) -> torch.Tensor:
         """Summed energy of parameters ``p (B, P)`` against desired ``frames``, temporal term to ``prev``."""
@@ -303,7 +336,7 @@ def _recover(rig, desired, first, ref, idx, wu, ws, mode, max_iter, tolerance, h
             (weights[frames] * ((out.vertices - desired[frames]) / energy.length).pow(2).sum(-1)).mean(-1)
         return (energy.total(out, p, desired[frames], wu=wu, ws=ws, prev=prev, em=em) + more).sum()
 
-    def gauss_newton_metric(held: torch.Tensor, z0: torch.Tensor, f: int = 1) -> torch.Tensor:
+    def gauss_newton_metric(base: torch.Tensor, z0: torch.Tensor, f: int = 1) -> torch.Tensor:
         """``T (S, S)`` with ``T^T H T = I`` for the Gauss-Newton matrix ``H`` of the energy at ``z0``.
 
         Forward differences of the rig in one batched evaluation of ``S + 1`` parameter vectors: of
@@ -311,7 +344,7 @@ def _recover(rig, desired, first, ref, idx, wu, ws, mode, max_iter, tolerance, h
         work), of the vertices for other rigs.
         """
         h = 1e-3 * scale
-        st = full(held, _stencil(z0, h, idx))
+        st = full(base, _stencil(z0, h, idx))
         return whitening_metric(rig, energy, skinned, st, h, wu, ws + extra.weight(f, n_frames), frame=f)
 
     if precondition == "diagonal":
@@ -329,6 +362,7 @@ def _recover(rig, desired, first, ref, idx, wu, ws, mode, max_iter, tolerance, h
                leave=False)
     for f in range(1, n_frames):
         prev = params[f - 1].detach()
+        hb = base_of(f, prev)
         frames = slice(f, f + 1)
 
         def solve_from(z0):
@@ -343,13 +377,13 @@ def _recover(rig, desired, first, ref, idx, wu, ws, mode, max_iter, tolerance, h
             not converged after the restarts, or an attempt used up max_iter.
             """
             hard = False
-            metric = gauss_newton_metric(prev, z0, f) if fixed_metric is None else fixed_metric
+            metric = gauss_newton_metric(hb, z0, f) if fixed_metric is None else fixed_metric
             for attempt in range(1 + _RESTARTS):
                 u = torch.zeros(n_s, dtype=rig.dtype, device=first.device, requires_grad=True)
 
                 def closure():
                     opt.zero_grad()
-                    e = frame_energy(full(prev, (z0 + metric @ u)[None]), frames, prev[None])
+                    e = frame_energy(full(hb, (z0 + metric @ u)[None]), frames, prev[None])
                     e.backward()
                     return e
 
@@ -367,11 +401,11 @@ def _recover(rig, desired, first, ref, idx, wu, ws, mode, max_iter, tolerance, h
                     return z0, None, hard, metric  # converged in a few Newton-like steps: trusted as is
                 z = z0.clone().requires_grad_(True)
                 evaluations[f] += 1
-                e = frame_energy(full(prev, z[None]), frames, prev[None])
+                e = frame_energy(full(hb, z[None]), frames, prev[None])
                 grad, = torch.autograd.grad(e, z)
                 e = float(e.detach())
                 used = metric
-                metric = gauss_newton_metric(prev, z0, f)
+                metric = gauss_newton_metric(hb, z0, f)
                 if 0.5 * float((metric.T @ grad).pow(2).sum()) < tolerance:
                     return z0, e, hard, used
             return z0, e, True, metric
@@ -386,16 +420,16 @@ def _recover(rig, desired, first, ref, idx, wu, ws, mode, max_iter, tolerance, h
             z2, e2, _, metric2 = solve_from(bounds.to_free(prev[idx]))
             if e2 is None:
                 with torch.no_grad():
-                    e2 = float(frame_energy(full(prev, z2[None]), frames, prev[None]))
+                    e2 = float(frame_energy(full(hb, z2[None]), frames, prev[None]))
             if e2 < e:
                 z, e, metrics[f] = z2, e2, metric2
         with torch.no_grad():
-            params[f] = full(prev, z[None])[0]
+            params[f] = full(hb, z[None])[0]
         bar.update(1)
     bar.close()
 
     if mode == "clip" and n_frames > 1:
-        base = first.detach()
+        base = first.detach() if held is None else held[1:].detach()
         z0 = bounds.to_free(params[1:, idx]).detach()
         tm = torch.stack(metrics[1:])  # (F - 1, S, S): each frame's metric, block-diagonal
         u = torch.zeros(n_frames - 1, n_s, dtype=rig.dtype, device=first.device, requires_grad=True)
@@ -403,7 +437,7 @@ def _recover(rig, desired, first, ref, idx, wu, ws, mode, max_iter, tolerance, h
         def clip_closure():
             opt.zero_grad()
             rest = full(base, z0 + (tm @ u[..., None])[..., 0])
-            e = frame_energy(rest, slice(1, n_frames), torch.cat([base[None], rest[:-1]]))
+            e = frame_energy(rest, slice(1, n_frames), torch.cat([first.detach()[None], rest[:-1]]))
             e.backward()
             return e
 

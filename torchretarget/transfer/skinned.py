@@ -26,12 +26,13 @@ free triangle and a back-substitution of the factor the solve already has (docs/
 """
 from __future__ import annotations
 
-from typing import Optional
+from typing import Dict, Optional, Union
 
 import numpy as np
 import torch
 
 from ..core.checks import check_shape
+from ..core.errors import InputError
 from .correspondence import identity_correspondence
 from .deformation_transfer import DeformationTransfer, TransferWeights
 from .gradients import frames_np
@@ -197,6 +198,25 @@ def _rotation_part(m):
     return torch.from_numpy(out) if is_tensor else out
 
 
+def triangle_pull(rig, joints: Dict[str, float], default: float = ARAP_PULL) -> torch.Tensor:
+    """``(T,)`` the ARAP pull of each triangle: its vertices' mean skin weights blending a pull per joint,
+    ``joints`` (joint name or glob pattern -> pull) where one matches, ``default`` elsewhere, so the pull
+    changes across a region's edge as the skin does. A higher pull near the blend's rotation gives the
+    skin's own shape there (the chest and shoulders, which the rig's LBS must reach) without the stretch a
+    higher pull everywhere brings (the knees: Running's stretch p95)."""
+    import fnmatch
+    names = [rig.skeleton.names[int(k)] for k in rig._infl_nodes]
+    per_joint = torch.full((len(names),), float(default), dtype=torch.float64)
+    for pattern, value in joints.items():
+        hit = [k for k, n in enumerate(names) if fnmatch.fnmatchcase(n, pattern)]
+        if not hit:
+            raise InputError(f"desired.skin_pull_joints: {pattern!r} matches no joint that skins the target "
+                             f"(joints look like {', '.join(names[:4])}...)")
+        per_joint[hit] = float(value)
+    w = rig._weights.double()[rig.faces.long()].mean(1)
+    return (w / w.sum(1, keepdim=True).clamp_min(1e-12)) @ per_joint
+
+
 def rigid_triangles(rig, threshold: float = RIGID_WEIGHT) -> torch.Tensor:
     """``(T,)`` bool: the triangles ``rig`` skins to one joint alone (their vertices' mean weight of
     the main joint ``>= threshold``): one segment's, where a blend of rotations is that joint's."""
@@ -258,10 +278,10 @@ class SkinnedTransfer:
                 shift[g] = cp[g] + off - cy[g]
         return y + shift[dt._group][dt._weld]
 
-    def _arap(self, gradients: torch.Tensor, free: np.ndarray, iterations: int, pull: float) -> np.ndarray:
+    def _arap(self, gradients: torch.Tensor, free: np.ndarray, iterations: int, pull) -> np.ndarray:
         """One frame: the free triangles' rotations re-fitted to the mesh up to ``iterations`` times,
         each the rotation ``R`` minimising ``|Q - R|^2 + pull |R - G|^2`` (``Q`` the mesh's gradient,
-        ``G`` the given one): ``polar(Q + pull G)``."""
+        ``G`` the given one): ``polar(Q + pull G)``; ``pull``: a number or ``(n_free, 1, 1)``."""
         dt = self.dt
         g = gradients.double().numpy().copy()
         g_t = torch.from_numpy(g)  # shares g's memory: the local step writes into what the solve reads
@@ -278,7 +298,7 @@ class SkinnedTransfer:
         return y
 
     def solve(self, gradients: torch.Tensor, placed: torch.Tensor, free: Optional[torch.Tensor] = None,
-              iterations: Optional[int] = None, pull: Optional[float] = None) -> torch.Tensor:
+              iterations: Optional[int] = None, pull: Union[None, float, torch.Tensor] = None) -> torch.Tensor:
         """``(F, Vt, 3)`` float64: per frame, the mesh of ``gradients (F, Tt, 3, 3)``, its pieces placed by
         ``placed (F, Vt, 3)`` (e.g. :func:`skin_placement`): the largest piece's centroid at ``placed``'s,
         every other piece at ``placed``'s offset from the larger pieces' vertices nearest to it at rest.
@@ -287,13 +307,23 @@ class SkinnedTransfer:
             free: ``(Tt,)`` bool, the triangles whose rotation the mesh chooses (as-rigid-as-possible
                 rounds, see the module doc; e.g. ``~rigid_triangles(rig)``); None: every gradient as given.
             iterations: local/global rounds with ``free`` (None: ``ARAP_ITERATIONS``).
+            pull: the weight of the given rotation in the rounds' local step: a number, or ``(Tt,)`` one per
+                triangle (:func:`triangle_pull`); None: ``ARAP_PULL``.
         """
         dt = self.dt
         iterations = ARAP_ITERATIONS if iterations is None else int(iterations)
-        pull = ARAP_PULL if pull is None else float(pull)
+        pull = ARAP_PULL if pull is None else pull
         out = np.empty(tuple(placed.shape))
         if free is not None:
             free = torch.as_tensor(free, dtype=torch.bool).numpy() & self._ok
+            if isinstance(pull, (int, float)):
+                pull = float(pull)
+            else:
+                pull = torch.as_tensor(pull, dtype=torch.float64).numpy()
+                if pull.shape != free.shape:
+                    raise InputError(f"pull: expected a number or one per triangle ({free.shape[0]}), got shape "
+                                     f"{pull.shape}")
+                pull = pull[free][:, None, None]
         for f in range(gradients.shape[0]):
             if free is not None and iterations > 0 and free.any():
                 y = self._arap(gradients[f], free, iterations, pull)
