@@ -88,3 +88,33 @@ def test_default_curves_follow_the_source_spans(pair):
     assert ranges["worst_rotation_excess"] <= 0.35, ranges["worst_rotation_parameter"]
     assert all(ranges["spans"][f"Bone.{c}"][1] == 0.0 for c in ("rx", "ry", "rz"))  # held: no root/body yaw pair
     assert res.metrics["recovery"]["vertex_error"]["max_relative"] < 0.04
+
+
+@pytest.mark.slow
+def test_reweighted_rounds_hold_the_chooser_and_a_chest_pull_changes_the_desired_chest(pair):
+    robot, female = pair
+    kw = dict(animation="Walking", stop=6, solve_first_frame=True, progress=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RetargetWarning)
+        plain = retarget_rig(robot, female, **kw)
+        rw = retarget_rig(robot, female, recovery=RetargetRecoveryOptions(reweight=2), **kw)
+        pulled = retarget_rig(robot, female, skin_pull_joints={"Torso": 1.0, "Shoulder.*": 1.0}, **kw)
+    held = rw.metrics["recovery"]["parameters"]["held_on_clip"]
+    assert "Torso.rz" in held and "Abdomen.rz" in held
+    # the rounds move only what the source moves: the held ones stay at the plain solve's values (frame 0 is
+    # settled after the clip from the clip's frame 1, which the rounds moved: its soft hold moves them a little)
+    k = [rw.names.index(n) for n in held]
+    assert torch.allclose(rw.params[1:, k], plain.params[1:, k], atol=1e-9)
+    assert float((rw.params[0, k] - plain.params[0, k]).abs().max()) < 0.01
+    worst = lambda r: r.metrics["recovery"]["vertex_error"]["max_relative"]  # noqa: E731
+    assert worst(rw) < worst(plain)
+    # the pull changes the chest's desired vertices, not the legs' (a joint the pull does not name)
+    w = female._weights.double()
+    names = [female.skeleton.names[int(j)] for j in female._infl_nodes]
+    main = [names[int(i)] for i in w.argmax(1)]
+    chest = torch.tensor([m in ("Torso", "Shoulder.L", "Shoulder.R") for m in main])
+    foot = torch.tensor([m.startswith("Foot") for m in main])
+    d = pulled.desired - plain.desired
+    # the body is one piece placed by its centroid: the whole of it shifts a little; the chest changes shape
+    moved = (d - d[:, foot].mean(1, keepdim=True)).norm(dim=-1).amax(0)
+    assert float(moved[chest].max()) > 10 * float(moved[foot].max())
