@@ -114,6 +114,8 @@ def main() -> None:
                          "how far the parameters the source moves reach alone")
     ap.add_argument("--keep", default=None, metavar="DIR", help="keep each clip's run folder as DIR/<clip>")
     args = ap.parse_args()
+    if args.reach_free and not args.reach:
+        ap.error("--reach-free: expected with --reach K (it bounds the same K worst frames), got no --reach")
     rows, full = [], {}
     fmt = lambda x, f: "-" if x is None else format(x, f)  # noqa: E731
     print("clip      frames  span+ rad (param) [own axes]                      first/last src rec   worst %  mean %  "

@@ -122,20 +122,13 @@ def test_reweighted_rounds_leave_the_held_parameters_alone(tmp_path):
         recover_rig_params(rig, desired[:3], p[0], solve=["Middle.rz"], reweight=1, reweight_hold=["Middle.*"])
 
 
-def test_power_weights_closed_form():
-    from torchretarget.recover.energy import power_weights
-    # a uniform error: every weight 1, the p-norm's gradient is Em's
-    assert torch.allclose(power_weights(torch.full((2, 5), 0.3, dtype=torch.float64), 8.0), torch.ones(2, 5,
-                          dtype=torch.float64))
-    # naive: w = e^(p-2) / (mean e^p)^(1 - 2/p), floored at 1; scale-free
-    e = torch.tensor([[0.1, 0.2, 0.4, 1.0]], dtype=torch.float64)
-    p = 6.0
-    naive = (e ** (p - 2) / (e ** p).mean() ** (1 - 2 / p)).clamp_min(1.0)
-    assert torch.allclose(power_weights(e, p), naive) and torch.allclose(power_weights(1e3 * e, p), naive)
-    assert float(power_weights(e, p)[0, 3]) > 1.0 and float(power_weights(e, p)[0, 0]) == 1.0
-
-
-def test_reweight_power_is_checked(cyl):
+def test_reweight_hold_names_are_checked_by_their_own_name(cyl):
+    # a misspelt name is refused as reweight_hold (not as "solve"), with or without rounds; a string is one
+    # name or pattern, not its characters
     rig, params, verts = cyl
-    with pytest.raises(InputError, match="reweight_power"):
-        recover_rig_params(rig, verts[:2], params[0], reweight=1, reweight_power=[1.0])
+    for rounds in (0, 1):
+        with pytest.raises(InputError, match=r"^reweight_hold: .*Nope"):
+            recover_rig_params(rig, verts[:2], params[0], reweight=rounds, reweight_hold=["Nope.rx"])
+    one = recover_rig_params(rig, verts[:2], params[0], reweight=1, reweight_hold="Tip.rx")
+    two = recover_rig_params(rig, verts[:2], params[0], reweight=1, reweight_hold=["Tip.rx"])
+    assert torch.equal(one.params, two.params)

@@ -47,6 +47,8 @@ def test_bad_input_names_the_argument(cylinder):
         rig_reach(rig, torch.zeros(1, 3, 3), params[0])
     with pytest.raises(InputError, match="power"):
         rig_reach(rig, rig.forward(params[:1]).vertices.detach(), params[0], power=1.0)
+    with pytest.raises(InputError, match="solve"):  # none named would free them all, silently
+        rig_reach(rig, rig.forward(params[:1]).vertices.detach(), params[0], solve=[])
 
 
 def test_only_the_free_parameters_move(cylinder):

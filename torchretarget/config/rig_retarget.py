@@ -116,14 +116,11 @@ class RRRecoverySection(RecoverySection):
                               "least-squares Em); see docs/rig_retarget.md", min=0)
     reweight_above: float = option(0.015, "that distance, as a fraction of the target's bounding-box diagonal",
                                    min=0, exclusive_min=True)
-    reweight_power: List[float] = option([], "empty: the rounds weigh up the vertices beyond reweight_above "
-                                             "(Lawson's cumulative rule); else each round minimises every frame's "
-                                             "p-norm of the vertex distances (a smooth maximum), p from this list "
-                                             "per round, the last repeated (e.g. [4, 8, 16])")
     reweight_hold: bool = option(True, "with parameters: auto, the reweighted rounds hold what the chooser holds "
-                                       "(the parameters the source does not move and the rotations it moves by "
-                                       "less than recovery.slow_below) exactly at the first solve's values, so "
-                                       "only what the source moves chases the worst vertices (false: all free)")
+                                       "(the parameters the source does not move and, with prior_to: motion, the "
+                                       "rotations it moves by less than recovery.slow_below; nothing with hold: "
+                                       "null) exactly at the first solve's values, so only what the source "
+                                       "moves chases the worst vertices (false: all free)")
     unwrap: bool = option(True, "make the recovered rotation curves continuous: each joint's rotation vector takes "
                                 "the equivalent (the same rotation, whole turns apart) closest to the previous "
                                 "frame's, frame 0 the one closest to the source's frame 0 (the meshes do not "

@@ -673,11 +673,11 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
     rec_kw.update(solve=solve, threads=threads, prior=prior)
     # the reweighted rounds: the clip's solve and frame 0's settle after it (the first-frame probe and the
     # settle before the clip compare plain Em)
-    clip_kw = dict(rec_kw, reweight=rc.reweight, reweight_above=rc.reweight_above,
-                   reweight_power=list(rc.reweight_power))
+    clip_kw = dict(rec_kw, reweight=rc.reweight, reweight_above=rc.reweight_above)
     # what the chooser holds on the clip's frames (held, and slow with prior_to: motion), of the solved ones
     solved_names = set(solve or tgt.param_names)
-    held_clip = [] if choice is None else [n for n in choice.held_names(rc.slow_below if rc.prior_to == "motion"
+    # (with recovery.hold: null the first solve held nothing: the rounds then hold nothing either)
+    held_clip = [] if choice is None or rc.hold is None else [n for n in choice.held_names(rc.slow_below if rc.prior_to == "motion"
                                                                         and follow else 0.0) if n in solved_names]
     if held_clip and rc.reweight_hold and rc.reweight:
         # the null space the first solve settled stays settled: only what the source moves chases the worst vertex

@@ -246,24 +246,3 @@ def reweighted(errors: torch.Tensor, threshold: float, previous: Optional[torch.
     if previous is not None:
         w = w * previous.double()
     return w.clamp_max(REWEIGHT_CAP)
-
-
-def power_weights(errors: torch.Tensor, power: float) -> torch.Tensor:
-    """``(F, V)`` per-vertex weights of ``Em`` whose gradient is that of each frame's ``p``-norm of the vertex
-    distances, squared (``(mean_v e_v^p)^(2 / p)``: a smooth maximum, ``Em`` itself at ``p = 2``), at ``errors``.
-
-    ``w_v = e_v^(p - 2) / (mean_v e_v^p)^(1 - 2 / p)``, per frame: 1 for every vertex of a uniform error, so
-    the weighted ``Em`` keeps its balance with the other terms whatever ``p``; the few worst vertices carry
-    the frame; never below 1, so no vertex weighs less than in ``Em``. Recomputed each round (iteratively reweighted least squares; raise ``p`` over the rounds, a
-    continuation, so the weights do not swing between vertices). Capped at :data:`REWEIGHT_CAP`.
-
-    Args:
-        errors: ``(F, V)`` vertex distances of the last solve (any unit).
-        power: ``p >= 2``.
-    """
-    e = errors.double()
-    r = e / e.amax(-1, keepdim=True).clamp_min(1e-300)  # scale-free: e^p of small units underflows
-    w = r.pow(power - 2) / r.pow(power).mean(-1, keepdim=True).clamp_min(1e-300).pow(1 - 2 / power)
-    # at least Em's weight: the p-norm alone leaves every vertex below the frame's maximum unweighted, and
-    # what they hang on drifts between rounds (tried: Walking 2.4 -> 24.7 %, a hand wandering off)
-    return w.clamp(1.0, REWEIGHT_CAP)

@@ -4,7 +4,8 @@ The recovery's fidelity figure is the worst vertex of the recovered mesh against
 the recovery minimises the thesis's least-squares ``Em`` (plus bone lengths, smoothing and the
 prior), not the worst vertex. Where the desired meshes hold a shape the rig's skinning cannot make,
 no parameters bring every vertex within a target. :func:`rig_reach` bounds that per frame with every
-parameter free and nothing but the vertices counted:
+parameter free (or only those of ``solve``: then the bounds hold over that subset, the others at the
+start's values) and nothing but the vertices counted:
 
 * ``least_squares``: the worst vertex at the least-squares fit (``Em`` alone, the recovery's
   objective without its other terms);
@@ -81,6 +82,8 @@ def rig_reach(rig, desired, start, *, power: float = 32.0, max_iter: int = 300,
     if not power >= 2:
         raise InputError(f"power: expected a number >= 2, got {power!r}")
     diag = rig.diagonal
+    if solve is not None and len(solve) == 0:  # (an empty list would silently free every parameter)
+        raise InputError("solve: expected parameter names or patterns to free, or None for all, got none")
     free = rig.resolve(solve) if solve else None
 
     def errors(p, f):

@@ -32,7 +32,7 @@ from ..core.checks import as_tensor, check_finite, check_shape
 from ..core.errors import InputError
 from ..rig.rig import RigBase, RigOutput
 from .bounds import SoftBounds
-from .energy import RecoveryEnergy, SkinnedVertexTerm, power_weights, reweighted
+from .energy import RecoveryEnergy, SkinnedVertexTerm, reweighted
 
 
 class RecoveryResult(NamedTuple):
@@ -72,7 +72,7 @@ def recover_rig_params(rig: RigBase, desired_vertices, first_params, *, wu: floa
                        precondition: str = _OPT.precondition, clip_max_iter: int = _OPT.clip_max_iter,
                        prior: float = 0.0, prior_params=None, periodic: bool = False,
                        periodic_weight: float = _PERIODIC_WEIGHT, reweight: int = 0, reweight_above: float = 0.015,
-                       reweight_hold: Optional[Sequence[str]] = None, reweight_power: Sequence[float] = (),
+                       reweight_hold: Optional[Sequence[str]] = None,
                        threads: Optional[int] = 1,
                        progress: bool = False) -> RecoveryResult:
     """Recover rig parameters whose meshes match ``desired_vertices``, frame by frame.
@@ -125,10 +125,6 @@ def recover_rig_params(rig: RigBase, desired_vertices, first_params, *, wu: floa
             :meth:`~torchretarget.recover.chooser.ParameterChoice.held_names`): only the others chase the
             worst vertices, so the null space the first solve settled stays settled. Morph weights stay
             free (the vertex term's rest positions take the first frame's held ones). None: all free.
-        reweight_power: empty (default): Lawson's cumulative weights above ``reweight_above``; else the
-            rounds minimise each frame's ``p``-norm of the vertex distances, a smooth maximum
-            (:func:`~torchretarget.recover.energy.power_weights`), round ``i`` with
-            ``p = reweight_power[min(i, len - 1)]`` (a continuation, e.g. ``(4, 8, 16)``).
         threads: torch CPU threads during the solve (restored after); the rig's tensors are small and
             intra-op threading costs more than it gains. None keeps torch's setting.
         progress: show a progress bar.
@@ -182,10 +178,6 @@ def recover_rig_params(rig: RigBase, desired_vertices, first_params, *, wu: floa
         raise InputError(f"reweight: expected an integer >= 0 (rounds), got {reweight!r}")
     if not (isinstance(reweight_above, (int, float)) and math.isfinite(reweight_above) and reweight_above > 0):
         raise InputError(f"reweight_above: expected a fraction of the diagonal > 0, got {reweight_above!r}")
-    powers = [float(x) for x in reweight_power] if isinstance(reweight_power, (list, tuple)) else None
-    if powers is None or not all(math.isfinite(x) and x >= 2 for x in powers):
-        raise InputError(f"reweight_power: expected a list of norms p >= 2 (one per round, the last repeated), got "
-                         f"{reweight_power!r}")
     ref = first if reference_params is None else as_tensor(reference_params, "reference_params",
                                                             dtype=rig.dtype).reshape(-1)
     if ref.shape != first.shape:
@@ -201,9 +193,13 @@ def recover_rig_params(rig: RigBase, desired_vertices, first_params, *, wu: floa
     check_finite(prior_at, "prior_params")
     extra = _ExtraTerms(rig, idx, prior_w, prior_at, periodic_weight if periodic else 0.0)
     idx_rw, extra_rw = idx, extra
+    if reweight_hold:  # (checked with or without rounds: a misspelt name is refused either way)
+        try:
+            named = rig.resolve(reweight_hold)  # (a string is one name or pattern, not its characters)
+        except InputError as e:
+            raise InputError(f"reweight_hold: {e}") from None
     if reweight and reweight_hold:
-        keep = set(rig.resolve(list(reweight_hold)).tolist()) - set(rig._morph_param.tolist()
-                                                                  if hasattr(rig, "_morph_param") else [])
+        keep = set(named.tolist()) - set(rig._morph_param.tolist() if hasattr(rig, "_morph_param") else [])
         idx_rw = torch.as_tensor([i for i in idx.tolist() if i not in keep], dtype=torch.long, device=idx.device)
         if len(idx_rw) == 0:
             raise InputError(f"reweight_hold: holds every solved parameter ({len(idx)}); nothing is left to "
@@ -224,8 +220,7 @@ def recover_rig_params(rig: RigBase, desired_vertices, first_params, *, wu: floa
             with torch.no_grad():
                 errors = torch.cat([(rig.forward(res.params[s:s + 64]).vertices - desired[s:s + 64]).norm(dim=-1)
                                     for s in range(0, desired.shape[0], 64)])
-            weights = power_weights(errors, powers[min(k, len(powers) - 1)]) if powers else \
-                reweighted(errors, reweight_above * float(rig.diagonal), weights)
+            weights = reweighted(errors, reweight_above * float(rig.diagonal), weights)
             res = _recover(*args, False, extra_rw, weights=weights, guesses=res.params, held=held)
             seconds += res.seconds
         return res._replace(seconds=seconds, solved=solved)
@@ -309,7 +304,8 @@ def _recover(rig, desired, first, ref, idx, wu, ws, mode, max_iter, tolerance, h
     scale = rig.param_scale[idx].to(rig.dtype)
     # free variables in the parameters' own units; the soft bounds are the identity in the middle
     bounds = SoftBounds(rig.lower[idx], rig.upper[idx], torch.ones_like(scale), margin_scale=scale)
-    # the held parameters (morph weights included) are those of the first frame for every frame
+    # the vertex term's rest positions take the first frame's held values (morph weights included); the
+    # held values themselves are ``held``'s per frame where given (base_of)
     skinned = SkinnedVertexTerm(rig, first, idx, desired, energy.length, weights) if isinstance(rig, Rig) else None
     n_s = len(idx)
     n_frames = desired.shape[0]
