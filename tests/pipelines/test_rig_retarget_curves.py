@@ -118,3 +118,25 @@ def test_reweighted_rounds_hold_the_chooser_and_a_chest_pull_changes_the_desired
     # the body is one piece placed by its centroid: the whole of it shifts a little; the chest changes shape
     moved = (d - d[:, foot].mean(1, keepdim=True)).norm(dim=-1).amax(0)
     assert float(moved[chest].max()) > 10 * float(moved[foot].max())
+
+
+@pytest.mark.slow
+def test_stretch_bounded_pull_scales_the_chest_pull_per_clip(pair):
+    robot, female = pair
+    kw = dict(animation="Walking", stop=4, solve_first_frame=True, progress=False,
+              skin_pull_joints={"Torso": 0.35, "Shoulder.*": 0.35, "UpperLeg.*": 0.08})
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RetargetWarning)
+        tight = retarget_rig(robot, female, skin_pull_stretch=1e-6, **kw)  # no room: the pulls as given
+        loose = retarget_rig(robot, female, skin_pull_stretch=1e3, **kw)   # every rung within
+        kw["skin_pull_joints"] = {"Torso": 1.05, "Shoulder.*": 1.05, "UpperLeg.*": 0.08}  # x3 by hand
+        by_hand = retarget_rig(robot, female, **kw)
+    t, lo = tight.metrics["transfer"], loose.metrics["transfer"]
+    assert t["skin_pull"]["scale"] == 1.0 and len(t["skin_pull"]["tried"]) == 1
+    # the chosen rung's stretch is the one metrics.json reports for the desired meshes
+    ratio = t["edge_stretch"]["p95"] / t["source_edge_stretch"]["p95"]
+    assert t["skin_pull"]["tried"][0]["stretch_ratio"] == pytest.approx(ratio, rel=1e-5)
+    assert lo["skin_pull"]["scale"] == 3.0 and [r["scale"] for r in lo["skin_pull"]["tried"]] == [1.0, 1.5, 2.0, 3.0]
+    assert torch.allclose(loose.desired, by_hand.desired, atol=1e-6)
+    assert not torch.allclose(loose.desired, tight.desired, atol=1e-4)
+    assert by_hand.metrics["transfer"]["skin_pull"] is None

@@ -10,7 +10,7 @@ from torchretarget.synthetic.rig import rigged_cylinder_glb
 from torchretarget.transfer.gradients import deformation_gradients
 from torchretarget.core.errors import InputError
 from torchretarget.transfer.skinned import (ARAP_PULL, SkinnedTransfer, rigid_triangles, skin_gradients, skin_placement,
-                                          triangle_pull)
+                                          stretch_bounded_pull, triangle_pull)
 
 
 @pytest.fixture(scope="module")
@@ -171,6 +171,45 @@ def test_a_pull_per_triangle_is_the_pull_where_it_is_uniform_and_pulls_where_it_
     assert turn(out) < 0.8 * turn(low), (turn(out), turn(low))
     with pytest.raises(InputError, match="pull"):
         st.solve(g, posed, free=free, pull=torch.ones(3))
+
+
+def test_stretch_bounded_pull_climbs_the_ladder_while_the_stretch_allows():
+    # closed form: the "meshes" are the pulls themselves, the "stretch" the chest's pull
+    joints = {"Torso": 0.4, "Leg*": 0.1}
+    solve = lambda j: dict(j)  # noqa: E731
+    out, scale, tried = stretch_bounded_pull(solve, lambda m: m["Torso"], joints, limit=0.85)
+    assert scale == 2.0 and out == {"Torso": 0.8, "Leg*": 0.1}  # x3 (1.2) is over: the rung before it
+    assert [a for a, _ in tried] == [1.0, 1.5, 2.0, 3.0]  # stops at the first rung over the limit
+    assert [b for _, b in tried] == pytest.approx([0.4, 0.6, 0.8, 1.2])
+    # the pulls below the default (those that limit the stretch) are never scaled
+    out, scale, tried = stretch_bounded_pull(solve, lambda m: m["Torso"], joints, limit=10.0)
+    assert scale == 3.0 and out["Leg*"] == 0.1 and out["Torso"] == pytest.approx(1.2)
+    # over the limit as given: the pulls as given, one rung solved
+    out, scale, tried = stretch_bounded_pull(solve, lambda m: m["Torso"], joints, limit=0.3)
+    assert scale == 1.0 and out == joints and len(tried) == 1
+    with pytest.raises(InputError, match="ladder"):
+        stretch_bounded_pull(solve, lambda m: 0.0, joints, limit=1.0, ladder=())
+
+
+def test_stretch_bounded_pull_on_the_chain_keeps_the_stretch_within_the_limit(rig):
+    from torchretarget.transfer.deformation_transfer import edge_length_distortion
+
+    p = _clip(rig)
+    with torch.no_grad():
+        posed = rig.forward(p).vertices.double()
+        rest = rig.forward(rig.default_params()).vertices[0].double()
+    g, st, free = skin_gradients(rig, p, rig), SkinnedTransfer(rest, rig.faces), ~rigid_triangles(rig)
+    solve = lambda j: st.solve(g, posed, free=free, pull=triangle_pull(rig, j))  # noqa: E731
+    p95 = lambda y: edge_length_distortion(rest, y, rig.faces, per_component=False)["p95"]  # noqa: E731
+    joints = {"Middle": 1.0}
+    by_scale = {s: p95(solve({"Middle": s})) for s in (1.0, 1.5, 2.0, 3.0)}
+    # measured: the chain stretches more as the pull rises (p95 0.0697, 0.0706, 0.0714, 0.0722)
+    assert by_scale[1.0] < by_scale[1.5] < by_scale[2.0] < by_scale[3.0]
+    limit = 0.5 * (by_scale[1.5] + by_scale[2.0])  # between two rungs: the lower one, the ladder stopped above
+    out, scale, tried = stretch_bounded_pull(solve, p95, joints, limit)
+    assert scale == 1.5 and p95(out) <= limit
+    assert dict(tried) == pytest.approx({s: by_scale[s] for s in (1.0, 1.5, 2.0)})
+    assert torch.allclose(out, solve({"Middle": scale}), atol=1e-12)
 
 
 @pytest.mark.slow

@@ -518,6 +518,11 @@ def api_options(transfer: Optional[TransferOptions], recovery, deprecated: dict,
     return topt, _replace(rc, rec, f"{caller}: recovery")
 
 
+def _stretch(reference, poses, faces) -> dict:
+    """Edge stretch over the whole mesh (the rigs' meshes are several components)."""
+    return edge_length_distortion(reference, poses, faces, per_component=False)
+
+
 # ---------------------------------------------------------------------------------------------- the API
 
 def retarget_rig(source, target, markers=None, first_params=None, *, fps: float = _SOURCE.fps,
@@ -527,6 +532,7 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
                  transfer: Optional[TransferOptions] = None, recovery: Optional[RetargetRecoveryOptions] = None,
                  skin_blend: bool = _DESIRED.skin_blend, joint_pairs: bool = True, settle_first_frame: bool = True,
                  skin_smooth: int = 0, skin_pull_joints: Optional[Dict[str, float]] = None,
+                 skin_pull_stretch: Optional[float] = _DESIRED.skin_pull_stretch,
                  threads: Optional[int] = 1, log: Optional[logging.Logger] = None,
                  progress: bool = False, **deprecated) -> RigRetargetResult:
     """Retarget a source animation onto a target rig: its rig parameters per frame (thesis fig. 3.2).
@@ -578,6 +584,10 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
             first (0: as the rig has them; 10 and 40 changed nothing on Walking).
         skin_pull_joints: with ``skin_blend``, joint name or glob -> the ARAP pull of the triangles skinned to
             it (:func:`~torchretarget.transfer.skinned.triangle_pull`; None or empty: 0.2 everywhere).
+        skin_pull_stretch: with ``skin_pull_joints``, the pulls above 0.2 scaled up (x1, 1.5, 2, 3) as far as
+            the desired edge-stretch p95 stays within this multiple of the source's
+            (:func:`~torchretarget.transfer.skinned.stretch_bounded_pull`; ``metrics["transfer"]["skin_pull"]``
+            has the scale chosen); None: the pulls as given.
         joint_pairs: with two rigs, keep only correspondence pairs whose triangles the rigs skin to
             joints of one name (or parent/child): :func:`joint_consistent_pairs`.
         threads: torch threads of the recovery (None: torch's setting).
@@ -705,6 +715,7 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
         initial = tgt.forward(first).vertices[0].double()
     t0 = time.perf_counter()
     desired = mt.transfer.transfer(src.poses, initial=initial, progress=progress, two_sided=w.two_sided)
+    skin_pull = None  # the stretch-bounded pull's choice, when asked for
     if skin_blend and src.rig is not None:
         # across a joint the per-triangle transfer hands neighbouring triangles two segments' rotations
         # and the mesh stretches between them: the target's skin weights blend the source's joints
@@ -713,9 +724,24 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
         # the pieces placed as the skin places them (a joint's pieces move as one), the transfer's travel
         placed = skin_placement(src.rig, src_params, tgt, mt.correspondence.rotation, travel=desired)
         # the joint triangles (skinned to several joints) take the rotations their neighbours allow (ARAP)
-        desired = SkinnedTransfer(target_ref, tgt.faces, topt.solve.weld_tolerance).solve(
-            grads, placed, free=~rigid_triangles(tgt),
-            pull=triangle_pull(tgt, skin_pull_joints) if skin_pull_joints else None).float()
+        blend, free = SkinnedTransfer(target_ref, tgt.faces, topt.solve.weld_tolerance), ~rigid_triangles(tgt)
+
+        def blend_solve(joints):
+            return blend.solve(grads, placed, free=free, pull=triangle_pull(tgt, joints) if joints else None)
+        if skin_pull_stretch is not None and skin_pull_joints:
+            # the chest's pull as high as this clip's stretch allows (one factor, the gradients reused)
+            from ..transfer.skinned import stretch_bounded_pull
+            src_p95 = max(_stretch(src.reference, src.poses, src.faces)["p95"], 1e-12)
+            desired, scale, tried = stretch_bounded_pull(
+                blend_solve, lambda y: _stretch(target_ref, y, tgt.faces)["p95"] / src_p95,
+                skin_pull_joints, float(skin_pull_stretch))
+            skin_pull = {"limit": float(skin_pull_stretch), "scale": scale,
+                         "tried": [{"scale": a, "stretch_ratio": b} for a, b in tried]}
+            log.info("skin pull: x%g (stretch p95 / source's per rung: %s)", scale,
+                     ", ".join(f"x{a:g} {b:.3f}" for a, b in tried))
+        else:
+            desired = blend_solve(skin_pull_joints)
+        desired = desired.float()
     seconds["transfer"] = time.perf_counter() - t0
     log.info("transfer: %d frames in %.2f s", desired.shape[0], seconds["transfer"])
     desired = desired.to(tgt.dtype)
@@ -776,9 +802,6 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
     ranges = None
     if src.rig is not None:
         ranges = parameter_ranges(src_params, src.rig, res.params, tgt)
-    def stretch(reference, poses, faces):  # over the whole mesh: the rigs' meshes are several components
-        return edge_length_distortion(reference, poses, faces, per_component=False)
-
     metrics = {
         "frames": int(res.params.shape[0]), "source_frames": src.frames, "target_vertices": int(tgt.n_vertices),
         "parameters": int(tgt.n_params), "solved": int(len(res.solved)), "markers": int(markers.shape[0]),
@@ -786,12 +809,12 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
         "transfer": {"correspondence": mt.correspondence.summary(), "solve": mt.transfer.stats,
                      "source_jitter_relative": jitter(src.poses) / src_diag,
                      "desired_jitter_relative": metrics.pop("desired_jitter_relative"),
-                     "edge_stretch": stretch(target_ref, desired.double(), tgt.faces),
-                     "source_edge_stretch": stretch(src.reference, src.poses, src.faces),
-                     "recovered_edge_stretch": stretch(target_ref, recovered.double(), tgt.faces),
+                     "edge_stretch": _stretch(target_ref, desired.double(), tgt.faces),
+                     "source_edge_stretch": _stretch(src.reference, src.poses, src.faces),
+                     "recovered_edge_stretch": _stretch(target_ref, recovered.double(), tgt.faces),
                      "weights": {k: getattr(mt.transfer.weights, k) for k in ("w1", "w2", "w3", "w4", "w5")},
                      "two_sided": w.two_sided,
-                     "skin_blend": bool(skin_blend and src.rig is not None)},
+                     "skin_blend": bool(skin_blend and src.rig is not None), "skin_pull": skin_pull},
         "recovery": {**metrics, "iterations_mean": float(res.iterations[1:].float().mean())
                      if res.params.shape[0] > 1 else 0.0, "evaluations": int(res.evaluations.sum()),
                      "weights": {"wu": rc.wu, "ws": rc.ws, "prior": rec_kw["prior"] if isinstance(rec_kw["prior"], float)
@@ -836,6 +859,7 @@ def run(cfg, out_dir: pathlib.Path, log: logging.Logger) -> dict:
         stop=s.stop, step=s.step, solve_first_frame=cfg.first_frame.solve, marker_directions=m.directions,
         transfer=TransferOptions.from_config(cfg), recovery=cfg.recovery, skin_blend=cfg.desired.skin_blend,
         skin_pull_joints=dict(cfg.desired.skin_pull_joints),
+        skin_pull_stretch=cfg.desired.skin_pull_stretch,
         threads=cfg.run.threads or 1, log=log, progress=cfg.run.progress)
 
     fps = s.fps / s.step

@@ -217,6 +217,43 @@ def triangle_pull(rig, joints: Dict[str, float], default: float = ARAP_PULL) -> 
     return (w / w.sum(1, keepdim=True).clamp_min(1e-12)) @ per_joint
 
 
+PULL_LADDER = (1.0, 1.5, 2.0, 3.0)  # the scales stretch_bounded_pull tries, in order
+
+
+def stretch_bounded_pull(solve, stretch, joints: Dict[str, float], limit: float,
+                         ladder=PULL_LADDER, default: float = ARAP_PULL):
+    """The pulls of ``joints`` above ``default`` (those keeping the skin's shape; those below limit the
+    stretch and stay) scaled up the ``ladder`` for as long as the meshes' stretch stays within ``limit``.
+
+    Why: a higher chest pull lowers the recovered worst vertex (the desired chest is the skin's, which
+    the rig reaches), but each clip's desired meshes take a different amount before they stretch
+    (Running none, Dance much): the scale is chosen per clip from what the transfer knows before any
+    recovery. ``solve(joints) -> meshes`` makes the meshes of one pull set (the caller reuses its
+    factor and gradients); ``stretch(meshes) -> float`` measures them (e.g. the edge-stretch p95 over
+    the source's). The first rung is always kept (the pulls as given), the ladder stops at the first
+    rung over ``limit``.
+
+    Returns:
+        ``(meshes, scale, tried)``: the meshes of the largest scale within ``limit`` (the first rung's if
+        none), that scale, and ``[(scale, stretch), ...]`` per rung solved.
+    """
+    if not ladder or float(ladder[0]) <= 0:
+        raise InputError(f"stretch_bounded_pull: ladder must be positive scales, got {list(ladder)}")
+    best = None
+    tried = []
+    for scale in ladder:
+        scaled = {k: (v * float(scale) if v > default else v) for k, v in joints.items()}
+        meshes = solve(scaled)
+        value = float(stretch(meshes))
+        tried.append((float(scale), value))
+        if best is not None and value > limit:
+            break
+        best = (meshes, float(scale))
+        if value > limit:  # the pulls as given already stretch past the limit: nothing to scale
+            break
+    return best[0], best[1], tried
+
+
 def rigid_triangles(rig, threshold: float = RIGID_WEIGHT) -> torch.Tensor:
     """``(T,)`` bool: the triangles ``rig`` skins to one joint alone (their vertices' mean weight of
     the main joint ``>= threshold``): one segment's, where a blend of rotations is that joint's."""
