@@ -189,6 +189,12 @@ def test_stretch_bounded_pull_climbs_the_ladder_while_the_stretch_allows():
     assert scale == 1.0 and out == joints and len(tried) == 1
     with pytest.raises(InputError, match="ladder"):
         stretch_bounded_pull(solve, lambda m: 0.0, joints, limit=1.0, ladder=())
+    # scaled names the keys that climb: the others keep their pulls, above the default or not
+    out, scale, _ = stretch_bounded_pull(solve, lambda m: m["Torso"], {**joints, "Arm": 0.5}, limit=10.0,
+                                         scaled=["Torso"])
+    assert scale == 3.0 and out == pytest.approx({"Torso": 1.2, "Arm": 0.5, "Leg*": 0.1})
+    with pytest.raises(InputError, match="skin_pull_scaled.*Chest"):
+        stretch_bounded_pull(solve, lambda m: 0.0, joints, limit=1.0, scaled=["Chest"])
 
 
 def test_stretch_bounded_pull_on_the_chain_keeps_the_stretch_within_the_limit(rig):

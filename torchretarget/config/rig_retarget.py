@@ -170,6 +170,9 @@ class RRDesiredSection:
                                                       "source's (e.g. 1.45); the scale chosen is in metrics.json "
                                                       "(transfer.skin_pull). null: the pulls as given",
                                                 min=0.0, exclusive_min=True)
+    skin_pull_scaled: List[str] = option([], "with skin_pull_stretch: the keys of skin_pull_joints whose pulls are "
+                                             "scaled (e.g. the chest's; Dance's upper arms fit worse with the "
+                                             "forearms' scaled); empty: every pull above 0.2")
 
 
 @dataclass

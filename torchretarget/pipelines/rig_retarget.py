@@ -533,6 +533,7 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
                  skin_blend: bool = _DESIRED.skin_blend, joint_pairs: bool = True, settle_first_frame: bool = True,
                  skin_smooth: int = 0, skin_pull_joints: Optional[Dict[str, float]] = None,
                  skin_pull_stretch: Optional[float] = _DESIRED.skin_pull_stretch,
+                 skin_pull_scaled: Optional[List[str]] = None,
                  threads: Optional[int] = 1, log: Optional[logging.Logger] = None,
                  progress: bool = False, **deprecated) -> RigRetargetResult:
     """Retarget a source animation onto a target rig: its rig parameters per frame (thesis fig. 3.2).
@@ -588,6 +589,8 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
             the desired edge-stretch p95 stays within this multiple of the source's
             (:func:`~torchretarget.transfer.skinned.stretch_bounded_pull`; ``metrics["transfer"]["skin_pull"]``
             has the scale chosen); None: the pulls as given.
+        skin_pull_scaled: with ``skin_pull_stretch``, the keys of ``skin_pull_joints`` scaled (None or empty:
+            every pull above 0.2).
         joint_pairs: with two rigs, keep only correspondence pairs whose triangles the rigs skin to
             joints of one name (or parent/child): :func:`joint_consistent_pairs`.
         threads: torch threads of the recovery (None: torch's setting).
@@ -734,8 +737,8 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
             src_p95 = max(_stretch(src.reference, src.poses, src.faces)["p95"], 1e-12)
             desired, scale, tried = stretch_bounded_pull(
                 blend_solve, lambda y: _stretch(target_ref, y, tgt.faces)["p95"] / src_p95,
-                skin_pull_joints, float(skin_pull_stretch))
-            skin_pull = {"limit": float(skin_pull_stretch), "scale": scale,
+                skin_pull_joints, float(skin_pull_stretch), scaled=skin_pull_scaled)
+            skin_pull = {"limit": float(skin_pull_stretch), "scale": scale, "scaled": list(skin_pull_scaled or []),
                          "tried": [{"scale": a, "stretch_ratio": b} for a, b in tried]}
             log.info("skin pull: x%g (stretch p95 / source's per rung: %s)", scale,
                      ", ".join(f"x{a:g} {b:.3f}" for a, b in tried))
@@ -860,6 +863,7 @@ def run(cfg, out_dir: pathlib.Path, log: logging.Logger) -> dict:
         transfer=TransferOptions.from_config(cfg), recovery=cfg.recovery, skin_blend=cfg.desired.skin_blend,
         skin_pull_joints=dict(cfg.desired.skin_pull_joints),
         skin_pull_stretch=cfg.desired.skin_pull_stretch,
+        skin_pull_scaled=list(cfg.desired.skin_pull_scaled),
         threads=cfg.run.threads or 1, log=log, progress=cfg.run.progress)
 
     fps = s.fps / s.step

@@ -221,9 +221,10 @@ PULL_LADDER = (1.0, 1.5, 2.0, 3.0)  # the scales stretch_bounded_pull tries, in 
 
 
 def stretch_bounded_pull(solve, stretch, joints: Dict[str, float], limit: float,
-                         ladder=PULL_LADDER, default: float = ARAP_PULL):
+                         ladder=PULL_LADDER, default: float = ARAP_PULL, scaled=None):
     """The pulls of ``joints`` above ``default`` (those keeping the skin's shape; those below limit the
-    stretch and stay) scaled up the ``ladder`` for as long as the meshes' stretch stays within ``limit``.
+    stretch and stay) scaled up the ``ladder`` for as long as the meshes' stretch stays within ``limit``;
+    ``scaled``: the keys of ``joints`` scaled (None or empty: every one above ``default``).
 
     Why: a higher chest pull lowers the recovered worst vertex (the desired chest is the skin's, which
     the rig reaches), but each clip's desired meshes take a different amount before they stretch
@@ -239,11 +240,16 @@ def stretch_bounded_pull(solve, stretch, joints: Dict[str, float], limit: float,
     """
     if not ladder or float(ladder[0]) <= 0:
         raise InputError(f"stretch_bounded_pull: ladder must be positive scales, got {list(ladder)}")
+    unknown = [k for k in (scaled or ()) if k not in joints]
+    if unknown:
+        raise InputError(f"desired.skin_pull_scaled: {unknown} are not keys of desired.skin_pull_joints "
+                         f"({sorted(joints)})")
+    up = set(scaled) if scaled else set(joints)
     best = None
     tried = []
     for scale in ladder:
-        scaled = {k: (v * float(scale) if v > default else v) for k, v in joints.items()}
-        meshes = solve(scaled)
+        pulls = {k: (v * float(scale) if v > default and k in up else v) for k, v in joints.items()}
+        meshes = solve(pulls)
         value = float(stretch(meshes))
         tried.append((float(scale), value))
         if best is not None and value > limit:
