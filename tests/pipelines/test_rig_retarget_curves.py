@@ -136,7 +136,8 @@ def test_stretch_bounded_pull_scales_the_chest_pull_per_clip(pair):
     # the chosen rung's stretch is the one metrics.json reports for the desired meshes
     ratio = t["edge_stretch"]["p95"] / t["source_edge_stretch"]["p95"]
     assert t["skin_pull"]["tried"][0]["stretch_ratio"] == pytest.approx(ratio, rel=1e-5)
-    assert lo["skin_pull"]["scale"] == 3.0 and [r["scale"] for r in lo["skin_pull"]["tried"]] == [1.0, 1.5, 2.0, 3.0]
+    assert lo["skin_pull"]["scale"] == 3.0
+    assert [r["scale"] for r in lo["skin_pull"]["tried"]] == [1.0, 1.5, 2.0, 2.5, 3.0]
     assert torch.allclose(loose.desired, by_hand.desired, atol=1e-6)
     assert not torch.allclose(loose.desired, tight.desired, atol=1e-4)
     assert by_hand.metrics["transfer"]["skin_pull"] is None

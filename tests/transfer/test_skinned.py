@@ -178,9 +178,9 @@ def test_stretch_bounded_pull_climbs_the_ladder_while_the_stretch_allows():
     joints = {"Torso": 0.4, "Leg*": 0.1}
     solve = lambda j: dict(j)  # noqa: E731
     out, scale, tried = stretch_bounded_pull(solve, lambda m: m["Torso"], joints, limit=0.85)
-    assert scale == 2.0 and out == {"Torso": 0.8, "Leg*": 0.1}  # x3 (1.2) is over: the rung before it
-    assert [a for a, _ in tried] == [1.0, 1.5, 2.0, 3.0]  # stops at the first rung over the limit
-    assert [b for _, b in tried] == pytest.approx([0.4, 0.6, 0.8, 1.2])
+    assert scale == 2.0 and out == {"Torso": 0.8, "Leg*": 0.1}  # x2.5 (1.0) is over: the rung before it
+    assert [a for a, _ in tried] == [1.0, 1.5, 2.0, 2.5]  # stops at the first rung over the limit
+    assert [b for _, b in tried] == pytest.approx([0.4, 0.6, 0.8, 1.0])
     # the pulls below the default (those that limit the stretch) are never scaled
     out, scale, tried = stretch_bounded_pull(solve, lambda m: m["Torso"], joints, limit=10.0)
     assert scale == 3.0 and out["Leg*"] == 0.1 and out["Torso"] == pytest.approx(1.2)

@@ -165,7 +165,7 @@ class RRDesiredSection:
                                                     "skin's own shape there, which the rig reaches, lower stretches "
                                                     "less; see docs/rig_retarget.md")
     skin_pull_stretch: Optional[float] = option(None, "with skin_pull_joints: the pulls above 0.2 scaled up "
-                                                      "(x1, 1.5, 2, 3) per clip as far as the desired meshes' "
+                                                      "(x1, 1.5, 2, 2.5, 3) per clip as far as the desired meshes' "
                                                       "edge-stretch p95 stays within this multiple of the "
                                                       "source's (e.g. 1.45); the scale chosen is in metrics.json "
                                                       "(transfer.skin_pull). null: the pulls as given",

@@ -585,7 +585,7 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
             first (0: as the rig has them; 10 and 40 changed nothing on Walking).
         skin_pull_joints: with ``skin_blend``, joint name or glob -> the ARAP pull of the triangles skinned to
             it (:func:`~torchretarget.transfer.skinned.triangle_pull`; None or empty: 0.2 everywhere).
-        skin_pull_stretch: with ``skin_pull_joints``, the pulls above 0.2 scaled up (x1, 1.5, 2, 3) as far as
+        skin_pull_stretch: with ``skin_pull_joints``, the pulls above 0.2 scaled up (x1, 1.5, 2, 2.5, 3) as far as
             the desired edge-stretch p95 stays within this multiple of the source's
             (:func:`~torchretarget.transfer.skinned.stretch_bounded_pull`; ``metrics["transfer"]["skin_pull"]``
             has the scale chosen); None: the pulls as given.

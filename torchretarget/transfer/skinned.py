@@ -217,7 +217,7 @@ def triangle_pull(rig, joints: Dict[str, float], default: float = ARAP_PULL) -> 
     return (w / w.sum(1, keepdim=True).clamp_min(1e-12)) @ per_joint
 
 
-PULL_LADDER = (1.0, 1.5, 2.0, 3.0)  # the scales stretch_bounded_pull tries, in order
+PULL_LADDER = (1.0, 1.5, 2.0, 2.5, 3.0)  # the scales stretch_bounded_pull tries, in order
 
 
 def stretch_bounded_pull(solve, stretch, joints: Dict[str, float], limit: float,
