@@ -1,6 +1,7 @@
 """Issue 13: desired meshes from the source's joint rotations blended by the target's skin weights."""
 import math
 
+import numpy as np
 import pytest
 import torch
 
@@ -148,6 +149,16 @@ def test_triangle_pull_blends_a_pull_per_joint(rig):
     assert float(pull.max()) == pytest.approx(1.0) and float(pull.min()) == pytest.approx(ARAP_PULL)
     with pytest.raises(InputError, match="skin_pull_joints.*Elbow"):
         triangle_pull(rig, {"Elbow*": 1.0})
+    for bad in (-0.1, float("nan"), float("inf"), "high", None, True):  # named by the key, not a late NaN
+        with pytest.raises(InputError, match="skin_pull_joints: 'Tip': expected a pull >= 0"):
+            triangle_pull(rig, {"Tip": bad})
+    # with the blend's smoothed weights: the pull's edge follows the smoothed skin (naive blend by hand)
+    from torchretarget.transfer.skinned import _smoothed_weights
+    ws = _smoothed_weights(rig, 3)[rig.faces.long()].mean(1)
+    tip_s = ws[:, names.index("Tip")] / ws.sum(1)
+    smooth = triangle_pull(rig, {"Tip": 1.0}, smooth=3)
+    assert torch.allclose(smooth, ARAP_PULL + (1.0 - ARAP_PULL) * tip_s)
+    assert not torch.allclose(smooth, pull)
 
 
 def test_a_pull_per_triangle_is_the_pull_where_it_is_uniform_and_pulls_where_it_is_high(rig):
@@ -162,6 +173,8 @@ def test_a_pull_per_triangle_is_the_pull_where_it_is_uniform_and_pulls_where_it_
     one = st.solve(g, posed, free=free, pull=0.2)
     per = st.solve(g, posed, free=free, pull=torch.full((n,), 0.2, dtype=torch.float64))
     assert torch.allclose(one, per, atol=1e-12)
+    for scalar in (np.float32(0.2), torch.tensor(0.2, dtype=torch.float64)):  # a 0-d pull is a number
+        assert torch.allclose(st.solve(g, posed, free=free, pull=scalar), one, atol=1e-6)
     # the pull high on the middle joint's triangles only: those keep the blend's rotation closer
     mid = triangle_pull(rig, {"Middle": 5.0})
     out = st.solve(g, posed, free=free, pull=mid, iterations=100)
@@ -373,3 +386,23 @@ def test_piece_anchors_are_the_nearest_vertices_of_the_larger_piece():
             want.append(v)
     assert list(got) == want[:2]
     assert sorted(welded[got][:, 0].tolist()) == [0.0, 9.0]  # big vertices 19 (x 9) and 10 (x 0)
+
+
+def test_the_pipeline_checks_the_pulls_before_the_transfer_and_says_when_they_are_unused(rig, monkeypatch):
+    # a misspelt joint or a bad pull is refused before the source is even loaded (the transfer takes minutes
+    # on a real pair); pulls given where no skin blend is made are named in a warning, not silently dropped
+    import torchretarget.pipelines.rig_retarget as rr
+    from torchretarget.core.errors import RetargetWarning
+
+    def no_source(*a, **k):
+        raise AssertionError("the source was loaded before the pulls were checked")
+    with monkeypatch.context() as m:
+        m.setattr(rr, "load_source_animation", no_source)
+        for bad in ({"Elbow": 0.5}, {"Tip": -1.0}):
+            with pytest.raises(InputError, match="skin_pull_joints"):
+                rr.retarget_rig(rig, rig, None, None, stop=3, skin_pull_joints=bad, progress=False)
+    with pytest.warns(RetargetWarning, match="skin_pull_joints.*skin_blend is off"):
+        rr.retarget_rig(rig, rig, None, None, stop=3, skin_blend=False, skin_pull_joints={"Tip": 0.5},
+                        progress=False)
+    with pytest.warns(RetargetWarning, match="skin_pull_stretch.*names none"):
+        rr.retarget_rig(rig, rig, None, None, stop=3, skin_pull_stretch=1.4, progress=False)

@@ -40,7 +40,7 @@ from ..config.rig_recovery import RecoveryOptions
 from ..config.rig_retarget import (RetargetRecoveryOptions, RRDesiredSection, RRFirstFrameSection, RRMarkersSection,
                                    RRSourceSection, TransferOptions)
 from ..core.checks import as_tensor, check_finite, check_shape
-from ..core.errors import InputError
+from ..core.errors import InputError, warn
 # the first-frame solve under another name: retarget_rig takes a flag named solve_first_frame
 from ..recover import first_frame_params, recover_rig_params
 from ..recover import settle_first_frame as _settle_first
@@ -617,8 +617,17 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
     topt, rc = api_options(transfer, recovery, deprecated)
     w = topt.weights
     tgt = _as_rig(target, target_controllers)
+    if skin_pull_joints:  # (checked before the transfer's minutes: a misspelt joint or a bad pull)
+        from ..transfer.skinned import triangle_pull
+        triangle_pull(tgt, skin_pull_joints)
     src = load_source_animation(source, animation, fps, reference=source_reference, start=start, stop=stop,
                                 step=step)
+    if (skin_pull_joints or skin_pull_stretch is not None) and not (skin_blend and src.rig is not None):
+        warn("desired.skin_pull_joints / skin_pull_stretch: used by the skin blend only, which this run does not "
+             "make (" + ("desired.skin_blend is off" if not skin_blend else "the source is a mesh sequence, not a rig")
+             + "): ignored")
+    elif skin_pull_stretch is not None and not skin_pull_joints:
+        warn("desired.skin_pull_stretch: scales the pulls of desired.skin_pull_joints, which names none: ignored")
     log.info("source: %d frames, %d vertices; target: %d vertices, %d joints, %d parameters", len(src.frames),
              src.reference.shape[0], tgt.n_vertices, tgt.n_joints, tgt.n_params)
     m_source = "markers"
@@ -730,7 +739,8 @@ def retarget_rig(source, target, markers=None, first_params=None, *, fps: float 
         blend, free = SkinnedTransfer(target_ref, tgt.faces, topt.solve.weld_tolerance), ~rigid_triangles(tgt)
 
         def blend_solve(joints):
-            return blend.solve(grads, placed, free=free, pull=triangle_pull(tgt, joints) if joints else None)
+            return blend.solve(grads, placed, free=free,
+                               pull=triangle_pull(tgt, joints, smooth=skin_smooth) if joints else None)
         if skin_pull_stretch is not None and skin_pull_joints:
             # the chest's pull as high as this clip's stretch allows (one factor, the gradients reused)
             from ..transfer.skinned import stretch_bounded_pull

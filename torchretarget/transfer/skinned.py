@@ -26,6 +26,7 @@ free triangle and a back-substitution of the factor the solve already has (docs/
 """
 from __future__ import annotations
 
+import math
 from typing import Dict, Optional, Union
 
 import numpy as np
@@ -198,22 +199,32 @@ def _rotation_part(m):
     return torch.from_numpy(out) if is_tensor else out
 
 
-def triangle_pull(rig, joints: Dict[str, float], default: float = ARAP_PULL) -> torch.Tensor:
+def triangle_pull(rig, joints: Dict[str, float], default: float = ARAP_PULL, smooth: int = 0) -> torch.Tensor:
     """``(T,)`` the ARAP pull of each triangle: its vertices' mean skin weights blending a pull per joint,
     ``joints`` (joint name or glob pattern -> pull) where one matches, ``default`` elsewhere, so the pull
     changes across a region's edge as the skin does. A higher pull near the blend's rotation gives the
     skin's own shape there (the chest and shoulders, which the rig's LBS must reach) without the stretch a
-    higher pull everywhere brings (the knees: Running's stretch p95)."""
+    higher pull everywhere brings (the knees: Running's stretch p95). ``smooth``: the skin weights smoothed
+    as the blend's are (``skin_smooth``), so the pull's edges follow the blend's."""
     import fnmatch
     names = [rig.skeleton.names[int(k)] for k in rig._infl_nodes]
     per_joint = torch.full((len(names),), float(default), dtype=torch.float64)
     for pattern, value in joints.items():
-        hit = [k for k, n in enumerate(names) if fnmatch.fnmatchcase(n, pattern)]
+        try:
+            pull = float(value)
+        except (TypeError, ValueError):
+            pull = math.nan
+        if isinstance(value, bool) or not (math.isfinite(pull) and pull >= 0):
+            raise InputError(f"desired.skin_pull_joints: {pattern!r}: expected a pull >= 0 (a finite number), "
+                             f"got {value!r}")
+        # an exact name first (a name with "[" is no glob), then the pattern
+        hit = [k for k, n in enumerate(names) if n == pattern] or \
+            [k for k, n in enumerate(names) if fnmatch.fnmatchcase(n, pattern)]
         if not hit:
             raise InputError(f"desired.skin_pull_joints: {pattern!r} matches no joint that skins the target "
                              f"(joints look like {', '.join(names[:4])}...)")
-        per_joint[hit] = float(value)
-    w = rig._weights.double()[rig.faces.long()].mean(1)
+        per_joint[hit] = pull
+    w = _smoothed_weights(rig, smooth)[rig.faces.long()].mean(1)
     return (w / w.sum(1, keepdim=True).clamp_min(1e-12)) @ per_joint
 
 
@@ -359,7 +370,7 @@ class SkinnedTransfer:
         out = np.empty(tuple(placed.shape))
         if free is not None:
             free = torch.as_tensor(free, dtype=torch.bool).numpy() & self._ok
-            if isinstance(pull, (int, float)):
+            if np.ndim(pull) == 0:  # (a number, a numpy scalar, a 0-d tensor)
                 pull = float(pull)
             else:
                 pull = torch.as_tensor(pull, dtype=torch.float64).numpy()
