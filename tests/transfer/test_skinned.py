@@ -25,6 +25,15 @@ def _clip(rig, n=3):
     return p
 
 
+def _posed_clip(rig):
+    """``_clip``'s parameters, its LBS meshes, the rest mesh, the skin gradients and the blend's solver."""
+    p = _clip(rig)
+    with torch.no_grad():
+        posed = rig.forward(p).vertices.double()
+        rest = rig.forward(rig.default_params()).vertices[0].double()
+    return p, posed, rest, skin_gradients(rig, p, rig), SkinnedTransfer(rest, rig.faces)
+
+
 def test_skin_gradients_closed_form(rig):
     p = _clip(rig)
     g = skin_gradients(rig, p, rig, polar=False)
@@ -51,11 +60,8 @@ def test_skin_gradients_closed_form(rig):
 
 
 def test_skinned_transfer_reproduces_a_rig_onto_itself(rig):
-    p = _clip(rig)
-    with torch.no_grad():
-        posed = rig.forward(p).vertices.double()
-        rest = rig.forward(rig.default_params()).vertices[0].double()
-    out = SkinnedTransfer(rest, rig.faces).solve(skin_gradients(rig, p, rig), posed)
+    p, posed, rest, g, st = _posed_clip(rig)
+    out = st.solve(g, posed)
     diag = float((rest.max(0).values - rest.min(0).values).norm())
     assert float((out[0] - posed[0]).norm(dim=-1).max()) < 1e-6 * diag  # the rest onto itself
     err = float((out[-1] - posed[-1]).norm(dim=-1).max()) / diag
@@ -109,12 +115,7 @@ def test_arap_rounds_keep_a_rigid_motion(rig):
 
 
 def test_arap_rounds_lower_the_stretch_and_keep_the_segments(rig):
-    p = _clip(rig)
-    with torch.no_grad():
-        posed = rig.forward(p).vertices.double()
-        rest = rig.forward(rig.default_params()).vertices[0].double()
-    g = skin_gradients(rig, p, rig)
-    st = SkinnedTransfer(rest, rig.faces)
+    p, posed, rest, g, st = _posed_clip(rig)
     rigid = rigid_triangles(rig)
     blend = st.solve(g, posed)
     stretch = {}
@@ -162,12 +163,7 @@ def test_triangle_pull_blends_a_pull_per_joint(rig):
 
 
 def test_a_pull_per_triangle_is_the_pull_where_it_is_uniform_and_pulls_where_it_is_high(rig):
-    p = _clip(rig)
-    with torch.no_grad():
-        posed = rig.forward(p).vertices.double()
-        rest = rig.forward(rig.default_params()).vertices[0].double()
-    g = skin_gradients(rig, p, rig)
-    st = SkinnedTransfer(rest, rig.faces)
+    p, posed, rest, g, st = _posed_clip(rig)
     free = ~rigid_triangles(rig)
     n = rig.faces.shape[0]
     one = st.solve(g, posed, free=free, pull=0.2)
@@ -213,11 +209,8 @@ def test_stretch_bounded_pull_climbs_the_ladder_while_the_stretch_allows():
 def test_stretch_bounded_pull_on_the_chain_keeps_the_stretch_within_the_limit(rig):
     from torchretarget.transfer.deformation_transfer import edge_length_distortion
 
-    p = _clip(rig)
-    with torch.no_grad():
-        posed = rig.forward(p).vertices.double()
-        rest = rig.forward(rig.default_params()).vertices[0].double()
-    g, st, free = skin_gradients(rig, p, rig), SkinnedTransfer(rest, rig.faces), ~rigid_triangles(rig)
+    p, posed, rest, g, st = _posed_clip(rig)
+    free = ~rigid_triangles(rig)
     solve = lambda j: st.solve(g, posed, free=free, pull=triangle_pull(rig, j))  # noqa: E731
     p95 = lambda y: edge_length_distortion(rest, y, rig.faces, per_component=False)["p95"]  # noqa: E731
     joints = {"Middle": 1.0}
